@@ -22,7 +22,7 @@ from deeplo.data import FramePairs
 from deeplo.losses import LossBalance
 from deeplo.model import DeepLO, ModelConfig, count_parameters
 from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.train import EpochSampler, TrainConfig, objective
+from deeplo.train import EpochSampler, TrainConfig, objective, with_targets
 from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 
@@ -59,7 +59,7 @@ def step_seconds(model: DeepLO, batch: dict, mode: str, device: torch.device, st
         started = time.perf_counter()
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=device.type == "cuda"):
             t, q = model(batch["frame_t"], batch["frame_t1"])
-        loss, _ = objective(t.float(), q.float(), batch, 1, config, balance, projection)
+        loss, _ = objective(t.float(), q.float(), with_targets(batch, 1, config), config, balance, projection)
         optimizer.zero_grad()
         loss.backward()
         optimizer.step()

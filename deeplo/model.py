@@ -40,6 +40,8 @@ class ModelConfig:
     validity: bool = True  # add the validity masks of both frames as input channels
     wrap: bool = True  # circular padding in azimuth (360 deg images)
     vertex_scale: float = 10.0  # metres per network input unit
+    difference: bool = True  # add the per-pixel change between the two frames (vertex in metres, clipped) as input
+    difference_clip: float = 5.0  # metres
     groups: int = 8  # GroupNorm groups
 
     def __post_init__(self) -> None:
@@ -135,15 +137,21 @@ class DeepLO(nn.Module):
     def __init__(self, config: ModelConfig = ModelConfig()) -> None:
         super().__init__()
         self.config = config
-        c_in = 6 + (2 if config.validity else 0)
+        c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
         self.vertex_net = FeatureNet(c_in, config)
         self.normal_net = FeatureNet(c_in, config)
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
-        vertex = torch.cat([frame_t[:, :3], frame_t1[:, :3]], dim=1) / self.config.vertex_scale
+        c = self.config
+        vertex = torch.cat([frame_t[:, :3], frame_t1[:, :3]], dim=1) / c.vertex_scale
         normal = torch.cat([frame_t[:, 3:], frame_t1[:, 3:]], dim=1)
-        if self.config.validity:
+        if c.difference:  # the same information, at the scale of a motion (metres), where both pixels hold a point
+            both = _valid(frame_t) * _valid(frame_t1)
+            change = (frame_t1 - frame_t) * both
+            vertex = torch.cat([vertex, change[:, :3].clamp(-c.difference_clip, c.difference_clip)], dim=1)
+            normal = torch.cat([normal, change[:, 3:]], dim=1)
+        if c.validity:
             valid = torch.cat([_valid(frame_t), _valid(frame_t1)], dim=1)
             vertex, normal = torch.cat([vertex, valid], dim=1), torch.cat([normal, valid], dim=1)
         return self.pose_net(self.vertex_net(vertex) + self.normal_net(normal))

@@ -37,6 +37,7 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 import deeplo
+from deeplo.augment import Augmentation, augment
 from deeplo.data import FramePairs
 from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
 from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
@@ -45,6 +46,7 @@ from deeplo.projection import ProjectionParams
 from deeplo.trajectories import chain
 
 MODES = ("sup", "uns", "auto")
+SCHEDULES = ("step", "cosine")
 
 
 @dataclass
@@ -60,8 +62,10 @@ class TrainConfig:
     lr: float = 1e-4
     betas: tuple[float, float] = (0.9, 0.99)
     weight_decay: float = 1e-5
+    schedule: str = "step"  # step: x lr_gamma every lr_step_epochs (the paper); cosine: to 0 over the run
     lr_step_epochs: int = 20
     lr_gamma: float = 0.5
+    lr_warmup_steps: int = 0  # linear ramp of the learning rate over the first steps
     warmup_steps: int = 20  # uns/auto from scratch: steps towards a 1 m forward motion first
     rotation_loss: str = "euler"  # euler | quaternion
     max_distance: float = 1.0  # m, projective association gate of L_icp
@@ -74,11 +78,14 @@ class TrainConfig:
     init_from: str | None = None  # checkpoint to take the weights from (transfer learning)
     max_steps: int | None = None
     log_every: int = 10
+    augmentation: Augmentation = field(default_factory=Augmentation)
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
+        if self.schedule not in SCHEDULES:
+            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
         if self.resume and self.init_from:
             raise ValueError("resume and init_from exclude each other: resume continues a run, init_from starts one")
 
@@ -135,16 +142,15 @@ def train(config: TrainConfig) -> dict[str, Any]:
         [{"params": model.parameters()}, {"params": balance.parameters(), "weight_decay": 0.0}],
         lr=config.lr, betas=config.betas, weight_decay=config.weight_decay,
     )
-    scheduler = torch.optim.lr_scheduler.StepLR(optimizer, step_size=config.lr_step_epochs, gamma=config.lr_gamma)
     position = {"step": 0, "epoch": 0, "batch": 0, "best": math.inf}
+    generator = torch.Generator().manual_seed(config.seed + 1_000_003 * rank)  # augmentation draws
     if config.resume:
         checkpoint = load_checkpoint(run_dir / "last.pt", config.model)
         model.load_state_dict(checkpoint["model"])
         balance.load_state_dict(checkpoint["loss_weights"])
         optimizer.load_state_dict(checkpoint["optimizer"])
-        scheduler.load_state_dict(checkpoint["scheduler"])
         position = {key: checkpoint[key] for key in position}
-        _set_rng_state(checkpoint["rng"])
+        _set_rng_state(checkpoint["rng"], generator)
     elif config.init_from:
         model.load_state_dict(load_checkpoint(Path(config.init_from), config.model, exact=False)["model"])
     net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if world > 1 else model
@@ -160,6 +166,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     val_loader = DataLoader(val, sampler=list(range(rank, len(val), world)), **loader_options) if val else None
     log = _Log(run_dir, config) if rank == 0 else None
     amp = config.amp and device.type == "cuda"
+    schedule = LearningRate(config, sampler.batches_per_epoch())
 
     step, metrics = position["step"], {}
     for epoch in range(position["epoch"], config.epochs):
@@ -172,14 +179,18 @@ def train(config: TrainConfig) -> dict[str, Any]:
         bar = tqdm(total=sampler.batches_per_epoch(), initial=start, desc=f"epoch {epoch}", unit="batch", disable=rank != 0)
         clock, pairs = time.perf_counter(), 0
         for batch in loader:
-            batch = {key: value.to(device, non_blocking=True) for key, value in batch.items()}
+            batch = with_targets({key: value.to(device, non_blocking=True) for key, value in batch.items()}, step, config)
+            if config.augmentation.active:
+                batch = augment(batch, data.projection, config.augmentation, generator)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
                 t, q = net(batch["frame_t"], batch["frame_t1"])
-            loss, terms = objective(t.float(), q.float(), batch, step, config, balance, data.projection)
+            loss, terms = objective(t.float(), q.float(), batch, config, balance, data.projection)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if world > 1:
                 _average_gradients(balance)
+            for group in optimizer.param_groups:
+                group["lr"] = schedule(step)
             optimizer.step()
             step, done, pairs = step + 1, done + 1, pairs + len(t) * world
             bar.update()
@@ -187,7 +198,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
                 rate = pairs / (time.perf_counter() - clock)
                 record = {"loss": loss.item(), **{k: v.item() for k, v in terms.items()}}
                 record |= {f"s_{k}": v.item() for k, v in balance.s.items()}
-                log.write(step, {**record, "lr": scheduler.get_last_lr()[0], "pairs_per_s": rate, "epoch": epoch})
+                log.write(step, {**record, "lr": schedule(step - 1), "pairs_per_s": rate, "epoch": epoch})
                 bar.set_postfix(loss=f"{record['loss']:.3f}", pairs_s=f"{rate:.0f}")
                 clock, pairs = time.perf_counter(), 0
             if step == config.max_steps:
@@ -195,7 +206,6 @@ def train(config: TrainConfig) -> dict[str, Any]:
         bar.close()
         if done == sampler.batches_per_epoch():  # the epoch is complete
             metrics = evaluate(model, val_loader, device, amp) if val_loader is not None else {}
-            scheduler.step()
             position = {"step": step, "epoch": epoch + 1, "batch": 0, "best": position["best"]}
             if log is not None:
                 log.write(step, {"epoch": epoch, **metrics})
@@ -205,7 +215,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
         else:  # stopped by max_steps mid-epoch
             position, improved = {"step": step, "epoch": epoch, "batch": done, "best": position["best"]}, False
         if rank == 0:
-            state = _checkpoint(model, balance, optimizer, scheduler, position, config)
+            state = _checkpoint(model, balance, optimizer, generator, position, config)
             _save(state, run_dir / "last.pt")
             if improved:
                 _save(state, run_dir / "best.pt")
@@ -217,25 +227,45 @@ def train(config: TrainConfig) -> dict[str, Any]:
     return {"step": step, **metrics}
 
 
+class LearningRate:
+    """The learning rate of each step: a linear warm-up, then the paper's steps or a cosine to zero."""
+
+    def __init__(self, config: TrainConfig, batches_per_epoch: int) -> None:
+        self.config, self.batches_per_epoch = config, batches_per_epoch
+        self.total = config.max_steps or config.epochs * batches_per_epoch
+
+    def __call__(self, step: int) -> float:
+        c = self.config
+        ramp = min(1.0, (step + 1) / c.lr_warmup_steps) if c.lr_warmup_steps else 1.0
+        if c.schedule == "cosine":
+            return c.lr * ramp * 0.5 * (1 + math.cos(math.pi * min(step / self.total, 1.0)))
+        return c.lr * ramp * c.lr_gamma ** (step // self.batches_per_epoch // c.lr_step_epochs)
+
+
 FORWARD_1M = torch.tensor([[1.0, 0, 0, 1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+
+
+def with_targets(batch: dict[str, Tensor], step: int, config: TrainConfig) -> dict[str, Tensor]:
+    """The batch with ``supervised``, the pairs that train on ``pose``: by mode, and every pair during the warm-up,
+    when the unsupervised ones get 1 m forward as their target (before augmentation, which turns it with the frames)."""
+    has_gt, pose = batch["has_gt"], batch["pose"]
+    supervised = {"sup": torch.ones_like(has_gt), "uns": torch.zeros_like(has_gt), "auto": has_gt}[config.mode]
+    if step < config.warmup_steps and not config.init_from and not supervised.all():  # 1 m forward, no rotation
+        pose = torch.where(supervised[:, None, None], pose, FORWARD_1M.to(pose))
+        supervised = torch.ones_like(supervised)
+    return {**batch, "pose": pose, "supervised": supervised}
 
 
 def objective(
     t: Tensor,
     q: Tensor,
     batch: dict[str, Tensor],
-    step: int,
     config: TrainConfig,
     balance: LossBalance,
     projection: ProjectionParams,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """Balanced loss of a batch and its mean terms: supervised pairs, then unsupervised ones."""
-    has_gt = batch["has_gt"]
-    supervised = {"sup": torch.ones_like(has_gt), "uns": torch.zeros_like(has_gt), "auto": has_gt}[config.mode]
-    target = batch["pose"]
-    if step < config.warmup_steps and not config.init_from and not supervised.all():  # 1 m forward, no rotation
-        target = torch.where(supervised[:, None, None], target, FORWARD_1M.to(target))
-        supervised = torch.ones_like(supervised)
+    """Balanced loss of a batch (`with_targets`) and its mean terms: supervised pairs, then unsupervised ones."""
+    supervised, target = batch["supervised"], batch["pose"]
     unsupervised = ~supervised
     terms: dict[str, Tensor] = {}
     if supervised.any():
@@ -329,14 +359,14 @@ def load_model(path: Path, device: str | torch.device = "cpu") -> DeepLO:
     return model.to(device).eval()
 
 
-def _checkpoint(model, balance, optimizer, scheduler, position: dict, config: TrainConfig) -> dict[str, Any]:
+def _checkpoint(model, balance, optimizer, generator, position: dict, config: TrainConfig) -> dict[str, Any]:
     return {
         "model": model.state_dict(),
         "loss_weights": balance.state_dict(),
         "optimizer": optimizer.state_dict(),
-        "scheduler": scheduler.state_dict(),
         **position,
-        "rng": {"torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
+        "rng": {"torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+                "augment": generator.get_state()},
         "config": config.as_dict(),
         "architecture": config.model.as_dict(),
         "deeplo_version": deeplo.__version__,
@@ -350,8 +380,9 @@ def _save(state: dict[str, Any], path: Path) -> None:
     os.replace(partial, path)
 
 
-def _set_rng_state(rng: dict[str, Any]) -> None:
+def _set_rng_state(rng: dict[str, Any], generator: torch.Generator) -> None:
     torch.set_rng_state(rng["torch"])
+    generator.set_state(rng["augment"])
     if rng["cuda"] and torch.cuda.is_available():
         torch.cuda.set_rng_state_all(rng["cuda"])
 

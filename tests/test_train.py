@@ -29,7 +29,7 @@ from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.losses import LossBalance
-from deeplo.train import EpochSampler, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train
+from deeplo.train import EpochSampler, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train, with_targets
 from pipelines.train import command, parse_data
 
 SMALL = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=2.0, res_v=2.0)  # 13 x 180
@@ -301,7 +301,7 @@ def test_unsupervised_warm_up_runs_from_scratch_only(init_from, expected):
              "has_gt": torch.tensor([False, False])}
     config = TrainConfig(train=[], mode="uns", init_from=init_from)
     t, q = torch.zeros(2, 3), torch.tensor([[1.0, 0, 0, 0]]).repeat(2, 1)
-    _, terms = objective(t, q, batch, 0, config, LossBalance(), SMALL)
+    _, terms = objective(t, q, with_targets(batch, 0, config), config, LossBalance(), SMALL)
     assert set(terms) == expected
     if init_from is None:  # the target is 1 m forward, so a zero motion is 1 m off in translation
         assert terms["t"].item() == pytest.approx(1.0)

@@ -1,0 +1,105 @@
+"""Exact geometric augmentation of frame-pair batches: the maps change, the geometry stays true.
+
+Each transformation maps a real pair to another real pair with its exact ground truth
+(``T = T_t_t1``; frames are (B, 6, H, W) vertex + normal maps, see `deeplo.data`):
+
+- ``reverse``: the pair ``(t+1, t)``, with ``inv(T)``;
+- ``mirror``: left-right mirroring ``y -> -y`` of both frames. Column ``c`` of an image
+  centred on straight ahead is column ``W-1-c`` of the mirrored one; ``M T M`` with
+  ``M = diag(1, -1, 1)``;
+- ``yaw``: both frames turned about the vertical axis by a whole number of pixels,
+  ``k * res_h`` degrees: the columns roll by ``k`` (360 deg images only) and every vertex and
+  normal turns with them; ``S T S^-1``.
+
+A sensor that drives forward then also "drives" backwards, sideways and mirrored, so the
+network cannot read the motion off the look of a scene: it has to compare the two frames.
+Pairs without ground truth (NaN poses) stay NaN. Each sample draws its own transformation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from deeplo.projection import ProjectionParams
+
+
+@dataclass(frozen=True)
+class Augmentation:
+    """Which transformations to draw: each with probability 1/2, yaw uniform in +-``yaw_deg`` (0: off)."""
+
+    reverse: bool = True
+    mirror: bool = True
+    yaw_deg: float = 180.0
+
+    @property
+    def active(self) -> bool:
+        return self.reverse or self.mirror or self.yaw_deg > 0
+
+
+def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Augmentation,
+            generator: torch.Generator) -> dict[str, Tensor]:
+    """A new batch with ``frame_t``, ``frame_t1`` and ``pose`` transformed per sample; other keys as they were."""
+    frame_t, frame_t1, pose = batch["frame_t"], batch["frame_t1"], batch["pose"]
+    n = len(pose)
+
+    def draw() -> Tensor:
+        return (torch.rand(n, generator=generator) < 0.5).to(pose.device)
+
+    if augmentation.reverse:
+        swap = draw()
+        frame_t, frame_t1 = (torch.where(swap[:, None, None, None], a, b) for a, b in ((frame_t1, frame_t), (frame_t, frame_t1)))
+        pose = torch.where(swap[:, None, None], invert(pose), pose)
+    if augmentation.mirror:
+        flip = draw()
+        frame_t, frame_t1 = (torch.where(flip[:, None, None, None], mirror_frames(f), f) for f in (frame_t, frame_t1))
+        m = torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0], dtype=pose.dtype, device=pose.device))
+        pose = torch.where(flip[:, None, None], m @ pose @ m, pose)
+    if augmentation.yaw_deg > 0 and params.wraps:
+        limit = int(augmentation.yaw_deg / params.res_h)
+        shift = torch.randint(-limit, limit + 1, (n,), generator=generator).to(pose.device)
+        turn = yaw_matrix(-shift.to(pose.dtype) * math.radians(params.res_h))  # +k columns = -k pixels of azimuth
+        frame_t, frame_t1 = (rotate_frames(roll_columns(f, shift), turn[:, :3, :3]) for f in (frame_t, frame_t1))
+        pose = turn @ pose @ turn.transpose(1, 2)
+    return {**batch, "frame_t": frame_t, "frame_t1": frame_t1, "pose": pose}
+
+
+def invert(pose: Tensor) -> Tensor:
+    """Inverse of (B, 4, 4) rigid poses."""
+    rotation = pose[:, :3, :3].transpose(1, 2)
+    inverse = torch.zeros_like(pose)
+    inverse[:, :3, :3] = rotation
+    inverse[:, :3, 3] = -(rotation @ pose[:, :3, 3:]).squeeze(-1)
+    inverse[:, 3, 3] = 1.0
+    return inverse
+
+
+def yaw_matrix(angle: Tensor) -> Tensor:
+    """(B, 4, 4) rotations about z by ``angle`` (B,) radians."""
+    c, s = torch.cos(angle), torch.sin(angle)
+    turn = torch.eye(4, dtype=angle.dtype, device=angle.device).repeat(len(angle), 1, 1)
+    turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1] = c, -s, s, c
+    return turn
+
+
+def mirror_frames(frames: Tensor) -> Tensor:
+    """(B, 6, H, W) maps mirrored left-right: columns reversed, y of vertices and normals negated."""
+    sign = torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0], dtype=frames.dtype, device=frames.device)
+    return frames.flip(-1) * sign[:, None, None]
+
+
+def roll_columns(frames: Tensor, shift: Tensor) -> Tensor:
+    """(B, C, H, W) images with sample b's columns rolled by ``shift[b]`` (column c -> c + shift)."""
+    width = frames.shape[-1]
+    source = torch.remainder(torch.arange(width, device=frames.device)[None] - shift[:, None], width)
+    return torch.gather(frames, -1, source[:, None, None, :].expand_as(frames))
+
+
+def rotate_frames(frames: Tensor, rotation: Tensor) -> Tensor:
+    """(B, 6, H, W) maps with vertices and normals rotated by (B, 3, 3) ``rotation`` (empty pixels stay 0)."""
+    b, c, h, w = frames.shape
+    vectors = frames.reshape(b, 2, 3, h * w)
+    return torch.einsum("bij,bkjn->bkin", rotation.to(frames.dtype), vectors).reshape(b, c, h, w)

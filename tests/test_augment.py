@@ -1,0 +1,94 @@
+"""Exact augmentation: each transformed pair is the pair a transformed sensor would have recorded."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from deeplo.augment import Augmentation, augment, invert, mirror_frames, roll_columns, rotate_frames, yaw_matrix
+from deeplo.formats.kitti import read_scan
+from deeplo.geometry import pose_from_euler
+from deeplo.losses import unsupervised_terms
+from deeplo.normals import NormalParams, compute_normals
+from deeplo.projection import ProjectionParams, project
+
+KITTI = ProjectionParams()
+
+
+def frame_of(points: np.ndarray) -> torch.Tensor:
+    vertex, _ = project(points, KITTI)
+    return torch.from_numpy(np.concatenate([vertex, compute_normals(vertex, NormalParams())]))[None]
+
+
+@pytest.fixture(scope="module")
+def real_points(real_kitti_root) -> np.ndarray:
+    return read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / "000000.bin").points[:, :3].astype(np.float64)
+
+
+def agreement(a: torch.Tensor, b: torch.Tensor, tolerance: float = 1e-3) -> float:
+    """Share of pixels whose six channels agree within ``tolerance``."""
+    return float(((a - b).abs().amax(dim=1) < tolerance).float().mean())
+
+
+def test_rolled_and_rotated_map_is_the_projection_of_the_turned_scan(real_points):
+    shift = torch.tensor([37])
+    turn = yaw_matrix(-shift.double() * np.radians(KITTI.res_h))[0].numpy()
+    expected = frame_of(real_points @ turn[:3, :3].T)
+    augmented = rotate_frames(roll_columns(frame_of(real_points), shift), yaw_matrix(-shift.double() * np.radians(0.5))[:, :3, :3])
+    assert agreement(augmented, expected) > 0.995  # the rest: points on a pixel border, rounded the other way
+
+
+def test_mirrored_map_is_the_projection_of_the_mirrored_scan(real_points):
+    expected = frame_of(real_points * [1.0, -1.0, 1.0])
+    assert agreement(mirror_frames(frame_of(real_points)), expected) > 0.995
+
+
+def test_rolling_moves_column_c_to_c_plus_shift_and_wraps():
+    image = torch.arange(10.0).reshape(1, 1, 1, 10).repeat(2, 1, 1, 1)
+    rolled = roll_columns(image, torch.tensor([3, -1]))
+    assert rolled[0, 0, 0].tolist() == [7, 8, 9, 0, 1, 2, 3, 4, 5, 6]
+    assert rolled[1, 0, 0].tolist() == [1, 2, 3, 4, 5, 6, 7, 8, 9, 0]
+
+
+def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_kitti_root):
+    """The ICP loss of the augmented pair at its augmented pose equals the original's at the true pose."""
+    folder = real_kitti_root / "sequences" / "00" / "velodyne"
+    points = read_scan(folder / "000000.bin").points[:, :3]
+    truth = pose_from_euler([0.9, 0.1, 0.0], [0.0, 0.0, 2.0], degrees=True)  # frame t+1 seen from a moved sensor
+    moved = (points - truth[:3, 3]) @ truth[:3, :3]  # the same scene in frame t+1: inv(T) p
+    batch = {"frame_t": frame_of(points).repeat(8, 1, 1, 1), "frame_t1": frame_of(moved).repeat(8, 1, 1, 1),
+             "pose": torch.from_numpy(truth).float()[None].repeat(8, 1, 1), "has_gt": torch.ones(8, dtype=torch.bool)}
+
+    def icp(b: dict) -> torch.Tensor:
+        return unsupervised_terms(b["frame_t"][:, :3], b["frame_t"][:, 3:], b["frame_t1"][:, :3], b["pose"], KITTI)["icp"]
+
+    augmented = augment(batch, KITTI, Augmentation(reverse=False), torch.Generator().manual_seed(0))
+    assert not torch.equal(augmented["pose"], batch["pose"])
+    np.testing.assert_allclose(icp(augmented).numpy(), icp(batch).numpy(), rtol=0.05)
+    wrong = {**augmented, "pose": batch["pose"]}  # the original pose no longer fits the turned frames
+    assert (icp(wrong) > 1.5 * icp(batch)).sum() >= 4
+
+
+def test_reverse_swaps_frames_and_inverts_the_pose():
+    frames = torch.randn(64, 6, 4, 8), torch.randn(64, 6, 4, 8)
+    pose = torch.from_numpy(pose_from_euler(np.random.default_rng(0).normal(size=(64, 3)), np.zeros((64, 3)))).float()
+    batch = {"frame_t": frames[0], "frame_t1": frames[1], "pose": pose, "index": torch.arange(64)}
+    out = augment(batch, KITTI, Augmentation(reverse=True, mirror=False, yaw_deg=0), torch.Generator().manual_seed(1))
+    swapped = (out["frame_t"] == frames[1]).flatten(1).all(1)
+    assert 10 < int(swapped.sum()) < 54
+    assert torch.equal(out["frame_t1"][swapped], frames[0][swapped])
+    torch.testing.assert_close(out["pose"][swapped] @ pose[swapped], torch.eye(4).expand(int(swapped.sum()), 4, 4),
+                               atol=1e-5, rtol=0)
+    assert torch.equal(out["pose"][~swapped], pose[~swapped]) and torch.equal(out["index"], batch["index"])
+
+
+def test_pairs_without_ground_truth_stay_without():
+    batch = {"frame_t": torch.zeros(4, 6, 52, 720), "frame_t1": torch.zeros(4, 6, 52, 720),
+             "pose": torch.full((4, 4, 4), float("nan"))}
+    assert torch.isnan(augment(batch, KITTI, Augmentation(), torch.Generator().manual_seed(0))["pose"]).all()
+
+
+def test_inverse_of_a_rigid_pose():
+    pose = torch.from_numpy(pose_from_euler([[1.0, -2.0, 0.5]], [[0.1, -0.3, 1.2]]))
+    torch.testing.assert_close(invert(pose) @ pose, torch.eye(4, dtype=pose.dtype)[None])
