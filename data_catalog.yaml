@@ -6,9 +6,8 @@
 kitti:
   raw_root: data/kitti/dataset        # the KITTI odometry `dataset` folder (sequences/, poses/)
   sequences: ["00", "01", "02", "03", "04", "05", "06", "07", "08", "09", "10"]
-  splits:                             # the paper: train on 00-08, test on 09-10
+  splits:                             # the paper: train on 00-08, test on 09-10, no validation split
     train: ["00", "01", "02", "03", "04", "05", "06", "07", "08"]
-    val: ["09", "10"]
     test: ["09", "10"]
   sensor: velodyne_hdl64e
   projection:                         # DeepLO eq. 1; degrees
@@ -40,9 +39,8 @@ oxford:
   raw_root: data/robotcar             # holds one folder per traversal, ROOT/<datetime>/ (lms_front/, gps/ins.csv)
   traversals: ["2015-02-03-08-45-10", "2015-03-10-14-18-10", "2014-05-14-13-50-20", "2014-05-14-13-59-05",
                "2014-06-23-15-41-25", "2014-06-25-16-22-15"]
-  splits:                             # the paper's traversals
+  splits:                             # the paper's traversals (no validation split)
     train: ["2015-02-03-08-45-10", "2015-03-10-14-18-10"]         # Long
-    val: ["2014-05-14-13-50-20", "2014-05-14-13-59-05", "2014-06-23-15-41-25", "2014-06-25-16-22-15"]  # as test (as for KITTI)
     test: ["2014-05-14-13-50-20",     # Alternate
            "2014-05-14-13-59-05",     # Alternate, reverse
            "2014-06-23-15-41-25",     # Alternate

@@ -29,7 +29,7 @@ PROJECTION = {"fov_h": NUMBER, "fov_up": NUMBER, "fov_down": NUMBER, "res_h": NU
 NORMALS = {"window_rows": int, "window_cols": int, "range_gate": NUMBER, "min_neighbours": int}
 CODEC = {"name": str, "vertex_step": NUMBER, "compressor": str, "level": int}
 STORE = {"url": str, "codec": CODEC, "frames_per_block": int, "sharded": bool}
-SPLITS = {"train": [str], "val": [str], "test": [str]}
+SPLITS = {"train": [str], "test": [str]}  # disjoint; there is no validation split (`pipe train --val` names groups)
 DATASET = {  # what every dataset section has, besides its list of sequences or traversals
     "raw_root": str,
     "splits": SPLITS,
@@ -123,6 +123,9 @@ def _check_dataset_parameters(data: dict[str, Any], path: Path) -> None:
             unknown = sorted(set(members) - set(section.get("sequences", section.get("traversals", []))))
             if unknown:
                 raise CatalogError(f"{path}: {name}.splits.{split} names unknown entries {unknown}")
+        shared = sorted(set(section["splits"]["train"]) & set(section["splits"]["test"])) if "splits" in section else []
+        if shared:
+            raise CatalogError(f"{path}: {name}.splits.train and .test share {shared}: never train or choose on the test set")
 
 
 def _resolve_paths(value: Any, base: Path) -> Any:

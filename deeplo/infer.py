@@ -3,12 +3,15 @@
 ``predict_motions`` runs the network over the group's pairs ``(t, t+1)`` in batches and
 returns ``T_t_t+1`` (float64, built from the predicted translation and unit quaternion);
 `deeplo.trajectories.chain` turns them into sensor-frame poses with the first one the identity.
+``check_group`` refuses a group whose maps were made with other parameters than the model's training maps.
 """
 
 from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -18,6 +21,7 @@ from torch.utils.data import DataLoader
 from deeplo import store
 from deeplo.data import FramePairs
 from deeplo.losses import pose_matrix
+from deeplo.train import check_maps
 
 
 @dataclass(frozen=True)
@@ -30,6 +34,12 @@ class Prediction:
     @property
     def frames_per_second(self) -> float:
         return len(self.motions) / max(self.seconds, 1e-9)
+
+
+def check_group(checkpoint: dict[str, Any], path: Path, url: str, group: str) -> None:
+    """Refuse ``url/group`` when its maps have other projection or normal parameters than ``path`` was trained on."""
+    layout = store.read_layout(store.open_group(url, group))
+    check_maps(checkpoint, path, layout.projection, layout.normals, f"{url}:{group}")
 
 
 def resolve_device(device: str = "auto") -> torch.device:

@@ -13,9 +13,17 @@ epoch's order is a (seed, epoch) permutation, so a run resumed from ``last.pt``
 exactly where it left off.
 
 Run folder: ``config.json`` (resolved), ``metrics.jsonl``, ``last.pt``, ``best.pt``
-(lowest mean validation translation error) and TensorBoard scalars when installed. A
-new run (not ``resume``) in an existing folder starts its metrics log afresh and
-replaces the checkpoints.
+(lowest mean validation translation error; only with validation groups, which are none by
+default, as in the paper) and TensorBoard scalars when installed. A new run (not
+``resume``) in an existing folder starts its metrics log afresh and replaces the
+checkpoints; a resumed run must have the settings its ``config.json`` recorded (only
+``epochs`` and ``max_steps`` may change, and are then updated there).
+
+Nothing fails silently: ``sup`` refuses pairs without ground truth before the first step,
+and a non-finite loss stops the run at that step (before the optimiser touches the
+weights, so ``last.pt`` stays as it was). Numerics are fp32 unless ``amp`` (bf16
+autocast, CUDA only). A checkpoint records the model config, the projection and normal
+parameters of its training maps and each training group's fingerprint.
 """
 
 from __future__ import annotations
@@ -23,7 +31,10 @@ from __future__ import annotations
 import json
 import math
 import os
+import pickle
 import time
+import warnings
+import zipfile
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -37,14 +48,17 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 import deeplo
+from deeplo import store
 from deeplo.data import FramePairs
 from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
 from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
 from deeplo.model import DeepLO, ModelConfig
+from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.trajectories import chain
 
 MODES = ("sup", "uns", "auto")
+RESUMABLE = ("epochs", "max_steps")  # the settings a resumed run may change (to train longer)
 
 
 @dataclass
@@ -68,10 +82,11 @@ class TrainConfig:
     skip: int = 1  # pairs (t, t+k) for k = 1..skip
     workers: int = 2
     device: str = "auto"  # auto | cpu | cuda
-    amp: bool = True  # bfloat16 autocast, on CUDA only
+    amp: bool = False  # bfloat16 autocast, on CUDA only (fp32 otherwise, as the paper)
     seed: int = 0
-    resume: bool = False  # continue from out/last.pt
-    init_from: str | None = None  # checkpoint to take the weights from (transfer learning)
+    resume: bool = False  # continue the run in out from its last.pt, with the settings its config.json recorded
+    init_from: str | None = None  # checkpoint to take the weights from (transfer learning; ignored by resume)
+    allow_other_maps: bool = False  # init_from a checkpoint trained on maps of other projection/normal parameters
     max_steps: int | None = None
     log_every: int = 10
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -79,11 +94,43 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.resume and self.init_from:
-            raise ValueError("resume and init_from exclude each other: resume continues a run, init_from starts one")
 
     def as_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps({**asdict(self), "model": self.model.as_dict()}))
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
+        """The config `as_dict` wrote (a run's ``config.json``)."""
+        values = {**values, **{key: [tuple(g) for g in values.get(key, [])] for key in ("train", "val")}}
+        if "betas" in values:
+            values["betas"] = tuple(values["betas"])
+        return cls(**{**values, "model": ModelConfig(**values.get("model", {}))})
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The resolved config a run recorded in ``run_dir/config.json``."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no run to resume (no config.json there)")
+    try:
+        return TrainConfig.from_dict(json.loads(path.read_text()))
+    except (ValueError, TypeError, AttributeError) as error:
+        raise ValueError(f"{path}: not a deeplo run config ({error})") from None
+
+
+def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[Any, Any]]:
+    """``{setting: (config's value, recorded value)}`` where a resumed ``config`` departs from the run's.
+
+    Model settings are named ``model.<name>``; ``out``, ``resume`` and `RESUMABLE` do not count.
+    """
+    new, old = _flat(config.as_dict()), _flat(recorded.as_dict())
+    ignored = {*RESUMABLE, "out", "resume"}
+    return {key: (new.get(key), old.get(key)) for key in sorted(new.keys() | old.keys())
+            if key not in ignored and new.get(key) != old.get(key)}
+
+
+def _flat(values: dict[str, Any]) -> dict[str, Any]:
+    return {**{k: v for k, v in values.items() if k != "model"}, **{f"model.{k}": v for k, v in values.get("model", {}).items()}}
 
 
 class EpochSampler(Sampler[int]):
@@ -128,6 +175,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
         raise ValueError(f"validation groups use other parameters ({val.projection}) than training ({data.projection})")
     config = replace(config, model=replace(config.model, wrap=data.projection.wraps))
     run_dir = Path(config.out)
+    if config.resume:
+        _check_same_run(run_dir, config)
+    _check_supervision(data, config.mode, rank)
+    trained_on = _data_record(data)
 
     model = DeepLO(config.model).to(device)
     balance = LossBalance().to(device)
@@ -146,7 +197,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
         position = {key: checkpoint[key] for key in position}
         _set_rng_state(checkpoint["rng"])
     elif config.init_from:
-        model.load_state_dict(load_checkpoint(Path(config.init_from), config.model, exact=False)["model"])
+        start = load_checkpoint(Path(config.init_from), config.model, exact=False)
+        if not config.allow_other_maps:
+            check_maps(start, Path(config.init_from), data.projection, data.normals, _groups_text(data.groups))
+        model.load_state_dict(start["model"])
     net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if world > 1 else model
 
     sampler = EpochSampler(len(data), config.batch_size, config.seed, rank, world)
@@ -159,7 +213,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     loader = DataLoader(data, sampler=sampler, **loader_options)
     val_loader = DataLoader(val, sampler=list(range(rank, len(val), world)), **loader_options) if val else None
     log = _Log(run_dir, config) if rank == 0 else None
-    amp = config.amp and device.type == "cuda"
+    amp = _use_amp(config.amp, device, rank)
 
     step, metrics = position["step"], {}
     for epoch in range(position["epoch"], config.epochs):
@@ -176,6 +230,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
                 t, q = net(batch["frame_t"], batch["frame_t1"])
             loss, terms = objective(t.float(), q.float(), batch, step, config, balance, data.projection)
+            _check_finite(loss, terms, batch, data, step + 1, world, bar)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if world > 1:
@@ -205,7 +260,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
         else:  # stopped by max_steps mid-epoch
             position, improved = {"step": step, "epoch": epoch, "batch": done, "best": position["best"]}, False
         if rank == 0:
-            state = _checkpoint(model, balance, optimizer, scheduler, position, config)
+            state = _checkpoint(model, balance, optimizer, scheduler, position, config, trained_on)
             _save(state, run_dir / "last.pt")
             if improved:
                 _save(state, run_dir / "best.pt")
@@ -215,6 +270,60 @@ def train(config: TrainConfig) -> dict[str, Any]:
         dist.barrier()
         dist.destroy_process_group()
     return {"step": step, **metrics}
+
+
+# --- checks: nothing fails silently ----------------------------------------------------------
+
+
+def _check_same_run(run_dir: Path, config: TrainConfig) -> None:
+    """A resumed run keeps the settings its ``config.json`` recorded (`RESUMABLE` aside)."""
+    changes = run_changes(load_run_config(run_dir), config)
+    if changes:
+        listed = ", ".join(f"{key} {new!r} (recorded {old!r})" for key, (new, old) in changes.items())
+        raise ValueError(f"{run_dir / 'config.json'}: resume must keep the run's settings, got {listed}")
+
+
+def _check_supervision(data: FramePairs, mode: str, rank: int) -> None:
+    """``sup`` needs ground truth for every pair (refused naming each group without); ``auto`` says how pairs train."""
+    if mode == "sup":
+        missing = np.bincount(data.pairs[~data.has_gt, 0], minlength=len(data.groups))
+        total = np.bincount(data.pairs[:, 0], minlength=len(data.groups))
+        lacking = [f"{url}:{name} ({m} of {n} pairs)" for (url, name), m, n in zip(data.groups, missing, total) if m]
+        if lacking:
+            raise ValueError(f"mode sup needs ground truth, which these groups lack: {', '.join(lacking)} (use mode uns or auto)")
+    elif mode == "auto" and rank == 0:
+        supervised = int(data.has_gt.sum())
+        print(f"auto: {supervised} pairs train supervised (ground truth), {len(data) - supervised} unsupervised (none)")
+
+
+def _check_finite(loss: Tensor, terms: dict[str, Tensor], batch: dict[str, Tensor], data: FramePairs, step: int, world: int,
+                  bar: tqdm) -> None:
+    """Stop at a non-finite loss (on any rank) before it reaches the weights, naming the step, the terms and the pairs.
+
+    The progress ``bar`` is closed first, so that the error starts a line of its own.
+    """
+    finite = torch.isfinite(loss.detach()).float()
+    local = bool(finite)
+    if world > 1:  # every rank stops at the same step
+        dist.all_reduce(finite, op=dist.ReduceOp.MIN)
+    if bool(finite):
+        return
+    bar.close()
+    bad = [name for name, value in terms.items() if not torch.isfinite(value)] or ["the balanced sum"]
+    pairs = ", ".join(f"({data.groups[g][1]}, {t}, {t1})" for g, t, t1 in data.pairs[batch["index"].cpu().numpy()])
+    where = "on another rank" if local else f"in {', '.join(bad)} on pairs (group, t, t+k) {pairs}"
+    raise ValueError(f"step {step}: non-finite loss {where}; training stopped, last.pt is left as it was")
+
+
+def _use_amp(amp: bool, device: torch.device, rank: int) -> bool:
+    """bf16 autocast with ``amp`` on CUDA; elsewhere fp32, with a warning that ``amp`` is ignored."""
+    if amp and device.type != "cuda" and rank == 0:
+        warnings.warn(f"amp is ignored on {device.type}: bfloat16 autocast runs on CUDA only (training in fp32)", stacklevel=3)
+    return amp and device.type == "cuda"
+
+
+def _groups_text(groups: list[tuple[str, str]]) -> str:
+    return ", ".join(f"{url}:{name}" for url, name in groups)
 
 
 FORWARD_1M = torch.tensor([[1.0, 0, 0, 1], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
@@ -297,16 +406,22 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     """Load a checkpoint (``weights_only=True``) and check that its weights fit a DeepLO of ``architecture``.
 
     ``exact`` (resume) also requires the same architecture settings; without it (transfer
-    learning) settings that hold no weights, such as ``wrap``, may differ.
+    learning) settings that hold no weights, such as ``wrap``, may differ. A file that is not
+    a deeplo checkpoint (empty, truncated, corrupt, foreign) is a one-line ValueError.
     """
     if not Path(path).is_file():
         raise FileNotFoundError(f"{path}: no checkpoint there")
-    checkpoint = torch.load(path, map_location="cpu", weights_only=True)
+    checkpoint = _read_checkpoint(Path(path))
+    if not isinstance(checkpoint, dict):
+        raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
     missing = [key for key in ("model", "architecture") if key not in checkpoint]
     if missing:
         raise ValueError(f"{path}: not a deeplo checkpoint (missing {missing})")
     trained = checkpoint["architecture"]
-    architecture = architecture or ModelConfig(**trained)
+    try:
+        architecture = architecture or ModelConfig(**trained)
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{path}: not a deeplo checkpoint (architecture {trained!r}: {error})") from None
     if exact and trained != architecture.as_dict():
         raise ValueError(f"{path}: checkpoint architecture {trained} differs from this run's {architecture.as_dict()}")
     expected, weights = DeepLO(architecture).state_dict(), checkpoint["model"]
@@ -321,15 +436,57 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     return checkpoint
 
 
-def load_model(path: Path, device: str | torch.device = "cpu") -> DeepLO:
-    """The trained network of a checkpoint, in eval mode."""
-    checkpoint = load_checkpoint(path)
+def _read_checkpoint(path: Path) -> Any:
+    """``torch.load(weights_only=True)``; whatever it cannot read is one line naming the file (never torch's advice)."""
+    unreadable = (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError,
+                  IndexError, TypeError, AttributeError, ImportError)
+    try:
+        with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4" for a foreign pickle
+            warnings.simplefilter("ignore")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except unreadable as error:
+        raise ValueError(
+            f"{path}: not a deeplo checkpoint (cannot be read: empty, truncated, corrupt or another kind of file; "
+            f"{type(error).__name__})"
+        ) from None
+
+
+def build_model(checkpoint: dict[str, Any]) -> DeepLO:
+    """The network of a loaded checkpoint (`load_checkpoint`), in eval mode on the CPU."""
     model = DeepLO(ModelConfig(**checkpoint["architecture"]))
     model.load_state_dict(checkpoint["model"])
-    return model.to(device).eval()
+    return model.eval()
 
 
-def _checkpoint(model, balance, optimizer, scheduler, position: dict, config: TrainConfig) -> dict[str, Any]:
+def load_model(path: Path, device: str | torch.device = "cpu") -> DeepLO:
+    """The trained network of a checkpoint, in eval mode."""
+    return build_model(load_checkpoint(path)).to(device)
+
+
+def check_maps(checkpoint: dict[str, Any], path: Path, projection: ProjectionParams, normals: NormalParams, where: str) -> None:
+    """Refuse maps (of ``where``) whose projection or normal parameters differ from those ``path`` was trained on."""
+    if "projection" not in checkpoint or "normals" not in checkpoint:
+        raise ValueError(f"{path}: the checkpoint records no projection and normal parameters, so it cannot be checked "
+                         f"against {where} (--allow-other-maps uses it anyway)")
+    given = {"projection": projection.as_dict(), "normals": normals.as_dict()}
+    differ = [name for name in given if checkpoint[name] != given[name]]
+    if differ:
+        theirs = " and ".join(f"{name} {given[name]}" for name in differ)
+        trained = " and ".join(f"{name} {checkpoint[name]}" for name in differ)
+        raise ValueError(f"{where} has {theirs}, but {path} was trained on {trained} (--allow-other-maps uses it anyway)")
+
+
+def _data_record(data: FramePairs) -> dict[str, Any]:
+    """What a checkpoint records of its training data: the map parameters and each group's fingerprint."""
+    groups = []
+    for url, name in data.groups:
+        layout = store.read_layout(store.open_group(url, name))
+        parameters = {key: getattr(layout, key).as_dict() for key in ("projection", "normals", "codec")}
+        groups.append({"url": url, "group": name, **parameters})
+    return {"projection": data.projection.as_dict(), "normals": data.normals.as_dict(), "fingerprint": groups}
+
+
+def _checkpoint(model, balance, optimizer, scheduler, position: dict, config: TrainConfig, trained_on: dict[str, Any]) -> dict[str, Any]:
     return {
         "model": model.state_dict(),
         "loss_weights": balance.state_dict(),
@@ -339,6 +496,7 @@ def _checkpoint(model, balance, optimizer, scheduler, position: dict, config: Tr
         "rng": {"torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else []},
         "config": config.as_dict(),
         "architecture": config.model.as_dict(),
+        **trained_on,
         "deeplo_version": deeplo.__version__,
     }
 
@@ -384,12 +542,23 @@ def _average_gradients(module: torch.nn.Module) -> None:
         p.grad = g
 
 
+def _record_config(path: Path, config: TrainConfig) -> None:
+    """Write the resolved config; a resumed run keeps its record and updates `RESUMABLE` only (the file is
+    rewritten only when they changed)."""
+    resolved = config.as_dict()
+    if config.resume:
+        resolved = json.loads(path.read_text()) | {key: resolved[key] for key in RESUMABLE}
+    text = json.dumps(resolved, indent=2) + "\n"
+    if not path.is_file() or path.read_text() != text:
+        path.write_text(text)
+
+
 class _Log:
     """metrics.jsonl (one JSON object per record) and TensorBoard scalars when tensorboard is installed."""
 
     def __init__(self, run_dir: Path, config: TrainConfig) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(json.dumps(config.as_dict(), indent=2) + "\n")
+        _record_config(run_dir / "config.json", config)
         self.file = open(run_dir / "metrics.jsonl", "a" if config.resume else "w")
         try:
             from torch.utils.tensorboard import SummaryWriter

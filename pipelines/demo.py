@@ -112,7 +112,8 @@ class Demo:
     def finetune(self) -> None:
         """Unsupervised, from the supervised KITTI weights (the trainer skips the warm-up with ``init_from``)."""
         self.train("kitti-to-oxford", "uns", [(self.oxford, ROBOTCAR_TRAVERSAL)], self.size.finetune_steps,
-                   val=[(self.oxford, ROBOTCAR_TRAVERSAL)], init_from=str(self.runs / "kitti-sup" / "last.pt"))
+                   val=[(self.oxford, ROBOTCAR_TRAVERSAL)], init_from=str(self.runs / "kitti-sup" / "last.pt"),
+                   allow_other_maps=True)  # KITTI's projection -> the submaps'
 
     def infer(self) -> None:
         kitti_models = {"DeepLO (sup)": "kitti-sup", "DeepLO (uns)": "kitti-uns"}
@@ -120,7 +121,8 @@ class Demo:
         baselines = {"Identity": "identity", "Constant velocity": "constant-velocity"}
         for dataset, data, group, models in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti_models),
                                              ("oxford", self.oxford, ROBOTCAR_TRAVERSAL, oxford_models)):
-            runs = {method: {"checkpoint": self.runs / run / "last.pt"} for method, run in models.items()}
+            runs = {method: {"checkpoint": self.runs / run / "last.pt", "allow_other_maps": dataset == "oxford"}
+                    for method, run in models.items()}
             runs |= {method: {"baseline": baseline} for method, baseline in baselines.items()}
             if dataset == "kitti" and kiss_icp_available():
                 runs["KISS-ICP"] = {"baseline": "kiss-icp"}

@@ -7,8 +7,8 @@ from pathlib import Path
 import click
 
 from deeplo.baselines import BASELINES, run_baseline
-from deeplo.infer import predict_motions, resolve_device
-from deeplo.train import load_model
+from deeplo.infer import check_group, predict_motions, resolve_device
+from deeplo.train import build_model, load_checkpoint
 from deeplo.trajectories import chain, group_poses, write_trajectory
 from pipelines import common
 
@@ -22,16 +22,23 @@ def infer_groups(
     batch_size: int = 8,
     device: str = "auto",
     workers: int = 0,
+    allow_other_maps: bool = False,
 ) -> dict[str, float | None]:
     """Write ``out/<group>.{txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
 
+    A group whose maps have other projection or normal parameters than the checkpoint's
+    training data is refused (before anything is written) unless ``allow_other_maps``.
     Returns the network's frames/s per group (None for a baseline).
     """
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of a checkpoint and a baseline")
     if checkpoint is not None:
+        trained = load_checkpoint(checkpoint)
+        if not allow_other_maps:
+            for name in groups:
+                check_group(trained, checkpoint, data, name)
         torch_device = resolve_device(device)
-        model = load_model(checkpoint, torch_device)
+        model = build_model(trained).to(torch_device)
     speeds: dict[str, float | None] = {}
     for name in groups:
         group = group_poses(data, name)
@@ -48,7 +55,7 @@ def infer_groups(
 
 @click.command("infer")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              help="Trained model (RUN_DIR/best.pt or last.pt).")
+              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
 @click.option("--baseline", type=click.Choice(BASELINES),
               help="Instead of a model: a reference trajectory (kiss-icp needs the kiss extra).")
 @click.option("--data", required=True, help="Store path or fsspec URL.")
@@ -57,8 +64,10 @@ def infer_groups(
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader worker processes.")
+@click.option("--allow-other-maps", is_flag=True,
+              help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str, out: Path, batch_size: int,
-            device: str, workers: int) -> None:
+            device: str, workers: int, allow_other_maps: bool) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.tum/.npy.
 
     KITTI groups are written in camera-0 coordinates (the store's velo_to_cam), others in the
@@ -67,6 +76,6 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
     try:
-        infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers)
+        infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers, allow_other_maps)
     except (KeyError, ValueError, RuntimeError) as error:
         raise click.ClickException(str(error)) from None

@@ -1,22 +1,32 @@
 """`pipe train`: train DeepLO on frame pairs of Zarr store groups (supervised, unsupervised or both).
 
 Without ``--data``, the groups are the catalog's ``--split`` (default ``train``) of
-``--dataset`` (default ``kitti``) in that dataset's store, and validation uses its
-``val`` split; with ``--data``, validation uses ``--val`` only. Multi-GPU / multi-process:
+``--dataset`` (default ``kitti``) in that dataset's store. There is no validation unless
+``--val`` names groups (the paper has none; ``best.pt`` is then not written): a validation
+group may be neither a training group nor in the catalog's ``test`` split of the dataset
+whose store it is in. ``--resume`` continues the run in ``--out`` with the settings its
+``config.json`` recorded: an option given with another value is an error naming it, except
+``--epochs`` and ``--max-steps`` (to train longer). Multi-GPU / multi-process:
 ``torchrun --nproc_per_node=N -m pipelines.cli train ...`` (same options).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import click
+from click.core import ParameterSource
 
 from deeplo import store
 from deeplo.model import ModelConfig
-from deeplo.train import MODES, TrainConfig, train
+from deeplo.train import MODES, TrainConfig, load_run_config, run_changes, train
 from pipelines import common
+
+GROUP_OPTIONS = ("data", "dataset", "split")  # the options that choose the training groups
 
 
 def default(name: str):
@@ -46,9 +56,68 @@ def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[s
     return [(section["store"]["url"], group) for group in section["splits"][split]]
 
 
+def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: list[tuple[str, str]]) -> list[tuple[str, str]]:
+    """The ``--val`` groups, refused when one is a training group or in the catalog's test split of its store's dataset."""
+    groups = [g for spec in specs for g in parse_data(spec)]
+    if not groups:
+        return []
+    training = {(_store_key(url), group) for url, group in train_groups}
+    datasets = {_store_key(section["store"]["url"]): (name, section["splits"]["test"])
+                for name, section in common.catalog(ctx).items() if isinstance(section, dict) and "splits" in section}
+    for url, group in groups:
+        if (_store_key(url), group) in training:
+            raise click.ClickException(f"--val {url}:{group} is also a training group: validate on groups you do not train on")
+        dataset, test = datasets.get(_store_key(url), (None, []))
+        if group in test:
+            raise click.ClickException(f"--val {url}:{group} is in the catalog's {dataset} test split: never choose on the test set")
+    return groups
+
+
+def _store_key(url: str) -> str:
+    """A store URL in one spelling: local paths (``file://`` ones too) absolute, no trailing slash."""
+    local = url.removeprefix("file://")
+    return local.rstrip("/") if "://" in local else str(Path(local).resolve())
+
+
+def resumed_config(ctx: click.Context, options: dict[str, Any], width: int,
+                   train_groups: Callable[[], list[tuple[str, str]]],
+                   val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
+    """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
+    recorded = load_run_config(Path(options["out"]))
+    given = {name for name in ctx.params if ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP)}
+    wanted = {name: options[name] for name in given & set(options) - {"out", "resume"}}
+    if given & set(GROUP_OPTIONS):
+        wanted["train"] = train_groups()
+    if "val" in given:
+        wanted["val"] = val_groups(wanted.get("train", recorded.train))
+    if "width" in given:
+        wanted["model"] = replace(recorded.model, width=width)
+    config = replace(recorded, **wanted, out=options["out"], resume=True)
+    changes = run_changes(recorded, config)
+    if changes:
+        differences = "; ".join(f"{_option(key, given)} {_show(new)} differs from the run's {_show(old)}" for key, (new, old) in changes.items())
+        raise click.ClickException(f"{differences} (--resume continues the run as recorded; only --epochs and --max-steps may change)")
+    return config
+
+
+def _option(key: str, given: set[str]) -> str:
+    """The option that sets a config key."""
+    if key == "train":
+        return "--" + next(name for name in GROUP_OPTIONS if name in given)
+    return "--" + key.removeprefix("model.").replace("_", "-")
+
+
+def _show(value: Any) -> str:
+    """A recorded value as the user writes it (groups as STORE:group lists)."""
+    if isinstance(value, list) and all(isinstance(g, list) and len(g) == 2 for g in value):
+        return ",".join(f"{url}:{group}" for url, group in value) or "none"
+    return str(value)
+
+
 @click.command("train")
 @click.option("--data", "data", multiple=True, metavar="STORE[:group,...]", help="Training groups (repeatable). Default: the catalog split.")
-@click.option("--val", "val", multiple=True, metavar="STORE[:group,...]", help="Validation groups (repeatable). Default: the catalog's val split when --data is not given.")
+@click.option("--val", "val", multiple=True, metavar="STORE[:group,...]",
+              help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.")
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")
 @click.option("--mode", type=click.Choice(MODES), default=default("mode"), show_default=True, help="sup: ground truth; uns: the unsupervised loss; auto: per pair, by ground truth.")
@@ -59,10 +128,11 @@ def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[s
 @click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="StepLR: multiply the learning rate by 0.5 every this many epochs.")
 @click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="DataLoader worker processes.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=default("device"), show_default=True)
-@click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast (CUDA only).")
+@click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast (CUDA only; ignored with a warning elsewhere). Default: fp32, as the paper.")
 @click.option("--seed", type=int, default=default("seed"), show_default=True)
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt.")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt, with its recorded settings (only --epochs and --max-steps may change).")
 @click.option("--init-from", type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Start from this checkpoint's weights (transfer learning).")
+@click.option("--allow-other-maps", is_flag=True, help="With --init-from: accept a checkpoint trained on maps of other projection or normal parameters (e.g. KITTI -> Oxford).")
 @click.option("--max-steps", type=click.IntRange(min=1), help="Stop after this many optimiser steps in all.")
 @click.option("--warmup-steps", type=click.IntRange(min=0), default=default("warmup_steps"), show_default=True,
               help="uns/auto from scratch: first steps towards a fixed 1 m forward motion (skipped with --init-from).")
@@ -72,19 +142,20 @@ def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[s
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
 @click.pass_context
-def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, **options) -> None:
-    """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt,best.pt}."""
-    if data:
-        train_groups = [g for spec in data for g in parse_data(spec)]
-        val_groups = [g for spec in val for g in parse_data(spec)]
-    else:
-        train_groups = catalog_groups(ctx, dataset, split)
-        val_groups = [g for spec in val for g in parse_data(spec)] or catalog_groups(ctx, dataset, "val")
-    width = options.pop("width")
+def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, width: int, **options) -> None:
+    """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
     options["out"] = str(options["out"])
     options["init_from"] = str(options["init_from"]) if options["init_from"] else None
+
+    def train_groups() -> list[tuple[str, str]]:
+        return [g for spec in data for g in parse_data(spec)] if data else catalog_groups(ctx, dataset, split)
+
     try:
-        config = TrainConfig(train=train_groups, val=val_groups, model=ModelConfig(width=width), **options)
+        if options["resume"]:
+            config = resumed_config(ctx, options, width, train_groups, lambda groups: validation_groups(ctx, val, groups))
+        else:
+            groups = train_groups()
+            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), model=ModelConfig(width=width), **options)
         result = train(config)
     except (ValueError, KeyError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None

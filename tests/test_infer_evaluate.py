@@ -41,6 +41,15 @@ def run(*args: str):
     return result
 
 
+def refusal(*args: str) -> str:
+    """The one error line of a command that must refuse (exit 1, no traceback)."""
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit), (result.output, result.exception)
+    assert "Traceback" not in result.output and "weights_only" not in result.output, result.output
+    (line,) = [line for line in result.output.splitlines() if line.startswith("Error: ")]
+    return line
+
+
 def pose_store(path: Path, groups: dict[str, int], kitti: bool = True, source_index: np.ndarray | None = None) -> str:
     """A store of groups with synthetic ground-truth poses (maps left unwritten)."""
     url = str(path)
@@ -180,11 +189,19 @@ def sample_store(tmp_path_factory) -> str:
     return url
 
 
+def save_checkpoint(path: Path, model: DeepLO, config: ModelConfig, projection: ProjectionParams, normals: NormalParams) -> Path:
+    """A checkpoint as the trainer writes it, as far as inference reads it."""
+    torch.save({"model": model.state_dict(), "architecture": config.as_dict(), "projection": projection.as_dict(),
+                "normals": normals.as_dict()}, path)
+    return path
+
+
 def test_infer_writes_chained_trajectories(sample_store, tmp_path):
     config = ModelConfig(width=8, feature=32, hidden=16)
     torch.manual_seed(0)
     model = DeepLO(config)
-    torch.save({"model": model.state_dict(), "architecture": config.as_dict()}, tmp_path / "model.pt")
+    layout = store.read_layout(store.open_group(sample_store, "00"))
+    save_checkpoint(tmp_path / "model.pt", model, config, layout.projection, layout.normals)
     result = run("infer", "--checkpoint", tmp_path / "model.pt", "--data", sample_store, "--sequences", "00,01",
                  "--out", tmp_path / "pred", "--batch-size", 4, "--device", "cpu")
     assert "frames/s" in result.output
@@ -203,6 +220,27 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
     run("evaluate", "--pred", tmp_path / "pred", "--method", "DeepLO", "--pred", tmp_path / "identity", "--method", "identity",
         "--gt", sample_store, "--sequences", "01", "--out", tmp_path / "eval")
     assert "| identity |" in (tmp_path / "eval" / "table.md").read_text()
+
+
+def test_infer_refuses_maps_of_other_parameters_and_foreign_checkpoints(sample_store, tmp_path):
+    config = ModelConfig(width=8, feature=32, hidden=16)
+    layout = store.read_layout(store.open_group(sample_store, "01"))
+    coarse = ProjectionParams(res_h=1.0, res_v=1.0)
+    checkpoint = save_checkpoint(tmp_path / "coarse.pt", DeepLO(config), config, coarse, layout.normals)
+    args = ("infer", "--checkpoint", checkpoint, "--data", sample_store, "--sequences", "01", "--out", tmp_path / "pred",
+            "--device", "cpu")
+    assert refusal(*args) == (f"Error: {sample_store}:01 has projection {layout.projection.as_dict()}, "
+                              f"but {checkpoint} was trained on projection {coarse.as_dict()} (--allow-other-maps uses it anyway)")
+    assert not (tmp_path / "pred").exists()  # refused before anything is written
+    run(*args, "--allow-other-maps")
+    assert np.load(tmp_path / "pred" / "01.npy").shape == (6, 4, 4)
+
+    unchecked = tmp_path / "unchecked.pt"  # weights without the parameters of their training maps
+    torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict()}, unchecked)
+    assert "records no projection and normal parameters" in refusal("infer", "--checkpoint", unchecked, *args[3:])
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(checkpoint.read_bytes()[:1000])
+    assert refusal("infer", "--checkpoint", corrupt, *args[3:]).startswith(f"Error: {corrupt}: not a deeplo checkpoint")
 
 
 @pytest.mark.skipif(not kiss_icp_available(), reason="the optional kiss-icp package is not installed")

@@ -1,4 +1,5 @@
-"""Frame-pair loading, the trainer (overfitting, unsupervised, resume, checkpoints), `pipe train`, torchrun."""
+"""Frame-pair loading, the trainer (overfitting, unsupervised, resume, checkpoints), `pipe train`, torchrun, and the
+refusals that keep a run honest (validation off the test set, resume as recorded, no silent NaN, checked maps)."""
 
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
 from deeplo import store
+from deeplo.catalog import CatalogError, load_catalog
 from deeplo.data import FramePairs
 from deeplo.geometry import pose_from_euler, relative
 from deeplo.losses import pose_matrix, unsupervised_terms
@@ -31,6 +33,7 @@ from deeplo.synth.scene import build_street
 from deeplo.losses import LossBalance
 from deeplo.train import EpochSampler, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train
 from pipelines.train import command, parse_data
+from conftest import REPO_CATALOG, changed_catalog
 
 SMALL = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=2.0, res_v=2.0)  # 13 x 180
 TINY = ModelConfig(width=8, feature=128, hidden=128)
@@ -71,11 +74,17 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+NAN_FRAME = 8  # the frame of group "nanmap" with a NaN vertex: only its pair (7, 8) is poisoned
+
+
 @pytest.fixture(scope="module")
 def pairs_store(tmp_path_factory) -> str:
     url = str(tmp_path_factory.mktemp("stores") / "synthetic.zarr")
     write_group(url, "00", random_drive(N_FRAMES, seed=1), SMALL, seed=1)
+    write_group(url, "held", random_drive(4, seed=5), SMALL, seed=5)  # a validation group: not trained on
+    write_group(url, "nanmap", random_drive(NAN_FRAME + 1, seed=4), SMALL, seed=4)
     write_group(url, "nogt", random_drive(9, seed=2), SMALL, seed=2, gt=False)
+    store.open_store(url, mode="r+", consolidated=False)["nanmap"]["vertex"][NAN_FRAME, 0, 0, 0] = np.nan
     return url
 
 
@@ -189,9 +198,10 @@ def test_unsupervised_training_lowers_the_icp_term(pairs_store, tmp_path):
     assert {"t", "r"} <= set(steps[0]) and {"icp", "fov", "s_icp", "s_fov", "lr", "pairs_per_s"} <= set(steps[-1])
 
 
-def test_resume_continues_exactly(pairs_store, tmp_path):
+def test_resume_continues_exactly(pairs_store, tmp_path, capsys):
     options = dict(mode="auto", groups=("00", "nogt"), batch_size=3, warmup_steps=3)  # 8 batches an epoch
     train(config(pairs_store, tmp_path / "once", max_steps=12, **options))
+    assert "auto: 16 pairs train supervised (ground truth), 8 unsupervised (none)" in capsys.readouterr().out
     train(config(pairs_store, tmp_path / "twice", max_steps=6, **options))
     midway = load_checkpoint(tmp_path / "twice" / "last.pt")
     assert (midway["step"], midway["epoch"], midway["batch"]) == (6, 0, 6)
@@ -201,6 +211,123 @@ def test_resume_continues_exactly(pairs_store, tmp_path):
     for key in ("model", "loss_weights"):
         for name, value in once[key].items():
             assert torch.equal(value, twice[key][name]), f"{key}.{name}"
+
+
+def train_cli(*args: str):
+    """`pipe train` on the command line, small: CPU, no loader workers, a width-8 network."""
+    return CliRunner().invoke(command, [*map(str, args), "--workers", "0", "--device", "cpu"])
+
+
+def error_line(result) -> str:
+    """The one line `pipe train` ends with on a refusal (no traceback anywhere)."""
+    assert result.exit_code == 1 and isinstance(result.exception, SystemExit), (result.output, result.exception)
+    assert "Traceback" not in result.output, result.output
+    return [line for line in result.output.splitlines() if line.startswith("Error: ")][-1]
+
+
+def test_resume_continues_the_recorded_run_and_refuses_other_settings(pairs_store, tmp_path):
+    out = tmp_path / "run"
+    first = train_cli("--data", f"{pairs_store}:00", "--out", out, "--mode", "sup", "--batch-size", 4, "--lr", 2e-3,
+                      "--width", 8, "--max-steps", 2, "--seed", 3)
+    assert first.exit_code == 0, first.output
+    recorded = (out / "config.json").read_bytes()
+    refused = {
+        ("--mode", "uns"): "--mode uns differs from the run's sup",
+        ("--batch-size", 8): "--batch-size 8 differs from the run's 4",
+        ("--width", 16): "--width 16 differs from the run's 8",
+        ("--data", f"{pairs_store}:held"): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
+        ("--val", f"{pairs_store}:held"): f"--val {pairs_store}:held differs from the run's none",
+    }
+    for option, message in refused.items():
+        line = error_line(train_cli("--out", out, "--resume", *option))
+        assert message in line, line
+    with pytest.raises(ValueError, match=r"resume must keep the run's settings, got mode 'uns' \(recorded 'sup'\)"):
+        train(replace_config(out, mode="uns"))  # the library refuses it too
+    assert (out / "config.json").read_bytes() == recorded and load_checkpoint(out / "last.pt")["step"] == 2
+
+    same = train_cli("--out", out, "--resume", "--mode", "sup", "--batch-size", 4)  # the recorded values: allowed
+    assert same.exit_code == 0, same.output
+    assert (out / "config.json").read_bytes() == recorded  # not rewritten
+    longer = train_cli("--out", out, "--resume", "--max-steps", 5)  # defaults (batch 8, lr 1e-4, width 32) not applied
+    assert longer.exit_code == 0, longer.output
+    checkpoint = load_checkpoint(out / "last.pt")
+    assert checkpoint["step"] == 5 and checkpoint["config"]["batch_size"] == 4 and checkpoint["config"]["lr"] == 2e-3
+    assert json.loads((out / "config.json").read_text()) == {**json.loads(recorded), "max_steps": 5}
+
+
+def replace_config(out: Path, **changes) -> TrainConfig:
+    """The run's recorded config, resumed with ``changes``."""
+    recorded = json.loads((out / "config.json").read_text())
+    return TrainConfig.from_dict({**recorded, **changes, "resume": True})
+
+
+def test_supervised_training_refuses_pairs_without_ground_truth(pairs_store, tmp_path):
+    with pytest.raises(ValueError, match=r"mode sup needs ground truth, which these groups lack: .*:nogt \(8 of 8 pairs\)"):
+        train(config(pairs_store, tmp_path / "sup", groups=("00", "nogt"), mode="sup", max_steps=1))
+    assert not (tmp_path / "sup").exists()  # refused before the first step
+    line = error_line(train_cli("--data", f"{pairs_store}:00,nogt", "--out", tmp_path / "cli", "--width", 8))
+    assert line == f"Error: mode sup needs ground truth, which these groups lack: {pairs_store}:nogt (8 of 8 pairs) (use mode uns or auto)"
+
+
+def test_a_non_finite_loss_stops_training_and_keeps_last_pt(pairs_store, tmp_path):
+    seed = next(s for s in range(10) if torch.randperm(NAN_FRAME, generator=torch.Generator().manual_seed(s))[0] != NAN_FRAME - 1)
+    order = torch.randperm(NAN_FRAME, generator=torch.Generator().manual_seed(seed)).tolist()
+    poisoned_step = order.index(NAN_FRAME - 1) + 1  # batch size 1: pair i is (i, i+1)
+    out = tmp_path / "run"
+    first = train_cli("--data", f"{pairs_store}:nanmap", "--out", out, "--batch-size", 1, "--width", 8, "--max-steps", 1,
+                      "--seed", seed)
+    assert first.exit_code == 0, first.output
+    saved = (out / "last.pt").read_bytes()
+    line = error_line(train_cli("--out", out, "--resume", "--max-steps", NAN_FRAME))
+    assert line.startswith(f"Error: step {poisoned_step}: non-finite loss in t, r on pairs (group, t, t+k) (nanmap, 7, 8)"), line
+    assert (out / "last.pt").read_bytes() == saved
+
+
+def test_amp_is_off_by_default_and_ignored_with_a_warning_on_cpu(pairs_store, tmp_path):
+    assert TrainConfig(train=[]).amp is False
+    with pytest.warns(UserWarning, match="amp is ignored on cpu"):
+        train(config(pairs_store, tmp_path / "amp", max_steps=1, amp=True, device="cpu", val=[]))
+
+
+def test_init_from_refuses_maps_of_other_parameters(pairs_store, tmp_path):
+    train(config(pairs_store, tmp_path / "a", max_steps=1, val=[]))
+    last = tmp_path / "a" / "last.pt"
+    other = str(tmp_path / "other.zarr")
+    coarse = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=3.0, res_v=2.0)
+    write_group(other, "00", random_drive(3, seed=3), coarse, seed=3)
+    with pytest.raises(ValueError) as refused:
+        train(config(other, tmp_path / "b", max_steps=1, init_from=str(last), val=[]))
+    assert str(refused.value).startswith(f"{other}:00 has projection {coarse.as_dict()}, but {last} was trained on projection {SMALL.as_dict()}")
+    assert "normals" not in str(refused.value)  # only what differs is named
+    result = train(config(other, tmp_path / "b", max_steps=1, init_from=str(last), val=[], allow_other_maps=True))
+    assert result["step"] == 1 and load_checkpoint(tmp_path / "b" / "last.pt")["projection"] == coarse.as_dict()
+
+
+def foreign_files(folder: Path, checkpoint: Path) -> dict[str, Path]:
+    """Files that are not deeplo checkpoints, by kind."""
+    good = checkpoint.read_bytes()
+    files = {"empty": b"", "truncated": good[: len(good) // 2], "random": np.random.default_rng(0).bytes(4096),
+             "text": b"hello world\n", "pickle": pickle.dumps({"model": 1, "architecture": 2})}
+    paths = {}
+    for name, data in files.items():
+        paths[name] = folder / f"{name}.pt"
+        paths[name].write_bytes(data)
+    for name, value in {"tensor": torch.zeros(3), "list": [1, 2], "keyless": {"weights": torch.zeros(3)}}.items():
+        paths[name] = folder / f"{name}.pt"
+        torch.save(value, paths[name])
+    return paths
+
+
+def test_unreadable_or_foreign_checkpoints_are_one_line_naming_the_file(pairs_store, tmp_path):
+    train(config(pairs_store, tmp_path / "a", max_steps=1, val=[]))
+    for kind, path in foreign_files(tmp_path, tmp_path / "a" / "last.pt").items():
+        with pytest.raises(ValueError) as error:
+            load_checkpoint(path)
+        message = str(error.value)
+        assert message.startswith(f"{path}: not a deeplo checkpoint") and "\n" not in message, (kind, message)
+        assert "weights_only" not in message, kind
+    line = error_line(train_cli("--data", f"{pairs_store}:00", "--out", tmp_path / "b", "--init-from", tmp_path / "random.pt"))
+    assert line.startswith(f"Error: {tmp_path / 'random.pt'}: not a deeplo checkpoint")
 
 
 def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only(pairs_store, tmp_path):
@@ -228,28 +355,33 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
 
 def test_pipe_train_writes_the_run_folder(pairs_store, tmp_path):
     out = tmp_path / "run"
-    args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:00", "--out", str(out), "--mode", "sup",
+    args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--mode", "sup",
             "--epochs", "2", "--batch-size", "8", "--workers", "0", "--device", "cpu", "--width", "8", "--seed", "3"]  # fmt: skip
     result = CliRunner().invoke(command, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert {"config.json", "metrics.jsonl", "last.pt", "best.pt"} <= {p.name for p in out.iterdir()}
     resolved = json.loads((out / "config.json").read_text())
     assert resolved["betas"] == [0.9, 0.99] and resolved["weight_decay"] == 1e-5 and resolved["lr_gamma"] == 0.5
-    assert resolved["seed"] == 3 and resolved["model"]["wrap"] is True
+    assert resolved["seed"] == 3 and resolved["model"]["wrap"] is True and resolved["amp"] is False  # fp32 by default
+    assert resolved["val"] == [[pairs_store, "held"]]
     epochs = [json.loads(line) for line in (out / "metrics.jsonl").read_text().splitlines() if "val_t_err" in line]
-    assert len(epochs) == 2 and "val_r_err" in epochs[0]
-    assert load_checkpoint(out / "last.pt")["step"] == 4
+    assert len(epochs) == 2 and "val_r_err" in epochs[0] and epochs[0]["val_pairs"] == 3
+    checkpoint = load_checkpoint(out / "last.pt")
+    assert checkpoint["step"] == 4 and checkpoint["architecture"] == resolved["model"]
+    assert checkpoint["projection"] == SMALL.as_dict() and checkpoint["normals"] == NormalParams().as_dict()
+    assert checkpoint["fingerprint"] == [{"url": pairs_store, "group": "00", "projection": SMALL.as_dict(),
+                                          "normals": NormalParams().as_dict(), "codec": MapCodec(name="lossless").as_dict()}]
 
 
 def test_data_specs_name_groups_or_the_whole_store(pairs_store):
     assert parse_data(f"{pairs_store}:00") == [(pairs_store, "00")]
-    assert parse_data(pairs_store) == [(pairs_store, "00"), (pairs_store, "nogt")]
+    assert parse_data(pairs_store) == [(pairs_store, g) for g in ("00", "held", "nanmap", "nogt")]
     assert parse_data("s3://bucket/kitti.zarr:00,01") == [("s3://bucket/kitti.zarr", "00"), ("s3://bucket/kitti.zarr", "01")]
 
 
 def test_torchrun_with_two_cpu_processes(pairs_store, tmp_path):
     out = tmp_path / "ddp"
-    args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:00", "--out", str(out), "--device", "cpu",
+    args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--device", "cpu",
             "--workers", "0", "--batch-size", "2", "--max-steps", "3", "--width", "8", "--log-every", "1"]  # fmt: skip
     run = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "pipelines.train", *args],
@@ -274,23 +406,44 @@ def test_validation_metrics_chain_consecutive_pairs_for_the_kitti_metric():
     assert "val_t_rel" not in pair_metrics(data, {i: longer for i in range(0, n, 2)})  # no consecutive run
 
 
-def test_pipe_train_takes_the_catalog_splits_by_default(pairs_store, tmp_path, monkeypatch):
+def test_pipe_train_takes_the_catalog_splits_and_never_validates_on_test_or_training_groups(pairs_store, tmp_path, monkeypatch):
     from pipelines.cli import main
 
-    catalog = yaml.safe_load((Path(__file__).resolve().parents[1] / "data_catalog.yaml").read_text())
-    catalog["kitti"]["store"]["url"] = pairs_store
-    catalog["kitti"]["splits"] = {"train": ["00"], "val": ["00"], "test": ["00"]}
-    path = tmp_path / "catalog.yaml"
-    path.write_text(yaml.safe_dump(catalog))
+    def point_at_the_store(catalog):
+        catalog["kitti"]["store"]["url"] = pairs_store
+        catalog["kitti"]["sequences"] = ["00", "held", "nanmap", "nogt"]
+        catalog["kitti"]["splits"] = {"train": ["00"], "test": ["held"]}
+
+    path = changed_catalog(point_at_the_store, tmp_path, "catalog.yaml")
     monkeypatch.setitem(main.commands, "train", command)
     out = tmp_path / "run"
     args = ["--catalog", str(path), "train", "--out", str(out), "--max-steps", "1", "--workers", "0", "--width", "8"]
     result = CliRunner().invoke(main, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     resolved = json.loads((out / "config.json").read_text())
-    assert resolved["train"] == [[pairs_store, "00"]] and resolved["val"] == [[pairs_store, "00"]]
+    assert resolved["train"] == [[pairs_store, "00"]] and resolved["val"] == []  # no validation unless --val
+    assert (out / "last.pt").is_file() and not (out / "best.pt").exists()
     missing = CliRunner().invoke(main, [*args[:3], "--split", "nope", *args[3:]])
     assert missing.exit_code != 0 and "no split 'nope'" in missing.output
+    refusals = {
+        f"{pairs_store}:held": f"--val {pairs_store}:held is in the catalog's kitti test split",
+        f"file://{pairs_store}/:held": "held is in the catalog's kitti test split",  # the same store, spelled otherwise
+        f"{pairs_store}:00,nogt": f"--val {pairs_store}:00 is also a training group",
+    }
+    for spec, message in refusals.items():
+        refused = CliRunner().invoke(main, [*args, "--out", str(tmp_path / "refused"), "--val", spec])
+        assert refused.exit_code == 1 and message in refused.output, refused.output
+        assert "Traceback" not in refused.output and not (tmp_path / "refused").exists()
+
+
+def test_catalog_splits_are_disjoint(tmp_path):
+    shipped = load_catalog(REPO_CATALOG)
+    for dataset in ("kitti", "oxford"):
+        assert set(shipped[dataset]["splits"]) == {"train", "test"}
+        assert not set(shipped[dataset]["splits"]["train"]) & set(shipped[dataset]["splits"]["test"])
+    overlapping = changed_catalog(lambda d: d["kitti"]["splits"].update(train=["00", "09"]), tmp_path)
+    with pytest.raises(CatalogError, match=r"kitti.splits.train and .test share \['09'\]"):
+        load_catalog(overlapping)
 
 
 @pytest.mark.parametrize(("init_from", "expected"), [(None, {"t", "r"}), ("pretrained.pt", {"icp", "fov"})])
