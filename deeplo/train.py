@@ -85,7 +85,7 @@ class TrainConfig:
     amp: bool = False  # bfloat16 autocast, on CUDA only (fp32 otherwise, as the paper)
     seed: int = 0
     resume: bool = False  # continue the run in out from its last.pt, with the settings its config.json recorded
-    init_from: str | None = None  # checkpoint to take the weights from (transfer learning; ignored by resume)
+    init_from: str | None = None  # checkpoint to take the weights from (transfer learning; resume reads last.pt instead)
     allow_other_maps: bool = False  # init_from a checkpoint trained on maps of other projection/normal parameters
     max_steps: int | None = None
     log_every: int = 10
@@ -414,7 +414,7 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     checkpoint = _read_checkpoint(Path(path))
     if not isinstance(checkpoint, dict):
         raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
-    missing = [key for key in ("model", "architecture") if key not in checkpoint]
+    missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
     if missing:
         raise ValueError(f"{path}: not a deeplo checkpoint (missing {missing})")
     trained = checkpoint["architecture"]

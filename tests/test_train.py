@@ -312,7 +312,8 @@ def foreign_files(folder: Path, checkpoint: Path) -> dict[str, Path]:
     for name, data in files.items():
         paths[name] = folder / f"{name}.pt"
         paths[name].write_bytes(data)
-    for name, value in {"tensor": torch.zeros(3), "list": [1, 2], "keyless": {"weights": torch.zeros(3)}}.items():
+    saved = {"tensor": torch.zeros(3), "list": [1, 2], "keyless": {"weights": torch.zeros(3)}, "odd": {"model": 1, "architecture": 2}}
+    for name, value in saved.items():
         paths[name] = folder / f"{name}.pt"
         torch.save(value, paths[name])
     return paths
