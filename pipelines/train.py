@@ -128,7 +128,7 @@ def _show(value: Any) -> str:
 @click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="StepLR: multiply the learning rate by 0.5 every this many epochs.")
 @click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="DataLoader worker processes.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=default("device"), show_default=True)
-@click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast (CUDA only; ignored with a warning elsewhere). Default: fp32, as the paper.")
+@click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast, CUDA only (ignored with a warning elsewhere). Off: fp32, as the paper.")
 @click.option("--seed", type=int, default=default("seed"), show_default=True)
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its last.pt, with its recorded settings (only --epochs and --max-steps may change).")
 @click.option("--init-from", type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Start from this checkpoint's weights (transfer learning).")
