@@ -29,11 +29,11 @@ from deeplo.projection import ProjectionParams
 
 @dataclass(frozen=True)
 class Augmentation:
-    """Which transformations to draw: each with probability 1/2, yaw uniform in +-``yaw_deg`` (0: off)."""
+    """Which transformations to draw: each with probability 1/2, yaw uniform in +-``yaw_deg`` (0: off). None by default."""
 
-    reverse: bool = True
-    mirror: bool = True
-    yaw_deg: float = 180.0
+    reverse: bool = False
+    mirror: bool = False
+    yaw_deg: float = 0.0
 
     @property
     def active(self) -> bool:

@@ -63,7 +63,7 @@ def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_
     def icp(b: dict) -> torch.Tensor:
         return unsupervised_terms(b["frame_t"][:, :3], b["frame_t"][:, 3:], b["frame_t1"][:, :3], b["pose"], KITTI)["icp"]
 
-    augmented = augment(batch, KITTI, Augmentation(reverse=False), torch.Generator().manual_seed(0))
+    augmented = augment(batch, KITTI, Augmentation(mirror=True, yaw_deg=180.0), torch.Generator().manual_seed(0))
     assert not torch.equal(augmented["pose"], batch["pose"])
     np.testing.assert_allclose(icp(augmented).numpy(), icp(batch).numpy(), rtol=0.05)
     wrong = {**augmented, "pose": batch["pose"]}  # the original pose no longer fits the turned frames
@@ -74,7 +74,7 @@ def test_reverse_swaps_frames_and_inverts_the_pose():
     frames = torch.randn(64, 6, 4, 8), torch.randn(64, 6, 4, 8)
     pose = torch.from_numpy(pose_from_euler(np.random.default_rng(0).normal(size=(64, 3)), np.zeros((64, 3)))).float()
     batch = {"frame_t": frames[0], "frame_t1": frames[1], "pose": pose, "index": torch.arange(64)}
-    out = augment(batch, KITTI, Augmentation(reverse=True, mirror=False, yaw_deg=0), torch.Generator().manual_seed(1))
+    out = augment(batch, KITTI, Augmentation(reverse=True), torch.Generator().manual_seed(1))
     swapped = (out["frame_t"] == frames[1]).flatten(1).all(1)
     assert 10 < int(swapped.sum()) < 54
     assert torch.equal(out["frame_t1"][swapped], frames[0][swapped])
@@ -86,7 +86,7 @@ def test_reverse_swaps_frames_and_inverts_the_pose():
 def test_pairs_without_ground_truth_stay_without():
     batch = {"frame_t": torch.zeros(4, 6, 52, 720), "frame_t1": torch.zeros(4, 6, 52, 720),
              "pose": torch.full((4, 4, 4), float("nan"))}
-    assert torch.isnan(augment(batch, KITTI, Augmentation(), torch.Generator().manual_seed(0))["pose"]).all()
+    assert torch.isnan(augment(batch, KITTI, Augmentation(True, True, 180.0), torch.Generator().manual_seed(0))["pose"]).all()
 
 
 def test_inverse_of_a_rigid_pose():
