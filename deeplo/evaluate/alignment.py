@@ -1,4 +1,10 @@
-"""Umeyama alignment of a predicted trajectory to ground truth (SE(3), Sim(3) or none)."""
+"""Alignment of a predicted trajectory to ground truth: Umeyama SE(3) / Sim(3), position and yaw, or none.
+
+``frames`` is the number of first poses the alignment is estimated from (-1: all), as the
+trajectory-evaluation tutorial's ``align_num_frames``. ``posyaw`` (4 DoF: yaw about z and a
+translation) suits trajectories whose z axes are both along gravity; with one frame it aligns the
+first poses, yaw from their orientations.
+"""
 
 from __future__ import annotations
 
@@ -8,7 +14,8 @@ import numpy as np
 
 from deeplo.geometry import make_pose
 
-Alignment = Literal["none", "se3", "sim3"]
+Alignment = Literal["none", "se3", "sim3", "posyaw"]
+ALIGNMENTS = ("none", "se3", "sim3", "posyaw")
 
 
 def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, float]:
@@ -16,10 +23,7 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) ->
 
     Returns the rigid 4x4 ``[R | t]`` and the scale ``s`` (1.0 unless ``with_scale``).
     """
-    source = np.asarray(source, dtype=np.float64)
-    target = np.asarray(target, dtype=np.float64)
-    if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3:
-        raise ValueError(f"need two (N, 3) point sets, got {source.shape} and {target.shape}")
+    source, target = _point_sets(source, target)
     source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
     source_centred, target_centred = source - source_mean, target - target_mean
     covariance = target_centred.T @ source_centred / len(source)
@@ -33,6 +37,26 @@ def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) ->
     return make_pose(rotation, target_mean - scale * rotation @ source_mean), scale
 
 
+def yaw_umeyama(source: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Least-squares ``target ~ Rz(yaw) @ source + t`` for (N, 3) point sets; returns ``[Rz | t]``."""
+    source, target = _point_sets(source, target)
+    source_mean, target_mean = source.mean(axis=0), target.mean(axis=0)
+    rotation = rot_z(best_yaw((source - source_mean).T @ (target - target_mean)))
+    return make_pose(rotation, target_mean - rotation @ source_mean)
+
+
+def best_yaw(correlation: np.ndarray) -> float:
+    """The yaw maximising ``trace(Rz(yaw) @ C)`` for a 3x3 ``C``."""
+    c = correlation
+    return float(np.arctan2(c[0, 1] - c[1, 0], c[0, 0] + c[1, 1]))
+
+
+def rot_z(yaw: float) -> np.ndarray:
+    """The 3x3 rotation by ``yaw`` (rad) about z."""
+    cos, sin = np.cos(yaw), np.sin(yaw)
+    return np.array([[cos, -sin, 0.0], [sin, cos, 0.0], [0.0, 0.0, 1.0]])
+
+
 def apply_alignment(poses: np.ndarray, transform: np.ndarray, scale: float) -> np.ndarray:
     """Scale the positions of poses (N, 4, 4) by ``scale``, then left-multiply by ``transform``.
 
@@ -44,15 +68,37 @@ def apply_alignment(poses: np.ndarray, transform: np.ndarray, scale: float) -> n
 
 
 def align_trajectory(
-    prediction: np.ndarray, reference: np.ndarray, method: Alignment = "se3"
+    prediction: np.ndarray, reference: np.ndarray, method: Alignment = "se3", frames: int = -1
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Align predicted poses to reference poses (same frames) on their positions.
+    """Align predicted poses to reference poses (same rows) on the first ``frames`` of them (-1: all).
 
     Returns ``(aligned poses, transform, scale)``; ``method="none"`` returns the input unchanged.
     """
+    if method not in ALIGNMENTS:
+        raise ValueError(f"unknown alignment {method!r}; use one of {', '.join(ALIGNMENTS)}")
     if method == "none":
         return np.array(prediction, dtype=np.float64), np.eye(4), 1.0
-    if method not in ("se3", "sim3"):
-        raise ValueError(f"unknown alignment {method!r}; use 'none', 'se3' or 'sim3'")
-    transform, scale = umeyama(prediction[:, :3, 3], reference[:, :3, 3], with_scale=method == "sim3")
+    n = len(prediction) if frames == -1 else frames
+    if not 1 <= n <= len(prediction) or (method == "sim3" and n < 2):
+        raise ValueError(f"cannot align {method} on {frames} of {len(prediction)} frames "
+                         f"(-1 for all, else 1..{len(prediction)}; sim3 needs 2 or more)")
+    source, target = prediction[:n], reference[:n]
+    scale = 1.0
+    if n == 1:  # the first poses: rotation (posyaw: its yaw) and translation
+        source_rotation, target_rotation = source[0, :3, :3], target[0, :3, :3]
+        rotation = (rot_z(best_yaw(source_rotation @ target_rotation.T)) if method == "posyaw"
+                    else target_rotation @ source_rotation.T)
+        transform = make_pose(rotation, target[0, :3, 3] - rotation @ source[0, :3, 3])
+    elif method == "posyaw":
+        transform = yaw_umeyama(source[:, :3, 3], target[:, :3, 3])
+    else:
+        transform, scale = umeyama(source[:, :3, 3], target[:, :3, 3], with_scale=method == "sim3")
     return apply_alignment(prediction, transform, scale), transform, scale
+
+
+def _point_sets(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    source = np.asarray(source, dtype=np.float64)
+    target = np.asarray(target, dtype=np.float64)
+    if source.shape != target.shape or source.ndim != 2 or source.shape[1] != 3:
+        raise ValueError(f"need two (N, 3) point sets, got {source.shape} and {target.shape}")
+    return source, target

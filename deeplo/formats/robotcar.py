@@ -1,12 +1,14 @@
-"""Oxford RobotCar raw formats: LMS scans, timestamps, INS and extrinsics.
+"""Oxford RobotCar raw formats: LMS scans, timestamps, INS, stereo visual odometry and extrinsics.
 
 A traversal folder ``ROOT/<datetime>/`` holds ``lms_front/<timestamp>.bin`` (one scan each),
-``lms_front.timestamps`` (``<timestamp> <chunk>`` a line) and ``gps/ins.csv``; likewise
-``lms_rear``. Timestamps are UNIX microseconds.
+``lms_front.timestamps`` (``<timestamp> <chunk>`` a line), ``gps/ins.csv`` and ``vo/vo.csv``;
+likewise ``lms_rear``. Timestamps are UNIX microseconds.
 
 Frames: the INS gives ``T_world_ins`` in (northing, easting, down); an extrinsics file gives a
 sensor's pose ``T_vehicle_sensor`` in the vehicle (stereo camera) frame, x forward, y right,
-z down. A laser's world pose is ``T_world_ins @ inv(T_vehicle_ins) @ T_vehicle_laser``.
+z down. A laser's world pose is ``T_world_ins @ inv(T_vehicle_ins) @ T_vehicle_laser``. A
+``vo.csv`` row is the motion ``T_destination_source`` of the stereo camera between two of its
+frames (destination the earlier), as the SDK's ``build_se3_transform(x, y, z, roll, pitch, yaw)``.
 
 Every reader raises a one-line ``ValueError`` naming the file (and line) of malformed input.
 """
@@ -23,6 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from deeplo.geometry import pose_from_euler
+from deeplo.interpolation import InterpolatedPoses, PoseInterpolator
 
 SCAN_RECORD_BYTES = 24  # float64 (x, y, reflectance) per point
 INS_COLUMNS = (
@@ -30,6 +33,7 @@ INS_COLUMNS = (
     "utm_zone", "velocity_north", "velocity_east", "velocity_down", "roll", "pitch", "yaw",
 )
 _INS_FLOATS = ("northing", "easting", "down", "roll", "pitch", "yaw")
+VO_COLUMNS = ("source_timestamp", "destination_timestamp", "x", "y", "z", "roll", "pitch", "yaw")
 _EXTRINSICS = resources.files("deeplo").joinpath("resources", "robotcar_extrinsics")
 
 PathLike = str | os.PathLike[str]
@@ -170,6 +174,79 @@ def write_ins(path: PathLike, ins: InsData, utm_zone: str = "30U") -> None:
     Path(path).write_text("\n".join(rows) + "\n")
 
 
+# -------------------------------------------------------------------------------------- VO
+@dataclass(frozen=True, eq=False)
+class VoData:
+    """``vo.csv`` rows: ``source`` and ``destination`` times (``(N,)`` int64 us) and the motion
+    ``T_destination_source`` of each row as ``(N, 3)`` translation and ``(N, 3)`` (roll, pitch, yaw)."""
+
+    source: np.ndarray
+    destination: np.ndarray
+    xyz: np.ndarray
+    rpy: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    def chain(self) -> tuple[np.ndarray, np.ndarray]:
+        """Times ``(N+1,)`` and stereo-camera poses ``(N+1, 4, 4)`` relative to the first frame.
+
+        As the SDK's ``interpolate_vo_poses``: the rows are chained in file order, each row's motion
+        appended at its source time; the first pose (the identity) is at the first row's
+        destination time (where the SDK puts time 0).
+        """
+        poses = np.empty((len(self) + 1, 4, 4))
+        poses[0] = np.eye(4)
+        for k, motion in enumerate(pose_from_euler(self.xyz, self.rpy)):
+            poses[k + 1] = poses[k] @ motion
+        return np.concatenate([self.destination[:1], self.source]), poses
+
+    def poses_at(self, times: np.ndarray) -> InterpolatedPoses:
+        """Chained poses at ``times`` (int64 us): linear in translation, slerp in rotation; times outside
+        the chain get none (never extrapolated).
+
+        (The SDK's ``interpolate_poses`` floors its interpolation fraction with integer division, so it
+        returns the earlier chained pose; deeplo interpolates.) A row may span any time: the chain has no gaps.
+        """
+        chain_times, poses = self.chain()
+        return PoseInterpolator(chain_times, poses, max_gap_us=np.inf)(times)
+
+
+def read_vo(path: PathLike) -> VoData:
+    """Read ``vo/vo.csv``: the SDK's 8-column header, then one motion a row with strictly increasing
+    source times, each after its destination time."""
+    with open(path, newline="") as file:
+        reader = csv.reader(file)
+        header = tuple(name.strip() for name in next(reader, []))
+        if header != VO_COLUMNS:
+            raise _error(path, 1, f"expected header {','.join(VO_COLUMNS)}, got {','.join(header)!r}")
+        times, values, lines = [], [], []
+        for number, row in enumerate(reader, 2):
+            if not row:
+                continue
+            if len(row) != len(VO_COLUMNS):
+                raise _error(path, number, f"expected {len(VO_COLUMNS)} fields, got {len(row)}")
+            source, destination = (_parse(path, number, name, text, int) for name, text in zip(VO_COLUMNS[:2], row[:2]))
+            if destination >= source:
+                raise _error(path, number, f"destination_timestamp {destination} is not before source_timestamp {source}")
+            times.append((source, destination))
+            values.append([_parse(path, number, name, text, float) for name, text in zip(VO_COLUMNS[2:], row[2:])])
+            lines.append(number)
+    times = np.asarray(times, dtype=np.int64).reshape(-1, 2)
+    _check_increasing(path, times[:, 0], lines)
+    values = np.asarray(values, dtype=np.float64)
+    return VoData(times[:, 0], times[:, 1], values[:, :3], values[:, 3:])
+
+
+def write_vo(path: PathLike, vo: VoData) -> None:
+    """Write ``vo.csv`` with the SDK's header and columns."""
+    rows = [",".join(VO_COLUMNS)]
+    for s, d, xyz, rpy in zip(vo.source, vo.destination, vo.xyz, vo.rpy):
+        rows.append(f"{s},{d}," + ",".join(f"{v:.17g}" for v in (*xyz, *rpy)))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text("\n".join(rows) + "\n")
+
+
 # ------------------------------------------------------------------------------ extrinsics
 def read_extrinsics(path: PathLike) -> np.ndarray:
     """``T_vehicle_sensor`` (4x4) from an SDK extrinsics file, one line ``x y z roll pitch yaw``."""
@@ -208,6 +285,10 @@ class Traversal:
     def ins(self) -> InsData:
         """The rows of ``gps/ins.csv``."""
         return read_ins(self.path / "gps" / "ins.csv")
+
+    def vo(self) -> VoData:
+        """The rows of ``vo/vo.csv``."""
+        return read_vo(self.path / "vo" / "vo.csv")
 
     def scan_loader(self, sensor: str, timestamps: np.ndarray) -> ScanLoader:
         """Loader of ``<sensor>/<timestamps[i]>.bin`` by scan index ``i``."""
