@@ -47,6 +47,13 @@ oxford:
            "2014-05-14-13-59-05",     # Alternate, reverse
            "2014-06-23-15-41-25",     # Alternate
            "2014-06-25-16-22-15"]     # Short
+  types:                              # the paper's traversal types (Table II), recorded in each store group
+    "2015-02-03-08-45-10": Long
+    "2015-03-10-14-18-10": Long
+    "2014-05-14-13-50-20": Alternate
+    "2014-05-14-13-59-05": Alternate (reverse)
+    "2014-06-23-15-41-25": Alternate
+    "2014-06-25-16-22-15": Short
   sensor: lms_front                   # the push-broom LMS-151 whose scans are accumulated
   extrinsics: null                    # folder of SDK extrinsics (<sensor>.txt, ins.txt); null: the copies in deeplo
   submaps:                            # metres of path length; centres spaced by a truncated normal

@@ -1,7 +1,7 @@
-"""Reference trajectories to put next to DeepLO: identity, constant velocity, and KISS-ICP (optional).
+"""Reference trajectories to put next to DeepLO: identity, constant velocity, RobotCar's stereo VO, and KISS-ICP (optional).
 
 All return sensor-frame poses (N, 4, 4) of a store group with the first pose the identity,
-like `deeplo.infer`, so they go through the same writer and evaluation.
+like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows: no pose).
 
 - ``identity``: the vehicle never moves (every relative motion is the identity).
 - ``constant-velocity``: a motion model with no sensor input, one motion repeated for every
@@ -11,6 +11,11 @@ like `deeplo.infer`, so they go through the same writer and evaluation.
   blind to turns and speed changes. (The first ground-truth step would be the other
   choice; drives that start from rest, as the synthetic ones do, make it the identity.)
   It is not the per-step prior of ICP pipelines, which repeats the previous *estimate*.
+- ``stereo-vo``: the dataset's own stereo visual odometry (RobotCar ``vo/vo.csv`` in the group's raw
+  traversal folder), the paper's StereoVO: chained as the SDK does, interpolated at the group's
+  timestamps (never extrapolated: frames outside the VO's time range get NaN) and expressed in the
+  submaps' robot frame, ``T_vo_stereo(t) @ inv(T_vehicle_stereo) @ T_VEHICLE_ROBOT``, re-anchored so
+  that its first posed frame is the identity.
 - ``kiss-icp``: KISS-ICP (Vizzo et al., RA-L 2023) on the raw KITTI scans of the group
   (``pip install deeplo[kiss]``), deskewing off, the package's default parameters otherwise.
 """
@@ -23,11 +28,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats import kitti
-from deeplo.geometry import make_pose
+from deeplo.formats import kitti, robotcar
+from deeplo.geometry import invert, make_pose
+from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.trajectories import GroupPoses, chain
 
-BASELINES = ("identity", "constant-velocity", "kiss-icp")
+BASELINES = ("identity", "constant-velocity", "stereo-vo", "kiss-icp")
 
 
 def identity(group: GroupPoses) -> np.ndarray:
@@ -43,6 +49,17 @@ def constant_velocity(group: GroupPoses) -> np.ndarray:
         raise ValueError(f"group {group.name}: constant velocity needs pairs with ground truth, found none")
     mean = make_pose(Rotation.from_matrix(motions[:, :3, :3]).mean(), motions[:, :3, 3].mean(axis=0))
     return chain(np.repeat(mean[None], len(group) - 1, axis=0))
+
+
+def stereo_vo(group: GroupPoses, vo: robotcar.VoData, T_vehicle_stereo: np.ndarray) -> np.ndarray:
+    """Robot-frame poses of ``vo`` at the group's timestamps; NaN outside its time range."""
+    query = vo.poses_at(np.rint(np.asarray(group.timestamp) * 1e6).astype(np.int64))
+    if not query.valid.any():
+        raise ValueError(f"group {group.name}: no frame lies within the stereo VO's time range")
+    robot = query.poses @ invert(T_vehicle_stereo) @ T_VEHICLE_ROBOT
+    poses = np.full((len(group), 4, 4), np.nan)
+    poses[query.valid] = invert(robot[0]) @ robot
+    return poses
 
 
 def kiss_icp_available() -> bool:
@@ -78,16 +95,29 @@ def kitti_scans(source: str | Path, group: GroupPoses) -> Iterable[np.ndarray]:
     return (kitti.read_scan(velodyne / f"{index:06d}.bin").points for index in group.source_index)
 
 
-def run_baseline(name: str, group: GroupPoses) -> np.ndarray:
-    """Trajectory of baseline ``name`` (one of `BASELINES`); ``kiss-icp`` reads the group's raw KITTI scans."""
+def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None) -> np.ndarray:
+    """Trajectory of baseline ``name`` (one of `BASELINES`).
+
+    ``kiss-icp`` reads the group's raw KITTI scans, ``stereo-vo`` its traversal's ``vo/vo.csv``, from
+    ``source``, default: the raw folder the store records (``sequences/XX``, ``ROOT/<traversal>``).
+    """
     if name == "identity":
         return identity(group)
     if name == "constant-velocity":
         return constant_velocity(group)
-    if name != "kiss-icp":
+    if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; use one of {', '.join(BASELINES)}")
+    source = group.source if source is None else source
+    if source is None:
+        raise ValueError(f"group {group.name}: the store records no raw folder for {name}; give it (--raw-root)")
+    source = Path(source)
+    if name == "stereo-vo":
+        path = source / "vo" / "vo.csv"
+        if not path.is_file():
+            raise ValueError(f"{path}: not found (group {group.name}'s stereo VO; --raw-root points to another copy)")
+        return stereo_vo(group, robotcar.read_vo(path), robotcar.load_extrinsics("stereo"))
     if not kiss_icp_available():
         raise RuntimeError("KISS-ICP is not installed: pip install 'deeplo[kiss]'")
-    if group.source is None or not (Path(group.source) / "velodyne").is_dir():
-        raise ValueError(f"group {group.name}: KISS-ICP runs on raw KITTI scans; no velodyne folder under {group.source}")
-    return kiss_icp(kitti_scans(group.source, group))
+    if not (source / "velodyne").is_dir():
+        raise ValueError(f"group {group.name}: KISS-ICP runs on raw KITTI scans; no velodyne folder under {source}")
+    return kiss_icp(kitti_scans(source, group))

@@ -41,12 +41,13 @@ DATASET = {  # what every dataset section has, besides its list of sequences or 
 SUBMAPS = {"half_length": NUMBER, "spacing_mean": NUMBER, "spacing_sigma": NUMBER, "spacing_min": NUMBER,
            "spacing_max": NUMBER, "min_scan_spacing": NUMBER, "seed": int}
 INS = {"max_gap_us": int, "good_statuses": [str]}
+TYPES = {str: str}  # a mapping with free keys: traversal -> the paper's traversal type (Long, Alternate, Short)
 SCHEMA: dict[str, Any] = {
     "kitti": {**DATASET, "sequences": [str]},
     "sample": {"out": str, "kitti_frames": int, "robotcar_length_m": NUMBER, "seed": int},
 }
 OPTIONAL: dict[str, Any] = {  # sections a catalog may leave out (their stage then refuses to run)
-    "oxford": {**DATASET, "traversals": [str], "extrinsics": OPTIONAL_STR, "submaps": SUBMAPS, "ins": INS},
+    "oxford": {**DATASET, "traversals": [str], "types": TYPES, "extrinsics": OPTIONAL_STR, "submaps": SUBMAPS, "ins": INS},
 }
 PATH_KEYS = ("raw_root", "url", "out", "extrinsics")
 
@@ -83,7 +84,13 @@ def layout(section: dict[str, Any]) -> GroupLayout:
 
 
 def _validate(value: Any, schema: Any, path: Path, where: str) -> None:
-    if isinstance(schema, dict):
+    if isinstance(schema, dict) and list(schema) == [str]:
+        if not isinstance(value, dict):
+            raise CatalogError(f"{path}: {where} must be a mapping, got {type(value).__name__}")
+        for key, item in value.items():
+            _validate(key, str, path, f"{where} key")
+            _validate(item, schema[str], path, _join(where, key))
+    elif isinstance(schema, dict):
         if not isinstance(value, dict):
             raise CatalogError(f"{path}: {where or 'top level'} must be a mapping, got {type(value).__name__}")
         for key in value:
@@ -119,10 +126,12 @@ def _check_dataset_parameters(data: dict[str, Any], path: Path) -> None:
                 f"{path}: {name}.projection width/height {stated['width']}x{stated['height']} disagree with the "
                 f"field of view and resolution, which give {params.projection.width}x{params.projection.height}"
             )
-        for split, members in section.get("splits", {}).items():
-            unknown = sorted(set(members) - set(section.get("sequences", section.get("traversals", []))))
+        known = set(section.get("sequences", section.get("traversals", [])))
+        named = {f"splits.{split}": members for split, members in section.get("splits", {}).items()}
+        for where, members in {**named, "types": section.get("types", {})}.items():
+            unknown = sorted(set(members) - known)
             if unknown:
-                raise CatalogError(f"{path}: {name}.splits.{split} names unknown entries {unknown}")
+                raise CatalogError(f"{path}: {name}.{where} names unknown entries {unknown}")
 
 
 def _resolve_paths(value: Any, base: Path) -> Any:

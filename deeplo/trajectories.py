@@ -9,9 +9,12 @@ Per group ``<name>`` a writer leaves three files:
 
 - ``<name>.txt``: KITTI format in the output frame, 12 numbers a line, one line per store
   row; 13 numbers (the frame number ``source_index`` first) when the group's frames are
-  not ``0..N-1``;
+  not ``0..N-1`` or rows are left out;
 - ``<name>.tum``: ``timestamp tx ty tz qx qy qz qw`` in the output frame, the store's timestamps;
-- ``<name>.npy``: the sensor-frame poses (N, 4, 4) float64.
+- ``<name>.npy``: the sensor-frame poses (N, 4, 4) float64, NaN where a method has no pose.
+
+Rows without a pose (NaN, e.g. a baseline whose own stream does not cover them) are left out
+of the ``.txt`` and ``.tum`` files.
 """
 
 from __future__ import annotations
@@ -104,12 +107,15 @@ def write_trajectory(out_dir: str | Path, group: GroupPoses, poses_sensor: np.nd
     """Write ``<name>.txt`` (KITTI), ``<name>.tum`` and ``<name>.npy`` (sensor frame); return their paths."""
     if len(poses_sensor) != len(group):
         raise ValueError(f"group {group.name}: {len(poses_sensor)} poses for {len(group)} frames")
+    posed = np.isfinite(poses_sensor).all(axis=(1, 2))
+    if not posed.any():
+        raise ValueError(f"group {group.name}: no frame has a pose")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = {kind: out_dir / f"{group.name}.{kind}" for kind in ("txt", "tum", "npy")}
-    output = group.to_output(poses_sensor)
-    write_kitti_poses(paths["txt"], output, None if group.contiguous else group.source_index)
-    write_tum_poses(paths["tum"], output, group.timestamp)
+    output = group.to_output(poses_sensor[posed])
+    write_kitti_poses(paths["txt"], output, None if group.contiguous and posed.all() else group.source_index[posed])
+    write_tum_poses(paths["tum"], output, group.timestamp[posed])
     np.save(paths["npy"], np.asarray(poses_sensor, dtype=np.float64))
     return paths
 

@@ -54,8 +54,11 @@ def submap_block(group: str, start: int, stop: int, payload: tuple[str, tuple[Su
 
 
 def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, params: SubmapParams,
-                   ins_limits: dict[str, Any]) -> PlannedTraversal:
-    """Validate a traversal's files (scans by size only) and plan its submaps; ValueError names the file."""
+                   ins_limits: dict[str, Any], traversal_type: str = "") -> PlannedTraversal:
+    """Validate a traversal's files (scans by size only) and plan its submaps; ValueError names the file.
+
+    ``traversal_type`` (the paper's Long / Alternate / Short) is recorded in the group's attributes.
+    """
     path = root / name
     if not path.is_dir():
         raise ValueError(f"{path}: traversal folder not found")
@@ -74,7 +77,7 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
         raise ValueError(f"{path / 'gps' / 'ins.csv'}: {driven:.0f} m of valid path under the {sensor} scans, "
                          f"too short for one {2 * params.half_length:g} m submap")
     attributes = {
-        "dataset": "oxford", "sensor": sensor, "source": str(path), "frame": FRAME,
+        "dataset": "oxford", "sensor": sensor, "source": str(path), "frame": FRAME, "traversal_type": traversal_type,
         "submaps": asdict(params), "ins": ins_limits,
         "extrinsics": {"T_vehicle_ins": T_vehicle_ins.tolist(), "T_vehicle_laser": T_vehicle_laser.tolist()},
     }
@@ -141,7 +144,8 @@ def command(ctx: click.Context, root: Path | None, traversals: str | None, out: 
     if not root.is_dir():
         raise click.ClickException(f"{root}: RobotCar root folder not found")
     try:  # validate every input before the store is touched
-        planned = [plan_traversal(root, name, sensor, extrinsics, params, section["ins"]) for name in names]
+        planned = [plan_traversal(root, name, sensor, extrinsics, params, section["ins"], section["types"].get(name, ""))
+                   for name in names]
     except (ValueError, OSError) as error:
         raise click.ClickException(f"{error.filename}: {error.strerror}" if isinstance(error, OSError) else str(error)) from None
     _check_existing(url, planned, overwrite)

@@ -59,6 +59,11 @@ def parse_names(text: str) -> list[str]:
     return names
 
 
+def slug(name: str) -> str:
+    """A method or group name as a file-name part."""
+    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "method"
+
+
 def dask_options(function):
     """The ``--workers`` and ``--scheduler`` options of a Dask stage."""
     function = click.option(

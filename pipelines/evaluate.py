@@ -1,6 +1,7 @@
 """`pipe evaluate`: predicted trajectories against ground truth: Table I, numbers (JSON) and PNG plots.
 
-Ground truth is a KITTI ``poses`` folder (``<seq>.txt``, camera 0) or a store, whose ``pose``
+This module is the KITTI protocol (the default); ``--protocol oxford`` is `pipelines.evaluate_oxford`
+(Table II and Fig. 7). Ground truth is a KITTI ``poses`` folder (``<seq>.txt``, camera 0) or a store, whose ``pose``
 arrays are converted to the frame the trajectories are written in (`deeplo.trajectories`):
 camera 0 for KITTI groups, the sensor frame otherwise. Written to ``--out``:
 
@@ -15,7 +16,6 @@ camera 0 for KITTI groups, the sensor frame otherwise. Written to ``--out``:
 from __future__ import annotations
 
 import json
-import re
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -23,6 +23,7 @@ import click
 import numpy as np
 
 from deeplo.evaluate import (
+    ALIGNMENTS,
     SegmentErrors,
     SequenceEvaluation,
     error_stats,
@@ -37,7 +38,8 @@ from deeplo.evaluate import (
     table_row,
 )
 from deeplo.trajectories import frame_rows, group_poses
-from pipelines import common
+from pipelines import common, evaluate_oxford
+from pipelines.common import slug
 
 OVERALL = "overall"
 
@@ -152,34 +154,84 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
         )
 
 
-def slug(name: str) -> str:
-    """A method name as a file-name part."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "method"
-
-
 @click.command("evaluate")
-@click.option("--pred", "preds", type=click.Path(file_okay=False, exists=True, path_type=Path), multiple=True, required=True,
-              help="Folder of <seq>.txt KITTI-format predictions; repeat for several methods.")
-@click.option("--method", "methods", multiple=True, help="Name of each --pred, in order. Default: the folder name.")
-@click.option("--gt", required=True, help="Ground truth: a KITTI poses folder (<seq>.txt) or a store (path / fsspec URL).")
-@click.option("--sequences", required=True, help="Sequences or store groups, e.g. 09,10.")
-@click.option("--align", "alignment", type=click.Choice(["none", "se3", "sim3"]), default="se3", show_default=True,
-              help="Umeyama alignment of each prediction before every metric (sim3: kitti-odom-eval's 7dof).")
+@click.option("--protocol", type=click.Choice(["kitti", "oxford"]), default="kitti", show_default=True,
+              help="kitti: the KITTI devkit metric, ATE and RPE (Table I); oxford: the trajectory-evaluation "
+                   "tutorial's ATE and relative errors over distance, as the paper scores RobotCar (Table II, Fig. 7).")
+@click.option("--pred", "preds", type=click.Path(exists=True, path_type=Path), multiple=True, required=True,
+              help="Predictions: a folder of <seq>.txt (kitti) / <seq>.tum (oxford), or (oxford) one TUM file; "
+                   "repeat for several methods.")
+@click.option("--method", "methods", multiple=True, help="Name of each --pred, in order. Default: the folder or file name.")
+@click.option("--gt", required=True, help="Ground truth: a KITTI poses folder (<seq>.txt) or a store (path / fsspec URL); "
+                                          "oxford: also a TUM file or a folder of <seq>.tum.")
+@click.option("--sequences", help="Sequences or store groups, e.g. 09,10. Default (oxford, --gt a TUM file): its file name.")
+@click.option("--align", "alignment", type=click.Choice(ALIGNMENTS), default="se3", show_default=True,
+              help="Alignment of each prediction before every metric (sim3: kitti-odom-eval's 7dof; posyaw: yaw and "
+                   "translation, z along gravity, oxford only).")
 @click.option("--rpe-delta", type=click.FloatRange(min=0, min_open=True), default=10.0, show_default=True,
-              help="Path distance (m) of the RPE over distances.")
+              help="kitti: path distance (m) of the RPE over distances.")
+@click.option("--align-frames", type=int, default=-1, show_default=True,
+              help="oxford: the number of first poses the alignment uses (-1: all).")
+@click.option("--max-time-diff", type=click.FloatRange(min=0, min_open=True), default=0.02, show_default=True,
+              help="oxford: the largest stamp difference (s) of an estimate and its ground truth.")
+@click.option("--time-offset", type=float, default=0.0, show_default=True, help="oxford: added to the ground-truth stamps (s).")
+@click.option("--distances", help="oxford: sub-trajectory lengths in metres, e.g. 100,200,400. "
+                                  "Default: 10, 20, 30, 40 and 50 % of each traversal's ground-truth length.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: <first --pred>/evaluation.")
-def command(preds: tuple[Path, ...], methods: tuple[str, ...], gt: str, sequences: str, alignment: str,
-            rpe_delta: float, out: Path | None) -> None:
-    """Score trajectories with the KITTI devkit metric, ATE and RPE; write Table I, JSON and plots."""
+@click.pass_context
+def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods: tuple[str, ...], gt: str,
+            sequences: str | None, alignment: str, rpe_delta: float, align_frames: int, max_time_diff: float,
+            time_offset: float, distances: str | None, out: Path | None) -> None:
+    """Score trajectories: Table I (KITTI devkit metric, ATE, RPE) or Table II and Fig. 7 (the tutorial's metrics);
+    JSON and plots."""
     if methods and len(methods) != len(preds):
-        raise click.BadParameter(f"{len(methods)} --method names for {len(preds)} --pred folders", param_hint="--method")
-    names = list(methods) or [p.resolve().name for p in preds]
+        raise click.BadParameter(f"{len(methods)} --method names for {len(preds)} --pred paths", param_hint="--method")
+    names = list(methods) or [p.resolve().stem if p.is_file() else p.resolve().name for p in preds]
     if len(set(names)) != len(names):
         raise click.BadParameter(f"method names must differ, got {names}; name them with --method", param_hint="--method")
-    out = out or preds[0] / "evaluation"
+    out = out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation"
+    predictions = dict(zip(names, preds))
+    if protocol == "kitti":
+        if sequences is None:
+            raise click.UsageError("the kitti protocol needs --sequences")
+        if alignment == "posyaw" or any(p.is_file() for p in preds):
+            raise click.UsageError("the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
+                                   "TUM files and posyaw go with --protocol oxford")
+        groups = common.parse_groups(sequences)
+    else:
+        groups = common.parse_groups(sequences) if sequences else [Path(gt).stem] if Path(gt).is_file() else None
+        if groups is None or (len(groups) > 1 and any(p.is_file() for p in preds)):
+            raise click.UsageError("give --sequences (one when a --pred is a file), or --gt as a TUM file")
+        lengths = _distances(distances)
     try:
-        evaluate_methods(dict(zip(names, preds)), gt, common.parse_groups(sequences), out, alignment, rpe_delta)
+        if protocol == "kitti":
+            evaluate_methods(predictions, gt, groups, out, alignment, rpe_delta)
+            click.echo((out / "table.md").read_text() + "\n" + (out / "ate_rpe.md").read_text())
+        else:
+            evaluate_oxford.evaluate_traversals(predictions, gt, groups, out, _traversal_types(ctx), alignment,
+                                                align_frames, max_time_diff, time_offset, lengths)
+            click.echo((out / "table.md").read_text())
     except (OSError, KeyError, ValueError) as error:
         raise click.ClickException(str(error)) from None
-    click.echo((out / "table.md").read_text() + "\n" + (out / "ate_rpe.md").read_text())
     click.echo(f"evaluate: tables, metrics.json and plots in {out}")
+
+
+def _distances(text: str | None) -> list[float] | None:
+    """``--distances`` as positive metres (None: the default percentages)."""
+    if text is None:
+        return None
+    try:
+        lengths = [float(part) for part in common.parse_names(text)]
+    except ValueError:
+        raise click.BadParameter(f"{text!r} is not a comma-separated list of metres", param_hint="--distances") from None
+    if not all(length > 0 for length in lengths):
+        raise click.BadParameter("sub-trajectory lengths must be positive", param_hint="--distances")
+    return lengths
+
+
+def _traversal_types(ctx: click.Context) -> dict[str, str]:
+    """The catalog's Oxford traversal types, where a catalog is found (stores record their own)."""
+    try:
+        return common.catalog(ctx).get("oxford", {}).get("types", {})
+    except click.ClickException:
+        return {}

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+import numpy as np
 
 from deeplo.baselines import BASELINES, run_baseline
 from deeplo.infer import predict_motions, resolve_device
@@ -22,9 +23,11 @@ def infer_groups(
     batch_size: int = 8,
     device: str = "auto",
     workers: int = 0,
+    raw_root: Path | None = None,
 ) -> dict[str, float | None]:
     """Write ``out/<group>.{txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
 
+    A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
     Returns the network's frames/s per group (None for a baseline).
     """
     if (checkpoint is None) == (baseline is None):
@@ -40,7 +43,10 @@ def infer_groups(
             poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
             how = f"{prediction.frames_per_second:.1f} frames/s on {torch_device}"
         else:
-            poses, speeds[name], how = run_baseline(baseline, group), None, baseline
+            source = None if raw_root is None else raw_root / name
+            poses, speeds[name], how = run_baseline(baseline, group, source), None, baseline
+            missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
+            how += f"; {missing} frames outside its data, left out" if missing else ""
         paths = write_trajectory(out, group, poses)
         click.echo(f"infer: {name}: {len(group)} frames ({how}) -> {paths['txt']} (+ .tum, .npy)")
     return speeds
@@ -50,23 +56,27 @@ def infer_groups(
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Trained model (RUN_DIR/best.pt or last.pt).")
 @click.option("--baseline", type=click.Choice(BASELINES),
-              help="Instead of a model: a reference trajectory (kiss-icp needs the kiss extra).")
+              help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
 @click.option("--data", required=True, help="Store path or fsspec URL.")
 @click.option("--sequences", required=True, help="Groups to run, e.g. 09,10.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader worker processes.")
+@click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
+              help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
+                   "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str, out: Path, batch_size: int,
-            device: str, workers: int) -> None:
+            device: str, workers: int, raw_root: Path | None) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.tum/.npy.
 
     KITTI groups are written in camera-0 coordinates (the store's velo_to_cam), others in the
-    sensor frame; the .npy holds sensor-frame poses.
+    sensor frame; the .npy holds sensor-frame poses. Frames a baseline has no pose for (stereo-vo
+    outside the VO's time range) are left out of the .txt and .tum files.
     """
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
     try:
-        infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers)
+        infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers, raw_root)
     except (KeyError, ValueError, RuntimeError) as error:
         raise click.ClickException(str(error)) from None

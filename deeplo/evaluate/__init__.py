@@ -1,4 +1,5 @@
-"""Trajectory evaluation: KITTI devkit metric, ATE / RPE, Table I reports and PNG plots.
+"""Trajectory evaluation: KITTI devkit metric, ATE / RPE, the tutorial's metrics (`rpg`), Table I / II
+reports and PNG plots.
 
 Typical use, one sequence of KITTI camera-frame poses::
 
@@ -6,9 +7,14 @@ Typical use, one sequence of KITTI camera-frame poses::
     pred, frames = read_kitti_poses("results/09.txt")
     result = evaluate_sequence(gt, pred, frames, alignment="se3")
     result.to_dict()  # t_rel (%), r_rel (deg/100 m), ATE, RPE, per-length errors
+
+and one stamped (TUM) trajectory as the Oxford protocol scores it::
+
+    result = evaluate_trajectory(*read_tum_poses("est.txt"), *read_tum_poses("gt.txt"), alignment="se3")
+    result.ate, result.to_dict()  # ATE RMSE (m); absolute and relative error statistics
 """
 
-from deeplo.evaluate.alignment import Alignment, align_trajectory, apply_alignment, umeyama
+from deeplo.evaluate.alignment import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
 from deeplo.evaluate.ate_rpe import RelativeErrors, ate, error_stats, position_errors, relative_errors, rotation_angle
 from deeplo.evaluate.kitti_metric import (
     SEGMENT_LENGTHS,
@@ -20,35 +26,61 @@ from deeplo.evaluate.kitti_metric import (
     trajectory_distances,
     translation_error,
 )
-from deeplo.evaluate.plots import plot_errors_vs_length, plot_frame_errors, plot_trajectories
-from deeplo.evaluate.report import SequenceEvaluation, evaluate_sequence, table_csv, table_markdown, table_row
+from deeplo.evaluate.plots import plot_errors_vs_length, plot_frame_errors, plot_relative_errors, plot_trajectories
+from deeplo.evaluate.report import (
+    SequenceEvaluation,
+    ate_table_csv,
+    ate_table_markdown,
+    evaluate_sequence,
+    table_csv,
+    table_markdown,
+    table_row,
+)
+from deeplo.evaluate.rpg import (
+    SubtrajectoryErrors,
+    TrajectoryEvaluation,
+    associate,
+    compute_statistics,
+    evaluate_trajectory,
+)
 from deeplo.evaluate.trajectory_io import (
     cam_to_velo,
     read_kitti_poses,
+    read_tum_poses,
     velo_to_cam,
     write_kitti_poses,
     write_tum_poses,
 )
 
 __all__ = [
+    "ALIGNMENTS",
     "SEGMENT_LENGTHS",
     "STEP_SIZE",
     "Alignment",
     "RelativeErrors",
     "SegmentErrors",
     "SequenceEvaluation",
+    "SubtrajectoryErrors",
+    "TrajectoryEvaluation",
     "align_trajectory",
     "apply_alignment",
+    "associate",
     "ate",
+    "ate_table_csv",
+    "ate_table_markdown",
+    "compute_statistics",
     "cam_to_velo",
     "error_poses",
     "error_stats",
     "evaluate_sequence",
+    "evaluate_trajectory",
     "plot_errors_vs_length",
     "plot_frame_errors",
+    "plot_relative_errors",
     "plot_trajectories",
     "position_errors",
     "read_kitti_poses",
+    "read_tum_poses",
     "relative_errors",
     "rotation_angle",
     "rotation_error",

@@ -1,4 +1,5 @@
-"""PNG plots (matplotlib, Agg canvas; no pyplot state): trajectories, error vs length, per-frame errors."""
+"""PNG plots (matplotlib, Agg canvas; no pyplot state): trajectories, error vs length, per-frame errors,
+and the tutorial's relative errors over distance as box plots (the paper's Fig. 7)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from deeplo.evaluate.kitti_metric import SegmentErrors
+from deeplo.evaluate.rpg import SubtrajectoryErrors
 
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -78,4 +80,31 @@ def plot_frame_errors(
         axes.grid(alpha=0.3)
     panels[-1].set(xlabel="Frame")
     panels[0].set(title=title)
+    return save_png(figure, path)
+
+
+def plot_relative_errors(path: str | Path, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], title: str = "") -> Path:
+    """Relative translation error (%) and heading error (deg) over sub-trajectory length: per length one box
+    per method (median, 25/75 % quartiles, min/max whiskers)."""
+    lengths = sorted({length for by_length in errors.values() for length in by_length})
+    figure = Figure(figsize=(10, 4))
+    panels = figure.subplots(1, 2)
+    width = 0.8 / max(len(errors), 1)
+    for k, (method, by_length) in enumerate(errors.items()):
+        color = f"C{k}"
+        shown = [i for i, length in enumerate(lengths) if by_length.get(length) is not None and len(by_length[length].start)]
+        positions = [i - 0.4 + width * (k + 0.5) for i in shown]
+        for axes, metric in zip(panels, ("trans_perc", "yaw")):
+            values = [by_length[lengths[i]].errors[metric] for i in shown]
+            if values:
+                axes.boxplot(values, positions=positions, widths=width * 0.85, whis=(0, 100), showfliers=False,
+                             patch_artist=True, boxprops={"facecolor": color, "alpha": 0.6}, medianprops={"color": "k"})
+        panels[0].plot([], [], "s", color=color, alpha=0.6, label=method)
+    for axes, label in zip(panels, ("Translation error (%)", "Heading error (deg)")):
+        axes.set_xticks(range(len(lengths)), [f"{length:g}" for length in lengths])
+        axes.set(xlabel="Distance travelled (m)", ylabel=label, xlim=(-0.6, len(lengths) - 0.4))
+        axes.set_ylim(bottom=0)
+        axes.grid(alpha=0.3, axis="y")
+    panels[0].legend()
+    figure.suptitle(title)
     return save_png(figure, path)

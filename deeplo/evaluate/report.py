@@ -1,4 +1,5 @@
-"""One sequence's numbers (devkit metric, ATE, RPE) and the paper's Table I as Markdown / CSV."""
+"""One sequence's numbers (devkit metric, ATE, RPE); the paper's Table I (KITTI) and Table II (Oxford, ATE)
+as Markdown / CSV."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from deeplo.evaluate.ate_rpe import RelativeErrors, error_stats, position_errors
 from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
 
 TableRows = Mapping[str, Mapping[str, tuple[float, float]]]  # method -> column -> (t_rel, r_rel)
+AteRows = Mapping[str, Mapping[str, float]]  # method -> traversal -> ATE RMSE (m)
 
 
 @dataclass(frozen=True)
@@ -107,13 +109,39 @@ def _table(rows: TableRows, columns: Sequence[str] | None, number: str) -> list[
 
 def table_markdown(rows: TableRows, columns: Sequence[str] | None = None, digits: int = 2) -> str:
     """The paper's Table I layout: method rows; per sequence t_rel (%) and r_rel (deg/100 m)."""
-    header, *body = _table(rows, columns, f"%.{digits}f")
-    lines = [header, ["---"] + ["---:"] * (len(header) - 1), *body]
-    return "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
+    return _markdown(_table(rows, columns, f"%.{digits}f"), text_columns=1)
 
 
 def table_csv(rows: TableRows, columns: Sequence[str] | None = None) -> str:
     """Table I as CSV, full precision."""
+    return _csv(_table(rows, columns, "%.17g"))
+
+
+def _ate_table(types: Mapping[str, str], ate: AteRows, number: str) -> list[list[str]]:
+    """Header (traversal, type, one column per method) plus one line per traversal; a missing entry is empty."""
+    lines = [["Traversal", "Type", *ate]]
+    for traversal, kind in types.items():
+        lines.append([traversal, kind, *(number % row[traversal] if traversal in row else "" for row in ate.values())])
+    return lines
+
+
+def ate_table_markdown(types: Mapping[str, str], ate: AteRows, digits: int = 2) -> str:
+    """The paper's Table II layout: per traversal (``types``: traversal -> type) each method's ATE RMSE (m)."""
+    return _markdown(_ate_table(types, ate, f"%.{digits}f"), text_columns=2)
+
+
+def ate_table_csv(types: Mapping[str, str], ate: AteRows) -> str:
+    """Table II as CSV, full precision."""
+    return _csv(_ate_table(types, ate, "%.17g"))
+
+
+def _markdown(lines: list[list[str]], text_columns: int) -> str:
+    header, *body = lines
+    rule = ["---"] * text_columns + ["---:"] * (len(header) - text_columns)
+    return "\n".join("| " + " | ".join(line) + " |" for line in [header, rule, *body]) + "\n"
+
+
+def _csv(lines: list[list[str]]) -> str:
     buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\n").writerows(_table(rows, columns, "%.17g"))
+    csv.writer(buffer, lineterminator="\n").writerows(lines)
     return buffer.getvalue()

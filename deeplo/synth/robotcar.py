@@ -6,13 +6,17 @@
     lms_front/<timestamp>.bin   float64 x, y, reflectance in the laser frame, one 270 deg scan each
     lms_front.timestamps        ``<timestamp> <chunk>``, 50 Hz, between the INS rows
     gps/ins.csv                 the SDK's 15 columns at 50 Hz, INS_SOLUTION_GOOD, with noise
+    vo/vo.csv                   stereo VO at the camera's own ~16 Hz times: the true motion with noise
 
 The street (:func:`~deeplo.synth.scene.build_street`) lies in a z-up scene frame (x east, y north,
 z up, ground z = 0), driven along a :func:`~deeplo.synth.trajectory.vehicle_path` of the robot
 frame (x forward, y left, z up, 1.73 m above the road; the vehicle (stereo camera) frame is it
 turned by Rx(pi)). The
 INS world is (northing, easting, down) around a UTM origin near Oxford. The laser and the INS
-sit at the SDK's ``lms_front`` and ``ins`` extrinsics; the laser is pitched towards the road.
+sit at the SDK's ``lms_front`` and ``ins`` extrinsics; the laser is pitched towards the road. The VO
+is a stereo-VO-like estimate: each frame-to-frame motion of the stereo camera (the vehicle frame)
+with white noise and a per-traversal scale and heading bias, so that its chained trajectory drifts
+by about 1-2 % of the distance, as RobotCar's does.
 """
 
 from __future__ import annotations
@@ -24,9 +28,10 @@ from pathlib import Path
 
 import numpy as np
 from scipy.interpolate import PchipInterpolator
+from scipy.spatial.transform import Rotation
 
 from deeplo.formats import robotcar
-from deeplo.geometry import euler_from_pose, make_pose
+from deeplo.geometry import euler_from_pose, invert, make_pose
 from deeplo.interpolation import PoseInterpolator
 from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.synth.scene import Scene, build_street, reflectance
@@ -48,6 +53,13 @@ ATTITUDE_JITTER = np.radians(0.005)
 DRIFT_KNOT_S = 20.0
 POSITION_DRIFT = np.array([0.05, 0.05, 0.01])  # m, 1 sigma at the knots (north, east, down)
 ATTITUDE_DRIFT = np.radians([0.02, 0.02, 0.05])  # roll, pitch, yaw
+# Stereo camera (Bumblebee XB3) frames, and the VO's errors: per frame white noise on the motion, per
+# traversal a scale error and a heading drift per metre (1 sigma each).
+STEREO_PERIOD_US, STEREO_JITTER_US, STEREO_OFFSET_US = 62_500, 300, 3_100  # ~16 Hz, its own clock phase
+VO_TRANSLATION_NOISE = 0.01  # of the step, per axis
+VO_ROTATION_NOISE = np.radians(0.02)  # per axis and frame
+VO_SCALE_ERROR = 0.01
+VO_HEADING_DRIFT = np.radians(0.005)  # per metre
 # The INS world (northing, easting, down) of the scene frame (x east, y north, z up).
 T_NED_SCENE = make_pose(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
                         np.array([5_735_000.0, 620_000.0, -65.0]))  # UTM 30U, ground 65 m above the geoid
@@ -75,7 +87,7 @@ def write_robotcar_traversal(
     ``progress`` wraps the loop over scans (e.g. ``tqdm``).
     """
     start_us = int(datetime.strptime(name, "%Y-%m-%d-%H-%M-%S").replace(tzinfo=timezone.utc).timestamp() * 1e6)
-    path_seed, scene_seed, sensor_seed, ins_seed = np.random.SeedSequence(seed).generate_state(4)
+    path_seed, scene_seed, sensor_seed, ins_seed, vo_seed = np.random.SeedSequence(seed).generate_state(5)
     robot = _path(length_m, int(path_seed))  # T_scene_robot at the INS rows
     scene = build_street(robot[:, :2, 3], int(scene_seed))
     ins_times = start_us + PERIOD_US * np.arange(len(robot), dtype=np.int64)
@@ -103,6 +115,7 @@ def write_robotcar_traversal(
     robotcar.write_timestamps(folder / "lms_front.timestamps", scan_times)
     ins_poses = T_NED_SCENE @ robot @ T_VEHICLE_ROBOT @ T_vehicle_ins
     robotcar.write_ins(folder / "gps" / "ins.csv", _noisy_ins(ins_times, ins_poses, np.random.default_rng(ins_seed)))
+    robotcar.write_vo(folder / "vo" / "vo.csv", _stereo_vo(ins_times, robot, np.random.default_rng(vo_seed)))
     return SyntheticTraversal(folder, scan_times, T_NED_SCENE @ robot_at_scans)
 
 
@@ -148,3 +161,19 @@ def _noisy_ins(times: np.ndarray, poses: np.ndarray, rng: np.random.Generator) -
     rpy[:, 2] = np.angle(np.exp(1j * rpy[:, 2]))  # yaw in (-pi, pi]
     status = np.full(len(times), "INS_SOLUTION_GOOD")
     return robotcar.InsData(times, poses[:, :3, 3] + noise[:, :3], rpy, status)
+
+
+def _stereo_vo(ins_times: np.ndarray, robot: np.ndarray, rng: np.random.Generator) -> robotcar.VoData:
+    """VO rows between consecutive stereo frames of the true robot poses ``T_scene_robot`` at ``ins_times``."""
+    count = int((ins_times[-1] - ins_times[0] - STEREO_OFFSET_US - STEREO_JITTER_US) // STEREO_PERIOD_US)
+    times = (ins_times[0] + STEREO_OFFSET_US + STEREO_PERIOD_US * np.arange(count + 1)
+             + rng.integers(-STEREO_JITTER_US, STEREO_JITTER_US + 1, count + 1))
+    T_robot_stereo = T_VEHICLE_ROBOT @ robotcar.load_extrinsics("stereo")  # Rx(pi) is its own inverse
+    stereo = PoseInterpolator(ins_times, robot)(times).poses @ T_robot_stereo
+    motion = invert(stereo[:-1]) @ stereo[1:]  # T_destination_source: source the later frame
+    step = np.linalg.norm(motion[:, :3, 3], axis=1, keepdims=True)
+    translation = motion[:, :3, 3] * (1.0 + VO_SCALE_ERROR * rng.normal()) + VO_TRANSLATION_NOISE * step * rng.normal(size=(count, 3))
+    error = VO_ROTATION_NOISE * rng.normal(size=(count, 3))
+    error[:, 2] += VO_HEADING_DRIFT * rng.normal() * step[:, 0]
+    noisy = make_pose(motion[:, :3, :3] @ Rotation.from_rotvec(error).as_matrix(), translation)
+    return robotcar.VoData(times[1:], times[:-1], noisy[:, :3, 3], euler_from_pose(noisy))

@@ -1,0 +1,125 @@
+"""`pipe evaluate --protocol oxford`: the paper's Oxford RobotCar evaluation, the tutorial's metrics
+(`deeplo.evaluate.rpg`) of every method on every traversal: Table II, every statistic and Fig. 7's plots.
+
+Per traversal ``<name>``, the ground truth is a TUM file, a folder holding ``<name>.tum``, or a store:
+its group's poses (for RobotCar the INS-interpolated submap centres, robot frame) at its timestamps,
+relative to the group's first frame (where every trajectory deeplo writes starts), in the output
+frame of `deeplo.trajectories`. Each method is a TUM file or a prediction folder holding
+``<name>.tum`` (as `pipe infer` writes it). Written to ``out``:
+
+- ``table.md`` / ``table.csv`` / ``table.json``: Table II, per traversal its type and each method's ATE RMSE (m);
+- ``metrics.json``: every number: per traversal its type and ground truth, per method the association,
+  alignment, absolute and relative error statistics (`TrajectoryEvaluation.to_dict`);
+- ``trajectories_<name>.png`` (the aligned estimates over the ground truth, top view) and
+  ``relative_errors_<name>.png`` (translation and heading error box plots over distance).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from deeplo import store
+from deeplo.evaluate import (
+    TrajectoryEvaluation,
+    ate_table_csv,
+    ate_table_markdown,
+    evaluate_trajectory,
+    plot_relative_errors,
+    plot_trajectories,
+    read_tum_poses,
+)
+from deeplo.trajectories import group_poses
+from pipelines.common import slug
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """A traversal's stamped ground truth, its top-view plane and its type."""
+
+    times: np.ndarray
+    poses: np.ndarray
+    plane: str
+    kind: str
+
+
+def read_ground_truth(gt: str, name: str, types: Mapping[str, str]) -> GroundTruth:
+    """The ground truth of ``name`` from a TUM file, a folder of ``<name>.tum`` or a store."""
+    path = Path(gt)
+    if path.is_file() or (path / f"{name}.tum").is_file():
+        times, poses = read_tum_poses(path if path.is_file() else path / f"{name}.tum")
+        return GroundTruth(times, poses, "xy", types.get(name, ""))
+    group = group_poses(gt, name)
+    missing = int((~np.isfinite(group.ground_truth).all(axis=(1, 2))).sum())
+    if missing:
+        raise ValueError(f"{gt}/{name}: {missing} frames have no ground truth")
+    kind = store.open_group(gt, name).attrs.get("traversal_type") or types.get(name, "")
+    poses = group.to_output(np.linalg.inv(group.ground_truth[0]) @ group.ground_truth)
+    return GroundTruth(group.timestamp, poses, group.plane, kind)
+
+
+def read_prediction(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
+    """A method's stamped poses of ``name``: the TUM file ``path`` or ``path/<name>.tum``."""
+    return read_tum_poses(path if path.is_file() else path / f"{name}.tum")
+
+
+def evaluate_traversals(
+    predictions: Mapping[str, Path],
+    gt: str,
+    names: Sequence[str],
+    out: Path,
+    types: Mapping[str, str] | None = None,
+    alignment: str = "se3",
+    align_frames: int = -1,
+    max_difference: float = 0.02,
+    offset: float = 0.0,
+    lengths: Sequence[float] | None = None,
+) -> dict:
+    """Evaluate each method on each traversal, write Table II, metrics.json and the plots to ``out``; return the JSON dict.
+
+    ``lengths`` (m) fixes the sub-trajectory lengths; default: 10..50 % of each traversal's ground-truth length.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    traversals: dict[str, dict] = {}
+    kinds: dict[str, str] = {}
+    ate: dict[str, dict[str, float]] = {method: {} for method in predictions}
+    for name in names:
+        truth = read_ground_truth(gt, name, types or {})
+        evaluations: dict[str, TrajectoryEvaluation] = {}
+        for method, path in predictions.items():
+            try:
+                evaluations[method] = evaluate_trajectory(*read_prediction(path, name), truth.times, truth.poses, alignment,
+                                                          align_frames, max_difference, offset, lengths)
+            except ValueError as error:
+                raise ValueError(f"{method} on {name}: {error}") from None
+            ate[method][name] = evaluations[method].ate
+        kinds[name] = truth.kind
+        traversals[name] = {"type": truth.kind, "ground_truth_poses": len(truth.times),
+                            "methods": {method: e.to_dict() for method, e in evaluations.items()}}
+        _plot_traversal(out, name, truth, evaluations)
+    numbers = {
+        "protocol": "oxford", "ground_truth": str(gt), "alignment": alignment, "align_num_frames": align_frames,
+        "assoc_max_diff_s": max_difference, "assoc_offset_s": offset,
+        "predictions": {method: str(path) for method, path in predictions.items()}, "traversals": traversals,
+    }
+    (out / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    (out / "table.md").write_text(f"ATE RMSE (m) after {alignment} alignment\n\n" + ate_table_markdown(kinds, ate))
+    (out / "table.csv").write_text(ate_table_csv(kinds, ate))
+    table = {"alignment": alignment, "columns": ["Traversal", "Type", *ate],
+             "rows": [{"traversal": name, "type": kind, "ate_rmse_m": {m: ate[m][name] for m in ate}}
+                      for name, kind in kinds.items()]}
+    (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
+    return numbers
+
+
+def _plot_traversal(out: Path, name: str, truth: GroundTruth, evaluations: Mapping[str, TrajectoryEvaluation]) -> None:
+    """Top view of the aligned estimates and the relative error box plots of one traversal."""
+    title = f"{name} ({truth.kind})" if truth.kind else name
+    plot_trajectories(out / f"trajectories_{slug(name)}.png", truth.poses,
+                      {method: e.aligned for method, e in evaluations.items()}, plane=truth.plane, title=title)
+    plot_relative_errors(out / f"relative_errors_{slug(name)}.png",
+                         {method: e.relative for method, e in evaluations.items()}, title=title)
