@@ -62,11 +62,6 @@ def read_ground_truth(gt: str, name: str, types: Mapping[str, str]) -> GroundTru
     return GroundTruth(group.timestamp, poses, group.plane, kind)
 
 
-def read_prediction(path: Path, name: str) -> tuple[np.ndarray, np.ndarray]:
-    """A method's stamped poses of ``name``: the TUM file ``path`` or ``path/<name>.tum``."""
-    return read_tum_poses(path if path.is_file() else path / f"{name}.tum")
-
-
 def evaluate_traversals(
     predictions: Mapping[str, Path],
     gt: str,
@@ -91,11 +86,13 @@ def evaluate_traversals(
         truth = read_ground_truth(gt, name, types or {})
         evaluations: dict[str, TrajectoryEvaluation] = {}
         for method, path in predictions.items():
+            file = path if path.is_file() else path / f"{name}.tum"
+            estimate = read_tum_poses(file)
             try:
-                evaluations[method] = evaluate_trajectory(*read_prediction(path, name), truth.times, truth.poses, alignment,
+                evaluations[method] = evaluate_trajectory(*estimate, truth.times, truth.poses, alignment,
                                                           align_frames, max_difference, offset, lengths)
             except ValueError as error:
-                raise ValueError(f"{method} on {name}: {error}") from None
+                raise ValueError(f"{file}: {error}") from None
             ate[method][name] = evaluations[method].ate
         kinds[name] = truth.kind
         traversals[name] = {"type": truth.kind, "ground_truth_poses": len(truth.times),

@@ -174,7 +174,7 @@ def test_baselines(tmp_path):
 def sample_store(tmp_path_factory) -> str:
     """A small ingested KITTI-format sample: 00 (12 scans) and 01 (6 scans)."""
     folder = tmp_path_factory.mktemp("sample")
-    run("make-sample", "--out", folder, "--frames", 12, "--held-out-frames", 6)
+    run("make-sample", "--out", folder, "--frames", 12, "--held-out-frames", 6, "--robotcar-length", 0)
     url = str(folder / "kitti.zarr")
     run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00,01", "--out", url, "--workers", 1)
     return url

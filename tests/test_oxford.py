@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import re
 import shutil
 from pathlib import Path
@@ -24,6 +25,7 @@ from deeplo.store import open_group, open_store
 from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps
 from deeplo.synth import robotcar as synth
 from deeplo.synth.trajectory import SENSOR_HEIGHT
+from deeplo.trajectories import group_poses
 from pipelines.build_oxford_submaps import plan_traversal
 from pipelines.cli import main
 
@@ -107,10 +109,36 @@ def test_generated_traversal_is_native_and_deterministic(generated, tmp_path):
     error = np.linalg.norm(ins.xyz[1:-1] - truth, axis=1)
     assert 1e-3 < np.median(error) and error.max() < 0.3
 
+    # stereo VO at the camera's own ~16 Hz, chained rows, drifting by a few per cent of the distance
+    vo = robotcar.read_vo(folder / "vo" / "vo.csv")
+    assert np.all((np.diff(vo.source) > 61_000) & (np.diff(vo.source) < 64_000))
+    np.testing.assert_array_equal(vo.destination[1:], vo.source[:-1])
+    assert ins.timestamps[0] < vo.destination[0] and vo.source[-1] < ins.timestamps[-1]
+    times, chained = vo.chain()
+    truth = PoseInterpolator(scan_times, generated.poses)(times)  # within the scans' times
+    stereo, chained = truth.poses @ T_VEHICLE_ROBOT, chained[truth.valid]  # the truth in the vehicle frame
+    stereo, chained = invert(stereo[0]) @ stereo, invert(chained[0]) @ chained
+    drift = np.linalg.norm(chained[:, :3, 3] - stereo[:, :3, 3], axis=1)
+    assert 0.1 < drift[-1] < 0.05 * np.linalg.norm(np.diff(stereo[:, :3, 3], axis=0), axis=1).sum()
+
     again = synth.write_robotcar_traversal(tmp_path / "same", NAME, seed=5, length_m=120.0)
     assert tree_digest(again.path) == tree_digest(folder)
     other = synth.write_robotcar_traversal(tmp_path / "other", NAME, seed=6, length_m=120.0)
     assert (other.path / "gps/ins.csv").read_bytes() != (folder / "gps/ins.csv").read_bytes()
+
+
+def test_make_sample_writes_a_held_out_traversal_with_its_own_seed(tmp_path):
+    def make(out: Path, *extra: str):
+        args = ["make-sample", "--out", str(out), "--frames", "2", "--held-out-frames", "0", "--robotcar-length", "30", *extra]
+        return CliRunner().invoke(main, args, catch_exceptions=False)
+
+    assert make(tmp_path / "a").exit_code == 0
+    first, held_out = (tmp_path / "a" / "robotcar" / name for name in (NAME, "2014-06-25-16-22-15"))
+    for folder in (first, held_out):
+        assert len(robotcar.read_vo(folder / "vo" / "vo.csv")) > 20 and len(robotcar.read_ins(folder / "gps" / "ins.csv")) > 100
+    assert robotcar.read_ins(held_out / "gps" / "ins.csv").xyz[-1, 0] != robotcar.read_ins(first / "gps" / "ins.csv").xyz[-1, 0]
+    assert make(tmp_path / "b", "--held-out-robotcar-length", "0").exit_code == 0
+    assert not (tmp_path / "b" / "robotcar" / "2014-06-25-16-22-15").exists()
 
 
 # ----------------------------------------------------------------------------------- geometry
@@ -164,6 +192,7 @@ def test_stage_writes_submaps_times_indices_and_attributes(root, catalog, one_wo
     np.testing.assert_array_equal(stored["source_index"], plan.centre_scan)
     attrs = open_group(str(store), NAME).attrs
     assert attrs["dataset"] == "oxford" and attrs["sensor"] == "lms_front" and "z up" in attrs["frame"]
+    assert attrs["traversal_type"] == "Alternate"  # the catalog's types
     assert attrs["submaps"]["half_length"] == 10 and attrs["ins"]["max_gap_us"] == 100_000
     assert attrs["projection"]["height"] == 64 and attrs["frames_per_block"] == 8
     np.testing.assert_array_equal(attrs["extrinsics"]["T_vehicle_laser"], robotcar.load_extrinsics("lms_front"))
@@ -336,6 +365,9 @@ def test_scans_without_a_valid_ins_pose_are_dropped_and_counted(root, catalog, t
         (lambda d: d["oxford"]["submaps"].update(spacing_min=2.5), "invalid submap parameters"),
         (lambda d: d["oxford"]["ins"].update(good_statuses="INS_SOLUTION_GOOD"), "oxford.ins.good_statuses must be a list"),
         (lambda d: d["oxford"]["splits"].update(test=["2020-01-01-00-00-00"]), "unknown entries ['2020-01-01-00-00-00']"),
+        (lambda d: d["oxford"]["types"].update({"2020-01-01-00-00-00": "Long"}), "oxford.types names unknown entries"),
+        (lambda d: d["oxford"]["types"].update({NAME: 3}), f"oxford.types.{NAME} must be str"),
+        (lambda d: d["oxford"].pop("types"), "missing key 'oxford.types'"),
     ],
 )
 def test_oxford_catalog_section_is_validated(change, message, tmp_path):
@@ -350,3 +382,48 @@ def test_a_catalog_without_oxford_section_still_serves_kitti(root, tmp_path):
     assert "kitti" in load_catalog(path) and "oxford" not in load_catalog(path)
     result = build(path, root, tmp_path / "s.zarr")
     assert result.exit_code != 0 and "no oxford section" in result.output
+
+
+# ------------------------------------------------------------------------------ the StereoVO baseline
+def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path):
+    store = one_worker[0]
+
+    def run(*args):
+        return CliRunner().invoke(main, ["--catalog", str(catalog), *map(str, args)], catch_exceptions=False)
+
+    result = run("infer", "--baseline", "stereo-vo", "--data", store, "--sequences", NAME, "--out", tmp_path / "vo")
+    assert result.exit_code == 0, result.output
+    # the VO in the submaps' robot frame, at the submap times: the truth up to the VO's drift
+    group = group_poses(str(store), NAME)
+    poses = np.load(tmp_path / "vo" / f"{NAME}.npy")
+    truth = generated.poses[group.source_index]
+    truth = invert(truth[0]) @ truth
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
+    travelled = np.linalg.norm(np.diff(truth[:, :3, 3], axis=0), axis=1).sum()
+    error = np.linalg.norm(poses[:, :3, 3] - truth[:, :3, 3], axis=1)
+    assert truth[-1, 0, 3] > 20.0 and abs(truth[-1, 1, 3]) > 5.0  # forward and turning: a frame error would show
+    assert 0.01 < error.max() < 0.05 * travelled
+    heading = np.degrees(Rotation.from_matrix(np.swapaxes(poses[:, :3, :3], 1, 2) @ truth[:, :3, :3]).magnitude())
+    assert heading.max() < 1.0
+
+    result = run("evaluate", "--protocol", "oxford", "--pred", tmp_path / "vo", "--method", "StereoVO", "--gt", store,
+                 "--sequences", NAME, "--out", tmp_path / "eval")
+    assert result.exit_code == 0, result.output
+    numbers = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][NAME]
+    vo = numbers["methods"]["StereoVO"]
+    assert numbers["type"] == "Alternate" and vo["num_matched_poses"] == len(group)
+    assert 0.01 < vo["absolute_errors"]["trans_m"]["rmse"] < 0.03 * travelled
+    for errors in vo["relative_errors"].values():
+        assert errors["trans_perc"]["num_samples"] > 10
+        assert 0.0 < errors["trans_perc"]["median"] < 5.0 and errors["yaw"]["median"] < 1.0
+    assert f"| {NAME} | Alternate | {vo['absolute_errors']['trans_m']['rmse']:.2f} |" in (tmp_path / "eval" / "table.md").read_text()
+
+    # --raw-root reads another copy; a bad row there is one line naming file and line
+    copy = tmp_path / "raw" / NAME / "vo"
+    copy.mkdir(parents=True)
+    lines = (generated.path / "vo" / "vo.csv").read_text().splitlines()
+    lines[4] = lines[4].replace(",", ",,", 1)
+    (copy / "vo.csv").write_text("\n".join(lines) + "\n")
+    result = CliRunner().invoke(main, ["infer", "--baseline", "stereo-vo", "--data", str(store), "--sequences", NAME,
+                                       "--out", str(tmp_path / "x"), "--raw-root", str(tmp_path / "raw")])
+    assert result.exit_code == 1 and result.output == f"Error: {copy / 'vo.csv'}:5: expected 8 fields, got 9\n"
