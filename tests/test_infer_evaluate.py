@@ -18,11 +18,13 @@ from click.testing import CliRunner
 from deeplo import store
 from deeplo.baselines import constant_velocity, identity, kiss_icp_available, run_baseline
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
-from deeplo.geometry import relative
+from deeplo.formats import robotcar
+from deeplo.geometry import euler_from_pose, relative
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.store import FrameTable, GroupLayout, MapCodec
+from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.synth.kitti import velo_to_cam0
 from deeplo.synth.trajectory import vehicle_path
 from deeplo.trajectories import chain, group_poses, read_trajectory, write_trajectory
@@ -165,6 +167,27 @@ def test_baselines(tmp_path):
     assert np.linalg.norm(motions[0, :3, 3]) == pytest.approx(mean_step)
     with pytest.raises(ValueError, match="unknown baseline"):
         run_baseline("zero", group)
+
+
+def test_stereo_vo_is_the_vo_in_the_robot_frame_and_never_extrapolated(tmp_path):
+    name = "2014-05-14-13-50-20"
+    url = pose_store(tmp_path / "oxford.zarr", {name: 100}, kitti=False)  # robot-frame poses, 10 Hz
+    group = group_poses(url, name)
+    stereo = group.ground_truth[20:71] @ T_VEHICLE_ROBOT  # the stereo camera (vehicle) frame, over rows 20..70 only
+    motion = relative(stereo[:-1], stereo[1:])
+    times = np.rint(group.timestamp[20:71] * 1e6).astype(np.int64)
+    robotcar.write_vo(tmp_path / "raw" / name / "vo" / "vo.csv",
+                      robotcar.VoData(times[1:], times[:-1], motion[:, :3, 3], euler_from_pose(motion)))
+    result = run("infer", "--baseline", "stereo-vo", "--data", url, "--sequences", name, "--out", tmp_path / "vo",
+                 "--raw-root", tmp_path / "raw")
+    assert "49 frames outside its data, left out" in result.output
+    poses = np.load(tmp_path / "vo" / f"{name}.npy")
+    assert np.isnan(poses[:20]).all() and np.isnan(poses[71:]).all()
+    expected = np.linalg.inv(group.ground_truth[20]) @ group.ground_truth[20:71]
+    np.testing.assert_allclose(poses[20:71], expected, atol=1e-9)
+    written, frames = read_kitti_poses(tmp_path / "vo" / f"{name}.txt")
+    np.testing.assert_array_equal(frames, np.arange(20, 71))
+    assert len(np.loadtxt(tmp_path / "vo" / f"{name}.tum")) == 51
 
 
 # --- pipe infer ------------------------------------------------------------------------------------
