@@ -53,6 +53,8 @@ def read_ground_truth(gt: str, name: str, types: Mapping[str, str]) -> GroundTru
     if path.is_file() or (path / f"{name}.tum").is_file():
         times, poses = read_tum_poses(path if path.is_file() else path / f"{name}.tum")
         return GroundTruth(times, poses, "xy", types.get(name, ""))
+    if path.is_dir() and not (path / "zarr.json").is_file():
+        raise ValueError(f"{gt}: holds no {name}.tum and is no store")
     group = group_poses(gt, name)
     missing = int((~np.isfinite(group.ground_truth).all(axis=(1, 2))).sum())
     if missing:

@@ -8,7 +8,6 @@ trajectories whose errors are known in closed form.
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,6 @@ from pipelines.cli import main
 from conftest import shared_dataset
 
 EUROC = "rpg-trajectory-evaluation-euroc-V1_02"
-BOX = {"q1": "q1", "median": "median", "q3": "q3", "whislo": "whislo", "whishi": "whishi", "n_fliers": "n_fliers"}
 
 
 @pytest.fixture(scope="module")

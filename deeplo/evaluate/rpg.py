@@ -131,7 +131,7 @@ class SubtrajectoryErrors:
         return {name: compute_statistics(self.errors[name]) for name in RELATIVE_METRICS}
 
 
-def relative_errors(ground_truth: np.ndarray, estimate: np.ndarray, length: float, scale: float = 1.0
+def subtrajectory_errors(ground_truth: np.ndarray, estimate: np.ndarray, length: float, scale: float = 1.0
                     ) -> SubtrajectoryErrors:
     """Errors of the sub-trajectories of ``length`` metres of matched poses (N, 4, 4), each aligned by its first state."""
     start, end = subtrajectory_ends(trajectory_distances(ground_truth), length, MAX_DISTANCE_FRACTION * length)
@@ -235,7 +235,7 @@ def evaluate_trajectory(
         times=np.asarray(estimate_times)[rows], ground_truth=matched_truth, estimate=matched, aligned=aligned,
         alignment=alignment, align_frames=align_frames, transform=transform, scale=scale,
         absolute=absolute_errors(matched_truth, aligned),
-        relative={float(L): relative_errors(matched_truth, matched, float(L), scale) for L in chosen},
+        relative={float(L): subtrajectory_errors(matched_truth, matched, float(L), scale) for L in chosen},
         num_estimate_poses=len(estimate), num_ground_truth_poses=len(ground_truth), ground_truth_length=length,
         percentages=None if lengths is not None else tuple(percentages),
     )
