@@ -100,3 +100,12 @@ sample:                               # `pipe make-sample` defaults
   kitti_frames: 120
   robotcar_length_m: 300              # metres of driving in the RobotCar-format traversal (0: none)
   seed: 0
+
+recipes:                              # `pipe train --recipe NAME`; every command-line flag overrides a recipe's value
+  paper: {}                           # the paper's settings (the trainer's defaults): Adam lr 1e-4, x0.5 every 20 epochs
+  quick:                              # short CPU budgets (the demo, the generalisation check): about 1000 steps
+    lr: 3.0e-4
+    schedule: cosine
+    lr_warmup_steps: 50
+    skip: 3
+    mirror: true

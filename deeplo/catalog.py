@@ -41,6 +41,14 @@ DATASET = {  # what every dataset section has, besides its list of sequences or 
 SUBMAPS = {"half_length": NUMBER, "spacing_mean": NUMBER, "spacing_sigma": NUMBER, "spacing_min": NUMBER,
            "spacing_max": NUMBER, "min_scan_spacing": NUMBER, "seed": int}
 INS = {"max_gap_us": int, "good_statuses": [str]}
+class Some(dict):
+    """A mapping schema whose keys may each be left out."""
+
+
+TRAINING = {"lr": NUMBER, "schedule": str, "lr_warmup_steps": int, "lr_step_epochs": int, "lr_gamma": NUMBER,
+            "weight_decay": NUMBER, "warmup_steps": int, "skip": int, "max_distance": NUMBER, "rotation_loss": str,
+            "reverse": bool, "mirror": bool, "yaw_deg": NUMBER, "width": int}
+RECIPE = Some({**TRAINING, **{mode: Some(TRAINING) for mode in ("sup", "uns", "auto")}})  # per-mode values win
 TYPES = {str: str}  # a mapping with free keys: traversal -> the paper's traversal type (Long, Alternate, Short)
 SCHEMA: dict[str, Any] = {
     "kitti": {**DATASET, "sequences": [str]},
@@ -48,6 +56,7 @@ SCHEMA: dict[str, Any] = {
 }
 OPTIONAL: dict[str, Any] = {  # sections a catalog may leave out (their stage then refuses to run)
     "oxford": {**DATASET, "traversals": [str], "types": TYPES, "extrinsics": OPTIONAL_STR, "submaps": SUBMAPS, "ins": INS},
+    "recipes": {str: RECIPE},  # `pipe train --recipe NAME`: named training settings
 }
 PATH_KEYS = ("raw_root", "url", "out", "extrinsics")
 
@@ -97,9 +106,10 @@ def _validate(value: Any, schema: Any, path: Path, where: str) -> None:
             if key not in schema:
                 raise CatalogError(f"{path}: unknown key {_join(where, key)!r} (expected one of {sorted(schema)})")
         for key, sub_schema in schema.items():
-            if key not in value:
+            if key in value:
+                _validate(value[key], sub_schema, path, _join(where, key))
+            elif not isinstance(schema, Some):
                 raise CatalogError(f"{path}: missing key {_join(where, key)!r}")
-            _validate(value[key], sub_schema, path, _join(where, key))
     elif isinstance(schema, list):
         if not isinstance(value, list):
             raise CatalogError(f"{path}: {where} must be a list, got {type(value).__name__}")

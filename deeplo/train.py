@@ -71,6 +71,7 @@ class TrainConfig:
     val: list[tuple[str, str]] = field(default_factory=list)  # validation groups (pairs with ground truth)
     out: str = "runs/deeplo"
     mode: str = "sup"  # sup | uns | auto
+    recipe: str = "paper"  # the catalog recipe the settings came from (`pipe train --recipe`); paper: these defaults
     epochs: int = 100
     batch_size: int = 8
     lr: float = 1e-4
@@ -129,7 +130,7 @@ def load_run_config(run_dir: Path) -> TrainConfig:
 def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[Any, Any]]:
     """``{setting: (config's value, recorded value)}`` where a resumed ``config`` departs from the run's.
 
-    Model settings are named ``model.<name>``; ``out``, ``resume`` and `RESUMABLE` do not count.
+    Nested settings are named ``model.<name>``, ``augmentation.<name>``; ``out``, ``resume`` and `RESUMABLE` do not count.
     """
     new, old = _flat(config.as_dict()), _flat(recorded.as_dict())
     ignored = {*RESUMABLE, "out", "resume"}
@@ -138,7 +139,10 @@ def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[A
 
 
 def _flat(values: dict[str, Any]) -> dict[str, Any]:
-    return {**{k: v for k, v in values.items() if k != "model"}, **{f"model.{k}": v for k, v in values.get("model", {}).items()}}
+    """Nested settings (``model``, ``augmentation``) as ``model.<name>`` keys."""
+    nested = ("model", "augmentation")
+    return {**{k: v for k, v in values.items() if k not in nested},
+            **{f"{part}.{k}": v for part in nested for k, v in values.get(part, {}).items()}}
 
 
 class EpochSampler(Sampler[int]):

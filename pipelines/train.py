@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Callable
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
 
@@ -22,11 +22,14 @@ import click
 from click.core import ParameterSource
 
 from deeplo import store
+from deeplo.augment import Augmentation
 from deeplo.model import ModelConfig
-from deeplo.train import MODES, TrainConfig, load_run_config, run_changes, train
+from deeplo.train import MODES, SCHEDULES, TrainConfig, load_run_config, run_changes, train
 from pipelines import common
 
 GROUP_OPTIONS = ("data", "dataset", "split")  # the options that choose the training groups
+AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg
+PAPER = "paper"  # the recipe of TrainConfig's defaults: the paper's settings
 
 
 def default(name: str):
@@ -73,25 +76,53 @@ def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: 
     return groups
 
 
+def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
+    """The settings of catalog recipe ``name`` for ``mode`` (its ``sup``/``uns``/``auto`` values over the common ones)."""
+    recipes = common.catalog(ctx).get("recipes", {})
+    if name not in recipes:
+        if name == PAPER:
+            return {}
+        raise click.ClickException(f"the catalog has no training recipe {name!r} (has {sorted(recipes) or 'none'})")
+    recipe = recipes[name]
+    return {**{k: v for k, v in recipe.items() if k not in MODES}, **recipe.get(mode, {})}
+
+
+def with_recipe(ctx: click.Context, options: dict[str, Any]) -> dict[str, Any]:
+    """``options`` with the recipe's values wherever the command line left the default."""
+    recipe = recipe_values(ctx, options["recipe"], options["mode"])
+    return {**options, **{k: v for k, v in recipe.items() if ctx.get_parameter_source(k) in _DEFAULTS}}
+
+
+def config_values(options: dict[str, Any], model: ModelConfig = ModelConfig()) -> dict[str, Any]:
+    """Flat command options as `TrainConfig` fields (the augmentation and width options nested)."""
+    values = {k: v for k, v in options.items() if k not in (*AUGMENTATION_OPTIONS, "width")}
+    if any(k in options for k in AUGMENTATION_OPTIONS):
+        values["augmentation"] = Augmentation(**{k: options[k] for k in AUGMENTATION_OPTIONS})
+    if "width" in options:
+        values["model"] = replace(model, width=options["width"])
+    return values
+
+
 def _store_key(url: str) -> str:
     """A store URL in one spelling: local paths (``file://`` ones too) absolute, no trailing slash."""
     local = url.removeprefix("file://")
     return local.rstrip("/") if "://" in local else str(Path(local).resolve())
 
 
-def resumed_config(ctx: click.Context, options: dict[str, Any], width: int,
+def resumed_config(ctx: click.Context, options: dict[str, Any],
                    train_groups: Callable[[], list[tuple[str, str]]],
                    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
     recorded = load_run_config(Path(options["out"]))
-    given = {name for name in ctx.params if ctx.get_parameter_source(name) not in (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP)}
-    wanted = {name: options[name] for name in given & set(options) - {"out", "resume"}}
+    given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}
+    chosen = {name: options[name] for name in given & set(options) - {"out", "resume"}}
+    if given & set(AUGMENTATION_OPTIONS):  # the recorded values of the augmentation options not given
+        chosen = {**asdict(recorded.augmentation), **chosen}
+    wanted = config_values(chosen, recorded.model)
     if given & set(GROUP_OPTIONS):
         wanted["train"] = train_groups()
     if "val" in given:
         wanted["val"] = val_groups(wanted.get("train", recorded.train))
-    if "width" in given:
-        wanted["model"] = replace(recorded.model, width=width)
     config = replace(recorded, **wanted, out=options["out"], resume=True)
     changes = run_changes(recorded, config)
     if changes:
@@ -100,11 +131,14 @@ def resumed_config(ctx: click.Context, options: dict[str, Any], width: int,
     return config
 
 
+_DEFAULTS = (ParameterSource.DEFAULT, ParameterSource.DEFAULT_MAP)
+
+
 def _option(key: str, given: set[str]) -> str:
     """The option that sets a config key."""
     if key == "train":
         return "--" + next(name for name in GROUP_OPTIONS if name in given)
-    return "--" + key.removeprefix("model.").replace("_", "-")
+    return "--" + key.removeprefix("model.").removeprefix("augmentation.").replace("_", "-")
 
 
 def _show(value: Any) -> str:
@@ -124,8 +158,13 @@ def _show(value: Any) -> str:
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Run folder (config, metrics, checkpoints); a run there is replaced unless --resume.")
 @click.option("--epochs", type=click.IntRange(min=1), default=default("epochs"), show_default=True)
 @click.option("--batch-size", type=click.IntRange(min=1), default=default("batch_size"), show_default=True)
-@click.option("--lr", type=float, default=default("lr"), show_default=True)
-@click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="StepLR: multiply the learning rate by 0.5 every this many epochs.")
+@click.option("--recipe", default=PAPER, show_default=True,
+              help="Named settings from the catalog's recipes (paper: the paper's; quick: short CPU budgets); flags override them.")
+@click.option("--lr", type=float, default=default("lr"), show_default=True, help="Peak learning rate.")
+@click.option("--schedule", type=click.Choice(SCHEDULES), default=default("schedule"), show_default=True,
+              help="step: x0.5 every --lr-step-epochs (the paper); cosine: to zero over the run (--max-steps or --epochs).")
+@click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="step schedule: multiply the learning rate by 0.5 every this many epochs.")
+@click.option("--lr-warmup-steps", type=click.IntRange(min=0), default=default("lr_warmup_steps"), show_default=True, help="Linear learning-rate ramp over the first steps.")
 @click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="DataLoader worker processes.")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=default("device"), show_default=True)
 @click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast, CUDA only (ignored with a warning elsewhere). Off: fp32, as the paper.")
@@ -137,12 +176,16 @@ def _show(value: Any) -> str:
 @click.option("--warmup-steps", type=click.IntRange(min=0), default=default("warmup_steps"), show_default=True,
               help="uns/auto from scratch: first steps towards a fixed 1 m forward motion (skipped with --init-from).")
 @click.option("--skip", type=click.IntRange(min=1), default=default("skip"), show_default=True, help="Frame skipping: pairs (t, t+k) for k = 1..SKIP.")
+@click.option("--reverse/--no-reverse", default=Augmentation.reverse, show_default=True, help="Augment: half the pairs reversed in time (inverse pose).")
+@click.option("--mirror/--no-mirror", default=Augmentation.mirror, show_default=True, help="Augment: half the pairs mirrored left-right (pose mirrored).")
+@click.option("--yaw-deg", type=click.FloatRange(min=0, max=180), default=Augmentation.yaw_deg, show_default=True,
+              help="Augment: both frames turned about the vertical by up to this many degrees (whole pixels; 360 deg images).")
 @click.option("--rotation-loss", type=click.Choice(["euler", "quaternion"]), default=default("rotation_loss"), show_default=True)
 @click.option("--max-distance", type=float, default=default("max_distance"), show_default=True, help="Association gate of the ICP loss (m).")
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
 @click.pass_context
-def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, width: int, **options) -> None:
+def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, **options) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
     options["out"] = str(options["out"])
     options["init_from"] = str(options["init_from"]) if options["init_from"] else None
@@ -152,10 +195,10 @@ def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dat
 
     try:
         if options["resume"]:
-            config = resumed_config(ctx, options, width, train_groups, lambda groups: validation_groups(ctx, val, groups))
+            config = resumed_config(ctx, options, train_groups, lambda groups: validation_groups(ctx, val, groups))
         else:
             groups = train_groups()
-            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), model=ModelConfig(width=width), **options)
+            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, options)))
         result = train(config)
     except (ValueError, KeyError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None

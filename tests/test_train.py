@@ -31,7 +31,7 @@ from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.losses import LossBalance
-from deeplo.train import EpochSampler, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train, with_targets
+from deeplo.train import EpochSampler, LearningRate, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train, with_targets
 from pipelines.train import command, parse_data
 from conftest import REPO_CATALOG, changed_catalog
 
@@ -459,3 +459,36 @@ def test_unsupervised_warm_up_runs_from_scratch_only(init_from, expected):
     assert set(terms) == expected
     if init_from is None:  # the target is 1 m forward, so a zero motion is 1 m off in translation
         assert terms["t"].item() == pytest.approx(1.0)
+
+
+def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
+    from pipelines.cli import main
+
+    def change(catalog):
+        catalog["recipes"]["fast"] = {"lr": 2e-3, "schedule": "cosine", "skip": 2, "mirror": True, "uns": {"skip": 1}}
+
+    path = changed_catalog(change, tmp_path)
+    common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--workers", "0",
+              "--width", "8", "--device", "cpu"]  # fmt: skip
+    runs = {"sup": ["--recipe", "fast", "--lr", "5e-4"], "uns": ["--recipe", "fast", "--mode", "uns"], "paper": []}
+    for name, extra in runs.items():
+        result = CliRunner().invoke(main, [*common, "--out", str(tmp_path / name), *extra])
+        assert result.exit_code == 0, result.output
+    sup, uns, paper = (json.loads((tmp_path / name / "config.json").read_text()) for name in runs)
+    assert (sup["recipe"], sup["lr"], sup["schedule"], sup["skip"], sup["augmentation"]["mirror"]) == ("fast", 5e-4, "cosine", 2, True)
+    assert (uns["lr"], uns["skip"]) == (2e-3, 1)  # the recipe's per-mode value wins over its common one
+    defaults = TrainConfig(train=[])
+    assert (paper["recipe"], paper["lr"], paper["schedule"], paper["skip"]) == ("paper", defaults.lr, "step", 1)
+    assert paper["augmentation"] == {"reverse": False, "mirror": False, "yaw_deg": 0.0}
+    unknown = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "x"), "--recipe", "nope"])
+    assert unknown.exit_code != 0 and "no training recipe 'nope'" in error_line(unknown)
+    resumed = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "sup"), "--resume", "--max-steps", "2", "--no-mirror"])
+    assert resumed.exit_code != 0 and "--mirror False differs from the run's True" in error_line(resumed)
+
+
+def test_learning_rate_schedules():
+    paper = LearningRate(TrainConfig(train=[], lr=1e-4), batches_per_epoch=10)
+    assert [paper(s) for s in (0, 199, 200, 400)] == pytest.approx([1e-4, 1e-4, 5e-5, 2.5e-5])  # x0.5 every 20 epochs
+    quick = LearningRate(TrainConfig(train=[], lr=1e-3, schedule="cosine", lr_warmup_steps=10, max_steps=100), 7)
+    assert quick(0) == pytest.approx(1e-4 * 0.5 * (1 + np.cos(0))) and quick(9) == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 0.09)))
+    assert quick(50) == pytest.approx(5e-4) and quick(100) == pytest.approx(0.0)
