@@ -1,17 +1,22 @@
-"""Learning check: does DeepLO learn on generated data, in each mode, within a fixed budget?
+"""Does DeepLO learn odometry that transfers to a drive it never saw? Learning curves and the held-out check.
 
-    python benchmarks/learn.py [--steps 150] [--train-frames 200] [--held-out-frames 120] [--width 32]
+    python benchmarks/learn.py [--seeds 11,12,13] [--steps 1000] [--every 100] [--recipe quick] [--out learn]
 
-Writes three synthetic KITTI-format sequences (00 to train with ground truth, 02 to train
-without it, 01 held out), ingests them, trains ``sup`` (on 00), ``uns`` (on 00, ground
-truth unused) and ``auto`` (00 supervised + 02 unsupervised) for the same number of
-steps, and prints the per-pair translation / rotation error on 01 next to the identity
-and constant-velocity baselines (the latter repeats 01's mean ground-truth motion: the
-best constant velocity in hindsight).
+Per seed S, as a user would: ``pipe make-sample --frames 600 --held-out-frames 300 --robotcar-length 0
+--seed S`` (00 drives seed S, 01 seed S+1), ``pipe ingest-kitti``, then for each mode ``pipe train
+--data STORE:00 --mode MODE --max-steps N --batch-size 8 --device cpu --seed 1 --recipe R`` (the
+unsupervised run sees no ground truth; nothing is chosen on 01), run in pieces of ``--every``
+steps with ``--resume`` (exact, so the curve is that of one run) to measure the mean per-pair
+error on the training drive and on the held-out drive after each piece. Prints the final table
+next to the identity and the best constant velocity (01's mean ground-truth motion), the ratio to
+the better of the two, and writes ``OUT/learning_curve_S.png``, ``OUT/learn.json`` and the final
+checkpoints ``OUT/<mode>_S.pt``.
 """
 
 from __future__ import annotations
 
+import json
+import shutil
 import tempfile
 import time
 from pathlib import Path
@@ -20,67 +25,126 @@ import click
 import numpy as np
 import torch
 from click.testing import CliRunner
+from matplotlib.figure import Figure
 
 from deeplo.baselines import constant_velocity
 from deeplo.data import FramePairs
-from deeplo.model import ModelConfig
-from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.train import TrainConfig, pair_metrics, train
+from deeplo.evaluate.plots import save_png
+from deeplo.infer import predict_motions
+from deeplo.train import load_model, pair_metrics
 from deeplo.trajectories import group_poses
 from pipelines.cli import main
 
-TRAIN, HELD_OUT, UNLABELLED = "00", "01", "02"
+TRAIN, HELD_OUT = "00", "01"
 
 
-def make_store(work: Path, train_frames: int, held_out_frames: int) -> str:
-    """Generate and ingest the three sequences; sequence 02 has no poses file (no ground truth)."""
-    root = work / "dataset"
-    for sequence, frames, seed in ((TRAIN, train_frames, 0), (HELD_OUT, held_out_frames, 1), (UNLABELLED, train_frames, 2)):
-        write_kitti_sequence(root, sequence, n_frames=frames, seed=seed)
-    (root / "poses" / f"{UNLABELLED}.txt").unlink()
-    url = str(work / "kitti.zarr")
-    result = CliRunner().invoke(main, ["ingest-kitti", "--root", str(root), "--sequences", "00-02", "--out", url, "--workers", "2"])
+def pipe(*args: str) -> None:
+    result = CliRunner().invoke(main, [str(a) for a in args])
     if result.exit_code:
-        raise RuntimeError(result.output)
+        raise RuntimeError(f"pipe {' '.join(map(str, args))}:\n{result.output[-3000:]}")
+
+
+def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -> str:
+    pipe("make-sample", "--out", work / "sample", "--frames", train_frames, "--held-out-frames", held_out_frames,
+         "--robotcar-length", 0, "--held-out-robotcar-length", 0, "--seed", seed)
+    url = str(work / "kitti.zarr")
+    pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url, "--workers", 2)
     return url
 
 
-def baseline_errors(url: str) -> dict[str, dict[str, float]]:
-    """Per-pair errors of the identity and constant-velocity motions on the held-out sequence."""
-    pairs = FramePairs([(url, HELD_OUT)])
-    group = group_poses(url, HELD_OUT)
-    steady = constant_velocity(group)[1]  # the trajectory starts at the identity: pose 1 is the step
-    return {
-        "identity": pair_metrics(pairs, {i: np.eye(4) for i in range(len(pairs))}),
-        "constant velocity": pair_metrics(pairs, {i: steady for i in range(len(pairs))}),
-    }
+def errors(url: str, group: str, motions: dict[int, np.ndarray]) -> tuple[float, float]:
+    metrics = pair_metrics(FramePairs([(url, group)]), motions)
+    return metrics["val_t_err"], metrics["val_r_err"]
+
+
+def baselines(url: str, group: str) -> dict[str, tuple[float, float]]:
+    n = len(FramePairs([(url, group)]))
+    steady = constant_velocity(group_poses(url, group))[1]  # the trajectory starts at the identity: pose 1 is the step
+    return {"identity": errors(url, group, {i: np.eye(4) for i in range(n)}),
+            "constant velocity": errors(url, group, {i: steady for i in range(n)})}
+
+
+def model_errors(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
+    motions = predict_motions(load_model(checkpoint), url, group).motions
+    return errors(url, group, dict(enumerate(motions)))
+
+
+def learning_curve(url: str, run: Path, mode: str, steps: int, every: int, recipe: str) -> list[dict[str, float]]:
+    """Train ``mode`` to ``steps`` in pieces of ``every``; errors on both drives after each piece."""
+    curve = []
+    for done in range(every, steps + every, every):
+        done = min(done, steps)
+        resume = ["--resume"] if curve else ["--data", f"{url}:{TRAIN}", "--mode", mode, "--batch-size", 8,
+                                             "--device", "cpu", "--seed", 1, "--recipe", recipe]
+        pipe("train", "--out", run, "--max-steps", done, "--log-every", 50, *resume)
+        point = {"step": done}
+        for name, group in (("train", TRAIN), ("held_out", HELD_OUT)):
+            point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, run / "last.pt", group)
+        curve.append(point)
+        click.echo(f"  {mode} step {done}: train {point['train_t']:.3f} m / {point['train_r']:.3f} deg, "
+                   f"held out {point['held_out_t']:.3f} m / {point['held_out_r']:.3f} deg")
+        if done == steps:
+            break
+    return curve
+
+
+def plot_curves(path: Path, seed: int, curves: dict[str, list[dict]], reference: dict[str, tuple[float, float]]) -> Path:
+    figure = Figure(figsize=(11, 4))
+    for column, (unit, axes) in enumerate(zip(("t", "r"), figure.subplots(1, 2))):
+        for mode, curve in curves.items():
+            steps = [p["step"] for p in curve]
+            line, = axes.plot(steps, [p[f"held_out_{unit}"] for p in curve], "o-", label=f"{mode}: held-out drive")
+            axes.plot(steps, [p[f"train_{unit}"] for p in curve], "o--", color=line.get_color(), alpha=0.6,
+                      label=f"{mode}: training drive")
+        for (name, values), style in zip(reference.items(), (":", "-.")):
+            axes.axhline(values[column], color="grey", linestyle=style, label=f"{name} (held out)")
+        axes.set(xlabel="optimiser step (batch 8)", ylabel="mean per-pair " + ("translation error (m)" if unit == "t" else "rotation error (deg)"))
+        axes.grid(alpha=0.3)
+    axes.legend(fontsize=7)
+    figure.suptitle(f"DeepLO learning curves, generated drives: train seed {seed}, held out seed {seed + 1}")
+    return save_png(figure, path)
 
 
 @click.command()
-@click.option("--steps", default=150, show_default=True, help="Optimiser steps per mode.")
-@click.option("--train-frames", default=200, show_default=True)
-@click.option("--held-out-frames", default=120, show_default=True)
-@click.option("--batch-size", default=8, show_default=True)
-@click.option("--width", default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
+@click.option("--seeds", default="11,12,13", show_default=True, help="Drive seeds (00: S, held-out 01: S+1).")
+@click.option("--modes", default="sup,uns", show_default=True)
+@click.option("--steps", default=1000, show_default=True)
+@click.option("--every", default=1000, show_default=True, help="Measure both drives every this many steps (the curve).")
+@click.option("--recipe", default="quick", show_default=True)
+@click.option("--train-frames", default=600, show_default=True)
+@click.option("--held-out-frames", default=300, show_default=True)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
-def benchmark(steps: int, train_frames: int, held_out_frames: int, batch_size: int, width: int, threads: int) -> None:
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True)
+def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train_frames: int, held_out_frames: int,
+              threads: int, out: Path) -> None:
     torch.set_num_threads(threads)
-    with tempfile.TemporaryDirectory() as tmp:
-        work = Path(tmp)
-        url = make_store(work, train_frames, held_out_frames)
-        rows = baseline_errors(url)
-        runs = {"sup": [TRAIN], "uns": [TRAIN], "auto": [TRAIN, UNLABELLED]}
-        for mode, groups in runs.items():
-            started = time.perf_counter()
-            config = TrainConfig(train=[(url, g) for g in groups], val=[(url, HELD_OUT)], out=str(work / mode), mode=mode,
-                                 epochs=10_000, max_steps=steps, batch_size=batch_size, workers=0, log_every=steps,
-                                 model=ModelConfig(width=width))
-            rows[f"DeepLO {mode}"] = train(config)
-            print(f"{mode}: {steps} steps in {time.perf_counter() - started:.0f} s")
-    print(f"\nheld-out sequence {HELD_OUT} ({held_out_frames - 1} pairs), per-pair error after {steps} steps of batch {batch_size}:")
-    print(f"{'method':20s} {'t err (m)':>10s} {'r err (deg)':>12s}")
-    for method, metrics in rows.items():
-        print(f"{method:20s} {metrics['val_t_err']:10.3f} {metrics['val_r_err']:12.3f}")
+    out.mkdir(parents=True, exist_ok=True)
+    rows, results = [], {}
+    for seed in map(int, seeds.split(",")):
+        with tempfile.TemporaryDirectory() as tmp:
+            work = Path(tmp)
+            url = make_store(work, seed, train_frames, held_out_frames)
+            reference = baselines(url, HELD_OUT)
+            best = tuple(min(values[i] for values in reference.values()) for i in (0, 1))
+            curves = {}
+            for mode in modes.split(","):
+                started = time.perf_counter()
+                curves[mode] = learning_curve(url, work / mode, mode, steps, every, recipe)
+                final = curves[mode][-1]
+                ratio = (final["held_out_t"] / best[0], final["held_out_r"] / best[1])
+                rows.append((seed, f"DeepLO {mode}", final["held_out_t"], final["held_out_r"], *ratio))
+                click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")
+                shutil.copyfile(work / mode / "last.pt", out / f"{mode}_{seed}.pt")  # for benchmarks/real_kitti.py
+            rows += [(seed, name, t, r, t / best[0], r / best[1]) for name, (t, r) in reference.items()]
+            results[seed] = {"baselines": reference, "curves": curves}
+            plot_curves(out / f"learning_curve_{seed}.png", seed, curves, reference)
+    (out / "learn.json").write_text(json.dumps({"recipe": recipe, "steps": steps, "results": results}, indent=1))
+    click.echo(f"\nheld-out drive 01, mean per-pair error after {steps} steps of batch 8 (recipe {recipe}); "
+               "ratio: to the better of identity and constant velocity")
+    click.echo(f"{'seed':>4s} {'method':18s} {'t err (m)':>10s} {'r err (deg)':>12s} {'t ratio':>8s} {'r ratio':>8s}")
+    for seed, method, t, r, t_ratio, r_ratio in rows:
+        click.echo(f"{seed:4d} {method:18s} {t:10.3f} {r:12.3f} {t_ratio:8.2f} {r_ratio:8.2f}")
+    click.echo(f"curves: {out}/learning_curve_*.png")
 
 
 if __name__ == "__main__":

@@ -42,6 +42,9 @@ class ModelConfig:
     vertex_scale: float = 10.0  # metres per network input unit
     difference: bool = True  # add the per-pixel change between the two frames (vertex in metres, clipped) as input
     difference_clip: float = 5.0  # metres
+    match_columns: int = 0  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
+    match_step: int = 2  # columns between two shifts
+    match_tolerance: float = 0.02  # relative range difference of a good match
     groups: int = 8  # GroupNorm groups
 
     def __post_init__(self) -> None:
@@ -138,7 +141,7 @@ class DeepLO(nn.Module):
         super().__init__()
         self.config = config
         c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
-        self.vertex_net = FeatureNet(c_in, config)
+        self.vertex_net = FeatureNet(c_in + len(self.shifts), config)
         self.normal_net = FeatureNet(c_in, config)
         self.pose_net = PoseNet(config)
 
@@ -154,7 +157,29 @@ class DeepLO(nn.Module):
         if c.validity:
             valid = torch.cat([_valid(frame_t), _valid(frame_t1)], dim=1)
             vertex, normal = torch.cat([vertex, valid], dim=1), torch.cat([normal, valid], dim=1)
+        if self.shifts:
+            vertex = torch.cat([vertex, column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1),
+                                                       self.shifts, c.match_tolerance)], dim=1)
         return self.pose_net(self.vertex_net(vertex) + self.normal_net(normal))
+
+    @property
+    def shifts(self) -> tuple[int, ...]:
+        return tuple(range(-self.config.match_columns, self.config.match_columns + 1, self.config.match_step))
+
+
+def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:
+    """(B, S, H, W): for each shift s, how well pixel (r, c) of frame t matches pixel (r, c + s) of frame t+1 in range.
+
+    ``exp(-|rho_t1 - rho_t| / (tolerance rho_t))`` where both hold a point, else 0; columns wrap. A turn
+    of the sensor by ``a`` degrees about the vertical moves the scene by ``a / res_h`` columns, so the
+    best-matching shift tells the turn, which a convolution alone would have to learn to find.
+    """
+    matches = []
+    for shift in shifts:
+        moved = torch.roll(range_t1, -shift, dims=-1)  # moved[c] = range_t1[c + shift]
+        score = torch.exp(-(moved - range_t).abs() / (tolerance * range_t).clamp_min(1e-6))
+        matches.append(torch.where((range_t > 0) & (moved > 0), score, 0.0))
+    return torch.stack(matches, dim=1)
 
 
 def _valid(frame: Tensor) -> Tensor:

@@ -1,21 +1,19 @@
-"""`pipe demo`: every stage once, on generated data, on CPU in a few minutes; ends with DIR/report.md.
+"""`pipe demo`: every stage once, on generated data, on CPU; ends with DIR/report.md.
 
-The steps (each a `pipe` command, called in-process):
+The steps (each a `pipe` command or its function, called in-process):
 
-1. ``make-sample``: KITTI-format sequences 00 (train) and 01 (held out), a RobotCar-format traversal;
+1. ``make-sample``: KITTI-format sequences 00 (train) and 01 (held out, another seed), RobotCar-format
+   traversals 2014-05-14-13-50-20 (train) and 2014-06-25-16-22-15 (held out, another seed);
 2. ``ingest-kitti`` and ``build-oxford-submaps``: the Zarr stores;
-3. ``train`` (its function, `deeplo.train.train`): supervised and unsupervised on KITTI 00
-   (validated on 01), then the supervised weights fine-tuned on the RobotCar traversal with the
-   unsupervised loss (``init_from``, without the warm-up towards a fixed motion);
+3. ``train`` with the catalog's ``quick`` recipe: supervised and unsupervised on KITTI 00, without
+   validation (nothing is chosen on held-out data, and the unsupervised run sees no ground truth);
+   then each fine-tuned on the training traversal's submaps (``init_from``): DeepLO-S supervised on
+   its INS poses, DeepLO-U unsupervised;
 4. ``infer``: both KITTI models and the baselines (identity, constant velocity, KISS-ICP when
-   installed) on 01; the KITTI model before and after fine-tuning, and the baselines, on the traversal;
-5. ``evaluate``: Table I, ATE / RPE and plots for each dataset;
+   installed) on 01; StereoVO, DeepLO-S, DeepLO-U and the baselines on the held-out traversal;
+5. ``evaluate``: Table I with ATE / RPE on 01; Table II and Fig. 7 (the tutorial's metrics) on the traversal;
 6. figures: ``show`` (Fig. 2), ``loss-landscape`` (Fig. 5), ``map`` (Fig. 1);
-7. ``report.md``: every number and figure, with links.
-
-There is one synthetic traversal, so the fine-tuned model is evaluated on the traversal it was
-fine-tuned on; the fine-tuning uses no ground truth (unsupervised), so this is test-time
-adaptation, not a held-out result.
+7. ``report.md``: every number and figure, with links, and whether DeepLO beat the baselines.
 """
 
 from __future__ import annotations
@@ -29,11 +27,13 @@ from pathlib import Path
 import click
 
 from deeplo.baselines import kiss_icp_available
-from deeplo.model import ModelConfig
 from deeplo.train import TrainConfig
 from deeplo.train import train as train_run
-from pipelines import build_oxford_submaps, evaluate, figures, infer, ingest_kitti, make_sample
-from pipelines.make_sample import HELD_OUT_SEQUENCE, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE
+from pipelines import build_oxford_submaps, evaluate, evaluate_oxford, figures, infer, ingest_kitti, make_sample
+from pipelines.make_sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE
+from pipelines.train import config_values, recipe_values
+
+RECIPE = "quick"
 
 
 @dataclass(frozen=True)
@@ -42,7 +42,7 @@ class DemoSize:
 
     train_frames: int  # KITTI 00
     held_out_frames: int  # KITTI 01: > ~200 frames (100 m) for the devkit's shortest segment
-    robotcar_length_m: float
+    robotcar_length_m: float  # each traversal
     steps: int  # optimiser steps of each KITTI run
     finetune_steps: int
     batch_size: int
@@ -53,9 +53,11 @@ class DemoSize:
 
 
 SIZES = {
-    "full": DemoSize(200, 300, 300.0, 40, 20, 8, 8, "0.5,2", "0.01,0.05", 31),
-    "small": DemoSize(40, 220, 300.0, 12, 6, 4, 8, "0.3,1.5", "0.02,0.1", 9),
+    "large": DemoSize(600, 300, 300.0, 1000, 100, 8, 32, "0.5,2", "0.01,0.05", 31),
+    "default": DemoSize(300, 300, 200.0, 250, 30, 8, 32, "0.5,2", "0.02,0.1", 21),
+    "small": DemoSize(40, 220, 120.0, 12, 4, 4, 8, "0.3,1.5", "0.02,0.1", 9),
 }
+BASELINES = {"Identity": "identity", "Constant velocity": "constant-velocity"}
 
 
 class Demo:
@@ -71,12 +73,13 @@ class Demo:
 
     def run(self) -> Path:
         """All steps; returns the report's path."""
+        kitti_train, oxford_train = [(self.kitti, TRAIN_SEQUENCE)], [(self.oxford, ROBOTCAR_TRAVERSAL)]
         self._step("make sample data", self.make_sample)
         self._step("ingest KITTI", self.ingest_kitti)
         self._step("build Oxford submaps", self.build_oxford_submaps)
-        self._step("train supervised (KITTI)", lambda: self.train("kitti-sup", "sup", self.kitti_train, self.size.steps))
-        self._step("train unsupervised (KITTI)", lambda: self.train("kitti-uns", "uns", self.kitti_train, self.size.steps))
-        self._step("fine-tune KITTI -> Oxford (unsupervised)", self.finetune)
+        self._step("train supervised (KITTI)", lambda: self.train("kitti-sup", "sup", kitti_train, self.size.steps))
+        self._step("train unsupervised (KITTI)", lambda: self.train("kitti-uns", "uns", kitti_train, self.size.steps))
+        self._step("fine-tune on Oxford (DeepLO-S, DeepLO-U)", lambda: self.finetune(oxford_train))
         self._step("infer", self.infer)
         self._step("evaluate", self.evaluate)
         self._step("figures", self.make_figures)
@@ -90,42 +93,38 @@ class Demo:
 
     def ingest_kitti(self) -> None:
         self.ctx.invoke(ingest_kitti.command, root=self.sample / "kitti", sequences=f"{TRAIN_SEQUENCE},{HELD_OUT_SEQUENCE}",
-                        out=self.kitti, workers=1)
+                        out=self.kitti, workers=2)
 
     def build_oxford_submaps(self) -> None:
-        self.ctx.invoke(build_oxford_submaps.command, root=self.sample / "robotcar", traversals=ROBOTCAR_TRAVERSAL,
-                        out=self.oxford, workers=1)
-
-    @property
-    def kitti_train(self) -> list[tuple[str, str]]:
-        return [(self.kitti, TRAIN_SEQUENCE)]
+        self.ctx.invoke(build_oxford_submaps.command, root=self.sample / "robotcar",
+                        traversals=f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", out=self.oxford, workers=2)
 
     def train(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> None:
-        """`pipe train`'s function: ``steps`` optimiser steps (validated on KITTI 01 unless ``val`` is given)."""
-        options.setdefault("val", [(self.kitti, HELD_OUT_SEQUENCE)])
-        config = TrainConfig(train=groups, out=str(self.runs / name), mode=mode,
-                             epochs=10_000, max_steps=steps, batch_size=self.size.batch_size, workers=0,
-                             log_every=max(1, steps // 4), model=ModelConfig(width=self.size.width), **options)
+        """`pipe train --recipe quick`'s function for ``steps`` optimiser steps, without validation."""
+        recipe = config_values({**recipe_values(self.ctx, RECIPE, mode), "width": self.size.width})
+        config = TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
+                             max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 4),
+                             **recipe, **options)
         result = train_run(config)
-        click.echo(f"train: {name}: {result['step']} steps" + "".join(f", {k} {v:.4g}" for k, v in result.items() if k != "step"))
+        click.echo(f"train: {name}: {result['step']} steps")
 
-    def finetune(self) -> None:
-        """Unsupervised, from the supervised KITTI weights (the trainer skips the warm-up with ``init_from``)."""
-        self.train("kitti-to-oxford", "uns", [(self.oxford, ROBOTCAR_TRAVERSAL)], self.size.finetune_steps,
-                   val=[(self.oxford, ROBOTCAR_TRAVERSAL)], init_from=str(self.runs / "kitti-sup" / "last.pt"),
-                   allow_other_maps=True)  # KITTI's projection -> the submaps'
+    def finetune(self, groups: list[tuple[str, str]]) -> None:
+        """The KITTI models on the training traversal: DeepLO-S on its INS poses, DeepLO-U without them."""
+        for name, mode in (("oxford-sup", "sup"), ("oxford-uns", "uns")):
+            self.train(name, mode, groups, self.size.finetune_steps, init_from=str(self.runs / f"kitti-{mode}" / "last.pt"),
+                       allow_other_maps=True)  # KITTI's projection -> the submaps'
 
     def infer(self) -> None:
-        kitti_models = {"DeepLO (sup)": "kitti-sup", "DeepLO (uns)": "kitti-uns"}
-        oxford_models = {"DeepLO (KITTI sup)": "kitti-sup", "DeepLO (KITTI -> Oxford)": "kitti-to-oxford"}
-        baselines = {"Identity": "identity", "Constant velocity": "constant-velocity"}
-        for dataset, data, group, models in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti_models),
-                                             ("oxford", self.oxford, ROBOTCAR_TRAVERSAL, oxford_models)):
-            runs = {method: {"checkpoint": self.runs / run / "last.pt", "allow_other_maps": dataset == "oxford"}
-                    for method, run in models.items()}
-            runs |= {method: {"baseline": baseline} for method, baseline in baselines.items()}
-            if dataset == "kitti" and kiss_icp_available():
-                runs["KISS-ICP"] = {"baseline": "kiss-icp"}
+        kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
+                 "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"}}
+        oxford = {"StereoVO": {"baseline": "stereo-vo"},
+                  "DeepLO-S": {"checkpoint": self.runs / "oxford-sup" / "last.pt"},
+                  "DeepLO-U": {"checkpoint": self.runs / "oxford-uns" / "last.pt"}}
+        baselines = {method: {"baseline": baseline} for method, baseline in BASELINES.items()}
+        if kiss_icp_available():
+            kitti["KISS-ICP"] = {"baseline": "kiss-icp"}
+        for dataset, data, group, runs in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti | baselines),
+                                           ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford | baselines)):
             for method, source in runs.items():
                 folder = self.predictions / dataset / evaluate.slug(method)
                 speeds = infer.infer_groups(data, [group], folder, batch_size=self.size.batch_size, **source)
@@ -133,8 +132,9 @@ class Demo:
                 self.speeds[dataset][method] = speeds[group]
 
     def evaluate(self) -> None:
-        for dataset, data, group in (("kitti", self.kitti, HELD_OUT_SEQUENCE), ("oxford", self.oxford, ROBOTCAR_TRAVERSAL)):
-            evaluate.evaluate_methods(self.methods[dataset], data, [group], self.evaluations / dataset, alignment="se3")
+        evaluate.evaluate_methods(self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3")
+        evaluate_oxford.evaluate_traversals(self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford",
+                                            alignment="se3")
 
     def make_figures(self) -> None:
         self.ctx.invoke(figures.show_command, data=self.kitti, group=HELD_OUT_SEQUENCE, frame=self.size.held_out_frames // 2,
@@ -149,15 +149,15 @@ class Demo:
     # --- report --------------------------------------------------------------------------------
 
     def write_report(self) -> Path:
-        """``report.md``: the tables, training results, speeds, figures and step times, with links."""
+        """``report.md``: the verdict, the tables, training, speeds, figures and step times, with links."""
         lines = ["# deeplo demo report", "",
                  f"Generated data (`pipe make-sample`), size `{self.size_name}` ({_fields(self.size)}); "
-                 f"total {sum(self.timings.values()):.0f} s on this machine.", "",
-                 f"The networks train for {self.size.steps} steps ({self.size.finetune_steps} to fine-tune) on CPU: the DeepLO "
-                 "rows show that every stage runs, not the method's accuracy (the paper trains for about 100 epochs).", ""]
+                 f"total {sum(self.timings.values()):.0f} s on this machine. Training recipe `{RECIPE}` "
+                 f"(`data_catalog.yaml`), {self.size.steps} steps of batch {self.size.batch_size} per KITTI model, "
+                 f"{self.size.finetune_steps} to fine-tune on Oxford; no validation set, the models are their last weights.", ""]
+        lines += self._verdict_section()
         lines += self._evaluation_section("kitti", f"KITTI-format held-out sequence {HELD_OUT_SEQUENCE} (camera-0 frame)")
-        lines += self._evaluation_section("oxford", f"RobotCar-format traversal {ROBOTCAR_TRAVERSAL}, 80 m submaps (sensor frame; "
-                                                    "the fine-tuned model saw this traversal without ground truth)")
+        lines += self._oxford_section()
         lines += self._training_section() + self._figures_section()
         lines += ["## Steps", "", "| Step | Seconds |", "| --- | ---: |",
                   *(f"| {name} | {seconds:.1f} |" for name, seconds in self.timings.items()), ""]
@@ -165,9 +165,28 @@ class Demo:
         report.write_text("\n".join(lines))
         return report
 
+    def _verdict_section(self) -> list[str]:
+        """Whether each DeepLO model beats the better baseline on 01, in t_rel and per-pair errors (measured here)."""
+        methods = json.loads((self.evaluations / "kitti" / "metrics.json").read_text())["methods"]
+        scores = {method: _scores(numbers["sequences"][HELD_OUT_SEQUENCE]) for method, numbers in methods.items()}
+        best = {key: min(scores[b][key] for b in BASELINES) for key in SCORES}
+        lines = ["## Does DeepLO beat the baselines on the held-out sequence?", "",
+                 f"Sequence {HELD_OUT_SEQUENCE}, another seed than the training drive; better of identity and constant velocity "
+                 "(the sequence's mean ground-truth motion) in each column.", "",
+                 "| Method | " + " | ".join(SCORES.values()) + " | Ahead of both baselines in all |",
+                 "| --- |" + " ---: |" * (len(SCORES) + 1)]
+        for method, score in scores.items():
+            ahead = "yes" if all(score[k] < best[k] for k in SCORES) else "no"
+            cells = [f"{score[k]:.3f}" for k in SCORES] + ([ahead] if method.startswith("DeepLO") else ["-"])
+            lines.append(f"| {method} | " + " | ".join(cells) + " |")
+        lines.append("")
+        if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
+            lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
+                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 15 minutes on 2 cores).", ""]
+        return lines
+
     def _evaluation_section(self, dataset: str, title: str) -> list[str]:
         folder = self.evaluations / dataset
-        speeds = ", ".join(f"{m} {s:.1f} frames/s" for m, s in self.speeds[dataset].items() if s is not None)
         plots = sorted(folder.glob("*.png"))
         return [
             f"## {title}", "",
@@ -175,20 +194,34 @@ class Demo:
             "nan where the sequence is shorter than the shortest segment (100 m).", "",
             (folder / "table.md").read_text(), "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
             f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
-            f"Inference speed: {speeds}.", "",
+            f"Inference speed: {self._speeds(dataset)}.", "",
             *(f"![{p.stem}]({self._link(p)})" for p in plots if not p.stem.startswith("frame_errors")), "",
             "Per-frame errors: " + ", ".join(f"[{p.stem}]({self._link(p)})" for p in plots if p.stem.startswith("frame_errors")), "",
         ]
 
+    def _oxford_section(self) -> list[str]:
+        folder = self.evaluations / "oxford"
+        return [
+            f"## RobotCar-format held-out traversal {HELD_OUT_TRAVERSAL}: Table II and Fig. 7", "",
+            f"80 m submaps; DeepLO-S and DeepLO-U are the KITTI models fine-tuned on traversal {ROBOTCAR_TRAVERSAL} "
+            "(supervised on its INS poses / unsupervised); StereoVO is the traversal's own `vo/vo.csv`. Metrics of the "
+            "trajectory-evaluation tutorial (Zhang & Scaramuzza), SE(3) alignment.", "",
+            (folder / "table.md").read_text(),
+            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}). Inference speed: {self._speeds('oxford')}.", "",
+            *(f"![{p.stem}]({self._link(p)})" for p in sorted(folder.glob("*.png"))), "",
+        ]
+
+    def _speeds(self, dataset: str) -> str:
+        return ", ".join(f"{m} {s:.1f} frames/s" for m, s in self.speeds[dataset].items() if s is not None)
+
     def _training_section(self) -> list[str]:
-        lines = ["## Training", "", "| Run | Steps | Last validation t err (m/pair) | r err (deg/pair) | Last loss (balanced) |",
-                 "| --- | ---: | ---: | ---: | ---: |"]
+        lines = ["## Training", "", "| Run | Steps | Last loss (balanced) | Terms of the last logged batch |", "| --- | ---: | ---: | --- |"]
         for run in sorted(self.runs.iterdir()):
             records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-            val = next((r for r in reversed(records) if "val_t_err" in r), {})
             loss = next((r for r in reversed(records) if "loss" in r), {})
-            cells = [str(loss.get("step", "-")), _number(val, "val_t_err", 4), _number(val, "val_r_err", 3), _number(loss, "loss", 3)]
-            lines.append(f"| [{run.name}]({self._link(run / 'config.json')}) | " + " | ".join(cells) + " |")
+            terms = ", ".join(f"{k} {loss[k]:.3f}" for k in ("t", "r", "icp", "fov") if k in loss)
+            lines.append(f"| [{run.name}]({self._link(run / 'config.json')}) | {loss.get('step', '-')} | "
+                         f"{_number(loss, 'loss', 3)} | {terms} |")
         return lines + [""]
 
     def _figures_section(self) -> list[str]:
@@ -218,6 +251,14 @@ class Demo:
         return str(Path(path).relative_to(self.out))
 
 
+SCORES = {"t_rel": "t_rel (%)", "t_pair": "per-pair t err (m)", "r_pair": "per-pair r err (deg)"}
+
+
+def _scores(numbers: dict) -> dict[str, float]:
+    """t_rel and the mean per-pair (RPE over one frame) errors of a method's numbers on one sequence."""
+    return {"t_rel": numbers["t_rel"], "t_pair": numbers["rpe"]["translation"]["mean"], "r_pair": numbers["rpe"]["rotation"]["mean"]}
+
+
 def _number(record: dict, key: str, digits: int) -> str:
     """A logged value for a table cell ("-" when it was not logged, e.g. no epoch completed)."""
     return f"{record[key]:.{digits}f}" if key in record else "-"
@@ -229,10 +270,12 @@ def _fields(size: DemoSize) -> str:
 
 @click.command("demo")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo"), show_default=True, help="Output folder.")
-@click.option("--small", is_flag=True, help="A reduced size for CI (about 2 minutes on 2 cores).")
+@click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
+              help="default: under 5 minutes on 2 cores; large: enough training to learn (about 15 minutes); small: CI.")
+@click.option("--small", is_flag=True, help="Same as --size small.")
 @click.pass_context
-def command(ctx: click.Context, out: Path, small: bool) -> None:
+def command(ctx: click.Context, out: Path, size: str, small: bool) -> None:
     """Run every stage on generated data: sample, stores, training, inference, evaluation, figures, report."""
     out.mkdir(parents=True, exist_ok=True)
-    report = Demo(ctx, out.resolve(), "small" if small else "full").run()
+    report = Demo(ctx, out.resolve(), "small" if small else size).run()
     click.secho(f"\ndemo: report in {report}", bold=True)

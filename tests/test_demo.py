@@ -20,13 +20,18 @@ def test_small_demo_writes_the_report(tmp_path):
     assert result.exit_code == 0, result.output
     report = (tmp_path / "report.md").read_text()
     assert f"demo: report in {tmp_path / 'report.md'}" in result.output
-    for method in ("DeepLO (sup)", "DeepLO (uns)", "Identity", "Constant velocity", "DeepLO (KITTI -> Oxford)"):
+    for method in ("DeepLO (sup)", "DeepLO (uns)", "Identity", "Constant velocity"):
         assert re.search(rf"^\| {re.escape(method)} \| [\d.]+ \| [\d.]+ \|", report, re.MULTILINE), method
     assert "| Method | 01 t_rel | 01 r_rel | overall t_rel | overall r_rel |" in report
+    verdict = re.findall(r"^\| (DeepLO \(\w+\)) \| [\d.]+ \| [\d.]+ \| [\d.]+ \| (yes|no) \|$", report, re.MULTILINE)
+    assert [method for method, _ in verdict] == ["DeepLO (sup)", "DeepLO (uns)"]
+    assert "| Traversal | Type | StereoVO | DeepLO-S | DeepLO-U | Identity | Constant velocity |" in report  # Table II
+    assert re.search(r"^\| 2014-06-25-16-22-15 \| Short \|( [\d.]+ \|){5}$", report, re.MULTILINE)
     links = re.findall(r"\]\(([^)]+)\)", report)
     assert sum(link.endswith(".png") for link in links) >= 10
     for link in links:
         assert (tmp_path / link).is_file(), link
-    for figure in ("figures/kitti_maps.png", "figures/oxford_submap.png", "figures/map_01.png", "evaluation/kitti/trajectories_01.png"):
+    for figure in ("figures/kitti_maps.png", "figures/oxford_submap.png", "figures/map_01.png", "evaluation/kitti/trajectories_01.png",
+                   "evaluation/oxford/trajectories_2014-06-25-16-22-15.png", "evaluation/oxford/relative_errors_2014-06-25-16-22-15.png"):
         assert figure in links
     assert any(link.startswith("figures/landscape_01_") and link.endswith(".png") for link in links)
