@@ -164,7 +164,9 @@ class DeepLO(nn.Module):
 
     @property
     def shifts(self) -> tuple[int, ...]:
-        return tuple(range(-self.config.match_columns, self.config.match_columns + 1, self.config.match_step))
+        """The column shifts of `column_matches` (none without ``match_columns``)."""
+        reach = self.config.match_columns
+        return tuple(range(-reach, reach + 1, self.config.match_step)) if reach else ()
 
 
 def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, count_parameters
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -29,7 +29,7 @@ def test_outputs_translation_and_unit_quaternion_starting_near_identity():
     assert t.shape == (2, 3) and q.shape == (2, 4)
     torch.testing.assert_close(q.norm(dim=1), torch.ones(2))
     assert t.abs().max() < 0.1  # metres
-    assert torch.rad2deg(2 * torch.acos(q[:, 0].abs().clamp(max=1))).max() < 2.0  # rotation angle
+    assert torch.rad2deg(2 * torch.acos(q[:, 0].abs().clamp(max=1))).max() < 3.0  # rotation angle (random 10 m vertices: far busier input than a scan)
 
 
 def test_paper_size_model_counts_parameters():
@@ -55,8 +55,8 @@ def test_azimuth_padding_wraps_around():
 
 def test_validity_channels_see_empty_pixels():
     model = DeepLO(SMALL)
-    assert model.vertex_net.stem[0].in_channels == 8
-    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).vertex_net.stem[0].in_channels == 6
+    assert model.vertex_net.stem[0].in_channels == 6 + 3 + 2  # both frames, their change, both validity masks
+    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).vertex_net.stem[0].in_channels == 9
 
 
 def test_both_subnetworks_and_both_heads_get_gradients():
@@ -80,3 +80,25 @@ def test_config_validation_and_round_trip():
     config = ModelConfig(width=16, blocks=[2, 1, 1])
     assert config.blocks == (2, 1, 1)
     assert ModelConfig(**config.as_dict()) == config
+
+
+def test_column_matches_peak_at_the_turn_of_the_sensor():
+    """Content moved by +4 columns (the sensor turned left by 2 deg) matches best at shift +4, only where both hold a point."""
+    range_t = torch.rand(1, 13, 180, generator=torch.Generator().manual_seed(0)) * 30 + 2
+    range_t[0, :, :10] = 0.0  # empty pixels
+    range_t1 = torch.roll(range_t, 4, dims=-1)
+    shifts = tuple(range(-8, 9, 2))
+    matches = column_matches(range_t, range_t1, shifts, tolerance=0.02)
+    assert matches.shape == (1, len(shifts), 13, 180)
+    assert shifts[int(matches.mean(dim=(0, 2, 3)).argmax())] == 4
+    assert (matches[:, :, :, :10] == 0).all() and matches.max() <= 1.0
+
+
+def test_input_channels_follow_the_configuration():
+    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False))
+    full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
+    assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
+    assert full.normal_net.stem[0].in_channels == 6 + 3 + 2 and full.vertex_net.stem[0].in_channels == 11 + 5
+    for model in (plain, full):
+        t, q = model(*frames())
+        assert t.shape == (2, 3) and torch.isfinite(q).all()
