@@ -16,8 +16,12 @@ Conventions:
   confused with "a point at the origin" / "a zero normal".
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``).
-- GroupNorm instead of BatchNorm: batches are small (a few pairs per GPU), and
-  train and eval then behave the same (no running statistics to drift under DDP).
+- BatchNorm, as the paper's ResNets. Per-sample normalisation (``norm="group"``, GroupNorm)
+  subtracts each sample's spatial mean and divides by its spread at every layer, and the
+  global change between two frames (how far, which way round) lives in exactly those
+  statistics: with GroupNorm the rotation head never left the identity on generated
+  drives (1000 steps) and the translation learned slowly. Under DDP each process
+  normalises over its own batch (use a batch of 8 or more per GPU).
 """
 
 from __future__ import annotations
@@ -45,15 +49,21 @@ class ModelConfig:
     match_columns: int = 0  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
     match_step: int = 2  # columns between two shifts
     match_tolerance: float = 0.02  # relative range difference of a good match
-    groups: int = 8  # GroupNorm groups
+    norm: str = "batch"  # batch | group
+    groups: int = 8  # GroupNorm groups (norm="group")
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
-        if self.width % self.groups or not self.blocks or min(self.blocks) < 1:
-            raise ValueError(f"model config needs width divisible by groups and >= 1 block per stage, got {self}")
+        if self.norm not in ("batch", "group") or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
+            raise ValueError(f"model config needs norm batch or group, width divisible by groups and >= 1 block per stage, got {self}")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "blocks": list(self.blocks)}
+
+
+def normalisation(channels: int, config: ModelConfig) -> nn.Module:
+    """BatchNorm, or GroupNorm with ``config.groups`` groups."""
+    return nn.BatchNorm2d(channels) if config.norm == "batch" else nn.GroupNorm(config.groups, channels)
 
 
 class AzimuthConv(nn.Conv2d):
@@ -76,12 +86,12 @@ class BasicBlock(nn.Module):
     def __init__(self, c_in: int, c_out: int, stride: int, config: ModelConfig) -> None:
         super().__init__()
         self.conv1 = AzimuthConv(c_in, c_out, 3, stride, config.wrap)
-        self.norm1 = nn.GroupNorm(config.groups, c_out)
+        self.norm1 = normalisation(c_out, config)
         self.conv2 = AzimuthConv(c_out, c_out, 3, 1, config.wrap)
-        self.norm2 = nn.GroupNorm(config.groups, c_out)
+        self.norm2 = normalisation(c_out, config)
         self.shortcut = nn.Identity()
         if stride != 1 or c_in != c_out:
-            self.shortcut = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), nn.GroupNorm(config.groups, c_out))
+            self.shortcut = nn.Sequential(nn.Conv2d(c_in, c_out, 1, stride, bias=False), normalisation(c_out, config))
 
     def forward(self, x: Tensor) -> Tensor:
         y = F.relu(self.norm1(self.conv1(x)))
@@ -96,7 +106,7 @@ class FeatureNet(nn.Module):
         super().__init__()
         width = config.width
         self.stem = nn.Sequential(
-            AzimuthConv(c_in, width, 3, 2, config.wrap), nn.GroupNorm(config.groups, width), nn.ReLU(inplace=True)
+            AzimuthConv(c_in, width, 3, 2, config.wrap), normalisation(width, config), nn.ReLU(inplace=True)
         )
         layers: list[nn.Module] = []
         c = width
@@ -107,7 +117,7 @@ class FeatureNet(nn.Module):
                 c = c_out
         self.stages = nn.Sequential(*layers)
         self.head = nn.Sequential(
-            nn.Conv2d(c, config.feature, 1, bias=False), nn.GroupNorm(config.groups, config.feature), nn.ReLU(inplace=True)
+            nn.Conv2d(c, config.feature, 1, bias=False), normalisation(config.feature, config), nn.ReLU(inplace=True)
         )
 
     def forward(self, x: Tensor) -> Tensor:
