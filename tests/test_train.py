@@ -348,7 +348,8 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
     assert result["step"] == 1
     transferred = load_checkpoint(tmp_path / "c" / "last.pt")
     for name, value in load_checkpoint(last)["model"].items():
-        torch.testing.assert_close(transferred["model"][name], value, atol=1e-8, rtol=0)
+        if "running_" not in name and "num_batches_tracked" not in name:  # BatchNorm statistics move with any forward pass
+            torch.testing.assert_close(transferred["model"][name], value, atol=1e-8, rtol=0)
 
 
 # --- the command line -------------------------------------------------------------------------
