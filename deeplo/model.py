@@ -14,6 +14,12 @@ Conventions:
   empty pixels are zeros. With ``validity`` on, each sub-network also gets the
   two frames' validity masks (range > 0) as extra channels, so "no return" is not
   confused with "a point at the origin" / "a zero normal".
+- Inputs beyond the paper's (``difference``, ``match_columns``): each sub-network also gets the
+  per-pixel change between the frames (vertices in metres, clipped; normals) where both pixels
+  hold a point, and VertexNet how well the two range images match at column shifts of
+  +-``match_columns`` (`column_matches`). The same information as the two maps, in the form a
+  motion takes: a turn is a column shift, a step forward a change of range. They cut the
+  held-out error of short (1000-step) trainings; ``difference=False, match_columns=0`` is the paper's input.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``).
 - BatchNorm, as the paper's ResNets. Per-sample normalisation (``norm="group"``, GroupNorm)
@@ -46,7 +52,7 @@ class ModelConfig:
     vertex_scale: float = 10.0  # metres per network input unit
     difference: bool = True  # add the per-pixel change between the two frames (vertex in metres, clipped) as input
     difference_clip: float = 5.0  # metres
-    match_columns: int = 0  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
+    match_columns: int = 12  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
     match_step: int = 2  # columns between two shifts
     match_tolerance: float = 0.02  # relative range difference of a good match
     norm: str = "batch"  # batch | group

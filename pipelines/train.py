@@ -97,7 +97,7 @@ def config_values(options: dict[str, Any], model: ModelConfig = ModelConfig()) -
     """Flat command options as `TrainConfig` fields (the augmentation and width options nested)."""
     values = {k: v for k, v in options.items() if k not in (*AUGMENTATION_OPTIONS, "width")}
     if any(k in options for k in AUGMENTATION_OPTIONS):
-        values["augmentation"] = Augmentation(**{k: options[k] for k in AUGMENTATION_OPTIONS})
+        values["augmentation"] = Augmentation(**{k: options[k] for k in AUGMENTATION_OPTIONS if k in options})
     if "width" in options:
         values["model"] = replace(model, width=options["width"])
     return values
