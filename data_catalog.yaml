@@ -107,5 +107,10 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     lr: 3.0e-4
     schedule: cosine
     lr_warmup_steps: 50
-    skip: 3
     mirror: true
+    sup:
+      skip: 3                         # pairs (t, t+k), k = 1..3: the same scene with 1-3x the motion
+    uns:
+      skip: 2                         # the ICP loss associates within 1 m of the prediction: shorter pairs
+    auto:
+      skip: 2
