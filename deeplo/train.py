@@ -5,6 +5,9 @@ Modes: ``sup`` trains every pair on ground truth, ``uns`` on the unsupervised lo
 In ``uns``/``auto`` the first ``warmup_steps`` steps train the unsupervised pairs
 towards a fixed 1 m forward motion with the supervised loss (the paper's start from
 scratch; a run with ``init_from`` starts from its checkpoint's motion instead).
+Each step: targets (`with_targets`), exact augmentation (`deeplo.augment`), forward,
+loss (`objective`), finiteness check, backward, learning rate of the step (`LearningRate`:
+the paper's x0.5 steps or a cosine, after an optional linear ramp), optimiser step.
 
 DDP is detected from the environment ``torchrun`` sets (WORLD_SIZE, RANK,
 LOCAL_RANK): the same code runs one process or many; rank 0 logs and saves. Each
