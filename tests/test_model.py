@@ -55,8 +55,8 @@ def test_azimuth_padding_wraps_around():
 
 def test_validity_channels_see_empty_pixels():
     model = DeepLO(SMALL)
-    assert model.vertex_net.stem[0].in_channels == 6 + 3 + 2  # both frames, their change, both validity masks
-    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).vertex_net.stem[0].in_channels == 9
+    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2  # both frames, their change, both validity masks
+    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).normal_net.stem[0].in_channels == 9
 
 
 def test_both_subnetworks_and_both_heads_get_gradients():
@@ -95,7 +95,7 @@ def test_column_matches_peak_at_the_turn_of_the_sensor():
 
 
 def test_input_channels_follow_the_configuration():
-    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False))
+    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0))
     full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
     assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
     assert full.normal_net.stem[0].in_channels == 6 + 3 + 2 and full.vertex_net.stem[0].in_channels == 11 + 5

@@ -166,7 +166,7 @@ def pair_errors(model: DeepLO, url: str) -> dict[str, float]:
 def test_supervised_overfits_sixteen_pairs(pairs_store, tmp_path):
     torch.manual_seed(0)
     before = pair_errors(DeepLO(TINY), pairs_store)  # the trainer seeds the same initial weights
-    train(config(pairs_store, tmp_path / "sup", max_steps=360, lr=5e-4, val=[]))
+    train(config(pairs_store, tmp_path / "sup", max_steps=360, lr=1e-3, val=[]))
     after = pair_errors(load_model(tmp_path / "sup" / "last.pt"), pairs_store)
     assert after["val_t_err"] < before["val_t_err"] / 10, (before, after)
     assert after["val_r_err"] < before["val_r_err"] / 10, (before, after)
