@@ -182,7 +182,8 @@ class Demo:
         lines.append("")
         if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
             lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
-                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 15 minutes on 2 cores).", ""]
+                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 15 minutes on 2 cores), the "
+                      "budget of the README's generalisation check, where both modes were ahead of both baselines per pair.", ""]
         return lines
 
     def _evaluation_section(self, dataset: str, title: str) -> list[str]:
