@@ -165,13 +165,13 @@ class DeepLO(nn.Module):
         c = self.config
         vertex = torch.cat([frame_t[:, :3], frame_t1[:, :3]], dim=1) / c.vertex_scale
         normal = torch.cat([frame_t[:, 3:], frame_t1[:, 3:]], dim=1)
+        valid_t, valid_t1 = _valid(frame_t), _valid(frame_t1)
         if c.difference:  # the same information, at the scale of a motion (metres), where both pixels hold a point
-            both = _valid(frame_t) * _valid(frame_t1)
-            change = (frame_t1 - frame_t) * both
+            change = (frame_t1 - frame_t) * (valid_t * valid_t1)
             vertex = torch.cat([vertex, change[:, :3].clamp(-c.difference_clip, c.difference_clip)], dim=1)
             normal = torch.cat([normal, change[:, 3:]], dim=1)
         if c.validity:
-            valid = torch.cat([_valid(frame_t), _valid(frame_t1)], dim=1)
+            valid = torch.cat([valid_t, valid_t1], dim=1)
             vertex, normal = torch.cat([vertex, valid], dim=1), torch.cat([normal, valid], dim=1)
         if self.shifts:
             vertex = torch.cat([vertex, column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1),
