@@ -22,7 +22,7 @@ like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 
 import numpy as np
@@ -71,7 +71,8 @@ def kiss_icp_available() -> bool:
     return True
 
 
-def kiss_icp(scans: Iterable[np.ndarray], max_range: float = 100.0, threads: int = 1) -> np.ndarray:
+def kiss_icp(scans: Iterable[np.ndarray], max_range: float = 100.0, threads: int = 1,
+             progress: Callable[[int], object] | None = None) -> np.ndarray:
     """KISS-ICP poses (N, 4, 4) of consecutive scans ((M, >=3) arrays, sensor frame), first = identity."""
     from kiss_icp.config import load_config
     from kiss_icp.kiss_icp import KissICP
@@ -86,6 +87,8 @@ def kiss_icp(scans: Iterable[np.ndarray], max_range: float = 100.0, threads: int
     for points in scans:
         odometry.register_frame(np.asarray(points[:, :3], dtype=np.float64), np.zeros(0))
         poses.append(odometry.last_pose.copy())
+        if progress is not None:
+            progress(1)
     return np.linalg.inv(poses[0]) @ np.asarray(poses)
 
 
@@ -95,8 +98,9 @@ def kitti_scans(source: str | Path, group: GroupPoses) -> Iterable[np.ndarray]:
     return (kitti.read_scan(velodyne / f"{index:06d}.bin").points for index in group.source_index)
 
 
-def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None) -> np.ndarray:
-    """Trajectory of baseline ``name`` (one of `BASELINES`).
+def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
+                 progress: Callable[[int], object] | None = None) -> np.ndarray:
+    """Trajectory of baseline ``name`` (one of `BASELINES`); ``progress`` is called with each scan KISS-ICP registers.
 
     ``kiss-icp`` reads the group's raw KITTI scans, ``stereo-vo`` its traversal's ``vo/vo.csv``, from
     ``source``, default: the raw folder the store records (``sequences/XX``, ``ROOT/<traversal>``).
@@ -120,4 +124,4 @@ def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None)
         raise RuntimeError("KISS-ICP is not installed: pip install 'deeplo[kiss]'")
     if not (source / "velodyne").is_dir():
         raise ValueError(f"group {group.name}: KISS-ICP runs on raw KITTI scans; no velodyne folder under {source}")
-    return kiss_icp(kitti_scans(source, group))
+    return kiss_icp(kitti_scans(source, group), progress=progress)

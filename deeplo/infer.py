@@ -9,6 +9,7 @@ returns ``T_t_t+1`` (float64, built from the predicted translation and unit quat
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -49,9 +50,13 @@ def resolve_device(device: str = "auto") -> torch.device:
 
 @torch.no_grad()
 def predict_motions(
-    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 0
+    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 0,
+    progress: Callable[[int], object] | None = None,
 ) -> Prediction:
-    """``T_t_t+1`` of every consecutive pair of ``url/group`` (all frames must be done)."""
+    """``T_t_t+1`` of every consecutive pair of ``url/group`` (all frames must be done).
+
+    ``progress`` is called with the number of pairs of each batch done (e.g. a tqdm bar's ``update``).
+    """
     done = store.open_group(url, group)["done"][:]
     if len(done) < 2 or not done.all():
         raise ValueError(f"{url}/{group}: inference needs two or more frames, all written (finish the ingest stage)")
@@ -64,6 +69,8 @@ def predict_motions(
     started = time.perf_counter()
     for batch in loader:
         motions.append(_motions(model, batch["frame_t"], batch["frame_t1"], device))
+        if progress is not None:
+            progress(len(motions[-1]))
     if device.type == "cuda":
         torch.cuda.synchronize(device)
     return Prediction(np.concatenate(motions), time.perf_counter() - started)

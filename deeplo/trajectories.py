@@ -5,16 +5,19 @@ written in the *output frame*: KITTI camera 0 for KITTI groups (through the grou
 ``velo_to_cam``), so the files go to the KITTI devkit or evo as they are, and the sensor
 frame for groups without it (RobotCar / Oxford).
 
-Per group ``<name>`` a writer leaves three files:
+Per group ``<name>`` a writer leaves four files:
 
-- ``<name>.txt``: KITTI format in the output frame, 12 numbers a line, one line per store
-  row; 13 numbers (the frame number ``source_index`` first) when the group's frames are
-  not ``0..N-1`` or rows are left out;
-- ``<name>.tum``: ``timestamp tx ty tz qx qy qz qw`` in the output frame, the store's timestamps;
+- ``<name>.txt``: KITTI format in the output frame, exactly 12 numbers a line (the devkit and
+  evo read it as it is), one line per store row with a pose;
+- ``<name>.frames.txt``: the frame number (``source_index``) of each line of ``<name>.txt``;
+  the project's readers take the frames from there (Oxford groups and partial KITTI sequences
+  are not frames ``0..N-1``);
+- ``<name>.tum``: ``timestamp tx ty tz qx qy qz qw`` in the output frame, the store's timestamps
+  (not written when the store has none: timestamps not finite and increasing);
 - ``<name>.npy``: the sensor-frame poses (N, 4, 4) float64, NaN where a method has no pose.
 
 Rows without a pose (NaN, e.g. a baseline whose own stream does not cover them) are left out
-of the ``.txt`` and ``.tum`` files.
+of the ``.txt``, ``.frames.txt`` and ``.tum`` files.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ import numpy as np
 
 from deeplo import store
 from deeplo.evaluate import cam_to_velo, read_kitti_poses, velo_to_cam, write_kitti_poses, write_tum_poses
+from deeplo.evaluate.trajectory_io import frames_path
 from deeplo.geometry import relative
 
 
@@ -49,9 +53,9 @@ class GroupPoses:
         return "xz" if self.velo_to_cam is not None else "xy"
 
     @property
-    def contiguous(self) -> bool:
-        """Whether the group's frames are ``0..N-1`` (files then need no frame-index column)."""
-        return np.array_equal(self.source_index, np.arange(len(self)))
+    def timed(self) -> bool:
+        """Whether the store has timestamps (finite and increasing) to write TUM files with."""
+        return bool(np.isfinite(self.timestamp).all() and (np.diff(self.timestamp) > 0).all())
 
     def to_output(self, poses_sensor: np.ndarray) -> np.ndarray:
         """Sensor-frame poses in the output frame."""
@@ -104,7 +108,7 @@ def chain(relative_poses: np.ndarray) -> np.ndarray:
 
 
 def write_trajectory(out_dir: str | Path, group: GroupPoses, poses_sensor: np.ndarray) -> dict[str, Path]:
-    """Write ``<name>.txt`` (KITTI), ``<name>.tum`` and ``<name>.npy`` (sensor frame); return their paths."""
+    """Write ``<name>.txt`` (KITTI), ``.frames.txt``, ``.tum`` (where timed) and ``.npy`` (sensor frame); return the paths."""
     if len(poses_sensor) != len(group):
         raise ValueError(f"group {group.name}: {len(poses_sensor)} poses for {len(group)} frames")
     posed = np.isfinite(poses_sensor).all(axis=(1, 2))
@@ -112,10 +116,13 @@ def write_trajectory(out_dir: str | Path, group: GroupPoses, poses_sensor: np.nd
         raise ValueError(f"group {group.name}: no frame has a pose")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    paths = {kind: out_dir / f"{group.name}.{kind}" for kind in ("txt", "tum", "npy")}
+    paths = {kind: out_dir / f"{group.name}.{kind}" for kind in ("txt", "npy")}
+    paths["frames"] = frames_path(paths["txt"])
     output = group.to_output(poses_sensor[posed])
-    write_kitti_poses(paths["txt"], output, None if group.contiguous and posed.all() else group.source_index[posed])
-    write_tum_poses(paths["tum"], output, group.timestamp[posed])
+    write_kitti_poses(paths["txt"], output, group.source_index[posed])
+    if group.timed:
+        paths["tum"] = out_dir / f"{group.name}.tum"
+        write_tum_poses(paths["tum"], output, group.timestamp[posed])
     np.save(paths["npy"], np.asarray(poses_sensor, dtype=np.float64))
     return paths
 

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 import numpy as np
+from tqdm import tqdm
 
 from deeplo.baselines import BASELINES, run_baseline
 from deeplo.infer import check_group, predict_motions, resolve_device
@@ -26,7 +27,7 @@ def infer_groups(
     allow_other_maps: bool = False,
     raw_root: Path | None = None,
 ) -> dict[str, float | None]:
-    """Write ``out/<group>.{txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
+    """Write ``out/<group>.{txt,frames.txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
 
     A group whose maps have other projection or normal parameters than the checkpoint's
     training data is refused (before anything is written) unless ``allow_other_maps``.
@@ -45,17 +46,19 @@ def infer_groups(
     speeds: dict[str, float | None] = {}
     for name in groups:
         group = group_poses(data, name)
-        if checkpoint is not None:
-            prediction = predict_motions(model, data, name, batch_size, torch_device, workers)
-            poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
-            how = f"{prediction.frames_per_second:.1f} frames/s on {torch_device}"
-        else:
-            source = None if raw_root is None else raw_root / name
-            poses, speeds[name], how = run_baseline(baseline, group, source), None, baseline
-            missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
-            how += f"; {missing} frames outside its data, left out" if missing else ""
+        with tqdm(total=len(group) - (checkpoint is not None), unit="frame", desc=f"infer {name}", leave=False) as bar:
+            if checkpoint is not None:
+                prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
+                poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
+                how = f"{prediction.frames_per_second:.1f} frames/s on {torch_device}"
+            else:
+                source = None if raw_root is None else raw_root / name
+                poses, speeds[name], how = run_baseline(baseline, group, source, progress=bar.update), None, baseline
+                missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
+                how += f"; {missing} frames outside its data, left out" if missing else ""
         paths = write_trajectory(out, group, poses)
-        click.echo(f"infer: {name}: {len(group)} frames ({how}) -> {paths['txt']} (+ .tum, .npy)")
+        others = ", ".join(path.name for kind, path in paths.items() if kind != "txt")
+        click.echo(f"infer: {name}: {len(group)} frames ({how}) -> {paths['txt']} (+ {others})")
     return speeds
 
 
@@ -77,11 +80,12 @@ def infer_groups(
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str, out: Path, batch_size: int,
             device: str, workers: int, allow_other_maps: bool, raw_root: Path | None) -> None:
-    """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.tum/.npy.
+    """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.frames.txt/.tum/.npy.
 
-    KITTI groups are written in camera-0 coordinates (the store's velo_to_cam), others in the
-    sensor frame; the .npy holds sensor-frame poses. Frames a baseline has no pose for (stereo-vo
-    outside the VO's time range) are left out of the .txt and .tum files.
+    <seq>.txt is KITTI format, 12 numbers a line (evo and the devkit read it as it is); <seq>.frames.txt
+    holds the frame number of each line. KITTI groups are written in camera-0 coordinates (the store's
+    velo_to_cam), others in the sensor frame; the .npy holds sensor-frame poses. Frames a baseline has
+    no pose for (stereo-vo outside the VO's time range) are left out of the .txt, .frames.txt and .tum files.
     """
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")

@@ -89,9 +89,32 @@ def test_kitti_round_trip(tmp_path):
 
     skipped = np.array([2, 3, 7, 30, 31])
     write_kitti_poses(tmp_path / "b.txt", poses[:5], frames=skipped)
+    assert {len(line.split()) for line in (tmp_path / "b.txt").read_text().splitlines()} == {12}
+    assert (tmp_path / "b.frames.txt").read_text().split() == ["2", "3", "7", "30", "31"]
     read, frames = read_kitti_poses(tmp_path / "b.txt")
     np.testing.assert_array_equal(read, poses[:5])
     np.testing.assert_array_equal(frames, skipped)
+
+    write_kitti_poses(tmp_path / "b.txt", poses[:5])  # frames 0..4 now: the earlier sidecar goes
+    assert not (tmp_path / "b.frames.txt").exists()
+    np.testing.assert_array_equal(read_kitti_poses(tmp_path / "b.txt")[1], np.arange(5))
+
+
+def test_read_kitti_takes_kitti_odom_eval_lines_and_checks_the_sidecar(tmp_path):
+    poses = random_poses(3)
+    table = np.column_stack([[4, 5, 9], poses[:, :3].reshape(-1, 12)])
+    np.savetxt(tmp_path / "a.txt", table)  # kitti-odom-eval's 13 numbers a line, frame index first
+    np.testing.assert_array_equal(read_kitti_poses(tmp_path / "a.txt")[1], [4, 5, 9])
+    (tmp_path / "a.frames.txt").write_text("4\n5\n9\n")
+    np.testing.assert_array_equal(read_kitti_poses(tmp_path / "a.txt")[1], [4, 5, 9])
+    for text, message in (("4\n5\n8\n", "frame indices differ from those in a.txt"),
+                          ("4\n5\n", "2 frame indices for the 3 poses of a.txt"),
+                          ("4\nfive\n9\n", "a.frames.txt:2: not a frame index"),
+                          ("4\n4\n9\n", "a.frames.txt:2: frame index 4 is not a non-negative integer above the last")):
+        (tmp_path / "a.frames.txt").write_text(text)
+        with pytest.raises(ValueError, match=message) as error:
+            read_kitti_poses(tmp_path / "a.txt")
+        assert str(tmp_path / "a.frames.txt") in str(error.value) and "\n" not in str(error.value)
 
 
 @pytest.mark.parametrize(

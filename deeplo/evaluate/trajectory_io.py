@@ -1,7 +1,9 @@
 """Trajectory files: KITTI pose files and TUM files (read/write), camera <-> Velodyne frames.
 
-KITTI reading and the frame conversions are those of the raw-format module (`deeplo.formats.kitti`);
-a KITTI line is a 3x4 row-major pose (12 numbers), optionally preceded by the frame index. A TUM
+KITTI parsing and the frame conversions are those of the raw-format module (`deeplo.formats.kitti`).
+A KITTI line is a 3x4 row-major pose, exactly 12 numbers (as the devkit and evo read it); the frame
+index of each line, where the lines are not frames ``0..N-1``, is in the sidecar ``<stem>.frames.txt``
+(one integer a line). The reader also takes kitti-odom-eval's 13-number lines (frame index first). A TUM
 line is ``time x y z qx qy qz qw`` (seconds, metres, a unit quaternion scalar last); ``#`` starts a comment.
 """
 
@@ -12,23 +14,68 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats.kitti import cam_to_velo, velo_to_cam
-from deeplo.formats.kitti import read_poses as read_kitti_poses
+from deeplo.formats.kitti import cam_to_velo, read_poses, velo_to_cam
 from deeplo.geometry import make_pose
 
-__all__ = ["cam_to_velo", "read_kitti_poses", "read_tum_poses", "velo_to_cam", "write_kitti_poses", "write_tum_poses"]
+__all__ = ["cam_to_velo", "frames_path", "read_kitti_poses", "read_tum_poses", "velo_to_cam", "write_kitti_poses",
+           "write_tum_poses"]
 
 _NUMBER = "%.16e"  # 17 significant digits: float64 round-trips exactly
 
 
+def frames_path(path: str | Path) -> Path:
+    """The frame-index sidecar of a KITTI trajectory file: ``09.txt`` -> ``09.frames.txt``."""
+    return Path(path).with_suffix(".frames.txt")
+
+
 def write_kitti_poses(path: str | Path, poses: np.ndarray, frames: np.ndarray | None = None) -> None:
-    """Write poses (N, 4, 4) as a KITTI file, 12 numbers a line; with ``frames``, 13 (index first)."""
+    """Write poses (N, 4, 4) as a KITTI file, 12 numbers a line; ``frames`` (N,) go to the sidecar.
+
+    Without ``frames`` the lines are frames ``0..N-1`` and a sidecar left by an earlier write is removed.
+    """
     table = np.asarray(poses, dtype=np.float64)[:, :3, :].reshape(-1, 12)
-    fmt = [_NUMBER] * 12
-    if frames is not None:
-        table = np.column_stack([frames, table])
-        fmt = ["%d"] + fmt
-    np.savetxt(path, table, fmt=fmt, delimiter=" ")
+    np.savetxt(path, table, fmt=_NUMBER, delimiter=" ")
+    sidecar = frames_path(path)
+    if frames is None:
+        sidecar.unlink(missing_ok=True)
+        return
+    if len(frames) != len(table):
+        raise ValueError(f"{sidecar}: {len(frames)} frame indices for {len(table)} poses")
+    np.savetxt(sidecar, np.asarray(frames, dtype=np.int64), fmt="%d")
+
+
+def read_kitti_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
+    """Read a KITTI poses file into ``(poses (N, 4, 4), frames (N,))``.
+
+    The frames are those of the sidecar ``<stem>.frames.txt`` when there is one, else the leading
+    index of 13-number lines, else ``0..N-1``. A malformed file is a one-line ValueError naming it.
+    """
+    poses, frames = read_poses(path)
+    sidecar = frames_path(path)
+    if not sidecar.is_file():
+        return poses, frames
+    listed = _read_frames(sidecar)
+    if len(listed) != len(poses):
+        raise ValueError(f"{sidecar}: {len(listed)} frame indices for the {len(poses)} poses of {Path(path).name}")
+    if not np.array_equal(frames, np.arange(len(frames))) and not np.array_equal(listed, frames):  # 13 a line
+        raise ValueError(f"{sidecar}: frame indices differ from those in {Path(path).name}")
+    return poses, listed
+
+
+def _read_frames(path: Path) -> np.ndarray:
+    """The increasing non-negative integers of a frames sidecar, one a line."""
+    frames: list[int] = []
+    for number, line in enumerate(path.read_text().splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            frame = int(line)
+        except ValueError:
+            raise ValueError(f"{path}:{number}: not a frame index: {line.strip()[:40]!r}") from None
+        if frame < 0 or (frames and frame <= frames[-1]):
+            raise ValueError(f"{path}:{number}: frame index {frame} is not a non-negative integer above the last")
+        frames.append(frame)
+    return np.asarray(frames, dtype=np.int64)
 
 
 def write_tum_poses(path: str | Path, poses: np.ndarray, timestamps: np.ndarray) -> None:
