@@ -51,6 +51,71 @@ def parse_groups(text: str) -> list[str]:
             for name in (parse_sequences(part) if re.fullmatch(r"\d+(-\d+)?", part) else [part])]
 
 
+DATA_HELP = "Store path or fsspec URL; STORE:09,10 is short for --data STORE --sequences 09,10."
+SEQUENCES_HELP = "Sequences (store groups), e.g. 09,10 or 00-02 or a traversal name."
+
+
+def data_options(function=None, *, single: bool = False, data_help: str = DATA_HELP, required: bool = True):
+    """The ``--data STORE`` and ``--sequences 09,10`` options: one spelling for "which sequences" in every command.
+
+    Resolve them with `data_groups`. ``single``: the command takes one sequence.
+    """
+    default = "the store's only group" if single else "every group of the store"
+
+    def decorate(command):
+        command = click.option("--sequences", metavar="SEQ[,SEQ...]" if not single else "SEQ",
+                               help=f"{SEQUENCES_HELP if not single else 'Sequence (store group), e.g. 00.'} Default: {default}.")(command)
+        return click.option("--data", required=required, metavar="STORE[:SEQ,...]", help=data_help)(command)
+
+    return decorate if function is None else decorate(function)
+
+
+def split_data(spec: str) -> tuple[str, str | None]:
+    """``STORE[:09,10]`` -> ``(STORE, "09,10" or None)`` (the colon of a URL scheme or a path is not one)."""
+    url, _, names = spec.rpartition(":")
+    if not url or "/" in names or "\\" in names:
+        return spec, None
+    return url, names
+
+
+def data_groups(spec: str, sequences: str | None = None, single: bool = False) -> tuple[str, list[str]]:
+    """The store and groups of ``--data STORE[:SEQ,...]`` and ``--sequences``; without either list, every group of the store.
+
+    Groups a store does not hold are refused; ``spec`` may also be no store (evaluation's poses folders, TUM files).
+    """
+    url, names = split_data(spec)
+    if names is not None and sequences is not None:
+        raise click.UsageError(f"--data {spec} names sequences and --sequences {sequences} too: give them once")
+    names = names if names is not None else sequences
+    local = "://" not in url.removeprefix("file://")  # remote stores are listed only when no sequences are named
+    held = _store_groups(url) if names is None or local else None
+    if names is None:
+        if held is None:
+            raise click.BadParameter(f"{url}: not a store; name the sequences (--sequences)", param_hint="--data")
+        groups = held
+    else:
+        groups = parse_groups(names)
+        unknown = [group for group in groups if held is not None and group not in held]
+        if unknown:
+            raise click.BadParameter(f"{url} has no group {', '.join(unknown)} (has {', '.join(held) or 'none'})",
+                                     param_hint="--sequences")
+    if not groups:
+        raise click.BadParameter(f"{url}: the store has no groups", param_hint="--data")
+    if single and len(groups) != 1:
+        raise click.BadParameter(f"this command takes one sequence, got {', '.join(groups)}", param_hint="--sequences")
+    return url, groups
+
+
+def _store_groups(url: str) -> list[str] | None:
+    """The sorted groups of the store at ``url``; None where there is no store."""
+    from deeplo import store  # zarr only for the commands that open a store
+
+    try:
+        return sorted(store.open_store(url).group_keys())
+    except (OSError, ValueError, KeyError):
+        return None
+
+
 def parse_names(text: str) -> list[str]:
     """A comma-separated list of names."""
     names = [p.strip() for p in text.split(",") if p.strip()]

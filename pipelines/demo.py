@@ -137,14 +137,14 @@ class Demo:
                                             alignment="se3")
 
     def make_figures(self) -> None:
-        self.ctx.invoke(figures.show_command, data=self.kitti, group=HELD_OUT_SEQUENCE, frame=self.size.held_out_frames // 2,
+        self.ctx.invoke(figures.show_command, data=self.kitti, sequences=HELD_OUT_SEQUENCE, frame=self.size.held_out_frames // 2,
                         out=self.figures / "kitti_maps.png")
-        self.ctx.invoke(figures.show_command, data=self.oxford, group=ROBOTCAR_TRAVERSAL, frame=0, out=self.figures / "oxford_submap.png")
-        self.ctx.invoke(figures.loss_landscape_command, data=self.kitti, group=HELD_OUT_SEQUENCE, pair=self.size.held_out_frames // 2,
+        self.ctx.invoke(figures.show_command, data=self.oxford, sequences=ROBOTCAR_TRAVERSAL, frame=0, out=self.figures / "oxford_submap.png")
+        self.ctx.invoke(figures.loss_landscape_command, data=self.kitti, sequences=HELD_OUT_SEQUENCE, pair=self.size.held_out_frames // 2,
                         checkpoint=self.runs / "kitti-sup" / "last.pt", around="gt", extent=self.size.landscape_range,
                         step=self.size.landscape_step, slice_points=self.size.slice_points, out=self.figures)
         prediction = self.methods["kitti"]["DeepLO (sup)"] / f"{HELD_OUT_SEQUENCE}.txt"
-        self.ctx.invoke(figures.map_command, pred=prediction, data=self.kitti, group=HELD_OUT_SEQUENCE, out=self.figures)
+        self.ctx.invoke(figures.map_command, pred=prediction, data=self.kitti, sequences=HELD_OUT_SEQUENCE, out=self.figures)
 
     # --- report --------------------------------------------------------------------------------
 

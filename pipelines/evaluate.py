@@ -162,9 +162,11 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
               help="Predictions: a folder of <seq>.txt (kitti) / <seq>.tum (oxford), or (oxford) one TUM file; "
                    "repeat for several methods.")
 @click.option("--method", "methods", multiple=True, help="Name of each --pred, in order. Default: the folder or file name.")
-@click.option("--gt", required=True, help="Ground truth: a KITTI poses folder (<seq>.txt) or a store (path / fsspec URL); "
-                                          "oxford: also a TUM file or a folder of <seq>.tum.")
-@click.option("--sequences", help="Sequences or store groups, e.g. 09,10. Default (oxford, --gt a TUM file): its file name.")
+@click.option("--data", "--gt", "gt", required=True, metavar="GT[:SEQ,...]",
+              help="Ground truth: a store (path / fsspec URL) or a KITTI poses folder (<seq>.txt); oxford: also a TUM file "
+                   "or a folder of <seq>.tum. GT:09,10 is short for --sequences 09,10. (--gt: the same option.)")
+@click.option("--sequences", metavar="SEQ[,SEQ...]",
+              help="Sequences (store groups), e.g. 09,10. Default: every group of a --data store; oxford with a TUM file: its name.")
 @click.option("--align", "alignment", type=click.Choice(ALIGNMENTS), default="se3", show_default=True,
               help="Alignment of each prediction before every metric (sim3: kitti-odom-eval's 7dof; posyaw: yaw and "
                    "translation, z along gravity, oxford only).")
@@ -192,16 +194,15 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
     out = out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation"
     predictions = dict(zip(names, preds))
     if protocol == "kitti":
-        if sequences is None:
-            raise click.UsageError("the kitti protocol needs --sequences")
         if alignment == "posyaw" or any(p.is_file() for p in preds):
             raise click.UsageError("the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
                                    "TUM files and posyaw go with --protocol oxford")
-        groups = common.parse_groups(sequences)
+        gt, groups = common.data_groups(gt, sequences)
     else:
-        groups = common.parse_groups(sequences) if sequences else [Path(gt).stem] if Path(gt).is_file() else None
-        if groups is None or (len(groups) > 1 and any(p.is_file() for p in preds)):
-            raise click.UsageError("give --sequences (one when a --pred is a file), or --gt as a TUM file")
+        named = sequences is not None or common.split_data(gt)[1] is not None
+        gt, groups = (gt, [Path(gt).stem]) if not named and Path(gt).is_file() else common.data_groups(gt, sequences)
+        if len(groups) > 1 and any(p.is_file() for p in preds):
+            raise click.UsageError("give one sequence (--sequences) when a --pred is a file")
         lengths = _distances(distances)
     try:
         if protocol == "kitti":

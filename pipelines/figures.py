@@ -16,6 +16,7 @@ from deeplo.train import load_model
 from deeplo.landscape import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP, loss_landscape, perturbation_grid, perturbation_of
 from deeplo.pointmap import accumulate, time_colours, write_ply
 from deeplo.trajectories import group_poses, read_trajectory
+from pipelines import common
 
 
 def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
@@ -46,8 +47,7 @@ def _frame(group, row: int) -> np.ndarray:
 
 
 @click.command("loss-landscape")
-@click.option("--data", required=True, help="Store path or fsspec URL.")
-@click.option("--group", required=True, help="Store group (sequence), e.g. 00.")
+@common.data_options(single=True)
 @click.option("--pair", type=click.IntRange(min=0), required=True, help="Store row t of the pair (t, t+1).")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Trained model: marks its prediction; needed for --around pred.")
@@ -63,11 +63,12 @@ def _frame(group, row: int) -> np.ndarray:
               help="ICP association gate (m).")
 @click.option("--device", default="auto", show_default=True, help="Device of the model: auto, cpu, cuda.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
-def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | None, around: str, extent: str | None,
+def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
+    data, (group,) = common.data_groups(data, sequences, single=True)
     node = store.open_group(data, group)
     poses = group_poses(data, group)
     if pair + 1 >= len(poses):
@@ -103,12 +104,12 @@ def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | 
 
 
 @click.command("show")
-@click.option("--data", required=True, help="Store path or fsspec URL.")
-@click.option("--group", required=True, help="Store group (sequence), e.g. 00.")
+@common.data_options(single=True)
 @click.option("--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Store row.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
-def show_command(data: str, group: str, frame: int, out: Path) -> None:
+def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
+    data, (group,) = common.data_groups(data, sequences, single=True)
     node = store.open_group(data, group)
     if frame >= node["vertex"].shape[0]:
         raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
@@ -118,17 +119,19 @@ def show_command(data: str, group: str, frame: int, out: Path) -> None:
 
 
 @click.command("map")
-@click.option("--pred", type=click.Path(dir_okay=False, exists=True, path_type=Path), required=True,
-              help="Trajectory, KITTI format (DIR/<seq>.txt as infer writes it).")
-@click.option("--data", required=True, help="Store path or fsspec URL.")
-@click.option("--group", required=True, help="Store group of the trajectory.")
+@click.option("--pred", type=click.Path(exists=True, path_type=Path), required=True,
+              help="Trajectory, KITTI format: DIR/<seq>.txt as infer writes it, or DIR (its <seq>.txt).")
+@common.data_options(single=True)
 @click.option("--every", type=click.IntRange(min=1), help="Use every k-th scan. Default: at most 200 scans.")
 @click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=0.2, show_default=True,
               help="Voxel size (m) of the subsampling.")
 @click.option("--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
-def map_command(pred: Path, data: str, group: str, every: int | None, voxel: float, max_points: int, out: Path) -> None:
+def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
+                out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
+    data, (group,) = common.data_groups(data, sequences, single=True)
+    pred = pred / f"{group}.txt" if pred.is_dir() else pred
     poses, rows = read_trajectory(pred, group_poses(data, group))
     every = every or max(1, math.ceil(len(rows) / 200))
     vertex = store.open_group(data, group)["vertex"]

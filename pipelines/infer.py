@@ -46,7 +46,9 @@ def infer_groups(
     speeds: dict[str, float | None] = {}
     for name in groups:
         group = group_poses(data, name)
-        with tqdm(total=len(group) - (checkpoint is not None), unit="frame", desc=f"infer {name}", leave=False) as bar:
+        slow = checkpoint is not None or baseline == "kiss-icp"  # the others take no time to show
+        with tqdm(total=len(group) - (checkpoint is not None), unit="frame", desc=f"infer {name}", leave=False,
+                  disable=not slow) as bar:
             if checkpoint is not None:
                 prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
                 poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
@@ -67,8 +69,7 @@ def infer_groups(
               help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
 @click.option("--baseline", type=click.Choice(BASELINES),
               help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
-@click.option("--data", required=True, help="Store path or fsspec URL.")
-@click.option("--sequences", required=True, help="Groups to run, e.g. 09,10.")
+@common.data_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
@@ -78,7 +79,7 @@ def infer_groups(
 @click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
               help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
-def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str, out: Path, batch_size: int,
+def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
             device: str, workers: int, allow_other_maps: bool, raw_root: Path | None) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.frames.txt/.tum/.npy.
 
@@ -89,8 +90,8 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
     """
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
+    url, groups = common.data_groups(data, sequences)
     try:
-        infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers,
-                     allow_other_maps, raw_root)
+        infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root)
     except (KeyError, ValueError, RuntimeError) as error:
         raise click.ClickException(str(error)) from None

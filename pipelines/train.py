@@ -1,7 +1,8 @@
 """`pipe train`: train DeepLO on frame pairs of Zarr store groups (supervised, unsupervised or both).
 
-Without ``--data``, the groups are the catalog's ``--split`` (default ``train``) of
-``--dataset`` (default ``kitti``) in that dataset's store. There is no validation unless
+The training groups are ``--data STORE --sequences 00-08`` (``STORE:00-08`` for short; every group of
+the store without a list); without ``--data``, ``--sequences`` of the ``--dataset``'s catalog store, or the
+catalog's ``--split`` (default ``train``) of ``--dataset`` (default ``kitti``). There is no validation unless
 ``--val`` names groups (the paper has none; ``best.pt`` is then not written): a validation
 group may be neither a training group nor in the catalog's ``test`` split of the dataset
 whose store it is in. ``--resume`` continues the run in ``--out`` with the settings its
@@ -21,13 +22,12 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
-from deeplo import store
 from deeplo.augment import Augmentation
 from deeplo.model import ModelConfig
 from deeplo.train import MODES, SCHEDULES, TrainConfig, load_run_config, run_changes, train
 from pipelines import common
 
-GROUP_OPTIONS = ("data", "dataset", "split")  # the options that choose the training groups
+GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg
 PAPER = "paper"  # the recipe of TrainConfig's defaults: the paper's settings
 
@@ -37,23 +37,23 @@ def default(name: str):
     return TrainConfig.__dataclass_fields__[name].default
 
 
-def parse_data(spec: str) -> list[tuple[str, str]]:
-    """``STORE[:group,...]`` -> ``[(STORE, group), ...]``; without groups, every group of the store."""
-    url, _, names = spec.rpartition(":")
-    if not url or "/" in names:  # no group list (a colon of a URL scheme is not one)
-        url, names = spec, ""
-    groups = common.parse_names(names) if names else sorted(store.open_store(url).group_keys())
-    if not groups:
-        raise click.BadParameter(f"{url} has no groups", param_hint="--data")
+def parse_data(spec: str, sequences: str | None = None) -> list[tuple[str, str]]:
+    """``STORE[:group,...]`` (or ``STORE`` and ``--sequences``) -> ``[(STORE, group), ...]``; without groups, all the store's."""
+    url, groups = common.data_groups(spec, sequences)
     return [(url, group) for group in groups]
+
+
+def catalog_section(ctx: click.Context, dataset: str) -> dict[str, Any]:
+    """The catalog's section of ``dataset`` (its store and splits)."""
+    catalog = common.catalog(ctx)
+    if dataset not in catalog or "splits" not in catalog[dataset]:
+        raise click.ClickException(f"the catalog has no dataset {dataset!r} with splits")
+    return catalog[dataset]
 
 
 def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[str, str]]:
     """The ``(store url, group)`` of a catalog split."""
-    catalog = common.catalog(ctx)
-    if dataset not in catalog or "splits" not in catalog[dataset]:
-        raise click.ClickException(f"the catalog has no dataset {dataset!r} with splits")
-    section = catalog[dataset]
+    section = catalog_section(ctx, dataset)
     if split not in section["splits"]:
         raise click.ClickException(f"catalog {dataset}.splits has no split {split!r} (has {sorted(section['splits'])})")
     return [(section["store"]["url"], group) for group in section["splits"][split]]
@@ -149,8 +149,12 @@ def _show(value: Any) -> str:
 
 
 @click.command("train")
-@click.option("--data", "data", multiple=True, metavar="STORE[:group,...]", help="Training groups (repeatable). Default: the catalog split.")
-@click.option("--val", "val", multiple=True, metavar="STORE[:group,...]",
+@click.option("--data", "data", multiple=True, metavar="STORE[:SEQ,...]",
+              help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.")
+@click.option("--sequences", metavar="SEQ[,SEQ...]",
+              help="Training sequences (groups) of each --data store, e.g. 00-08; without --data, of the --dataset's catalog "
+                   "store. Default: every group of the store.")
+@click.option("--val", "val", multiple=True, metavar="STORE[:SEQ,...]",
               help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.")
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")
@@ -185,13 +189,18 @@ def _show(value: Any) -> str:
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
 @click.pass_context
-def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, **options) -> None:
+def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
+            **options) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
     options["out"] = str(options["out"])
     options["init_from"] = str(options["init_from"]) if options["init_from"] else None
 
     def train_groups() -> list[tuple[str, str]]:
-        return [g for spec in data for g in parse_data(spec)] if data else catalog_groups(ctx, dataset, split)
+        if data:
+            return [g for spec in data for g in parse_data(spec, sequences)]
+        if sequences:
+            return parse_data(catalog_section(ctx, dataset)["store"]["url"], sequences)
+        return catalog_groups(ctx, dataset, split)
 
     try:
         if options["resume"]:

@@ -49,7 +49,7 @@ def read_ply(path: Path) -> tuple[list[str], np.ndarray]:
 
 def test_landscape_minimum_is_at_the_ground_truth(sample_store, tmp_path):
     pair = 25  # moving at speed
-    run("loss-landscape", "--data", sample_store, "--group", "00", "--pair", pair, "--around", "gt",
+    run("loss-landscape", "--data", sample_store, "--sequences", "00", "--pair", pair, "--around", "gt",
         "--range", "0.2,1.0", "--step", "0.01,0.05", "--slice-points", 7, "--out", tmp_path)
     stem = tmp_path / f"landscape_00_{pair:06d}"
     rows = list(csv.DictReader(stem.with_suffix(".csv").open()))
@@ -68,21 +68,21 @@ def test_landscape_minimum_is_at_the_ground_truth(sample_store, tmp_path):
 def test_landscape_around_a_prediction(sample_store, tmp_path):
     config = ModelConfig(width=8, feature=32, hidden=16)
     torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict()}, tmp_path / "model.pt")
-    run("loss-landscape", "--data", sample_store, "--group", "00", "--pair", 3, "--checkpoint", tmp_path / "model.pt",
+    run("loss-landscape", "--data", sample_store, "--sequences", "00", "--pair", 3, "--checkpoint", tmp_path / "model.pt",
         "--around", "pred", "--range", "0.1,0.5", "--step", "0.05,0.25", "--slices", "", "--device", "cpu", "--out", tmp_path)
     summary = json.loads((tmp_path / "landscape_00_000003.json").read_text())
     assert summary["around"] == "pred" and set(summary["marks"]) == {"gt", "identity"}
 
 
 def test_show_writes_png(sample_store, tmp_path):
-    run("show", "--data", sample_store, "--group", "00", "--frame", 5, "--out", tmp_path / "maps.png")
+    run("show", "--data", sample_store, "--sequences", "00", "--frame", 5, "--out", tmp_path / "maps.png")
     assert (tmp_path / "maps.png").read_bytes()[:8] == PNG
 
 
 def test_map_writes_ply_and_png(sample_store, tmp_path):
     group = group_poses(sample_store, "00")
     write_trajectory(tmp_path / "gt", group, np.linalg.inv(group.ground_truth[0]) @ group.ground_truth)
-    run("map", "--pred", tmp_path / "gt" / "00.txt", "--data", sample_store, "--group", "00", "--every", 3,
+    run("map", "--pred", tmp_path / "gt" / "00.txt", "--data", sample_store, "--sequences", "00", "--every", 3,
         "--voxel", 0.3, "--out", tmp_path / "map")
     header, vertices = read_ply(tmp_path / "map" / "map_00.ply")
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]

@@ -73,7 +73,7 @@ def pose_store(path: Path, groups: dict[str, int], kitti: bool = True, source_in
 def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):
     data = shared_dataset("kitti-odom-eval")
     out = tmp_path / "eval"
-    run("evaluate", "--pred", data / "result" / "example_0", "--gt", data / "gt_poses", "--sequences", "09,10",
+    run("evaluate", "--pred", data / "result" / "example_0", "--data", data / "gt_poses", "--sequences", "09,10",
         "--align", "sim3", "--out", out)
     numbers = json.loads((out / "metrics.json").read_text())["methods"]["example_0"]["sequences"]
     published = {"09": (2.884112511407129, 0.24905618674615418, 8.38661922878607, 0.34341307706920193),
@@ -100,7 +100,7 @@ def test_evaluate_reproduces_evo_ape(tmp_path):
         (tmp_path / method).mkdir()
         shutil.copy(data / f"KITTI_00_{method}.txt", tmp_path / method / "00.txt")
         preds += ["--pred", tmp_path / method]
-    run("evaluate", *preds, "--gt", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "eval")
+    run("evaluate", *preds, "--data", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "eval")
     methods = json.loads((tmp_path / "eval" / "metrics.json").read_text())["methods"]
     assert methods["ORB"]["sequences"]["00"]["ate"]["rmse"] == pytest.approx(1.3034497145650266, rel=5e-5)
     assert methods["SPTAM"]["sequences"]["00"]["ate"]["rmse"] == pytest.approx(3.738487907582613, rel=5e-5)
@@ -137,7 +137,7 @@ def test_writer_sensor_frame_and_frame_numbers(tmp_path):
     np.testing.assert_array_equal(frames, index)  # from the sidecar <name>.frames.txt
     np.testing.assert_allclose(written, group.ground_truth, atol=1e-12)
     assert np.array_equal(read_trajectory(paths["txt"], group)[1], np.arange(300))
-    run("evaluate", "--pred", tmp_path / "out", "--gt", url, "--sequences", name, "--out", tmp_path / "eval")
+    run("evaluate", "--pred", tmp_path / "out", "--data", url, "--sequences", name, "--out", tmp_path / "eval")
     numbers = json.loads((tmp_path / "eval" / "metrics.json").read_text())["methods"]["out"]["sequences"][name]
     assert numbers["frames"] == 300 and numbers["segments"] > 0
     assert numbers["t_rel"] == pytest.approx(0.0, abs=1e-9)
@@ -157,7 +157,7 @@ def test_perfect_predictor_scores_zero(tmp_path):
         write_kitti_poses(tmp_path / "poses" / f"{name}.txt", group.to_output(group.ground_truth))
     for gt in (url, tmp_path / "poses"):  # a store and a KITTI poses folder
         out = tmp_path / "eval" / Path(gt).name
-        run("evaluate", "--pred", tmp_path / "perfect", "--gt", gt, "--sequences", "09,10", "--align", "none", "--out", out)
+        run("evaluate", "--pred", tmp_path / "perfect", "--data", gt, "--sequences", "09,10", "--align", "none", "--out", out)
         entry = json.loads((out / "metrics.json").read_text())["methods"]["perfect"]
         assert entry["overall"]["segments"] > 0
         assert entry["overall"]["t_rel"] == pytest.approx(0.0, abs=1e-9)
@@ -248,7 +248,7 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
     save_checkpoint(tmp_path / "model.pt", model, config, layout.projection, layout.normals)
     result = run("infer", "--checkpoint", tmp_path / "model.pt", "--data", sample_store, "--sequences", "00,01",
                  "--out", tmp_path / "pred", "--batch-size", 4, "--device", "cpu")
-    assert "frames/s" in result.output
+    assert "frames/s" in result.output and "infer 00:" in result.output  # the summary and the progress bar
     for name, n in (("00", 12), ("01", 6)):
         group = group_poses(sample_store, name)
         poses = np.load(tmp_path / "pred" / f"{name}.npy")
@@ -262,7 +262,7 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
         np.testing.assert_allclose(read_trajectory(tmp_path / "pred" / f"{name}.txt", group)[0], poses, atol=1e-9)
     run("infer", "--baseline", "identity", "--data", sample_store, "--sequences", "01", "--out", tmp_path / "identity")
     run("evaluate", "--pred", tmp_path / "pred", "--method", "DeepLO", "--pred", tmp_path / "identity", "--method", "identity",
-        "--gt", sample_store, "--sequences", "01", "--out", tmp_path / "eval")
+        "--data", sample_store, "--sequences", "01", "--out", tmp_path / "eval")
     assert "| identity |" in (tmp_path / "eval" / "table.md").read_text()
 
 

@@ -406,7 +406,7 @@ def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path)
     heading = np.degrees(Rotation.from_matrix(np.swapaxes(poses[:, :3, :3], 1, 2) @ truth[:, :3, :3]).magnitude())
     assert heading.max() < 1.0
 
-    result = run("evaluate", "--protocol", "oxford", "--pred", tmp_path / "vo", "--method", "StereoVO", "--gt", store,
+    result = run("evaluate", "--protocol", "oxford", "--pred", tmp_path / "vo", "--method", "StereoVO", "--data", store,
                  "--sequences", NAME, "--out", tmp_path / "eval")
     assert result.exit_code == 0, result.output
     numbers = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][NAME]

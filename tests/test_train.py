@@ -236,6 +236,7 @@ def test_resume_continues_the_recorded_run_and_refuses_other_settings(pairs_stor
         ("--batch-size", 8): "--batch-size 8 differs from the run's 4",
         ("--width", 16): "--width 16 differs from the run's 8",
         ("--data", f"{pairs_store}:held"): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
+        ("--data", pairs_store, "--sequences", "held"): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
         ("--val", f"{pairs_store}:held"): f"--val {pairs_store}:held differs from the run's none",
     }
     for option, message in refused.items():
@@ -378,6 +379,7 @@ def test_pipe_train_writes_the_run_folder(pairs_store, tmp_path):
 def test_data_specs_name_groups_or_the_whole_store(pairs_store):
     assert parse_data(f"{pairs_store}:00") == [(pairs_store, "00")]
     assert parse_data(pairs_store) == [(pairs_store, g) for g in ("00", "held", "nanmap", "nogt")]
+    assert parse_data(pairs_store, "00,held") == [(pairs_store, "00"), (pairs_store, "held")]
     assert parse_data("s3://bucket/kitti.zarr:00,01") == [("s3://bucket/kitti.zarr", "00"), ("s3://bucket/kitti.zarr", "01")]
 
 

@@ -1,0 +1,53 @@
+"""`pipelines.common`: one spelling for "which sequences" (`--data STORE --sequences 09,10`) in every command."""
+
+from __future__ import annotations
+
+import click
+import pytest
+import zarr
+
+from pipelines import common
+from pipelines.cli import main
+
+STORE_COMMANDS = ("train", "infer", "evaluate", "show", "map", "loss-landscape")
+
+
+@pytest.fixture
+def groups_store(tmp_path) -> str:
+    root = zarr.open_group(str(tmp_path / "s.zarr"), mode="w")
+    for name in ("09", "10", "2014-05-14-13-50-20"):
+        root.create_group(name)
+    return str(tmp_path / "s.zarr")
+
+
+def test_every_store_command_spells_data_and_sequences():
+    for name in STORE_COMMANDS:
+        options = {opt for param in main.commands[name].params for opt in param.opts}
+        assert {"--data", "--sequences"} <= options, name
+        assert "--group" not in options, name
+
+
+def test_data_and_sequences_resolve_alike(groups_store):
+    assert common.data_groups(groups_store, "09,10") == (groups_store, ["09", "10"])
+    assert common.data_groups(f"{groups_store}:09-10") == (groups_store, ["09", "10"])
+    assert common.data_groups(groups_store) == (groups_store, ["09", "10", "2014-05-14-13-50-20"])
+    assert common.data_groups(f"{groups_store}:2014-05-14-13-50-20", single=True)[1] == ["2014-05-14-13-50-20"]
+    assert common.split_data("s3://bucket/kitti.zarr") == ("s3://bucket/kitti.zarr", None)
+    assert common.split_data("s3://bucket/kitti.zarr:00,01") == ("s3://bucket/kitti.zarr", "00,01")
+
+
+@pytest.mark.parametrize(("spec", "sequences", "single", "message"), [
+    (":09", "10", False, "names sequences and --sequences 10 too"),
+    ("", None, True, "takes one sequence, got 09, 10, 2014-05-14-13-50-20"),
+    ("", "09,05-03", False, "range '05-03' runs backwards"),
+    ("", "09,11", False, "has no group 11 \\(has 09, 10, 2014-05-14-13-50-20\\)"),
+])
+def test_data_groups_refuses_in_one_line(groups_store, spec, sequences, single, message):
+    with pytest.raises(click.ClickException, match=message):
+        common.data_groups(groups_store + spec, sequences, single)
+
+
+def test_data_groups_names_a_missing_store(tmp_path):
+    with pytest.raises(click.BadParameter, match=f"{tmp_path / 'none.zarr'}: not a store"):
+        common.data_groups(str(tmp_path / "none.zarr"))
+    assert common.data_groups(str(tmp_path / "poses"), "09") == (str(tmp_path / "poses"), ["09"])  # no store: as named
