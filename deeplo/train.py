@@ -580,6 +580,24 @@ def _average_gradients(module: torch.nn.Module) -> None:
         p.grad = g
 
 
+def _tag(key: str) -> str:
+    """The TensorBoard tag of a metrics record key: ``val_t_err`` -> ``val/t_err``, ``s_icp`` -> ``loss_weights/s_icp``."""
+    if key.startswith("val_"):
+        return "val/" + key.removeprefix("val_")
+    return ("loss_weights/" if key.startswith("s_") else "train/") + key
+
+
+def _flat(values: dict[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
+    """A nested config as TensorBoard hparams: ``model.width``; lists and None as text."""
+    flat: dict[str, bool | int | float | str] = {}
+    for key, value in values.items():
+        if isinstance(value, dict):
+            flat |= _flat(value, f"{prefix}{key}.")
+        else:
+            flat[prefix + key] = value if isinstance(value, bool | int | float | str) else json.dumps(value)
+    return flat
+
+
 def _record_config(path: Path, config: TrainConfig) -> None:
     """Write the resolved config; a resumed run keeps its record and updates `RESUMABLE` only (the file is
     rewritten only when they changed)."""
@@ -592,7 +610,8 @@ def _record_config(path: Path, config: TrainConfig) -> None:
 
 
 class _Log:
-    """metrics.jsonl (one JSON object per record) and TensorBoard scalars when tensorboard is installed."""
+    """metrics.jsonl (one JSON object per record) and, when tensorboard is installed, TensorBoard scalars
+    grouped as ``train/...``, ``val/...`` and ``loss_weights/...`` with the run's config as hparams."""
 
     def __init__(self, run_dir: Path, config: TrainConfig) -> None:
         run_dir.mkdir(parents=True, exist_ok=True)
@@ -600,17 +619,21 @@ class _Log:
         self.file = open(run_dir / "metrics.jsonl", "a" if config.resume else "w")
         try:
             from torch.utils.tensorboard import SummaryWriter
+            from torch.utils.tensorboard.summary import hparams
         except ImportError:
             self.board = None
         else:
             self.board = SummaryWriter(str(run_dir))
+            metrics = {tag: 0.0 for tag in ("train/loss", "val/t_err", "val/r_err", "val/t_rel", "val/r_rel")}
+            for summary in hparams(_flat(config.as_dict()), metrics):  # in this run's own event file
+                self.board.file_writer.add_summary(summary)
 
     def write(self, step: int, record: dict[str, float]) -> None:
         self.file.write(json.dumps({"step": step, **record}) + "\n")
         self.file.flush()
         if self.board is not None:
             for key, value in record.items():
-                self.board.add_scalar(key, value, step)
+                self.board.add_scalar(_tag(key), value, step)
 
     def close(self) -> None:
         self.file.close()

@@ -172,6 +172,21 @@ def test_supervised_overfits_sixteen_pairs(pairs_store, tmp_path):
     assert after["val_r_err"] < before["val_r_err"] / 10, (before, after)
 
 
+def test_tensorboard_groups_the_tags_and_records_the_config_as_hparams(pairs_store, tmp_path):
+    accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator",
+                                      reason="the optional tensorboard package is not installed")
+    train(config(pairs_store, tmp_path / "run", mode="auto", epochs=1, val=[(pairs_store, "held")]))
+    events = accumulator.EventAccumulator(str(tmp_path / "run"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"train/loss", "train/lr", "train/t", "loss_weights/s_t", "val/t_err", "val/r_err"} <= tags, tags
+    assert all(tag.split("/")[0] in ("train", "val", "loss_weights") for tag in tags), tags
+    hparams = events.PluginTagToContent("hparams")
+    assert {"_hparams_/experiment", "_hparams_/session_start_info"} <= set(hparams)
+    start = hparams["_hparams_/session_start_info"]
+    assert b"model.width" in start and b"mode" in start and b"batch_size" in start
+
+
 def mean_icp(url: str, model: DeepLO | None = None) -> float:
     """Mean L_icp over the pairs of group 00 at the model's poses (the ground truth without a model)."""
     data = FramePairs([(url, "00")])
