@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import os
 import re
 from collections.abc import Iterator
@@ -142,13 +143,30 @@ def dask_options(function):
     )(function)
 
 
+DASHBOARD = ":8787"  # Dask's own default; a busy port gets another one (Dask says which)
+
+
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
-    """A client of the given scheduler, or of a local cluster of ``workers`` single-threaded processes."""
+    """A client of the given scheduler, or of a local cluster of ``workers`` single-threaded processes
+    serving the Dask dashboard (when bokeh is installed); prints the dashboard's address either way."""
     if scheduler:
         with Client(scheduler) as client:
+            _say_dashboard(client)
             yield client
         return
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD) as cluster:
         with Client(cluster) as client:
+            _say_dashboard(client, bokeh)
             yield client
+
+
+def _say_dashboard(client: Client, bokeh: bool = True) -> None:
+    """Print the address of the client's dashboard, or why there is none."""
+    if not bokeh:
+        click.echo("dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')")
+    elif "dashboard" not in client.scheduler_info().get("services", {}):
+        click.echo("dask: the scheduler serves no dashboard")
+    else:
+        click.echo(f"dask: dashboard at {client.dashboard_link}")

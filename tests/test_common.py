@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+import urllib.request
+
 import click
 import pytest
 import zarr
@@ -51,3 +54,20 @@ def test_data_groups_names_a_missing_store(tmp_path):
     with pytest.raises(click.BadParameter, match=f"{tmp_path / 'none.zarr'}: not a store"):
         common.data_groups(str(tmp_path / "none.zarr"))
     assert common.data_groups(str(tmp_path / "poses"), "09") == (str(tmp_path / "poses"), ["09"])  # no store: as named
+
+
+def test_the_local_cluster_serves_its_dashboard_and_says_where(capsys):
+    pytest.importorskip("bokeh", reason="bokeh (the dashboard's requirement) is not installed")
+    with common.dask_client(1, None) as client:
+        line = capsys.readouterr().out.strip()
+        assert line == f"dask: dashboard at {client.dashboard_link}", line
+        with urllib.request.urlopen(client.dashboard_link, timeout=10) as page:
+            assert page.status == 200
+
+
+def test_without_bokeh_the_cluster_runs_and_says_there_is_no_dashboard(capsys, monkeypatch):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bokeh" else real(name, *a))
+    with common.dask_client(1, None) as client:
+        assert client.submit(sum, [1, 2]).result() == 3
+    assert capsys.readouterr().out == "dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')\n"
