@@ -17,7 +17,11 @@ like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows
   submaps' robot frame, ``T_vo_stereo(t) @ inv(T_vehicle_stereo) @ T_VEHICLE_ROBOT``, re-anchored so
   that its first posed frame is the identity.
 - ``kiss-icp``: KISS-ICP (Vizzo et al., RA-L 2023) on the raw KITTI scans of the group
-  (``pip install deeplo[kiss]``), deskewing off, the package's default parameters otherwise.
+  (``pip install deeplo[kiss]``), as ``kiss_icp_pipeline --dataloader kitti`` runs it, so it gives that
+  pipeline's numbers: the package's default configuration (max range 100 m, voxel 1 m, deskew on)
+  and its KITTI dataloader's conventions: each scan through the package's KITTI scan correction
+  (the vertical-angle calibration fix, ``_correct_kitti_scan``) and with no per-point timestamps,
+  so the deskew step leaves KITTI scans as they are (KITTI odometry scans are motion-compensated).
 """
 
 from __future__ import annotations
@@ -71,31 +75,36 @@ def kiss_icp_available() -> bool:
     return True
 
 
-def kiss_icp(scans: Iterable[np.ndarray], max_range: float = 100.0, threads: int = 1,
+def kiss_icp(frames: Iterable[tuple[np.ndarray, np.ndarray]], threads: int = 0,
              progress: Callable[[int], object] | None = None) -> np.ndarray:
-    """KISS-ICP poses (N, 4, 4) of consecutive scans ((M, >=3) arrays, sensor frame), first = identity."""
+    """KISS-ICP poses (N, 4, 4) of consecutive ``(points (M, 3), timestamps (M,) or (0,))`` frames, first = identity.
+
+    The package's default configuration, as its ``OdometryPipeline`` loads it; ``threads`` 0: all cores (its default).
+    """
     from kiss_icp.config import load_config
     from kiss_icp.kiss_icp import KissICP
 
     config = load_config(None)
-    config.data.deskew = False
-    config.data.max_range = max_range
-    config.mapping.voxel_size = max_range / 100.0
     config.registration.max_num_threads = threads
     odometry = KissICP(config)
     poses = []
-    for points in scans:
-        odometry.register_frame(np.asarray(points[:, :3], dtype=np.float64), np.zeros(0))
+    for points, timestamps in frames:
+        odometry.register_frame(points, timestamps)
         poses.append(odometry.last_pose.copy())
         if progress is not None:
             progress(1)
     return np.linalg.inv(poses[0]) @ np.asarray(poses)
 
 
-def kitti_scans(source: str | Path, group: GroupPoses) -> Iterable[np.ndarray]:
-    """The raw scans of a KITTI group, read from its source folder (``sequences/XX``)."""
+def kitti_frames(source: str | Path, group: GroupPoses) -> Iterable[tuple[np.ndarray, np.ndarray]]:
+    """The raw scans of a KITTI group (``sequences/XX``) as KISS-ICP's KITTI dataloader gives them:
+    float64 points through its KITTI scan correction, no per-point timestamps."""
+    from kiss_icp.pybind import kiss_icp_pybind
+
     velodyne = Path(source) / "velodyne"
-    return (kitti.read_scan(velodyne / f"{index:06d}.bin").points for index in group.source_index)
+    for index in group.source_index:
+        points = kitti.read_scan(velodyne / f"{index:06d}.bin").points[:, :3].astype(np.float64)
+        yield np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(points))), np.zeros(0)
 
 
 def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
@@ -124,4 +133,4 @@ def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
         raise RuntimeError("KISS-ICP is not installed: pip install 'deeplo[kiss]'")
     if not (source / "velodyne").is_dir():
         raise ValueError(f"group {group.name}: KISS-ICP runs on raw KITTI scans; no velodyne folder under {source}")
-    return kiss_icp(kitti_scans(source, group), progress=progress)
+    return kiss_icp(kitti_frames(source, group), progress=progress)

@@ -18,7 +18,7 @@ from click.testing import CliRunner
 from deeplo import store
 from deeplo.baselines import constant_velocity, identity, kiss_icp_available, run_baseline
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
-from deeplo.formats import robotcar
+from deeplo.formats import kitti, robotcar
 from deeplo.geometry import euler_from_pose, relative
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams
@@ -27,7 +27,7 @@ from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.synth.kitti import velo_to_cam0
 from deeplo.synth.trajectory import vehicle_path
-from deeplo.trajectories import chain, group_poses, read_trajectory, write_trajectory
+from deeplo.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
 from pipelines import common, evaluate, infer
 from pipelines.cli import main
 from conftest import shared_dataset
@@ -288,9 +288,29 @@ def test_infer_refuses_maps_of_other_parameters_and_foreign_checkpoints(sample_s
 
 
 @pytest.mark.skipif(not kiss_icp_available(), reason="the optional kiss-icp package is not installed")
+def test_kiss_icp_baseline_gives_kiss_icp_pipelines_poses_on_real_kitti():
+    from kiss_icp.datasets.kitti import KITTIOdometryDataset
+    from kiss_icp.pipeline import OdometryPipeline
+
+    root = shared_dataset("kitti-odometry-seq00-frames000011-000060")  # 50 real scans, frames 11-60
+    sequence = kitti.open_sequence(root, "00")
+    group = GroupPoses("00", sequence.poses_velo, sequence.timestamps, sequence.scan_indices, sequence.velo_to_cam,
+                       str(root / "sequences" / "00"))
+    ours = run_baseline("kiss-icp", group)
+    theirs = OdometryPipeline(KITTIOdometryDataset(root, "00"))  # what kiss_icp_pipeline --dataloader kitti runs
+    theirs._run_pipeline()  # the registration loop of run(), without its result files
+    assert theirs.config.data.deskew and theirs.config.mapping.voxel_size == 1.0  # its defaults, ours too
+    np.testing.assert_allclose(ours, theirs.poses, atol=1e-9)
+    motion = relative(ours[:-1], ours[1:])
+    truth = relative(group.ground_truth[:-1], group.ground_truth[1:])
+    assert np.linalg.norm(motion[:, :3, 3] - truth[:, :3, 3], axis=1).mean() < 0.03  # measured 2.64 cm
+
+
+@pytest.mark.skipif(not kiss_icp_available(), reason="the optional kiss-icp package is not installed")
 def test_kiss_icp_baseline(sample_store, tmp_path):
     run("infer", "--baseline", "kiss-icp", "--data", sample_store, "--sequences", "00", "--out", tmp_path)
     group = group_poses(sample_store, "00")
     poses = np.load(tmp_path / "00.npy")
     truth = np.linalg.inv(group.ground_truth[0]) @ group.ground_truth
-    assert np.abs(poses[:, :3, 3] - truth[:, :3, 3]).max() < 0.2
+    # 0.20 m measured: KISS-ICP's KITTI scan correction (for real HDL-64 scans) bends the simulated ones a little
+    assert np.abs(poses[:, :3, 3] - truth[:, :3, 3]).max() < 0.25
