@@ -52,21 +52,19 @@ def parse_groups(text: str) -> list[str]:
             for name in (parse_sequences(part) if re.fullmatch(r"\d+(-\d+)?", part) else [part])]
 
 
-DATA_HELP = "Store path or fsspec URL; STORE:09,10 is short for --data STORE --sequences 09,10."
-SEQUENCES_HELP = "Sequences (store groups), e.g. 09,10 or 00-02 or a traversal name."
-
-
-def data_options(function=None, *, single: bool = False, data_help: str = DATA_HELP, required: bool = True):
+def data_options(function=None, *, single: bool = False):
     """The ``--data STORE`` and ``--sequences 09,10`` options: one spelling for "which sequences" in every command.
 
     Resolve them with `data_groups`. ``single``: the command takes one sequence.
     """
+    what = "Sequence (store group), e.g. 00" if single else "Sequences (store groups), e.g. 09,10, 00-02 or traversal names"
     default = "the store's only group" if single else "every group of the store"
 
     def decorate(command):
-        command = click.option("--sequences", metavar="SEQ[,SEQ...]" if not single else "SEQ",
-                               help=f"{SEQUENCES_HELP if not single else 'Sequence (store group), e.g. 00.'} Default: {default}.")(command)
-        return click.option("--data", required=required, metavar="STORE[:SEQ,...]", help=data_help)(command)
+        command = click.option("--sequences", metavar="SEQ" if single else "SEQ[,SEQ...]",
+                               help=f"{what}. Default: {default}.")(command)
+        return click.option("--data", required=True, metavar="STORE[:SEQ,...]",
+                            help="Store path or fsspec URL; STORE:09,10 is short for --data STORE --sequences 09,10.")(command)
 
     return decorate if function is None else decorate(function)
 
@@ -79,27 +77,29 @@ def split_data(spec: str) -> tuple[str, str | None]:
     return url, names
 
 
-def data_groups(spec: str, sequences: str | None = None, single: bool = False) -> tuple[str, list[str]]:
+def data_groups(spec: str, sequences: str | None = None, single: bool = False,
+                stores_only: bool = True) -> tuple[str, list[str]]:
     """The store and groups of ``--data STORE[:SEQ,...]`` and ``--sequences``; without either list, every group of the store.
 
-    Groups a store does not hold are refused; ``spec`` may also be no store (evaluation's poses folders, TUM files).
+    Groups a local store does not hold are refused; so is ``spec`` when it is no store, unless not ``stores_only``
+    (evaluation's KITTI poses folders and TUM files).
     """
     url, names = split_data(spec)
     if names is not None and sequences is not None:
         raise click.UsageError(f"--data {spec} names sequences and --sequences {sequences} too: give them once")
     names = names if names is not None else sequences
-    local = "://" not in url.removeprefix("file://")  # remote stores are listed only when no sequences are named
+    local = "://" not in url.removeprefix("file://")  # remote stores are opened only when no sequences are named
     held = _store_groups(url) if names is None or local else None
-    if names is None:
-        if held is None:
-            raise click.BadParameter(f"{url}: not a store; name the sequences (--sequences)", param_hint="--data")
-        groups = held
-    else:
-        groups = parse_groups(names)
-        unknown = [group for group in groups if held is not None and group not in held]
-        if unknown:
-            raise click.BadParameter(f"{url} has no group {', '.join(unknown)} (has {', '.join(held) or 'none'})",
-                                     param_hint="--sequences")
+    if local and not Path(url.removeprefix("file://")).exists():
+        raise click.BadParameter(f"{url}: not found", param_hint="--data")
+    if held is None and (names is None or (local and stores_only)):
+        raise click.BadParameter(f"{url}: not a store" + ("" if stores_only else "; name the sequences (--sequences)"),
+                                 param_hint="--data")
+    groups = held if names is None else parse_groups(names)
+    unknown = [group for group in groups if held is not None and group not in held]
+    if unknown:
+        raise click.BadParameter(f"{url} has no group {', '.join(unknown)} (has {', '.join(held) or 'none'})",
+                                 param_hint="--sequences")
     if not groups:
         raise click.BadParameter(f"{url}: the store has no groups", param_hint="--data")
     if single and len(groups) != 1:

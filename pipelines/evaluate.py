@@ -197,10 +197,10 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
         if alignment == "posyaw" or any(p.is_file() for p in preds):
             raise click.UsageError("the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
                                    "TUM files and posyaw go with --protocol oxford")
-        gt, groups = common.data_groups(gt, sequences)
+        gt, groups = common.data_groups(gt, sequences, stores_only=False)
     else:
         named = sequences is not None or common.split_data(gt)[1] is not None
-        gt, groups = (gt, [Path(gt).stem]) if not named and Path(gt).is_file() else common.data_groups(gt, sequences)
+        gt, groups = (gt, [Path(gt).stem]) if not named and Path(gt).is_file() else common.data_groups(gt, sequences, stores_only=False)
         if len(groups) > 1 and any(p.is_file() for p in preds):
             raise click.UsageError("give one sequence (--sequences) when a --pred is a file")
         lengths = _distances(distances)

@@ -50,10 +50,16 @@ def test_data_groups_refuses_in_one_line(groups_store, spec, sequences, single, 
         common.data_groups(groups_store + spec, sequences, single)
 
 
-def test_data_groups_names_a_missing_store(tmp_path):
-    with pytest.raises(click.BadParameter, match=f"{tmp_path / 'none.zarr'}: not a store"):
-        common.data_groups(str(tmp_path / "none.zarr"))
-    assert common.data_groups(str(tmp_path / "poses"), "09") == (str(tmp_path / "poses"), ["09"])  # no store: as named
+def test_data_groups_names_a_missing_store_and_what_is_no_store(tmp_path):
+    for spec, sequences in ((tmp_path / "none.zarr", None), (tmp_path / "none.zarr", "00")):
+        with pytest.raises(click.BadParameter, match=f"{tmp_path / 'none.zarr'}: not found"):
+            common.data_groups(str(spec), sequences)
+    (tmp_path / "poses").mkdir()  # a KITTI poses folder: no store
+    with pytest.raises(click.BadParameter, match=f"{tmp_path / 'poses'}: not a store"):
+        common.data_groups(str(tmp_path / "poses"), "09")
+    with pytest.raises(click.BadParameter, match="not a store; name the sequences"):
+        common.data_groups(str(tmp_path / "poses"), stores_only=False)
+    assert common.data_groups(str(tmp_path / "poses"), "09", stores_only=False) == (str(tmp_path / "poses"), ["09"])
 
 
 def test_the_local_cluster_serves_its_dashboard_and_says_where(capsys):

@@ -82,7 +82,7 @@ def test_show_writes_png(sample_store, tmp_path):
 def test_map_writes_ply_and_png(sample_store, tmp_path):
     group = group_poses(sample_store, "00")
     write_trajectory(tmp_path / "gt", group, np.linalg.inv(group.ground_truth[0]) @ group.ground_truth)
-    run("map", "--pred", tmp_path / "gt" / "00.txt", "--data", sample_store, "--sequences", "00", "--every", 3,
+    run("map", "--pred", tmp_path / "gt", "--data", sample_store, "--sequences", "00", "--every", 3,  # DIR: its 00.txt
         "--voxel", 0.3, "--out", tmp_path / "map")
     header, vertices = read_ply(tmp_path / "map" / "map_00.ply")
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]
