@@ -587,15 +587,10 @@ def _tag(key: str) -> str:
     return ("loss_weights/" if key.startswith("s_") else "train/") + key
 
 
-def _flat(values: dict[str, Any], prefix: str = "") -> dict[str, bool | int | float | str]:
-    """A nested config as TensorBoard hparams: ``model.width``; lists and None as text."""
-    flat: dict[str, bool | int | float | str] = {}
-    for key, value in values.items():
-        if isinstance(value, dict):
-            flat |= _flat(value, f"{prefix}{key}.")
-        else:
-            flat[prefix + key] = value if isinstance(value, bool | int | float | str) else json.dumps(value)
-    return flat
+def _hparams(config: TrainConfig) -> dict[str, bool | int | float | str]:
+    """The config as TensorBoard hparams: ``model.width``, ...; lists and None as JSON text."""
+    return {key: value if isinstance(value, bool | int | float | str) else json.dumps(value)
+            for key, value in _flat(config.as_dict()).items()}
 
 
 def _record_config(path: Path, config: TrainConfig) -> None:
@@ -625,7 +620,7 @@ class _Log:
         else:
             self.board = SummaryWriter(str(run_dir))
             metrics = {tag: 0.0 for tag in ("train/loss", "val/t_err", "val/r_err", "val/t_rel", "val/r_rel")}
-            for summary in hparams(_flat(config.as_dict()), metrics):  # in this run's own event file
+            for summary in hparams(_hparams(config), metrics):  # in this run's own event file
                 self.board.file_writer.add_summary(summary)
 
     def write(self, step: int, record: dict[str, float]) -> None:
