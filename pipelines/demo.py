@@ -193,7 +193,8 @@ class Demo:
             f"## {title}", "",
             "KITTI devkit metric (Table I layout): t_rel in %, r_rel in deg/100 m; "
             "nan where the sequence is shorter than the shortest segment (100 m).", "",
-            (folder / "table.md").read_text(), "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
+            (folder / "table.md").read_text(), *([KISS_NOTE, ""] if "KISS-ICP" in self.methods[dataset] else []),
+            "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
             f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
             f"Inference speed: {self._speeds(dataset)}.", "",
             *(f"![{p.stem}]({self._link(p)})" for p in plots if not p.stem.startswith("frame_errors")), "",
@@ -252,6 +253,8 @@ class Demo:
         return str(Path(path).relative_to(self.out))
 
 
+KISS_NOTE = ("KISS-ICP runs as `kiss_icp_pipeline --dataloader kitti` does: its default configuration (max range "
+             "100 m, voxel 1 m, deskew on), its KITTI scan correction, and no per-point timestamps (so no deskewing).")
 SCORES = {"t_rel": "t_rel (%)", "t_pair": "per-pair t err (m)", "r_pair": "per-pair r err (deg)"}
 
 

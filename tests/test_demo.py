@@ -7,6 +7,7 @@ import re
 import pytest
 from click.testing import CliRunner
 
+from deeplo.baselines import kiss_icp_available
 from pipelines import demo
 from pipelines.cli import main
 
@@ -35,3 +36,4 @@ def test_small_demo_writes_the_report(tmp_path):
                    "evaluation/oxford/trajectories_2014-06-25-16-22-15.png", "evaluation/oxford/relative_errors_2014-06-25-16-22-15.png"):
         assert figure in links
     assert any(link.startswith("figures/landscape_01_") and link.endswith(".png") for link in links)
+    assert (demo.KISS_NOTE in report) == kiss_icp_available()  # how the KISS-ICP reference ran, where it ran
