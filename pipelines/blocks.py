@@ -13,7 +13,7 @@ from distributed import Client, as_completed
 from tqdm import tqdm
 
 from deeplo import store
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps_with_stats
 from deeplo.store import GroupLayout
 
 
@@ -73,7 +73,7 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
     counts = Counter()
     for points in clouds:
         i = counts["frames"]
-        maps["vertex"][i], maps["normal"][i], stats = maps_from_points(points, layout)
+        maps["vertex"][i], maps["normal"][i], stats = maps_with_stats(points, layout.projection, layout.normals)
         counts.update(frames=1, points=stats.points, outside_vertical=stats.outside_vertical,
                       inside=stats.points - stats.outside_vertical - stats.outside_horizontal)
     if counts["frames"] != stop - start:

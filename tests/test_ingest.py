@@ -13,7 +13,7 @@ from distributed import LocalCluster
 
 from deeplo.catalog import CatalogError, load_catalog
 from deeplo.formats import kitti
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps
 from deeplo.store import open_group, open_store, read_layout
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
@@ -78,7 +78,7 @@ def test_real_frames_are_stored_with_poses_times_and_indices(real_kitti_root, tm
     np.testing.assert_array_equal(stored["timestamp"], times)
     # lossless: the stored maps are exactly what the library computes from the raw scan
     layout = read_layout(open_group(str(store), "00"))
-    vertex, normal, _ = maps_from_points(kitti.read_scan(sequence.scan_paths[4]).points, layout)
+    vertex, normal = maps(kitti.read_scan(sequence.scan_paths[4]).points, layout.projection, layout.normals)
     np.testing.assert_array_equal(stored["vertex"][4], vertex)
     np.testing.assert_array_equal(stored["normal"][4], normal)
     attrs = open_group(str(store), "00").attrs
@@ -93,7 +93,7 @@ def test_quantized_codec_keeps_vertices_within_2mm_and_normals_within_0_1_deg(re
     stored = read_group(store)
     sequence = kitti.open_sequence(real_kitti_root, "00")
     layout = read_layout(open_group(str(store), "00"))
-    vertex, normal, _ = maps_from_points(kitti.read_scan(sequence.scan_paths[2]).points, layout)
+    vertex, normal = maps(kitti.read_scan(sequence.scan_paths[2]).points, layout.projection, layout.normals)
     assert np.abs(stored["vertex"][2] - vertex).max() <= 0.002
     valid = np.linalg.norm(normal, axis=0) > 0
     assert stored["normal"].dtype == np.float16

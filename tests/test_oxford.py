@@ -19,7 +19,7 @@ from deeplo.catalog import CatalogError, load_catalog
 from deeplo.formats import robotcar
 from deeplo.geometry import invert
 from deeplo.interpolation import PoseInterpolator
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps
 from deeplo.projection import project
 from deeplo.store import open_group, open_store
 from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps
@@ -200,7 +200,7 @@ def test_stage_writes_submaps_times_indices_and_attributes(root, catalog, one_wo
     layout = catalog_layout(load_catalog(catalog)["oxford"])
     k = len(plan) // 3
     *_, submap = iter_submaps(plan, traversal.loader, k - k % 8, k + 1)  # assembled as in its block
-    vertex, normal, _ = maps_from_points(submap.points, layout)
+    vertex, normal = maps(submap.points, layout.projection, layout.normals)
     assert np.abs(stored["vertex"][k] - vertex).max() <= layout.codec.vertex_step / 2 + 1e-6
     assert ((np.abs(stored["normal"][k]).sum(axis=0) > 0) == (np.abs(normal).sum(axis=0) > 0)).all()
     # summary: submaps, scans used and dropped, rate, bytes per submap, share inside the FOV

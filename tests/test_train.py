@@ -23,7 +23,7 @@ from deeplo.catalog import CatalogError, load_catalog
 from deeplo.data import FramePairs
 from deeplo.geometry import pose_from_euler, relative
 from deeplo.losses import pose_matrix, unsupervised_terms
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
@@ -60,8 +60,8 @@ def write_group(url: str, group: str, poses: np.ndarray, projection: ProjectionP
     n = len(poses)
     frames = FrameTable(poses if gt else np.full_like(poses, np.nan), np.arange(n) / 10.0, np.arange(n))
     store.prepare_group(url, group, layout, frames, {"dataset": "synthetic", "sensor": "hdl64e"})
-    maps = [maps_from_points(simulate_hdl64(scene, pose, rng), layout) for pose in poses]
-    store.write_block(url, group, 0, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])})
+    scans = [maps(simulate_hdl64(scene, pose, rng), layout.projection, layout.normals) for pose in poses]
+    store.write_block(url, group, 0, {"vertex": np.stack([m[0] for m in scans]), "normal": np.stack([m[1] for m in scans])})
     store.finalize(url)
 
 

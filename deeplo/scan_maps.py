@@ -1,0 +1,23 @@
+"""One point cloud to the network's input: a vertex map (eq. 1) and its normal map, no store needed."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from deeplo.normals import NormalParams, compute_normals
+from deeplo.projection import ProjectionParams, ProjectionStats, project
+
+
+def maps(points: np.ndarray, projection: ProjectionParams = ProjectionParams(),
+         normals: NormalParams = NormalParams()) -> tuple[np.ndarray, np.ndarray]:
+    """(3, H, W) float32 vertex and normal maps of an (N, 3+) point cloud (KITTI's parameters by default)."""
+    vertex, normal, _ = maps_with_stats(points, projection, normals)
+    return vertex, normal
+
+
+def maps_with_stats(points: np.ndarray, projection: ProjectionParams,
+                    normals: NormalParams) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
+    """`maps` and what the projection did with the points (how many fell outside the image)."""
+    vertex, stats = project(points, projection)
+    normal = compute_normals(vertex, normals, wraps=projection.wraps)
+    return vertex, normal, stats
