@@ -37,6 +37,7 @@ Terms are balanced with learned log-variances, ``sum_k L_k exp(-s_k) + s_k``
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import torch
 from torch import Tensor, nn
@@ -172,6 +173,39 @@ def look_up(image: Tensor, pixel: Tensor) -> Tensor:
     return torch.gather(flat, 2, pixel[:, None, :].expand(-1, flat.shape[1], -1))
 
 
+@dataclass(frozen=True)
+class Association:
+    """Steps 1-3: the points of frame t+1 moved into frame t, and what frame t's maps hold at their pixels."""
+
+    moved: Tensor  # (B, 3, N) v' = T v_t+1
+    u: Tensor  # (B, N) continuous column of v' (eq. 1)
+    v: Tensor  # (B, N) continuous row
+    offset: Tensor  # (B, 3, N) v' - v_t
+    normal: Tensor  # (B, 3, N) n_t at the pixel of v'
+    valid: Tensor  # (B, N) the point of frame t+1 exists
+    associated: Tensor  # (B, N) ... and lands in the image on a pixel holding a point and a normal
+
+    @property
+    def residual(self) -> Tensor:
+        """Signed point-to-plane distance ``n_t . (v' - v_t)`` (B, N)."""
+        return (self.normal * self.offset).sum(1)
+
+    def kept(self, max_distance: float) -> Tensor:
+        """Associated pairs closer than the gate ``max_distance`` (B, N)."""
+        return self.associated & ((self.offset * self.offset).sum(1) < max_distance**2)  # norm(dim=1) is 50x slower
+
+
+def associate(vertex_t: Tensor, normal_t: Tensor, points_t1: Tensor, pose: Tensor, params: ProjectionParams) -> Association:
+    """Projective data association of (B, 3, N) points of frame t+1 (zeros: no point) under ``pose = T_t_t1``."""
+    moved = transform(pose, points_t1)  # v'_t = T_t_t1 v_t+1
+    u, v = pixel_coordinates(moved, params)  # eq. 1
+    pixel, inside = pixel_index(u, v, params)
+    target, normal = look_up(vertex_t, pixel), look_up(normal_t, pixel)  # projective data association
+    valid = _nonzero(points_t1)
+    associated = valid & inside & _nonzero(target) & _nonzero(normal)
+    return Association(moved, u, v, moved - target, normal, valid, associated)
+
+
 def unsupervised_terms(
     vertex_t: Tensor,
     normal_t: Tensor,
@@ -186,22 +220,15 @@ def unsupervised_terms(
     Pairs farther apart than ``max_distance`` carry no gradient; with ``truncate`` they count
     as ``max_distance`` in the mean (see the module notes), else they are left out of it.
     """
-    points = vertex_t1.flatten(2)
-    valid = _nonzero(points)
-    moved = transform(pose, points)  # v'_t = T_t_t1 v_t+1
-    u, v = pixel_coordinates(moved, params)  # eq. 1
-    pixel, inside = pixel_index(u, v, params)
-    target, normal = look_up(vertex_t, pixel), look_up(normal_t, pixel)  # projective data association
-    offset = moved - target
-    residual = (normal * offset).sum(1).abs()  # point-to-plane
-    associated = valid & inside & _nonzero(target) & _nonzero(normal)
-    kept = associated & (offset.norm(dim=1) < max_distance)
+    pairs = associate(vertex_t, normal_t, vertex_t1.flatten(2), pose, params)
+    residual = pairs.residual.abs()  # point-to-plane
+    kept = pairs.kept(max_distance)
     if truncate:
-        loss_icp = _masked_mean(torch.where(kept, residual, max_distance), associated)
+        loss_icp = _masked_mean(torch.where(kept, residual, max_distance), pairs.associated)
     else:
         loss_icp = _masked_mean(residual, kept)
-    beyond = torch.relu(outside_distance(moved, u, v, params) - max_distance)
-    loss_fov = _masked_mean(torch.tanh(beyond), valid)
+    beyond = torch.relu(outside_distance(pairs.moved, pairs.u, pairs.v, params) - max_distance)
+    loss_fov = _masked_mean(torch.tanh(beyond), pairs.valid)
     return {"icp": loss_icp, "fov": loss_fov}
 
 

@@ -1,0 +1,104 @@
+"""Test-time refinement: minimise DeepLO's own unsupervised objective of one pair over ``T_t_t1``.
+
+The objective is ``L_icp`` of `deeplo.losses` (truncated mean of ``|n_t . (T v_t+1 - v_t)|``
+under projective association on the pair's vertex and normal maps), and the association
+is that module's `associate`: the loss and the solver cannot drift apart. ``L_fov`` is left
+out: it is zero while no point leaves the image by more than the gate, which holds near
+any plausible motion.
+
+Each iteration is a Gauss-Newton step on SE(3) with Levenberg damping:
+
+1. associate the points of frame t+1 under the current ``T`` (transform, project, look up);
+2. keep the pairs within the gate; weight each by ``1 / max(|r|, l1_floor)``, the iteratively
+   reweighted least squares of the L1 residual the loss uses;
+3. solve ``(H + damping diag(H)) xi = -g`` with the Jacobian ``[n, v' x n]`` of the residual
+   under a left perturbation ``T <- exp(xi) T``;
+4. update ``T``; stop when the step is below ``tolerance`` (0.1 mm, 0.006 deg), once the gate is at its
+   final size.
+
+The gate shrinks coarse to fine, halving from ``initial_distance`` to ``max_distance`` (the
+training loss's 1 m), so a start half a metre and a few degrees off still finds its pairs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from deeplo.losses import Association, associate
+from deeplo.projection import ProjectionParams
+
+
+@dataclass(frozen=True)
+class RefineParams:
+    """Settings of the solver (the objective is the training loss's)."""
+
+    iterations: int = 10
+    max_distance: float = 1.0  # m, final association gate (the training loss's)
+    initial_distance: float = 4.0  # m, first gate; halved every iteration down to max_distance
+    l1_floor: float = 0.01  # m, residuals below it get the same IRLS weight (Huber-like near zero)
+    damping: float = 1e-6  # Levenberg: times diag(H)
+    tolerance: float = 1e-4  # stop once the step (m and rad) is below it at the final gate
+
+    def __post_init__(self) -> None:
+        if self.iterations < 0:
+            raise ValueError(f"refine iterations must be >= 0, got {self.iterations}")
+        if not 0 < self.max_distance <= self.initial_distance:
+            raise ValueError("refine needs 0 < max_distance <= initial_distance")
+
+    def gate(self, iteration: int) -> float:
+        """The association gate (m) of an iteration."""
+        return max(self.max_distance, self.initial_distance * 0.5**iteration)
+
+
+def refine(
+    vertex_t: np.ndarray,
+    normal_t: np.ndarray,
+    vertex_t1: np.ndarray,
+    initial: np.ndarray,
+    projection: ProjectionParams,
+    params: RefineParams = RefineParams(),
+) -> np.ndarray:
+    """``T_t_t1`` (4, 4) float64 minimising ``L_icp`` of (3, H, W) maps, from the ``initial`` guess."""
+    target = torch.from_numpy(np.ascontiguousarray(vertex_t, dtype=np.float32))[None]
+    normals = torch.from_numpy(np.ascontiguousarray(normal_t, dtype=np.float32))[None]
+    points = torch.from_numpy(np.asarray(vertex_t1, dtype=np.float32).reshape(3, -1))
+    points = points[:, points.abs().sum(0) > 0][None]  # the valid points of frame t+1
+    pose = torch.from_numpy(np.array(initial, dtype=np.float64))[None]
+    for iteration in range(params.iterations):
+        gate = params.gate(iteration)
+        pairs = associate(target, normals, points, pose.float(), projection)  # float32 maps, float64 pose and solve
+        step = _gauss_newton_step(pairs, gate, params)
+        if step is None:
+            break
+        pose = torch.linalg.matrix_exp(_hat(step))[None] @ pose
+        if gate <= params.max_distance and step.abs().max() < params.tolerance:
+            break
+    return pose[0].numpy()
+
+
+def _gauss_newton_step(pairs: Association, gate: float, params: RefineParams) -> torch.Tensor | None:
+    """The damped Gauss-Newton step ``xi = (rho, phi)`` (6,) on the kept pairs, None when too few are kept."""
+    kept = pairs.kept(gate)[0]
+    if int(kept.sum()) < 6:
+        return None
+    normal, moved, residual = pairs.normal[0], pairs.moved[0], pairs.residual[0]
+    jacobian = torch.cat([normal, torch.linalg.cross(moved, normal, dim=0)])  # (6, N): dr / d(rho, phi)
+    weight = torch.where(kept, 1.0 / residual.abs().clamp_min(params.l1_floor), 0.0)  # masks beat indexing here
+    weighted = jacobian * weight
+    hessian = (weighted @ jacobian.T).double()
+    gradient = (weighted @ residual).double()
+    hessian = hessian + params.damping * torch.diag(hessian.diagonal())
+    return -torch.linalg.solve(hessian, gradient)
+
+
+def _hat(xi: torch.Tensor) -> torch.Tensor:
+    """The 4x4 twist matrix of ``xi = (rho, phi)``."""
+    rho, phi = xi[:3], xi[3:]
+    twist = torch.zeros(4, 4, dtype=xi.dtype)
+    twist[0, 1], twist[0, 2], twist[1, 2] = -phi[2], phi[1], -phi[0]
+    twist[1, 0], twist[2, 0], twist[2, 1] = phi[2], -phi[1], phi[0]
+    twist[:3, 3] = rho
+    return twist
