@@ -1,0 +1,107 @@
+"""DeepLO odometry on a stream of point clouds: ``Odometry.register_frame(points) -> pose``.
+
+Each step of `Odometry.register_frame` is one step of the method:
+
+1. maps: project the scan (eq. 1) and estimate its normals (`deeplo.maps`);
+2. initial guess: the network's ``T_t_t1`` of the previous and this scan (with a checkpoint),
+   else the previous motion (constant velocity; the identity for the first pair);
+3. refinement: minimise the unsupervised ``L_icp`` of the pair from that guess (`deeplo.refine`;
+   ``refine=0`` keeps the guess: the paper's network-only output);
+4. update: chain the motion onto the last pose.
+
+Poses are ``T_world_sensor`` (4, 4) float64 in the frame of the first scan, which is the identity.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from deeplo.normals import NormalParams
+from deeplo.projection import ProjectionParams
+from deeplo.refine import RefineParams, refine
+from deeplo.scan_maps import maps
+
+DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 6-8 from the previous motion
+
+
+class Odometry:
+    """Scan-to-scan DeepLO odometry: maps, network (with a checkpoint), refinement, chaining.
+
+    ``projection`` and ``normals`` default to the checkpoint's training maps (KITTI's without a
+    checkpoint); maps of other parameters than a checkpoint's are refused unless ``allow_other_maps``.
+    """
+
+    def __init__(
+        self,
+        checkpoint: str | Path | None = None,
+        refine: int = DEFAULT_REFINE,
+        projection: ProjectionParams | None = None,
+        normals: NormalParams | None = None,
+        device: str = "cpu",
+        allow_other_maps: bool = False,
+    ) -> None:
+        self.model = None
+        if checkpoint is not None:
+            self.model, trained = _load(Path(checkpoint), device)
+            projection = projection or _trained_projection(trained, checkpoint)
+            normals = normals or NormalParams(**trained["normals"])
+            if not allow_other_maps:
+                from deeplo.train import check_maps
+
+                check_maps(trained, Path(checkpoint), projection, normals, "Odometry(projection, normals)")
+        self.projection = projection or ProjectionParams()
+        self.normals = normals or NormalParams()
+        self.refine_params = RefineParams(iterations=refine)
+        self.device = device
+        self._poses: list[np.ndarray] = []
+        self.timestamps: list[float | None] = []
+        self._last_maps: tuple[np.ndarray, np.ndarray] | None = None
+        self._last_motion = np.eye(4)
+
+    @property
+    def poses(self) -> np.ndarray:
+        """(N, 4, 4) poses of the frames registered so far."""
+        return np.array(self._poses).reshape(-1, 4, 4)
+
+    def register_frame(self, points: np.ndarray, timestamp: float | None = None) -> np.ndarray:
+        """Register an (N, 3+) scan (sensor frame, metres); return its pose (4, 4)."""
+        vertex, normal = maps(points, self.projection, self.normals)
+        if self._last_maps is None:
+            pose = np.eye(4)
+        else:
+            last_vertex, last_normal = self._last_maps
+            motion = self._initial_guess(last_vertex, last_normal, vertex, normal)
+            if self.refine_params.iterations:
+                motion = refine(last_vertex, last_normal, vertex, motion, self.projection, self.refine_params)
+            self._last_motion = motion
+            pose = self._poses[-1] @ motion
+        self._last_maps = vertex, normal
+        self._poses.append(pose)
+        self.timestamps.append(timestamp)
+        return pose.copy()
+
+    def _initial_guess(self, vertex_t: np.ndarray, normal_t: np.ndarray, vertex_t1: np.ndarray,
+                       normal_t1: np.ndarray) -> np.ndarray:
+        """The network's ``T_t_t1`` with a checkpoint, else the previous motion."""
+        if self.model is None:
+            return self._last_motion
+        from deeplo.infer import predict_pair
+
+        return predict_pair(self.model, np.concatenate([vertex_t, normal_t]), np.concatenate([vertex_t1, normal_t1]),
+                            self.device)
+
+
+def _load(path: Path, device: str):
+    """The network of a checkpoint and the checkpoint's record (torch is imported only here)."""
+    from deeplo.train import build_model, load_checkpoint
+
+    trained = load_checkpoint(path)
+    return build_model(trained).to(device), trained
+
+
+def _trained_projection(trained: dict, path: str | Path) -> ProjectionParams:
+    if "projection" not in trained or "normals" not in trained:
+        raise ValueError(f"{path}: the checkpoint records no projection and normal parameters; pass them")
+    return ProjectionParams(**{k: v for k, v in trained["projection"].items() if k not in ("width", "height")})
