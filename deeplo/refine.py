@@ -73,7 +73,7 @@ def refine(
         step = _gauss_newton_step(pairs, gate, params)
         if step is None:
             break
-        pose = torch.linalg.matrix_exp(_hat(step))[None] @ pose
+        pose = torch.from_numpy(_exp(step.numpy()))[None] @ pose
         if gate <= params.max_distance and step.abs().max() < params.tolerance:
             break
     return pose[0].numpy()
@@ -85,7 +85,7 @@ def _gauss_newton_step(pairs: Association, gate: float, params: RefineParams) ->
     if int(kept.sum()) < 6:
         return None
     normal, moved, residual = pairs.normal[0], pairs.moved[0], pairs.residual[0]
-    jacobian = torch.cat([normal, torch.linalg.cross(moved, normal, dim=0)])  # (6, N): dr / d(rho, phi)
+    jacobian = torch.cat([normal, _cross(moved, normal)])  # (6, N): dr / d(rho, phi)
     weight = torch.where(kept, 1.0 / residual.abs().clamp_min(params.l1_floor), 0.0)  # masks beat indexing here
     weighted = jacobian * weight
     hessian = (weighted @ jacobian.T).double()
@@ -94,11 +94,22 @@ def _gauss_newton_step(pairs: Association, gate: float, params: RefineParams) ->
     return -torch.linalg.solve(hessian, gradient)
 
 
-def _hat(xi: torch.Tensor) -> torch.Tensor:
-    """The 4x4 twist matrix of ``xi = (rho, phi)``."""
+def _cross(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Cross products of (3, N) vectors (torch.linalg.cross is ~20x slower on this layout)."""
+    (ax, ay, az), (bx, by, bz) = a, b
+    return torch.stack([ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx])
+
+
+def _exp(xi: np.ndarray) -> np.ndarray:
+    """The 4x4 ``exp(xi)`` of a twist ``xi = (rho, phi)`` (Rodrigues; SE(3)'s left Jacobian on ``rho``)."""
     rho, phi = xi[:3], xi[3:]
-    twist = torch.zeros(4, 4, dtype=xi.dtype)
-    twist[0, 1], twist[0, 2], twist[1, 2] = -phi[2], phi[1], -phi[0]
-    twist[1, 0], twist[2, 0], twist[2, 1] = phi[2], -phi[1], phi[0]
-    twist[:3, 3] = rho
-    return twist
+    angle = float(np.linalg.norm(phi))
+    skew = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    if angle < 1e-9:
+        a, b, c = 1.0, 0.5, 1.0 / 6.0
+    else:
+        a, b, c = np.sin(angle) / angle, (1 - np.cos(angle)) / angle**2, (angle - np.sin(angle)) / angle**3
+    pose = np.eye(4)
+    pose[:3, :3] = np.eye(3) + a * skew + b * skew @ skew
+    pose[:3, 3] = (np.eye(3) + b * skew + c * skew @ skew) @ rho
+    return pose

@@ -2,15 +2,24 @@
 
 from __future__ import annotations
 
+import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
+from click.testing import CliRunner, Result
 from scipy.spatial.transform import Rotation
 
 import deeplo
+from deeplo import Odometry
+from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
+from deeplo.formats import kitti
+from deeplo.infer import predict_pair
+from deeplo.model import DeepLO, ModelConfig
+from deeplo.odometry import DEFAULT_REFINE
 from deeplo.geometry import invert, pose_from_euler
 from deeplo.losses import unsupervised_terms
 from deeplo.normals import NormalParams, compute_normals
@@ -18,6 +27,7 @@ from deeplo.projection import ProjectionParams, project
 from deeplo.refine import RefineParams, refine
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
+from pipelines.cli import main
 
 
 def test_import_deeplo_is_cheap_and_maps_needs_no_store():
@@ -83,3 +93,114 @@ def test_refinement_needs_the_coarse_gate_from_metres_off(generated_pair, offset
     coarse = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20))
     fixed = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20, initial_distance=1.0))
     assert pose_error(truth, coarse)[0] < 0.01 and pose_error(truth, fixed)[0] > 0.05
+
+
+# --- deeplo.Odometry and `pipe odometry` -----------------------------------------------------------------------------
+
+
+def pipe(*args) -> Result:
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def kitti_copy(source: Path, folder: Path) -> Path:
+    """A writable copy of a KITTI dataset folder (sequence 00 and its poses)."""
+    shutil.copytree(source / "sequences", folder / "sequences")
+    shutil.copytree(source / "poses", folder / "poses")
+    return folder
+
+
+def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_take(real_kitti_root, tmp_path):
+    result = pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    assert "odometry: 6 frames in" in result.output and " Hz" in result.output
+    sequence = kitti.open_sequence(real_kitti_root, "00")
+    odometry = Odometry()
+    returned = np.array([odometry.register_frame(kitti.read_scan(p).points, t)
+                         for p, t in zip(sequence.scan_paths, sequence.timestamps)])
+    np.testing.assert_array_equal(returned, odometry.poses)
+    expected = kitti.velo_to_cam(odometry.poses, sequence.velo_to_cam)  # camera 0, as the devkit wants
+    lines = (tmp_path / "00.txt").read_text().splitlines()
+    assert len(lines) == 6 and all(len(line.split()) == 12 for line in lines)
+    poses, _ = read_kitti_poses(tmp_path / "00.txt")
+    np.testing.assert_allclose(poses, expected, atol=1e-12)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "00.frames.txt", dtype=np.int64), sequence.scan_indices)
+    times, tum = read_tum_poses(tmp_path / "00.tum")
+    np.testing.assert_allclose(times, sequence.timestamps, atol=1e-9)
+    np.testing.assert_allclose(tum, expected, atol=1e-9)
+    # the motion is that of the car: about 0.8 m forward a frame (camera z) at the start of KITTI 00
+    assert 0.3 < np.linalg.norm(poses[-1][:3, 3]) / 5 < 1.5
+    evo = pytest.importorskip("evo.tools.file_interface", reason="evo (optional test dependency) is not installed")
+    np.testing.assert_allclose(np.array(evo.read_kitti_poses_file(str(tmp_path / "00.txt")).poses_se3), expected, atol=1e-12)
+    np.testing.assert_allclose(evo.read_tum_trajectory_file(str(tmp_path / "00.tum")).timestamps, times)
+
+
+def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_its_output(generated_pair, tmp_path):
+    torch.manual_seed(0)
+    config = ModelConfig(width=8, blocks=(1, 1), feature=32, hidden=16, groups=4)
+    path = tmp_path / "tiny.pt"
+    torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict(),
+                "projection": ProjectionParams().as_dict(), "normals": NormalParams().as_dict()}, path)
+    clouds = [generated_pair["vertex_t"].reshape(3, -1).T, generated_pair["vertex_t1"].reshape(3, -1).T]
+    network = Odometry(checkpoint=path, refine=0)
+    for cloud in clouds:
+        network.register_frame(cloud)
+    frames = [np.concatenate(deeplo.maps(cloud)) for cloud in clouds]
+    np.testing.assert_allclose(network.poses[1], predict_pair(network.model, *frames), atol=1e-9)
+    refined = Odometry(checkpoint=path, refine=20)
+    for cloud in clouds:
+        refined.register_frame(cloud)
+    assert pose_error(generated_pair["truth"], refined.poses[1])[0] < 0.01 < pose_error(generated_pair["truth"], network.poses[1])[0]
+    with pytest.raises(ValueError, match="was trained on"):
+        Odometry(checkpoint=path, projection=ProjectionParams(fov_up=3.0))
+
+
+def test_bad_input_is_one_line_naming_the_file(real_kitti_root, tmp_path):
+    root = kitti_copy(real_kitti_root, tmp_path / "dataset")
+    velodyne = root / "sequences" / "00" / "velodyne"
+    (velodyne / "000003.bin").unlink()
+    (velodyne / "000003.bin").mkdir()  # passes the size check, cannot be read: found only mid-stream
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == f"Error: {velodyne / '000003.bin'}: cannot be read (Is a directory)"
+    assert not (tmp_path / "out" / "00.txt").exists()
+    (velodyne / "000003.bin").rmdir()
+    (velodyne / "000003.bin").write_bytes(b"\0" * 17)
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and f"Error: {velodyne / '000003.bin'}: size 17 bytes" in result.output
+    for scan in velodyne.iterdir():
+        scan.unlink()
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and result.output.strip() == f"Error: {velodyne}: no .bin scans"
+    assert "Traceback" not in result.output
+
+
+def test_refine_default_is_the_libraries():
+    assert f"Default: {DEFAULT_REFINE}." in " ".join(pipe("odometry", "--help").output.split())
+
+
+def test_dataloader_without_the_kiss_extra_says_what_to_install(real_kitti_root, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "kiss_icp.datasets", None)  # as if kiss-icp were not installed
+    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path)
+    assert result.exit_code == 1 and result.output.strip() == (
+        "Error: --dataloader reads scans through KISS-ICP's dataloaders: pip install 'deeplo[kiss]'")
+
+
+def test_dataloader_reads_through_kiss_icp(real_kitti_root, tmp_path):
+    pytest.importorskip("kiss_icp.datasets", reason="kiss-icp (the kiss extra) is not installed")
+    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "kiss")
+    assert result.exit_code == 0, result.output
+    assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours").exit_code == 0
+    through_kiss, _ = read_kitti_poses(tmp_path / "kiss" / "00.txt")  # camera 0 too (the dataloader's apply_calibration)
+    ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
+    # the same motion, up to KISS-ICP's KITTI scan correction (0.2 deg of elevation)
+    assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < 0.1
+    folder = tmp_path / "generic"
+    folder.mkdir()
+    for scan in sorted((real_kitti_root / "sequences" / "00" / "velodyne").iterdir())[:3]:
+        shutil.copy(scan, folder / scan.name)
+    result = pipe("odometry", "--dataloader", "generic", "--root", folder, "--out", tmp_path / "generic_out")
+    assert result.exit_code == 0, result.output
+    assert len((tmp_path / "generic_out" / "generic.txt").read_text().splitlines()) == 3
+    assert not (tmp_path / "generic_out" / "generic.tum").exists()  # a folder of scans has no timestamps
+    result = pipe("odometry", "--dataloader", "nope", "--root", folder, "--out", tmp_path / "x")
+    assert result.exit_code == 1 and "unknown dataloader 'nope'" in result.output

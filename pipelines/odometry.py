@@ -1,0 +1,121 @@
+"""`pipe odometry`: trajectories straight from raw scans (no store), a thin loop over `deeplo.Odometry`.
+
+The top level imports only light modules (`pipe --help` stays fast); torch, numba and scipy
+come with `deeplo.odometry` and the trajectory writers when the command runs.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import click
+import numpy as np
+
+from deeplo.formats import kitti
+from deeplo.formats.scans import ScanReadError, ScanSequence, kitti_sequence
+from pipelines import common
+
+if TYPE_CHECKING:
+    from deeplo.odometry import Odometry
+
+
+def run(sequence: ScanSequence, odometry: Odometry) -> tuple[np.ndarray, float]:
+    """Register every scan of ``sequence``; return the sensor-frame poses and the seconds it took."""
+    from tqdm import tqdm
+
+    started = time.perf_counter()
+    shape = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} scans [{elapsed}<{remaining}{postfix}]"
+    with tqdm(total=len(sequence), desc=sequence.name, bar_format=shape) as bar:
+        for k in range(len(sequence)):
+            odometry.register_frame(sequence.read(k), float(sequence.timestamps[k]))
+            bar.update()
+            bar.set_postfix_str(f"{bar.n / (time.perf_counter() - started):.1f} Hz", refresh=False)  # all steps, read included
+    return odometry.poses, time.perf_counter() - started
+
+
+def write_outputs(out: Path, sequence: ScanSequence, poses: np.ndarray) -> dict[str, Path]:
+    """``<name>.txt`` (KITTI, 12 numbers a line), ``<name>.frames.txt`` and, with timestamps, ``<name>.tum``."""
+    from deeplo.evaluate.trajectory_io import write_kitti_poses, write_tum_poses
+
+    out.mkdir(parents=True, exist_ok=True)
+    paths = {kind: out / f"{sequence.name}.{kind}" for kind in ("txt", "frames.txt", "tum")}
+    written = sequence.to_output(poses)
+    write_kitti_poses(paths["txt"], written)
+    np.savetxt(paths["frames.txt"], sequence.frames, fmt="%d")
+    times = sequence.timestamps
+    if np.isfinite(times).all() and (np.diff(times) > 0).all():
+        write_tum_poses(paths["tum"], written, times)
+    else:
+        del paths["tum"]
+    return paths
+
+
+def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, topic: str | None) -> list[ScanSequence]:
+    """The sequences to run, all validated before any scan is registered."""
+    if dataloader is None:
+        if not root.is_dir():
+            raise click.ClickException(f"{root}: KITTI root folder not found")
+        return [kitti_sequence(root, name) for name in names]
+    from deeplo.formats.kiss import open_dataloader
+
+    return [open_dataloader(dataloader, root, name, topic) for name in (names or [None])]
+
+
+@click.command("odometry")
+@click.option("--root", type=click.Path(path_type=Path),
+              help="KITTI `dataset` folder (as for ingest-kitti), or what --dataloader reads. Default: catalog kitti.raw_root.")
+@click.option("--sequences", help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "
+                                  "with --dataloader only for multi-sequence datasets.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
+              help="Trained DeepLO: its prediction starts the refinement. Default: none (the previous motion does).")
+@click.option("--refine", type=click.IntRange(min=0),
+              help="Gauss-Newton iterations of test-time refinement per pair, at most (0: the network's output as it "
+                   "is). Default: 10.")
+@click.option("--dataloader", help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
+                                   "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).")
+@click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording (--dataloader).")
+@click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
+@click.pass_context
+def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
+            refine: int | None, dataloader: str | None, topic: str | None, device: str) -> None:
+    """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
+
+    KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
+    expect; --dataloader input in the dataloader's output frame (the sensor's for most).
+    One line per scan in scan order, the first pose the identity; .frames.txt holds the scan
+    index of each line, .tum the scans' timestamps (when the input has them).
+    """
+    from deeplo.catalog import layout
+    from deeplo.odometry import DEFAULT_REFINE, Odometry
+
+    section = common.catalog(ctx)["kitti"]
+    refine = DEFAULT_REFINE if refine is None else refine
+    if checkpoint is None and refine == 0:
+        raise click.UsageError("--refine 0 needs a --checkpoint (without one, refinement is the estimator)")
+    try:
+        if dataloader is None:
+            root = root or Path(section["raw_root"])
+            names = common.parse_sequences(sequences) if sequences else section["sequences"]
+        else:
+            if root is None:
+                raise click.UsageError("--dataloader needs --root")
+            names = common.parse_names(sequences) if sequences else None
+        opened = open_sequences(root, names, dataloader, topic)
+        odometry_options = {"checkpoint": checkpoint, "refine": refine, "device": device}
+        if checkpoint is None:
+            maps = layout(section)
+            odometry_options.update(projection=maps.projection, normals=maps.normals)
+        total_frames, total_seconds = 0, 0.0
+        for sequence in opened:
+            poses, seconds = run(sequence, Odometry(**odometry_options))
+            paths = write_outputs(out, sequence, poses)
+            total_frames, total_seconds = total_frames + len(poses), total_seconds + seconds
+            click.echo(f"odometry: {sequence.name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
+                       f"-> {paths['txt']} (+ {', '.join(p.name for k, p in paths.items() if k != 'txt')})")
+    except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
+        raise click.ClickException(str(error)) from None
+    click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz "
+               f"({'network + ' if checkpoint else ''}{refine} refinement iterations at most per pair)")
