@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, make_sample, odometry, train
+from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, ingest_scans, make_sample, odometry, train
 
 CATALOG_ENV = "DEEPLO_CATALOG"
 
@@ -36,6 +36,7 @@ for command in (
     *figures.commands,
     demo.command,
     odometry.command,
+    ingest_scans.command,
 ):
     main.add_command(command)
 

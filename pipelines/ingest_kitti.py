@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
-from dataclasses import replace
+from collections.abc import Callable
+from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import Any
 
 import click
 
@@ -49,36 +51,55 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
     except kitti.KittiFormatError as error:
         raise click.ClickException(str(error)) from None
 
-    tasks = []
+    groups = []
     for sequence in opened:
         frames = FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices)
         attributes = {"dataset": "kitti", "sensor": section["sensor"], "source": str(root / "sequences" / sequence.name),
                       "calibration": sequence.calib, "velo_to_cam": sequence.velo_to_cam.tolist()}
+        paths = [str(p) for p in sequence.scan_paths]
+        groups.append(IngestGroup(sequence.name, frames, attributes, lambda start, stop, paths=paths: paths[start:stop]))
+    ingest("ingest-kitti", url, layout, groups, ingest_block, workers, scheduler, overwrite)
+
+
+@dataclass(frozen=True)
+class IngestGroup:
+    """One store group to write: its frames, attributes, and what a block task needs to read its scans."""
+
+    name: str
+    frames: FrameTable
+    attributes: dict[str, Any]
+    sources: Callable[[int, int], Any]  # (start, stop) -> what the block task reads frames [start, stop) from
+
+
+def ingest(stage: str, url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]],
+           workers: int, scheduler: str | None, overwrite: bool) -> None:
+    """Prepare the groups, run ``block(group, start, stop, (url, sources, layout))`` for their pending blocks, report."""
+    tasks = []
+    for group in groups:
         try:
-            store.prepare_group(url, sequence.name, layout, frames, attributes, overwrite=overwrite)
+            store.prepare_group(url, group.name, layout, group.frames, group.attributes, overwrite=overwrite)
         except store.StoreMismatchError as error:
             raise click.ClickException(str(error)) from None
-        paths = [str(p) for p in sequence.scan_paths]
-        tasks += [(sequence.name, start, stop, (url, paths[start:stop], layout))
-                  for start, stop in store.pending_blocks(url, sequence.name)]
+        tasks += [(group.name, start, stop, (url, group.sources(start, stop), layout))
+                  for start, stop in store.pending_blocks(url, group.name)]
 
-    click.echo(f"ingest-kitti: {sum(len(s.scan_paths) for s in opened)} scans in {len(opened)} sequence(s), "
+    click.echo(f"{stage}: {sum(len(g.frames) for g in groups)} scans in {len(groups)} sequence(s), "
                f"{sum(b - a for _, a, b, _ in tasks)} to do, into {url}")
     if tasks:
         with common.dask_client(workers, scheduler) as client:
-            runs = run_blocks(client, ingest_block, tasks, unit="scans")
+            runs = run_blocks(client, block, tasks, unit="scans")
     else:
         runs = {}
     store.finalize(url)
-    for sequence in opened:
-        run = runs.get(sequence.name)
+    for group in groups:
+        run = runs.get(group.name)
         if run is None:
-            click.echo(f"{sequence.name}: {len(sequence.scan_paths)} frames already done, nothing rewritten")
+            click.echo(f"{group.name}: {len(group.frames)} frames already done, nothing rewritten")
             continue
         counts, frames = run.counts, run.counts["frames"]
         click.echo(
-            f"{sequence.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
-            f"{store.stored_bytes(url, sequence.name) / len(sequence.scan_paths) / 1e6:.3f} MB/frame, "
+            f"{group.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
+            f"{store.stored_bytes(url, group.name) / len(group.frames) / 1e6:.3f} MB/frame, "
             f"{counts['outside_vertical'] / max(counts['points'], 1):.2%} of points outside the vertical FOV, "
             f"{counts['dropped_nonfinite']} non-finite points dropped"
         )
