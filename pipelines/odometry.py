@@ -52,12 +52,13 @@ def write_outputs(out: Path, sequence: ScanSequence, poses: np.ndarray) -> dict[
     return paths
 
 
-def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, topic: str | None) -> list[ScanSequence]:
+def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, topic: str | None,
+                   kitti_correction: bool = False) -> list[ScanSequence]:
     """The sequences to run, all validated before any scan is registered."""
     if dataloader is None:
         if not root.is_dir():
             raise click.ClickException(f"{root}: KITTI root folder not found")
-        return [kitti_sequence(root, name) for name in names]
+        return [kitti_sequence(root, name, kitti_correction) for name in names]
     from deeplo.formats.kiss import open_dataloader
 
     return [open_dataloader(dataloader, root, name, topic) for name in (names or [None])]
@@ -77,10 +78,13 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--dataloader", help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
                                    "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).")
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording (--dataloader).")
+@click.option("--kitti-correction", is_flag=True,
+              help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
+                   "does it too). Off by default: stores and trained networks use the scans as they are.")
 @click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, dataloader: str | None, topic: str | None, device: str) -> None:
+            refine: int | None, dataloader: str | None, topic: str | None, kitti_correction: bool, device: str) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -103,7 +107,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
             if root is None:
                 raise click.UsageError("--dataloader needs --root")
             names = common.parse_names(sequences) if sequences else None
-        opened = open_sequences(root, names, dataloader, topic)
+        if kitti_correction and dataloader is not None:
+            raise click.UsageError("--kitti-correction is for the KITTI reader; KISS-ICP's kitti dataloader applies it itself")
+        opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "device": device}
         if checkpoint is None:
             maps = layout(section)

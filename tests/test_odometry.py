@@ -190,11 +190,12 @@ def test_dataloader_reads_through_kiss_icp(real_kitti_root, tmp_path):
     pytest.importorskip("kiss_icp.datasets", reason="kiss-icp (the kiss extra) is not installed")
     result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "kiss")
     assert result.exit_code == 0, result.output
-    assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours").exit_code == 0
     through_kiss, _ = read_kitti_poses(tmp_path / "kiss" / "00.txt")  # camera 0 too (the dataloader's apply_calibration)
-    ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
-    # the same motion, up to KISS-ICP's KITTI scan correction (0.2 deg of elevation)
-    assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < 0.1
+    for correction, tolerance in ((True, 1e-3), (False, 0.1)):  # KISS-ICP corrects KITTI's elevation by 0.205 deg
+        options = ["--kitti-correction"] if correction else []
+        assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours", *options).exit_code == 0
+        ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
+        assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < tolerance
     folder = tmp_path / "generic"
     folder.mkdir()
     for scan in sorted((real_kitti_root / "sequences" / "00" / "velodyne").iterdir())[:3]:

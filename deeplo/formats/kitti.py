@@ -55,6 +55,27 @@ def read_scan(path: Path) -> Scan:
     return Scan(np.ascontiguousarray(points[finite]), int((~finite).sum()))
 
 
+ELEVATION_CORRECTION_DEG = 0.205
+
+
+def correct_elevation(points: np.ndarray, degrees: float = ELEVATION_CORRECTION_DEG) -> np.ndarray:
+    """KITTI's scans with every point raised by ``degrees`` of elevation (about the axis ``p x z``).
+
+    The odometry scans' HDL-64E intrinsics leave the elevation of every beam about 0.2 deg low
+    (Deschaud, IMLS-SLAM, ICRA 2018), which tilts the ground scan-to-scan registration sees and
+    biases its motion. KISS-ICP's KITTI dataloader applies the same correction. Columns beyond
+    xyz are kept.
+    """
+    xyz = points[:, :3].astype(np.float64)
+    axis = np.cross(xyz, [0.0, 0.0, 1.0])
+    norm = np.linalg.norm(axis, axis=1, keepdims=True)
+    axis = np.divide(axis, norm, out=np.zeros_like(axis), where=norm > 0)
+    angle = np.radians(degrees)  # axis is perpendicular to the point: Rodrigues without the axis term
+    corrected = points.copy()
+    corrected[:, :3] = xyz * np.cos(angle) + np.cross(axis, xyz) * np.sin(angle)
+    return corrected
+
+
 def read_calib(path: Path) -> dict[str, list[float]]:
     """Read ``calib.txt`` into ``{key: numbers}``; ``Tr`` must be there with 12 numbers."""
     if not path.is_file():

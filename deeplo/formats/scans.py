@@ -42,11 +42,15 @@ class ScanSequence:
         return poses if self.output_frame is None else self.output_frame(poses)
 
 
-def kitti_sequence(root: Path, name: str) -> ScanSequence:
-    """A KITTI odometry sequence (``root``: the ``dataset`` folder); bad files raise `KittiFormatError`."""
+def kitti_sequence(root: Path, name: str, correct_elevation: bool = False) -> ScanSequence:
+    """A KITTI odometry sequence (``root``: the ``dataset`` folder); bad files raise `KittiFormatError`.
+
+    ``correct_elevation``: read the scans with `kitti.correct_elevation` (KISS-ICP's KITTI convention).
+    """
     sequence = kitti.open_sequence(Path(root), name)
+    reader = _KittiReader(sequence.scan_paths, correct_elevation)
     return ScanSequence(name, str(Path(root) / "sequences" / name), sequence.scan_indices, sequence.timestamps,
-                        sequence.poses_velo, _KittiReader(sequence.scan_paths), partial(kitti.velo_to_cam, tr=sequence.velo_to_cam))
+                        sequence.poses_velo, reader, partial(kitti.velo_to_cam, tr=sequence.velo_to_cam))
 
 
 @dataclass(frozen=True)
@@ -54,9 +58,11 @@ class _KittiReader:
     """Scan ``k`` of a list of ``.bin`` files (picklable, for Dask workers)."""
 
     paths: tuple[Path, ...]
+    correct_elevation: bool = False
 
     def __call__(self, k: int) -> np.ndarray:
         try:
-            return kitti.read_scan(self.paths[k]).points
+            points = kitti.read_scan(self.paths[k]).points
         except OSError as error:
             raise ScanReadError(f"{self.paths[k]}: cannot be read ({error.strerror or error})") from None
+        return kitti.correct_elevation(points) if self.correct_elevation else points
