@@ -90,7 +90,8 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
     expect; --dataloader input in the dataloader's output frame (the sensor's for most).
     One line per scan in scan order, the first pose the identity; .frames.txt holds the scan
-    index of each line, .tum the scans' timestamps (when the input has them).
+    index of each line, .tum the scans' timestamps (when the input has them). Maps have the
+    checkpoint's projection and normal parameters, else the catalog's kitti ones.
     """
     from deeplo.catalog import layout
     from deeplo.odometry import DEFAULT_REFINE, Odometry
@@ -99,16 +100,14 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     refine = DEFAULT_REFINE if refine is None else refine
     if checkpoint is None and refine == 0:
         raise click.UsageError("--refine 0 needs a --checkpoint (without one, refinement is the estimator)")
+    if dataloader is not None and (root is None or kitti_correction):
+        raise click.UsageError("--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)")
+    if dataloader is None:
+        root = root or Path(section["raw_root"])
+        names = common.parse_sequences(sequences) if sequences else section["sequences"]
+    else:
+        names = common.parse_names(sequences) if sequences else None
     try:
-        if dataloader is None:
-            root = root or Path(section["raw_root"])
-            names = common.parse_sequences(sequences) if sequences else section["sequences"]
-        else:
-            if root is None:
-                raise click.UsageError("--dataloader needs --root")
-            names = common.parse_names(sequences) if sequences else None
-        if kitti_correction and dataloader is not None:
-            raise click.UsageError("--kitti-correction is for the KITTI reader; KISS-ICP's kitti dataloader applies it itself")
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "device": device}
         if checkpoint is None:
