@@ -23,7 +23,7 @@ from deeplo.projection import ProjectionParams
 from deeplo.refine import RefineParams, refine
 from deeplo.scan_maps import maps
 
-DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 6-8 from the previous motion
+DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 7 from the previous motion
 
 
 class Odometry:

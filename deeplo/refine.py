@@ -13,7 +13,7 @@ Each iteration is a Gauss-Newton step on SE(3) with Levenberg damping:
    reweighted least squares of the L1 residual the loss uses;
 3. solve ``(H + damping diag(H)) xi = -g`` with the Jacobian ``[n, v' x n]`` of the residual
    under a left perturbation ``T <- exp(xi) T``;
-4. update ``T``; stop when the step is below ``tolerance`` (0.1 mm, 0.006 deg), once the gate is at its
+4. update ``T``; stop when the step is below ``tolerance`` (0.3 mm, 0.017 deg), once the gate is at its
    final size.
 
 The gate shrinks coarse to fine, halving from ``initial_distance`` to ``max_distance`` (the
@@ -40,7 +40,7 @@ class RefineParams:
     initial_distance: float = 4.0  # m, first gate; halved every iteration down to max_distance
     l1_floor: float = 0.01  # m, residuals below it get the same IRLS weight (Huber-like near zero)
     damping: float = 1e-6  # Levenberg: times diag(H)
-    tolerance: float = 1e-4  # stop once the step (m and rad) is below it at the final gate
+    tolerance: float = 3e-4  # stop once the step (m and rad) is below it at the final gate
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
