@@ -15,7 +15,7 @@ Per method: mean per-pair translation (m) and rotation (deg) error of ``inv(T_gt
 Velodyne frame, end-point drift (distance of the last position from the ground truth's, in % of the
 path), and Hz: frames / seconds of the registration loop (scan read included for `pipe odometry`,
 excluded for KISS-ICP, whose own timer measures ``register_frame`` only). ``--threads 0`` leaves
-both at their defaults (torch's intra-op threads; KISS-ICP: all cores).
+both at their defaults (`pipe odometry`: one torch thread; KISS-ICP: all cores); N gives both N.
 """
 
 from __future__ import annotations
@@ -27,7 +27,6 @@ from pathlib import Path
 
 import click
 import numpy as np
-import torch
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
@@ -58,8 +57,9 @@ def scores(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
     return float(translation), float(rotation), float(100 * drift)
 
 
-def deeplo_run(root: Path, sequence: str, out: Path, *options) -> tuple[np.ndarray, float]:
+def deeplo_run(root: Path, sequence: str, out: Path, threads: int, *options) -> tuple[np.ndarray, float]:
     """`pipe odometry`'s Velodyne-frame poses and its Hz (from its summary line)."""
+    options = (*options, "--threads", threads) if threads else options
     output = pipe("odometry", "--root", root, "--sequences", sequence, "--out", out, *options)
     hz = float(re.search(r"frames in [\d.]+ s, ([\d.]+) Hz", output).group(1))
     poses, _ = read_kitti_poses(out / f"{sequence}.txt")
@@ -74,7 +74,7 @@ def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> tuple[np.nd
     config = work / "kiss.yaml"
     config.write_text(f"out_dir: {work / 'kiss'}\n" + (f"registration:\n  max_num_threads: {threads}\n" if threads else ""))
     pipeline = OdometryPipeline(dataset_factory("kitti", root, sequence=sequence), config=config)
-    pipeline.run()
+    pipeline._run_pipeline()  # its loop as run() runs it; run()'s TUM writer fails on its KITTI timestamps under numpy 2
     return pipeline.poses, len(pipeline.poses) / (pipeline.times.sum() * 1e-9)
 
 
@@ -103,15 +103,14 @@ def train(root: Path, work: Path, steps: int) -> Path:
 @click.option("--train-steps", default=400, show_default=True, help="Steps of the checkpoint trained here.")
 @click.option("--threads", default=0, show_default=True, help="Threads of both methods (0: their defaults).")
 def benchmark(real: Path, checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int) -> None:
-    if threads:
-        torch.set_num_threads(threads)
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         truth = kitti.open_sequence(real, "00").poses_velo
         rows = {}
         for repeat in range(2):  # alternate the methods: the CPU is shared, its load changes
-            runs = {"deeplo, no checkpoint": deeplo_run(real, "00", work / "plain"),
-                    "deeplo, no checkpoint, --kitti-correction": deeplo_run(real, "00", work / "corrected", "--kitti-correction"),
+            runs = {"deeplo, no checkpoint": deeplo_run(real, "00", work / "plain", threads),
+                    "deeplo, no checkpoint, --kitti-correction": deeplo_run(real, "00", work / "corrected", threads,
+                                                                           "--kitti-correction"),
                     "KISS-ICP (its pipeline, default config)": kiss_run(real, "00", work, threads)}
             for name, (poses, hz) in runs.items():
                 rows.setdefault(name, (scores(poses, truth), []))[1].append(hz)
@@ -124,13 +123,13 @@ def benchmark(real: Path, checkpoint: Path | None, sample: Path | None, train_st
         for name, options in {"no checkpoint (refinement from the previous motion)": (),
                               f"{checkpoint.name}, --refine 0 (network only)": ("--checkpoint", checkpoint, "--refine", 0),
                               f"{checkpoint.name}, refined (default)": ("--checkpoint", checkpoint)}.items():
-            poses, hz = deeplo_run(sample, "01", work / "synthetic", *options)
+            poses, hz = deeplo_run(sample, "01", work / "synthetic", threads, *options)
             rows[name] = (scores(poses, held_out), [hz])
         report(f"{len(held_out)} scans of the held-out generated drive (seed 12, sequence 01)", rows)
 
 
 def report(title: str, rows: dict[str, tuple[tuple[float, float, float], list[float]]]) -> None:
-    click.echo(f"\n{title}; threads: {torch.get_num_threads()} (torch), CPU cores: {os.cpu_count()}")
+    click.echo(f"\n{title}; CPU cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
     click.echo(f"| method | t err (m) | r err (deg) | end-point drift (% of path) | Hz (each run) |\n|---|---:|---:|---:|---:|")
     for name, ((t, r, drift), hz) in rows.items():
         click.echo(f"| {name} | {t:.4f} | {r:.4f} | {drift:.2f} | {' / '.join(f'{h:.1f}' for h in hz)} |")

@@ -82,9 +82,13 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
               help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
                    "does it too). Off by default: stores and trained networks use the scans as they are.")
 @click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
+@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
+              help="Torch CPU threads. Refinement's tensors (one scan's points) run fastest on one; on a busy "
+                   "2-core machine two ran ten times slower.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, dataloader: str | None, topic: str | None, kitti_correction: bool, device: str) -> None:
+            refine: int | None, dataloader: str | None, topic: str | None, kitti_correction: bool, device: str,
+            threads: int) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -93,8 +97,12 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     index of each line, .tum the scans' timestamps (when the input has them). Maps have the
     checkpoint's projection and normal parameters, else the catalog's kitti ones.
     """
+    import torch
+
     from deeplo.catalog import layout
     from deeplo.odometry import DEFAULT_REFINE, Odometry
+
+    torch.set_num_threads(threads)
 
     section = common.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine
