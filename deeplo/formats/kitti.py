@@ -66,13 +66,14 @@ def correct_elevation(points: np.ndarray, degrees: float = ELEVATION_CORRECTION_
     biases its motion. KISS-ICP's KITTI dataloader applies the same correction. Columns beyond
     xyz are kept.
     """
-    xyz = points[:, :3].astype(np.float64)
-    axis = np.cross(xyz, [0.0, 0.0, 1.0])
-    norm = np.linalg.norm(axis, axis=1, keepdims=True)
-    axis = np.divide(axis, norm, out=np.zeros_like(axis), where=norm > 0)
-    angle = np.radians(degrees)  # axis is perpendicular to the point: Rodrigues without the axis term
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    horizontal = np.hypot(x, y)
+    cos, sin = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    # Rodrigues about the unit axis (p x z) / |p x z|, perpendicular to p: p cos + (axis x p) sin
+    scale = cos - np.divide(z * sin, horizontal, out=np.zeros_like(z), where=horizontal > 0)
     corrected = points.copy()
-    corrected[:, :3] = xyz * np.cos(angle) + np.cross(axis, xyz) * np.sin(angle)
+    corrected[:, 0], corrected[:, 1] = x * scale, y * scale
+    corrected[:, 2] = z * cos + horizontal * sin
     return corrected
 
 
