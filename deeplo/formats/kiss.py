@@ -50,8 +50,8 @@ def open_dataloader(name: str, root: Path, sequence: str | None = None, topic: s
     if not count:
         raise ScanReadError(f"{root}: KISS-ICP's {name} dataloader finds no scans there")
     label = sequence if sequence is not None else getattr(dataset, "sequence_id", Path(root).name)
-    return ScanSequence(str(label), str(root), np.arange(count), _per_scan(dataset, "timestamps", count),
-                        _per_scan(dataset, "gt_poses", count), _KissReader(dataset, name, str(root)),
+    return ScanSequence(str(label), str(root), np.arange(count), _timestamps(dataset, count),
+                        _ground_truth(dataset, count), _KissReader(dataset, name, str(root)),
                         getattr(dataset, "apply_calibration", None))
 
 
@@ -77,12 +77,15 @@ class _KissReader:
         return points
 
 
-def _per_scan(dataset: Any, kind: str, count: int) -> np.ndarray:
-    """Frame timestamps or ground-truth poses where the dataloader has one per scan, else NaN."""
-    if kind == "timestamps":
-        getter = getattr(dataset, "get_frames_timestamps", None)
-        values = None if getter is None else np.asarray(getter(), dtype=np.float64).reshape(-1)
-        return values if values is not None and len(values) == count else np.full(count, np.nan)
+def _timestamps(dataset: Any, count: int) -> np.ndarray:
+    """The dataloader's frame timestamps (s) where it has one per scan, else NaN."""
+    getter = getattr(dataset, "get_frames_timestamps", None)
+    values = None if getter is None else np.asarray(getter(), dtype=np.float64).reshape(-1)
+    return values if values is not None and len(values) == count else np.full(count, np.nan)
+
+
+def _ground_truth(dataset: Any, count: int) -> np.ndarray:
+    """The dataloader's ground-truth poses (sensor frame) where it has one per scan, else NaN."""
     values = getattr(dataset, "gt_poses", None)
     values = None if values is None else np.asarray(values, dtype=np.float64)
     return values if values is not None and values.shape == (count, 4, 4) else np.full((count, 4, 4), np.nan)
