@@ -61,7 +61,10 @@ def refine(
     projection: ProjectionParams,
     params: RefineParams = RefineParams(),
 ) -> np.ndarray:
-    """``T_t_t1`` (4, 4) float64 minimising ``L_icp`` of (3, H, W) maps, from the ``initial`` guess."""
+    """``T_t_t1`` (4, 4) float64 minimising ``L_icp`` of (3, H, W) maps, from the ``initial`` guess.
+
+    Where fewer than six pairs associate (no overlap), the pose reached so far is returned.
+    """
     target = torch.from_numpy(np.ascontiguousarray(vertex_t, dtype=np.float32))[None]
     normals = torch.from_numpy(np.ascontiguousarray(normal_t, dtype=np.float32))[None]
     points = torch.from_numpy(np.asarray(vertex_t1, dtype=np.float32).reshape(3, -1))
