@@ -55,6 +55,28 @@ def read_scan(path: Path) -> Scan:
     return Scan(np.ascontiguousarray(points[finite]), int((~finite).sum()))
 
 
+ELEVATION_CORRECTION_DEG = 0.205
+
+
+def correct_elevation(points: np.ndarray, degrees: float = ELEVATION_CORRECTION_DEG) -> np.ndarray:
+    """KITTI's scans with every point raised by ``degrees`` of elevation (about the axis ``p x z``).
+
+    The odometry scans' HDL-64E intrinsics leave the elevation of every beam about 0.2 deg low
+    (Deschaud, IMLS-SLAM, ICRA 2018), which tilts the ground scan-to-scan registration sees and
+    biases its motion. KISS-ICP's KITTI dataloader applies the same correction. Columns beyond
+    xyz are kept.
+    """
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    horizontal = np.hypot(x, y)
+    cos, sin = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    # Rodrigues about the unit axis (p x z) / |p x z|, perpendicular to p: p cos + (axis x p) sin
+    scale = cos - np.divide(z * sin, horizontal, out=np.zeros_like(z), where=horizontal > 0)
+    corrected = points.copy()
+    corrected[:, 0], corrected[:, 1] = x * scale, y * scale
+    corrected[:, 2] = z * cos + horizontal * sin
+    return corrected
+
+
 def read_calib(path: Path) -> dict[str, list[float]]:
     """Read ``calib.txt`` into ``{key: numbers}``; ``Tr`` must be there with 12 numbers."""
     if not path.is_file():

@@ -1,0 +1,234 @@
+"""deeplo.maps, test-time refinement, deeplo.Odometry and `pipe odometry`."""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from click.testing import CliRunner, Result
+from scipy.spatial.transform import Rotation
+
+import deeplo
+from deeplo import Odometry
+from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
+from deeplo.formats import kitti
+from deeplo.infer import predict_pair
+from deeplo.model import DeepLO, ModelConfig
+from deeplo.odometry import DEFAULT_REFINE
+from deeplo.geometry import invert, pose_from_euler
+from deeplo.losses import unsupervised_terms
+from deeplo.normals import NormalParams, compute_normals
+from deeplo.projection import ProjectionParams, project
+from deeplo.refine import RefineParams, refine
+from deeplo.store import PARAMETER_KEYS, open_group
+from deeplo.synth.kitti import simulate_hdl64, write_kitti_sequence
+from deeplo.synth.scene import build_street
+from pipelines.cli import main
+
+
+def test_import_deeplo_is_cheap_and_maps_needs_no_store():
+    code = "import sys, deeplo; print(sorted({'torch', 'numba', 'zarr'} & set(sys.modules)))"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    rng = np.random.default_rng(0)
+    points = np.column_stack([rng.uniform(-30, 30, (5000, 2)), rng.uniform(-2, 1, 5000)]).astype(np.float32)
+    projection = ProjectionParams(fov_h=180.0, res_h=1.0)
+    vertex, normal = deeplo.maps(points, projection, NormalParams(window_cols=5))
+    expected, _ = project(points, projection)
+    np.testing.assert_array_equal(vertex, expected)
+    np.testing.assert_array_equal(normal, compute_normals(expected, NormalParams(window_cols=5), wraps=False))
+    with_reflectance = np.column_stack([points, np.ones(len(points), np.float32)])
+    np.testing.assert_array_equal(deeplo.maps(with_reflectance, projection, NormalParams(window_cols=5))[0], vertex)
+    assert vertex.shape == (3, 26 * 2, 180)
+
+
+@pytest.fixture(scope="module")
+def generated_pair() -> dict:
+    """Maps of two simulated HDL-64E scans of a street and their true ``T_t_t1`` (0.8 m, 1.5 deg of yaw)."""
+    scene = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7)
+    pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
+    truth = pose_from_euler([0.8, 0.05, 0.01], [0.3, -0.2, 1.5], degrees=True)
+    rng = np.random.default_rng(0)
+    vertex_t, normal_t = deeplo.maps(simulate_hdl64(scene, pose_t, rng))
+    vertex_t1, _ = deeplo.maps(simulate_hdl64(scene, pose_t @ truth, rng))
+    return {"vertex_t": vertex_t, "normal_t": normal_t, "vertex_t1": vertex_t1, "truth": truth}
+
+
+def pose_error(truth: np.ndarray, estimate: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation (deg) of ``inv(truth) @ estimate``."""
+    difference = invert(truth) @ estimate
+    return float(np.linalg.norm(difference[:3, 3])), float(np.degrees(Rotation.from_matrix(difference[:3, :3]).magnitude()))
+
+
+def icp_loss(pair: dict, pose: np.ndarray) -> float:
+    """The training loss's L_icp of a pose on the pair."""
+    tensors = [torch.from_numpy(pair[k])[None] for k in ("vertex_t", "normal_t", "vertex_t1")]
+    return float(unsupervised_terms(*tensors, torch.from_numpy(pose)[None].float(), ProjectionParams())["icp"])
+
+
+def test_refinement_recovers_a_known_motion_from_half_a_metre_and_two_degrees_off(generated_pair):
+    truth, rng = generated_pair["truth"], np.random.default_rng(1)
+    maps_of_pair = [generated_pair[k] for k in ("vertex_t", "normal_t", "vertex_t1")]
+    for _ in range(4):  # random directions of the offset, each 0.5 m and 2 deg
+        offset = [direction / np.linalg.norm(direction) * size for direction, size in ((rng.normal(size=3), 0.5),
+                                                                                        (rng.normal(size=3), 2.0))]
+        start = truth @ pose_from_euler(offset[0], offset[1], degrees=True)
+        assert pose_error(truth, start)[0] > 0.49
+        refined = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20))
+        translation, rotation = pose_error(truth, refined)
+        assert translation < 0.01 and rotation < 0.05, (translation, rotation)
+        # it minimises the training loss itself, down to the truth's (which jumps by ~3% under mm-sized moves:
+        # projective association is piecewise constant)
+        assert icp_loss(generated_pair, refined) < 1.05 * icp_loss(generated_pair, truth) < 0.2 * icp_loss(generated_pair, start)
+
+
+@pytest.mark.parametrize("offset", [2.0, -1.5])
+def test_refinement_needs_the_coarse_gate_from_metres_off(generated_pair, offset):
+    truth = generated_pair["truth"]
+    start = truth @ pose_from_euler([offset, 0.0, 0.0], [0.0, 0.0, 0.0])
+    maps_of_pair = [generated_pair[k] for k in ("vertex_t", "normal_t", "vertex_t1")]
+    coarse = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20))
+    fixed = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20, initial_distance=1.0))
+    assert pose_error(truth, coarse)[0] < 0.01 and pose_error(truth, fixed)[0] > 0.05
+
+
+# --- deeplo.Odometry and `pipe odometry` -----------------------------------------------------------------------------
+
+
+def pipe(*args) -> Result:
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def kitti_copy(source: Path, folder: Path) -> Path:
+    """A writable copy of a KITTI dataset folder (sequence 00 and its poses)."""
+    shutil.copytree(source / "sequences", folder / "sequences")
+    shutil.copytree(source / "poses", folder / "poses")
+    return folder
+
+
+def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_take(real_kitti_root, tmp_path):
+    result = pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path)
+    assert result.exit_code == 0, result.output
+    assert "odometry: 6 frames in" in result.output and " Hz" in result.output
+    sequence = kitti.open_sequence(real_kitti_root, "00")
+    odometry = Odometry()
+    returned = np.array([odometry.register_frame(kitti.read_scan(p).points, t)
+                         for p, t in zip(sequence.scan_paths, sequence.timestamps)])
+    np.testing.assert_array_equal(returned, odometry.poses)
+    expected = kitti.velo_to_cam(odometry.poses, sequence.velo_to_cam)  # camera 0, as the devkit wants
+    lines = (tmp_path / "00.txt").read_text().splitlines()
+    assert len(lines) == 6 and all(len(line.split()) == 12 for line in lines)
+    poses, _ = read_kitti_poses(tmp_path / "00.txt")
+    np.testing.assert_allclose(poses, expected, atol=1e-12)
+    np.testing.assert_allclose(poses[0], np.eye(4), atol=1e-12)
+    np.testing.assert_array_equal(np.loadtxt(tmp_path / "00.frames.txt", dtype=np.int64), sequence.scan_indices)
+    times, tum = read_tum_poses(tmp_path / "00.tum")
+    np.testing.assert_allclose(times, sequence.timestamps, atol=1e-9)
+    np.testing.assert_allclose(tum, expected, atol=1e-9)
+    # the motion is that of the car: about 0.8 m forward a frame (camera z) at the start of KITTI 00
+    assert 0.3 < np.linalg.norm(poses[-1][:3, 3]) / 5 < 1.5
+    evo = pytest.importorskip("evo.tools.file_interface", reason="evo (optional test dependency) is not installed")
+    np.testing.assert_allclose(np.array(evo.read_kitti_poses_file(str(tmp_path / "00.txt")).poses_se3), expected, atol=1e-12)
+    np.testing.assert_allclose(evo.read_tum_trajectory_file(str(tmp_path / "00.tum")).timestamps, times)
+
+
+def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_its_output(generated_pair, tmp_path):
+    torch.manual_seed(0)
+    config = ModelConfig(width=8, blocks=(1, 1), feature=32, hidden=16, groups=4)
+    path = tmp_path / "tiny.pt"
+    torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict(),
+                "projection": ProjectionParams().as_dict(), "normals": NormalParams().as_dict()}, path)
+    clouds = [generated_pair["vertex_t"].reshape(3, -1).T, generated_pair["vertex_t1"].reshape(3, -1).T]
+    network = Odometry(checkpoint=path, refine=0)
+    for cloud in clouds:
+        network.register_frame(cloud)
+    frames = [np.concatenate(deeplo.maps(cloud)) for cloud in clouds]
+    np.testing.assert_allclose(network.poses[1], predict_pair(network.model, *frames), atol=1e-9)
+    refined = Odometry(checkpoint=path, refine=20)
+    for cloud in clouds:
+        refined.register_frame(cloud)
+    assert pose_error(generated_pair["truth"], refined.poses[1])[0] < 0.01 < pose_error(generated_pair["truth"], network.poses[1])[0]
+    with pytest.raises(ValueError, match="was trained on"):
+        Odometry(checkpoint=path, projection=ProjectionParams(fov_up=3.0))
+
+
+def test_bad_input_is_one_line_naming_the_file(real_kitti_root, tmp_path):
+    root = kitti_copy(real_kitti_root, tmp_path / "dataset")
+    velodyne = root / "sequences" / "00" / "velodyne"
+    (velodyne / "000003.bin").unlink()
+    (velodyne / "000003.bin").mkdir()  # passes the size check, cannot be read: found only mid-stream
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == f"Error: {velodyne / '000003.bin'}: cannot be read (Is a directory)"
+    assert not (tmp_path / "out" / "00.txt").exists()
+    (velodyne / "000003.bin").rmdir()
+    (velodyne / "000003.bin").write_bytes(b"\0" * 17)
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and f"Error: {velodyne / '000003.bin'}: size 17 bytes" in result.output
+    for scan in velodyne.iterdir():
+        scan.unlink()
+    result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
+    assert result.exit_code == 1 and result.output.strip() == f"Error: {velodyne}: no .bin scans"
+    assert "Traceback" not in result.output
+
+
+def test_refine_default_is_the_libraries():
+    assert f"Default: {DEFAULT_REFINE}." in " ".join(pipe("odometry", "--help").output.split())
+
+
+def test_dataloader_without_the_kiss_extra_says_what_to_install(real_kitti_root, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "kiss_icp.datasets", None)  # as if kiss-icp were not installed
+    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path)
+    assert result.exit_code == 1 and result.output.strip() == (
+        "Error: --dataloader reads scans through KISS-ICP's dataloaders: pip install 'deeplo[kiss]'")
+
+
+def test_dataloader_reads_through_kiss_icp(real_kitti_root, tmp_path):
+    pytest.importorskip("kiss_icp.datasets", reason="kiss-icp (the kiss extra) is not installed")
+    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "kiss")
+    assert result.exit_code == 0, result.output
+    through_kiss, _ = read_kitti_poses(tmp_path / "kiss" / "00.txt")  # camera 0 too (the dataloader's apply_calibration)
+    for correction, tolerance in ((True, 1e-3), (False, 0.1)):  # KISS-ICP corrects KITTI's elevation by 0.205 deg
+        options = ["--kitti-correction"] if correction else []
+        assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours", *options).exit_code == 0
+        ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
+        assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < tolerance
+    folder = tmp_path / "generic"
+    folder.mkdir()
+    for scan in sorted((real_kitti_root / "sequences" / "00" / "velodyne").iterdir())[:3]:
+        shutil.copy(scan, folder / scan.name)
+    result = pipe("odometry", "--dataloader", "generic", "--root", folder, "--out", tmp_path / "generic_out")
+    assert result.exit_code == 0, result.output
+    assert len((tmp_path / "generic_out" / "generic.txt").read_text().splitlines()) == 3
+    assert not (tmp_path / "generic_out" / "generic.tum").exists()  # a folder of scans has no timestamps
+    result = pipe("odometry", "--dataloader", "nope", "--root", folder, "--out", tmp_path / "x")
+    assert result.exit_code == 1 and "unknown dataloader 'nope'" in result.output
+
+
+def test_ingest_scans_writes_the_store_ingest_kitti_writes_and_train_runs_on_it(tmp_path):
+    pytest.importorskip("kiss_icp.datasets", reason="kiss-icp (the kiss extra) is not installed")
+    root = tmp_path / "dataset"
+    write_kitti_sequence(root, "00", n_frames=6, seed=3)
+    url, reference = str(tmp_path / "scans.zarr"), str(tmp_path / "kitti.zarr")
+    result = pipe("ingest-scans", "--dataloader", "kitti", "--root", root, "--sequences", "00", "--out", url, "--workers", 1)
+    assert result.exit_code == 0, result.output
+    assert pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", reference, "--workers", 1).exit_code == 0
+    ours, theirs = open_group(url, "00"), open_group(reference, "00")
+    assert {k: v for k, v in ours.attrs.items() if k in PARAMETER_KEYS} == {k: v for k, v in theirs.attrs.items() if k in PARAMETER_KEYS}
+    np.testing.assert_allclose(ours["pose"][:], theirs["pose"][:], atol=1e-6)  # the dataloader's ground truth
+    np.testing.assert_allclose(ours["timestamp"][:], theirs["timestamp"][:])
+    assert ours["done"][:].all() and ours.attrs["dataloader"] == "kitti"
+    # the maps are those of the dataloader's scans (KISS-ICP corrects KITTI's elevation by 0.2 deg): close, not equal
+    assert 0 < np.median(np.abs(ours["vertex"][2] - theirs["vertex"][2])) < 0.05
+    run = tmp_path / "run"
+    result = pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", 1, "--batch-size", 2, "--workers", 0,
+                  "--device", "cpu", "--out", run)
+    assert result.exit_code == 0, result.output
+    assert (run / "last.pt").is_file()
+    folder = tmp_path / "generic"  # no ground truth: NaN poses; a bad dataloader name is one line
+    folder.mkdir()
+    result = pipe("ingest-scans", "--dataloader", "generic", "--root", folder, "--out", url, "--workers", 1)
+    assert result.exit_code == 1 and result.output.count("\n") == 1 and str(folder) in result.output
