@@ -10,6 +10,9 @@ A sample is a dict:
 Pairs are enumerated for every skip ``k`` in ``skips`` (frame skipping as augmentation
 enlarges the set deterministically, so a resumed run sees the same pairs), over frames
 whose ``done`` flag is set. All groups must share projection and normal parameters.
+A done frame's map chunks must be there and decode: a missing one (zarr would read zeros) is
+found when the dataset is made, an undecodable one (checksum, truncation) when it is read; both
+raise `deeplo.store.StoreError`, one line naming the store, group and frame.
 
 The dataset holds only paths and small per-pair tables, so it pickles to DataLoader
 workers; each process opens the Zarr arrays itself on first use (zarr 3 runs an
@@ -48,6 +51,10 @@ class FramePairs(Dataset):
             group = store.open_group(url, name)
             layouts[f"{url}:{name}"] = store.read_layout(group)
             done, pose = group["done"][:], group["pose"][:]
+            missing = store.missing_chunks(group, np.flatnonzero(done))
+            if missing:
+                raise store.StoreError(store.damage_text(url, name, missing) + " (zarr would read zeros); "
+                                       "rerun the stage that built the store to rewrite them")
             for k in sorted(set(skips)):
                 t = np.flatnonzero(done[:-k] & done[k:]) if len(done) > k else np.zeros(0, np.int64)
                 pairs.append(np.column_stack([np.full(len(t), g), t, t + k]))
@@ -71,7 +78,14 @@ class FramePairs(Dataset):
         pairs = [(int(i), *map(int, self.pairs[i])) for i in indices]  # (index, group, t, t+k)
         frames = sorted({(g, t) for _, g, t, _ in pairs} | {(g, t1) for _, g, _, t1 in pairs})
         reads = [arrays[g][name].getitem(t) for g, t in frames for name in store.MAP_ARRAYS]
-        maps = iter(sync(_gather(reads)))
+        results = sync(_gather(reads))
+        for k, result in enumerate(results):
+            if isinstance(result, BaseException):
+                (g, t), name = frames[k // len(store.MAP_ARRAYS)], store.MAP_ARRAYS[k % len(store.MAP_ARRAYS)]
+                url, group = self.groups[g]
+                raise store.StoreError(f"{url}/{group}: frame {t} {name}: chunk does not decode "
+                                       f"({store.chunk_error(result)}); rerun the stage that built the store to rewrite it")
+        maps = iter(results)
         stacked = {frame: torch.from_numpy(np.concatenate([next(maps), next(maps)])) for frame in frames}
         return [
             {
@@ -103,7 +117,7 @@ class FramePairs(Dataset):
 
 
 async def _gather(reads: list) -> list:
-    return await asyncio.gather(*reads)
+    return await asyncio.gather(*reads, return_exceptions=True)
 
 
 def _shared_parameters(layouts: dict[str, store.GroupLayout]) -> tuple[ProjectionParams, NormalParams]:

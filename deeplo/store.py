@@ -8,21 +8,32 @@ millisecond). Workers write blocks of ``frames_per_block`` frames; with
 ``sharded`` a block is one shard file (fewer, larger objects for object stores).
 
 ``done`` is written last for each block, which makes a stage resumable: a block
-is either fully written and marked, or rewritten on the next run.
+is either fully written and marked, or rewritten on the next run. ``occupied`` (N,) int32
+counts each frame's filled pixels, so empty and near-empty frames are known.
+
+Integrity is checked, not assumed: map chunks end in a crc32c checksum (zarr v3's
+``crc32c`` codec), every map chunk of a done frame is written (zeros too), and
+`damaged_frames` finds done frames whose chunks are missing or do not decode. The group
+records a digest of the raw inputs it was built from (``inputs``), so a changed input is noticed.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 import warnings
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
+import fsspec
 import numpy as np
 import zarr
+from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.codecs.numcodecs import FixedScaleOffset
-from zarr.codecs import BloscCodec
+from zarr.core.sync import sync
 
 import deeplo
 from deeplo.normals import NormalParams
@@ -35,10 +46,29 @@ warnings.filterwarnings("ignore", message="Consolidated metadata is currently no
 
 MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
+SPARSE_SHARE = 0.01  # a frame with fewer filled pixels than this share of the image is near-empty
+LOSSLESS_LIMIT = 1e6  # metres: larger coordinates are corrupt (no LiDAR measures 1000 km), dropped before projection
+EXTRAS = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}  # URL scheme -> fsspec package hint
+
+
+class StoreError(ValueError):
+    """A store or group is missing, unreadable or damaged."""
 
 
 class StoreMismatchError(ValueError):
-    """An existing group was written with other parameters or frames."""
+    """An existing group was written with other parameters, frames or inputs."""
+
+
+@dataclass(frozen=True)
+class Damage:
+    """A done frame whose map chunk is missing or does not decode."""
+
+    frame: int
+    array: str
+    problem: str
+
+    def __str__(self) -> str:
+        return f"frame {self.frame} {self.array}: {self.problem}"
 
 
 @dataclass(frozen=True)
@@ -74,16 +104,23 @@ class MapCodec:
         quantized_vertex = self.name == "quantized" and array_name == "vertex"
         return np.iinfo(np.int16).max * self.vertex_step if quantized_vertex else np.inf
 
-    def zarr_codecs(self, array_name: str) -> dict[str, Any]:
-        if self.name == "lossless":
-            return {"filters": None, "compressors": [self._blosc(typesize=4)]}
-        if array_name == "normal":
-            return {"filters": None, "compressors": [self._blosc(typesize=2)]}
-        quantise = FixedScaleOffset(offset=0, scale=1.0 / self.vertex_step, dtype="<f4", astype="<i2")
-        return {"filters": [quantise], "compressors": [self._blosc(typesize=2)]}
+    @property
+    def coordinate_limit(self) -> float:
+        """Largest point coordinate (m, per axis) a stage keeps: the quantized range, or `LOSSLESS_LIMIT`."""
+        return min(self.max_abs("vertex"), LOSSLESS_LIMIT)
 
-    def _blosc(self, typesize: int) -> BloscCodec:
-        return BloscCodec(cname=self.compressor, clevel=self.level, shuffle="shuffle", typesize=typesize)
+    def zarr_codecs(self, array_name: str) -> dict[str, Any]:
+        """Filters and compressors of a map array; every chunk ends in its crc32c."""
+        if self.name == "lossless":
+            return {"filters": None, "compressors": self._compressors(typesize=4)}
+        if array_name == "normal":
+            return {"filters": None, "compressors": self._compressors(typesize=2)}
+        quantise = FixedScaleOffset(offset=0, scale=1.0 / self.vertex_step, dtype="<f4", astype="<i2")
+        return {"filters": [quantise], "compressors": self._compressors(typesize=2)}
+
+    def _compressors(self, typesize: int) -> list:
+        blosc = BloscCodec(cname=self.compressor, clevel=self.level, shuffle="shuffle", typesize=typesize)
+        return [blosc, Crc32cCodec()]
 
 
 @dataclass(frozen=True)
@@ -120,20 +157,35 @@ class FrameTable:
 
 
 def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Group:
-    """Open a store root by path or fsspec URL.
+    """Open a store root by path or fsspec URL; `StoreError` when there is none to read or its scheme's package is missing.
 
     Stages pass ``consolidated=False``: consolidated metadata is stale while they run.
     ``file://`` URLs are opened as local paths (fsspec's local file system creates no folders).
     """
     local = url.removeprefix("file://")
-    return zarr.open_group(local, mode=mode, use_consolidated=None if consolidated else False)
+    check_scheme(local)
+    try:
+        return zarr.open_group(local, mode=mode, use_consolidated=None if consolidated else False)
+    except (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError):
+        raise StoreError(f"{url}: no zarr store there") from None
+
+
+def check_scheme(url: str) -> None:
+    """`StoreError` naming what to install when the URL's scheme has no fsspec file system here."""
+    scheme = url.split("://", 1)[0] if "://" in url else "file"
+    try:
+        fsspec.get_filesystem_class(scheme)
+    except (ImportError, ValueError):
+        extra = EXTRAS.get(scheme)
+        hint = f"pip install 'deeplo[{extra}]'" if extra == "s3" else f"install the fsspec package for {scheme}:// ({extra or scheme}fs)"
+        raise StoreError(f"{url}: {scheme}:// stores need a package that is not installed: {hint}") from None
 
 
 def open_group(url: str, group: str) -> zarr.Group:
-    """Open one group of a store for reading."""
+    """Open one group of a store for reading; `StoreError` naming the store when it is not there."""
     root = open_store(url)
     if group not in root:
-        raise KeyError(f"{url}: no group {group!r} (has {sorted(root.group_keys())})")
+        raise StoreError(f"{url}: no group {group!r} (has {sorted(root.group_keys())})")
     return root[group]
 
 
@@ -144,12 +196,14 @@ def prepare_group(
     frames: FrameTable,
     attributes: dict[str, Any],
     overwrite: bool = False,
+    inputs: Mapping[str, str] | None = None,
 ) -> bool:
     """Create ``url/group`` for ``frames``, or check that the existing one matches.
 
+    ``inputs`` (`input_digest`) is recorded and, on a rerun, compared with what the group records.
     Returns True when a new group was created, False when an existing matching group
     is reused (resume). Raises `StoreMismatchError` when it exists with other
-    parameters or frames and ``overwrite`` is False; nothing is changed then.
+    parameters, frames or inputs and ``overwrite`` is False; nothing is changed then.
     """
     root = open_store(url, mode="a", consolidated=False)
     wanted = {**layout.attributes(frames.source_index)}
@@ -161,9 +215,11 @@ def prepare_group(
                     f"{url}/{group}: existing group has a different {key} "
                     f"({existing.get(key)!r} vs {_jsonable(wanted[key])!r}); rerun with --overwrite to rebuild it"
                 )
+        if inputs is not None:
+            _check_inputs(url, group, existing.get("inputs"), dict(inputs))
         return False
     target = root.create_group(group, overwrite=True)
-    target.attrs.update({**attributes, **wanted, "deeplo_version": deeplo.__version__})
+    target.attrs.update({**attributes, **wanted, "inputs": dict(inputs or {}), "deeplo_version": deeplo.__version__})
     n = len(frames)
     block = layout.frames_per_block
     height, width = layout.projection.height, layout.projection.width
@@ -181,36 +237,146 @@ def prepare_group(
     target.create_array("pose", data=np.asarray(frames.pose, dtype=np.float64), chunks=(max(n, 1), 4, 4))
     target.create_array("timestamp", data=np.asarray(frames.timestamp, dtype=np.float64), chunks=(max(n, 1),))
     target.create_array("source_index", data=np.asarray(frames.source_index, dtype=np.int64), chunks=(max(n, 1),))
+    target.create_array("occupied", shape=(n,), dtype="int32", chunks=(block,), fill_value=0)
     target.create_array("done", shape=(n,), dtype="bool", chunks=(block,), fill_value=False)
     return True
 
 
-def pending_blocks(url: str, group: str) -> list[tuple[int, int]]:
-    """``(start, stop)`` of the blocks of ``group`` not yet marked done."""
+def input_digest(files: Mapping[str, Path | None], scans: Mapping[str, Sequence[Path]]) -> dict[str, str]:
+    """What a group is built from: sha1 of each named file's content ("absent" when None or missing),
+    and per named set of scans one sha1 of their names, sizes and modification times."""
+    digest = {}
+    for label, path in files.items():
+        digest[label] = hashlib.sha1(path.read_bytes()).hexdigest() if path is not None and path.is_file() else "absent"
+    for label, paths in scans.items():
+        stats = [(p.name, *(lambda st: (st.st_size, st.st_mtime_ns))(os.stat(p))) for p in paths]
+        digest[label] = hashlib.sha1(json.dumps(stats).encode()).hexdigest()
+    return digest
+
+
+def _check_inputs(url: str, group: str, recorded: dict[str, str] | None, wanted: dict[str, str]) -> None:
+    if recorded is None:
+        raise StoreMismatchError(f"{url}/{group}: the group records no digest of its inputs (built by an older deeplo), "
+                                 "so changed inputs cannot be ruled out; rerun with --overwrite to rebuild it")
+    changed = [label for label in dict.fromkeys([*recorded, *wanted]) if recorded.get(label) != wanted.get(label)]
+    if changed:
+        raise StoreMismatchError(f"{url}/{group}: inputs changed since the group was built: {', '.join(changed)}; "
+                                 "rerun with --overwrite to rebuild it")
+
+
+def pending_blocks(url: str, group: str, damaged: Sequence[Damage] = ()) -> list[tuple[int, int]]:
+    """``(start, stop)`` of the blocks of ``group`` not yet marked done, or holding a ``damaged`` frame."""
     target = open_store(url, consolidated=False)[group]
     block = int(target.attrs["frames_per_block"])
     done = target["done"][:]
+    for damage in damaged:
+        done[damage.frame] = False
     blocks = [(start, min(start + block, len(done))) for start in range(0, len(done), block)]
     return [(start, stop) for start, stop in blocks if not done[start:stop].all()]
 
 
-def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray]) -> int:
-    """Write a block of maps from a worker, then mark it done. Returns bytes written."""
-    target = open_store(url, mode="r+", consolidated=False)[group]
-    codec = MapCodec(**target.attrs["codec"])
-    stop = start + len(maps["vertex"])
-    if start % int(target.attrs["frames_per_block"]):
-        raise ValueError(f"block start {start} is not aligned to the blocks of {url}/{group}")
-    for name in MAP_ARRAYS:
-        peak = float(np.abs(maps[name]).max(initial=0.0))
-        if peak > codec.max_abs(name):
-            raise ValueError(
-                f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
-                f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
-            )
-        target[name][start:stop] = maps[name]
-    target["done"][start:stop] = True
+def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], occupied: np.ndarray | None = None) -> int:
+    """Write a block of maps (every chunk, empty ones too) and the frames' ``occupied`` pixel counts from a worker,
+    then mark it done. Returns bytes written."""
+    with zarr.config.set({"array.write_empty_chunks": True}):  # a done frame's chunks always exist
+        target = open_store(url, mode="r+", consolidated=False)[group]
+        codec = MapCodec(**target.attrs["codec"])
+        stop = start + len(maps["vertex"])
+        if start % int(target.attrs["frames_per_block"]):
+            raise ValueError(f"block start {start} is not aligned to the blocks of {url}/{group}")
+        for name in MAP_ARRAYS:
+            peak = float(np.abs(maps[name]).max(initial=0.0))
+            if peak > codec.max_abs(name):
+                raise ValueError(
+                    f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
+                    f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
+                )
+            target[name][start:stop] = maps[name]
+        if occupied is not None and "occupied" in target:
+            target["occupied"][start:stop] = occupied
+        target["done"][start:stop] = True
     return int(sum(maps[name].nbytes for name in MAP_ARRAYS))
+
+
+def sparse(occupied: np.ndarray, pixels: int) -> np.ndarray:
+    """Which frames are empty or near-empty: fewer filled pixels than `SPARSE_SHARE` of the image's ``pixels``."""
+    return np.asarray(occupied) < SPARSE_SHARE * pixels
+
+
+def sparse_frames(group: zarr.Group) -> np.ndarray:
+    """The done frames of a group flagged empty or near-empty (none for groups that predate ``occupied``)."""
+    if "occupied" not in group:
+        return np.zeros(0, np.int64)
+    pixels = int(np.prod(group["vertex"].shape[2:]))
+    return np.flatnonzero(group["done"][:] & sparse(group["occupied"][:], pixels))
+
+
+def missing_chunks(group: zarr.Group, frames: np.ndarray) -> list[Damage]:
+    """The ``frames`` (done ones) whose map chunk is not in the store (zarr would read them as zeros)."""
+    damage = []
+    for name in MAP_ARRAYS:
+        array = group[name]
+        per_chunk = (array.shards or array.chunks)[0]
+        present = _chunk_keys(array)
+        damage += [Damage(int(t), name, "chunk missing") for t in frames
+                   if array.metadata.encode_chunk_key((int(t) // per_chunk, 0, 0, 0)) not in present]
+    return sorted(damage, key=lambda d: (d.frame, d.array))
+
+
+def damaged_frames(url: str, group: str) -> list[Damage]:
+    """Done frames of ``url/group`` whose map chunks are missing or do not decode (checksum, truncation)."""
+    target = open_store(url, consolidated=False)[group]
+    done = np.flatnonzero(target["done"][:])
+    damage = missing_chunks(target, done)
+    missing = {(d.frame, d.array) for d in damage}
+    block = int(target.attrs["frames_per_block"])
+    for name in MAP_ARRAYS:
+        array = target[name]
+        for start in range(0, array.shape[0], block):
+            frames = [t for t in done[(done >= start) & (done < start + block)] if (t, name) not in missing]
+            if frames and not _decodes(array, slice(frames[0], frames[-1] + 1)):
+                damage += [Damage(int(t), name, problem) for t in frames if (problem := _decode_problem(array, t))]
+    return sorted(damage, key=lambda d: (d.frame, d.array))
+
+
+def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) -> str:
+    """One line listing (the first ``limit``) damaged frames of a group."""
+    listed = "; ".join(str(d) for d in damage[:limit]) + (f"; and {len(damage) - limit} more" if len(damage) > limit else "")
+    return f"{url}/{group}: {len(damage)} damaged map chunk(s) of done frames: {listed}"
+
+
+def _decodes(array: zarr.Array, frames: slice) -> bool:
+    try:
+        array[frames]
+    except Exception:  # noqa: BLE001 - any decoding failure (checksum, blosc, truncation) is damage
+        return False
+    return True
+
+
+def _decode_problem(array: zarr.Array, frame: int) -> str | None:
+    try:
+        array[frame]
+    except Exception as error:  # noqa: BLE001
+        return f"chunk does not decode ({chunk_error(error)})"
+    return None
+
+
+def chunk_error(error: BaseException) -> str:
+    """A decoding error in a few words (crc32c mismatch, a blosc failure, ...)."""
+    text = str(error).splitlines()[0] if str(error) else ""
+    if "checksum" in text:
+        return "crc32c checksum mismatch"
+    return f"{type(error).__name__}: {text[:80]}" if text else type(error).__name__
+
+
+def _chunk_keys(array: zarr.Array) -> set[str]:
+    """The chunk keys of an array present in its store (relative to the array)."""
+    store, path = array.store_path.store, array.store_path.path
+
+    async def keys() -> set[str]:
+        return {key.removeprefix(f"{path}/") async for key in store.list_prefix(f"{path}/c")}
+
+    return sync(keys())
 
 
 def finalize(url: str) -> None:

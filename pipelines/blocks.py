@@ -1,10 +1,14 @@
-"""Run block tasks on Dask with a progress bar, and total what they report; write a block of maps."""
+"""Run block tasks on Dask with a progress bar, and total what they report; write a block of maps.
+
+A task that fails raises `BlockError`, one line naming its group and frames (and, where the task
+says, the scan); the client re-raises it as that line, never as Dask's task dump.
+"""
 
 from __future__ import annotations
 
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -46,14 +50,18 @@ def run_blocks(
     for group, *_ in tasks:
         runs[group]  # start every group's clock now
     futures = {
-        client.submit(function, group, start, stop, payload, pure=False): group
+        client.submit(function, group, start, stop, payload, pure=False): (group, start, stop)
         for group, start, stop, payload in tasks
     }
-    remaining = Counter(futures.values())
+    remaining = Counter(group for group, _, _ in futures.values())
     with tqdm(total=sum(stop - start for _, start, stop, _ in tasks), unit=unit, smoothing=0.1) as bar:
         for future in as_completed(futures):
-            group = futures[future]
-            counts = future.result()
+            group, start, stop = futures[future]
+            try:
+                counts = future.result()
+            except Exception as error:  # noqa: BLE001 - whatever a task raised, as one line
+                client.cancel(list(futures))
+                raise BlockError(f"{group} frames {start}-{stop - 1}: {_one_line(error)}") from None
             runs[group].counts.update(counts)
             remaining[group] -= 1
             if not remaining[group]:
@@ -62,21 +70,43 @@ def run_blocks(
     return dict(runs)
 
 
-def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterable[np.ndarray], layout: GroupLayout) -> Counter:
+class BlockError(RuntimeError):
+    """A block task failed; the message is one line naming the group, frames and cause."""
+
+
+def _one_line(error: BaseException) -> str:
+    text = str(error).strip().splitlines()
+    return text[0] if text else type(error).__name__
+
+
+def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterable[np.ndarray], layout: GroupLayout,
+                    names: Sequence[str] | None = None) -> Counter:
     """Turn the ``stop - start`` point clouds of a block into vertex and normal maps and write the block.
 
-    Returns the counts of ``frames``, ``points``, points ``inside`` the image and points
-    ``outside_vertical`` (above or below its field of view).
+    Points with a coordinate beyond what the codec stores (`MapCodec.coordinate_limit`) are dropped
+    first. Returns the counts of ``frames``, ``points``, points ``inside`` the image, points
+    ``outside_vertical`` (above or below its field of view), points ``beyond_range`` and ``sparse``
+    frames (`store.sparse`). An error names the
+    frame's ``names`` entry (its scan) when given.
     """
     shape = (stop - start, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
+    occupied = np.zeros(stop - start, np.int32)
+    limit = layout.codec.coordinate_limit
     counts = Counter()
-    for points in clouds:
-        i = counts["frames"]
-        maps["vertex"][i], maps["normal"][i], stats = maps_from_points(points, layout)
+    for i, points in enumerate(clouds):
+        try:
+            kept = (np.abs(points[:, :3]) <= limit).all(axis=1)
+            maps["vertex"][i], maps["normal"][i], stats = maps_from_points(points if kept.all() else points[kept], layout)
+        except Exception as error:  # noqa: BLE001 - named by its frame's scan
+            where = names[i] if names is not None else f"frame {start + i}"
+            raise ValueError(f"{where}: {_one_line(error)}") from None
+        occupied[i] = stats.occupied_pixels
         counts.update(frames=1, points=stats.points, outside_vertical=stats.outside_vertical,
-                      inside=stats.points - stats.outside_vertical - stats.outside_horizontal)
+                      inside=stats.points - stats.outside_vertical - stats.outside_horizontal,
+                      beyond_range=int((~kept).sum()))
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
-    store.write_block(url, group, start, maps)
+    counts["sparse"] = int(store.sparse(occupied, shape[2] * shape[3]).sum())
+    store.write_block(url, group, start, maps, occupied)
     return counts

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, make_sample, train
+from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, make_sample, train, verify
 
 CATALOG_ENV = "DEEPLO_CATALOG"
 
@@ -35,6 +35,7 @@ for command in (
     evaluate.command,
     *figures.commands,
     demo.command,
+    verify.command,
 ):
     main.add_command(command)
 

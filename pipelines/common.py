@@ -1,11 +1,13 @@
-"""What every stage shares: the catalog, sequence lists, the Dask client, progress."""
+"""What every stage shares: the catalog, sequence lists, the Dask client, progress, one-line errors."""
 
 from __future__ import annotations
 
 import contextlib
+import functools
+import logging
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -84,6 +86,61 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
         with Client(scheduler) as client:
             yield client
         return
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None) as cluster:
+    # worker logs off: a failed task reaches the client as one line (`pipelines.blocks`), not as a task dump
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None,
+                      silence_logs=logging.CRITICAL) as cluster:
         with Client(cluster) as client:
             yield client
+
+
+def one_line(error: BaseException) -> str:
+    """An error's message as one line: for an error re-raised from a DataLoader worker (torch puts the
+    worker's traceback in the message), the original's last line without its type."""
+    text = str(error.args[0]) if isinstance(error, KeyError) and error.args else str(error)
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    if "Original Traceback" in text and lines:
+        return lines[-1].split(": ", 1)[-1]
+    return lines[0] if lines else type(error).__name__
+
+
+def one_line_errors(function: Callable) -> Callable:
+    """Let a command's errors about its inputs (missing or damaged stores and groups, bad files) out as one line."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except (ValueError, KeyError, OSError) as error:  # deeplo.store.StoreError is a ValueError
+            raise click.ClickException(one_line(error)) from None
+
+    return wrapper
+
+
+def writable_store(url: str) -> None:
+    """Refuse an output store path that cannot become a store: one line naming the path and why.
+
+    Local paths only (an object store answers for itself): not a file, not a non-empty folder
+    that is no zarr store, not under a file, and in a folder this user may write.
+    """
+    from deeplo.store import StoreError, check_scheme
+
+    try:
+        check_scheme(url)
+    except StoreError as error:
+        raise click.ClickException(str(error)) from None
+    if "://" in url.removeprefix("file://"):
+        return
+    path = Path(url.removeprefix("file://"))
+    if path.is_file():
+        raise click.ClickException(f"{path}: is a file, not a store folder")
+    if path.is_dir():
+        if not (path / "zarr.json").is_file() and any(path.iterdir()):
+            raise click.ClickException(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise click.ClickException(f"{path}: no permission to write there")
+        return
+    parent = next(p for p in path.parents if p.exists())
+    if not parent.is_dir():
+        raise click.ClickException(f"{path}: cannot be created, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise click.ClickException(f"{path}: cannot be created, no permission to write in {parent}")

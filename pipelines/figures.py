@@ -16,6 +16,7 @@ from deeplo.train import load_model
 from deeplo.landscape import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP, loss_landscape, perturbation_grid, perturbation_of
 from deeplo.pointmap import accumulate, time_colours, write_ply
 from deeplo.trajectories import group_poses, read_trajectory
+from pipelines.common import one_line_errors
 
 
 def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
@@ -63,6 +64,7 @@ def _frame(group, row: int) -> np.ndarray:
               help="ICP association gate (m).")
 @click.option("--device", default="auto", show_default=True, help="Device of the model: auto, cpu, cuda.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@one_line_errors
 def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
@@ -107,6 +109,7 @@ def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | 
 @click.option("--group", required=True, help="Store group (sequence), e.g. 00.")
 @click.option("--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Store row.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
+@one_line_errors
 def show_command(data: str, group: str, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
     node = store.open_group(data, group)
@@ -127,6 +130,7 @@ def show_command(data: str, group: str, frame: int, out: Path) -> None:
               help="Voxel size (m) of the subsampling.")
 @click.option("--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@one_line_errors
 def map_command(pred: Path, data: str, group: str, every: int | None, voxel: float, max_points: int, out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
     poses, rows = read_trajectory(pred, group_poses(data, group))

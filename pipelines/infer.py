@@ -89,4 +89,4 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
         infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers,
                      allow_other_maps, raw_root)
     except (KeyError, ValueError, RuntimeError) as error:
-        raise click.ClickException(str(error)) from None
+        raise click.ClickException(common.one_line(error)) from None

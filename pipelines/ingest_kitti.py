@@ -12,16 +12,32 @@ from deeplo.catalog import layout as catalog_layout
 from deeplo.formats import kitti
 from deeplo.store import FrameTable, GroupLayout
 from pipelines import common
-from pipelines.blocks import run_blocks, write_map_block
+from pipelines.blocks import BlockError, GroupRun, run_blocks, write_map_block
 
 
 def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str], GroupLayout]) -> dict[str, int]:
-    """Read, project and estimate normals for one block of scans, and write it (runs on a worker)."""
+    """Read, project and estimate normals for one block of scans, and write it (runs on a worker).
+
+    An error names the scan it happened on.
+    """
     url, paths, layout = payload
-    scans = [kitti.read_scan(Path(path)) for path in paths]
-    counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout)
+    scans = []
+    for path in paths:
+        try:
+            scans.append(kitti.read_scan(Path(path)))
+        except OSError as error:
+            raise ValueError(f"{path}: {error.strerror or error}") from None
+    counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout, names=paths)
     counts["dropped_nonfinite"] = sum(scan.dropped_nonfinite for scan in scans)
     return counts
+
+
+def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]:
+    """The digest of a sequence's raw inputs (`store.input_digest`), labelled by their paths under ``root``."""
+    folder = Path("sequences") / sequence.name
+    files = {str(folder / "calib.txt"): root / folder / "calib.txt", str(folder / "times.txt"): root / folder / "times.txt",
+             f"poses/{sequence.name}.txt": root / "poses" / f"{sequence.name}.txt"}
+    return store.input_digest(files, {f"{folder / 'velodyne'} (scan sizes or modification times)": sequence.scan_paths})
 
 
 @click.command("ingest-kitti")
@@ -46,8 +62,10 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
         raise click.ClickException(f"{root}: KITTI root folder not found")
     try:  # validate every input before the store is touched
         opened = [kitti.open_sequence(root, name) for name in names]
-    except kitti.KittiFormatError as error:
-        raise click.ClickException(str(error)) from None
+        inputs = {sequence.name: sequence_inputs(root, sequence) for sequence in opened}
+    except (kitti.KittiFormatError, OSError) as error:
+        raise click.ClickException(common.one_line(error) if isinstance(error, ValueError) else f"{error.filename}: {error.strerror}") from None
+    common.writable_store(url)
 
     tasks = []
     for sequence in opened:
@@ -55,30 +73,46 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
         attributes = {"dataset": "kitti", "sensor": section["sensor"], "source": str(root / "sequences" / sequence.name),
                       "calibration": sequence.calib, "velo_to_cam": sequence.velo_to_cam.tolist()}
         try:
-            store.prepare_group(url, sequence.name, layout, frames, attributes, overwrite=overwrite)
-        except store.StoreMismatchError as error:
+            store.prepare_group(url, sequence.name, layout, frames, attributes, overwrite=overwrite, inputs=inputs[sequence.name])
+            damage = store.damaged_frames(url, sequence.name)
+        except (store.StoreMismatchError, store.StoreError) as error:
             raise click.ClickException(str(error)) from None
+        except OSError as error:
+            raise click.ClickException(f"{url}: cannot write the store ({error.strerror or error})") from None
+        if damage:
+            click.echo(store.damage_text(url, sequence.name, damage) + "; rewriting their blocks")
         paths = [str(p) for p in sequence.scan_paths]
         tasks += [(sequence.name, start, stop, (url, paths[start:stop], layout))
-                  for start, stop in store.pending_blocks(url, sequence.name)]
+                  for start, stop in store.pending_blocks(url, sequence.name, damage)]
 
     click.echo(f"ingest-kitti: {sum(len(s.scan_paths) for s in opened)} scans in {len(opened)} sequence(s), "
                f"{sum(b - a for _, a, b, _ in tasks)} to do, into {url}")
+    runs = {}
     if tasks:
         with common.dask_client(workers, scheduler) as client:
-            runs = run_blocks(client, ingest_block, tasks, unit="scans")
-    else:
-        runs = {}
+            try:
+                runs = run_blocks(client, ingest_block, tasks, unit="scans")
+            except BlockError as error:
+                raise click.ClickException(f"{url}/{error}") from None
     store.finalize(url)
     for sequence in opened:
-        run = runs.get(sequence.name)
-        if run is None:
-            click.echo(f"{sequence.name}: {len(sequence.scan_paths)} frames already done, nothing rewritten")
-            continue
-        counts, frames = run.counts, run.counts["frames"]
-        click.echo(
-            f"{sequence.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
-            f"{store.stored_bytes(url, sequence.name) / len(sequence.scan_paths) / 1e6:.3f} MB/frame, "
-            f"{counts['outside_vertical'] / max(counts['points'], 1):.2%} of points outside the vertical FOV, "
-            f"{counts['dropped_nonfinite']} non-finite points dropped"
-        )
+        click.echo(_summary(url, sequence, runs.get(sequence.name), layout))
+
+
+def _summary(url: str, sequence: kitti.KittiSequence, run: GroupRun | None, layout: GroupLayout) -> str:
+    """A sequence's line: frames, speed, size, points dropped, empty or near-empty frames."""
+    group = store.open_store(url, consolidated=False)[sequence.name]
+    sparse = store.sparse_frames(group)
+    listed = ", ".join(f"{index:06d}" for index in group["source_index"][:][sparse[:5]]) + (", ..." if len(sparse) > 5 else "")
+    empty = f"{len(sparse)} empty or near-empty frames (under {store.SPARSE_SHARE:.0%} of pixels filled: {listed})" if len(sparse) \
+        else "no empty frames"
+    if run is None:
+        return f"{sequence.name}: {len(sequence.scan_paths)} frames already done, nothing rewritten; {empty}"
+    counts, frames = run.counts, run.counts["frames"]
+    return (
+        f"{sequence.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
+        f"{store.stored_bytes(url, sequence.name) / len(sequence.scan_paths) / 1e6:.3f} MB/frame, "
+        f"{counts['outside_vertical'] / max(counts['points'], 1):.2%} of points outside the vertical FOV, "
+        f"{counts['dropped_nonfinite']} non-finite points dropped, {counts['beyond_range']} points beyond the codec's "
+        f"+-{layout.codec.coordinate_limit:.0f} m dropped, {empty}"
+    )
