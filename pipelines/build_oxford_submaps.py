@@ -24,7 +24,7 @@ from deeplo.interpolation import PoseInterpolator
 from deeplo.store import FrameTable, GroupLayout
 from deeplo.submaps import SubmapParams, SubmapPlan, iter_submaps, plan_submaps
 from pipelines import common
-from pipelines.blocks import GroupRun, run_blocks, write_map_block
+from pipelines.blocks import BlockError, GroupRun, run_blocks, write_map_block
 
 FRAME = ("robot frame at the centre scan: x forward, y left, z up (the vehicle frame turned by Rx(pi)); "
          "pose = T_world_robot, world = the INS's (northing, easting, down)")
@@ -39,6 +39,7 @@ class PlannedTraversal:
     plan: SubmapPlan
     loader: robotcar.ScanLoader
     attributes: dict[str, Any]
+    inputs: dict[str, str]  # `store.input_digest` of its INS, timestamps and scans
 
     def frames(self) -> FrameTable:
         plan = self.plan
@@ -81,7 +82,9 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
         "submaps": asdict(params), "ins": ins_limits,
         "extrinsics": {"T_vehicle_ins": T_vehicle_ins.tolist(), "T_vehicle_laser": T_vehicle_laser.tolist()},
     }
-    return PlannedTraversal(name, plan, traversal.scan_loader(sensor, scan_times), attributes)
+    inputs = store.input_digest({"gps/ins.csv": path / "gps" / "ins.csv", f"{sensor}.timestamps": path / f"{sensor}.timestamps"},
+                                {f"{sensor} (scan sizes or modification times)": [path / sensor / f"{t}.bin" for t in scan_times]})
+    return PlannedTraversal(name, plan, traversal.scan_loader(sensor, scan_times), attributes, inputs)
 
 
 def _check_scans(folder: Path, scan_times: np.ndarray, listing: Path) -> None:
@@ -105,7 +108,7 @@ def _check_existing(url: str, traversals: list[PlannedTraversal], overwrite: boo
         return
     try:
         root = store.open_store(url, consolidated=False)
-    except FileNotFoundError:
+    except store.StoreError:
         return
     for traversal in traversals:
         if traversal.name not in root:
@@ -148,15 +151,22 @@ def command(ctx: click.Context, root: Path | None, traversals: str | None, out: 
                    for name in names]
     except (ValueError, OSError) as error:
         raise click.ClickException(f"{error.filename}: {error.strerror}" if isinstance(error, OSError) else str(error)) from None
+    common.writable_store(url)
     _check_existing(url, planned, overwrite)
 
     pending = {}
     for traversal in planned:
         try:
-            store.prepare_group(url, traversal.name, layout, traversal.frames(), traversal.attributes, overwrite=overwrite)
-        except store.StoreMismatchError as error:
+            store.prepare_group(url, traversal.name, layout, traversal.frames(), traversal.attributes, overwrite=overwrite,
+                                inputs=traversal.inputs)
+            damage = store.damaged_frames(url, traversal.name)
+        except (store.StoreMismatchError, store.StoreError) as error:
             raise click.ClickException(str(error)) from None
-        pending[traversal.name] = store.pending_blocks(url, traversal.name)
+        except OSError as error:
+            raise click.ClickException(f"{url}: cannot write the store ({error.strerror or error})") from None
+        if damage:
+            click.echo(store.damage_text(url, traversal.name, damage) + "; rewriting their blocks")
+        pending[traversal.name] = store.pending_blocks(url, traversal.name, damage)
     to_do = sum(stop - start for blocks in pending.values() for start, stop in blocks)
     click.echo(f"build-oxford-submaps: {sum(len(t.plan) for t in planned)} submaps from "
                f"{sum(len(t.plan.scan_times) for t in planned)} scans in {len(planned)} traversal(s), {to_do} to do, into {url}")
@@ -167,7 +177,10 @@ def command(ctx: click.Context, root: Path | None, traversals: str | None, out: 
             sources = client.scatter([(t.plan, t.loader) for t in busy])  # once per traversal, not per task
             tasks = [(t.name, start, stop, (url, source, layout))
                      for t, source in zip(busy, sources) for start, stop in pending[t.name]]
-            runs = run_blocks(client, submap_block, tasks, unit="submaps")
+            try:
+                runs = run_blocks(client, submap_block, tasks, unit="submaps")
+            except BlockError as error:
+                raise click.ClickException(f"{url}/{error}") from None
     store.finalize(url)
     for traversal in planned:
         click.echo(_summary(url, traversal, runs.get(traversal.name)))
@@ -182,6 +195,8 @@ def _summary(url: str, traversal: PlannedTraversal, run: GroupRun | None) -> str
     if run is None:
         return f"{name}: {len(plan)} submaps already done, nothing rewritten; {scans}"
     counts, submaps = run.counts, run.counts["frames"]
+    sparse = len(store.sparse_frames(store.open_store(url, consolidated=False)[name]))
     return (f"{name}: {submaps} submaps in {run.seconds:.1f} s ({submaps / run.seconds:.1f} submaps/s), {scans}, "
             f"{store.stored_bytes(url, name) / len(plan) / 1e6:.3f} MB/submap, "
-            f"{counts['inside'] / max(counts['points'], 1):.1%} of points inside the FOV")
+            f"{counts['inside'] / max(counts['points'], 1):.1%} of points inside the FOV, "
+            f"{counts['beyond_range']} points beyond the codec's range dropped, {sparse} empty or near-empty submaps")
