@@ -64,16 +64,29 @@ def evaluate_methods(
     out: Path,
     alignment: str = "se3",
     rpe_delta: float = 10.0,
+    allow_partial: bool = False,
 ) -> dict:
-    """Evaluate each method's ``<folder>/<seq>.txt``, write tables, JSON and plots to ``out``; return the JSON dict."""
+    """Evaluate each method's ``<folder>/<seq>.txt``, write tables, JSON and plots to ``out``; return the JSON dict.
+
+    A prediction must have a pose for every ground-truth frame and no other (ValueError naming both counts);
+    ``allow_partial`` scores the frames they share instead, and the tables say so.
+    """
     out.mkdir(parents=True, exist_ok=True)
     evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}
+    partial: dict[str, dict[str, str]] = {method: {} for method in predictions}
     for sequence in sequences:
         reference, reference_frames, plane = ground_truth(gt, sequence)
         for method, folder in predictions.items():
-            prediction, frames = read_kitti_poses(folder / f"{sequence}.txt")
-            rows = frame_rows(reference_frames, frames, f"{folder / sequence}.txt")
-            evaluations[method][sequence] = evaluate_sequence(reference, prediction, rows, alignment)
+            path = folder / f"{sequence}.txt"
+            prediction, frames = read_kitti_poses(path)
+            prediction, frames, note = _common_frames(path, prediction, frames, reference_frames, f"{gt}/{sequence}", allow_partial)
+            if note:
+                partial[method][sequence] = note
+            rows = frame_rows(reference_frames, frames, str(path))
+            try:
+                evaluations[method][sequence] = evaluate_sequence(reference, prediction, rows, alignment)
+            except ValueError as error:
+                raise ValueError(f"{path}: {error}") from None
         _plot_sequence(out, sequence, plane, {m: e[sequence] for m, e in evaluations.items()})
     plot_errors_vs_length(
         out / "errors_vs_length.png",
@@ -82,7 +95,9 @@ def evaluate_methods(
     )
     rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
     columns = [*sequences, OVERALL]
-    (out / "table.md").write_text(table_markdown(rows, columns))
+    notes = "".join(f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
+                    for method, by_sequence in partial.items() for sequence, note in by_sequence.items())
+    (out / "table.md").write_text(table_markdown(rows, columns) + notes)
     (out / "table.csv").write_text(table_csv(rows, columns))
     numbers = {
         "ground_truth": str(gt),
@@ -91,7 +106,7 @@ def evaluate_methods(
         "methods": {
             method: {
                 "prediction": str(predictions[method]),
-                "sequences": {s: _numbers(e, rpe_delta) for s, e in by_sequence.items()},
+                "sequences": {s: {**_numbers(e, rpe_delta), "partial": partial[method].get(s)} for s, e in by_sequence.items()},
                 OVERALL: _pooled(by_sequence.values()),
             }
             for method, by_sequence in evaluations.items()
@@ -100,6 +115,22 @@ def evaluate_methods(
     (out / "ate_rpe.md").write_text(ate_rpe_markdown(numbers, sequences))
     (out / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
     return numbers
+
+
+def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, reference_frames: np.ndarray, reference: str,
+                   allow_partial: bool) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """The prediction's poses and frames when they are the ground truth's; with ``allow_partial`` those they share,
+    and a note saying how many of how many. Else a ValueError naming both counts."""
+    shared = np.isin(frames, reference_frames)
+    if len(frames) == len(reference_frames) and shared.all():
+        return prediction, frames, None
+    if not allow_partial:
+        raise ValueError(f"{path}: {len(frames)} poses, but the ground truth {reference} has {len(reference_frames)} frames "
+                         f"({int(shared.sum())} shared); --allow-partial scores the shared frames only")
+    if shared.sum() < 2:
+        raise ValueError(f"{path}: {int(shared.sum())} of its {len(frames)} frames are ground-truth frames of {reference}; "
+                         "scoring needs 2 or more")
+    return prediction[shared], frames[shared], f"{int(shared.sum())} of {len(reference_frames)} ground-truth frames scored"
 
 
 def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
@@ -177,11 +208,14 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
 @click.option("--time-offset", type=float, default=0.0, show_default=True, help="oxford: added to the ground-truth stamps (s).")
 @click.option("--distances", help="oxford: sub-trajectory lengths in metres, e.g. 100,200,400. "
                                   "Default: 10, 20, 30, 40 and 50 % of each traversal's ground-truth length.")
+@click.option("--allow-partial", is_flag=True,
+              help="kitti: score a prediction on the frames it shares with the ground truth (the tables say so); "
+                   "default: a prediction with other frames than the ground truth is refused.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: <first --pred>/evaluation.")
 @click.pass_context
 def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods: tuple[str, ...], gt: str,
             sequences: str | None, alignment: str, rpe_delta: float, align_frames: int, max_time_diff: float,
-            time_offset: float, distances: str | None, out: Path | None) -> None:
+            time_offset: float, distances: str | None, allow_partial: bool, out: Path | None) -> None:
     """Score trajectories: Table I (KITTI devkit metric, ATE, RPE) or Table II and Fig. 7 (the tutorial's metrics);
     JSON and plots."""
     if methods and len(methods) != len(preds):
@@ -205,7 +239,7 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
         lengths = _distances(distances)
     try:
         if protocol == "kitti":
-            evaluate_methods(predictions, gt, groups, out, alignment, rpe_delta)
+            evaluate_methods(predictions, gt, groups, out, alignment, rpe_delta, allow_partial)
             click.echo((out / "table.md").read_text() + "\n" + (out / "ate_rpe.md").read_text())
         else:
             evaluate_oxford.evaluate_traversals(predictions, gt, groups, out, _traversal_types(ctx), alignment,

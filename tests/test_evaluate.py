@@ -305,3 +305,68 @@ def test_plots_write_png(tmp_path):
         assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 10_000
     with pytest.raises(ValueError, match="plane"):
         plot_trajectories(tmp_path / "bad.png", gt, {}, plane="xw")
+
+
+# --- refusals: what cannot be scored is not scored (issue 10) -----------------------------------
+
+
+def evaluate_cli(tmp_path: Path, prediction: np.ndarray, *extra: str, lines: list[str] | None = None):
+    """`pipe evaluate` of one prediction of sequence 00 against `smooth_trajectory(300)`."""
+    from click.testing import CliRunner
+
+    from pipelines.cli import main
+
+    (tmp_path / "gt").mkdir(exist_ok=True)
+    (tmp_path / "pred").mkdir(exist_ok=True)
+    write_kitti_poses(tmp_path / "gt" / "00.txt", smooth_trajectory(300))
+    write_kitti_poses(tmp_path / "pred" / "00.txt", prediction)
+    if lines is not None:
+        (tmp_path / "pred" / "00.txt").write_text("\n".join(lines) + "\n")
+    args = ["evaluate", "--pred", tmp_path / "pred", "--gt", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "e", *extra]
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def refused(result) -> str:
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    (line,) = [line for line in result.output.splitlines() if line.startswith("Error: ")]
+    return line
+
+
+def test_a_prediction_with_other_frames_than_the_ground_truth_is_refused_unless_allow_partial(tmp_path):
+    truth = smooth_trajectory(300)
+    pred = tmp_path / "pred" / "00.txt"
+    assert refused(evaluate_cli(tmp_path, truth[:200])) == (
+        f"Error: {pred}: 200 poses, but the ground truth {tmp_path / 'gt'}/00 has 300 frames (200 shared); "
+        "--allow-partial scores the shared frames only")
+    longer = np.concatenate([truth, truth[-1:]])
+    assert "301 poses, but the ground truth" in refused(evaluate_cli(tmp_path, longer))
+    result = evaluate_cli(tmp_path, truth[:200], "--allow-partial")
+    assert result.exit_code == 0, result.output
+    assert "Partial (--allow-partial): pred 00: 200 of 300 ground-truth frames scored" in (tmp_path / "e" / "table.md").read_text()
+    numbers = json.loads((tmp_path / "e" / "metrics.json").read_text())["methods"]["pred"]["sequences"]["00"]
+    assert numbers["frames"] == 200 and numbers["partial"] == "200 of 300 ground-truth frames scored"
+
+
+def test_non_finite_poses_are_refused_naming_file_and_line(tmp_path):
+    lines = [" ".join(f"{v:.6e}" for v in pose[:3].ravel()) for pose in smooth_trajectory(300)]
+    lines[41] = lines[41].replace(lines[41].split()[3], "nan", 1)
+    assert refused(evaluate_cli(tmp_path, smooth_trajectory(300), "--align", "none", lines=lines)).startswith(
+        f"Error: {tmp_path / 'pred' / '00.txt'}:42: non-finite number (nan or inf)")
+
+
+def test_degenerate_alignments_are_refused():
+    truth = smooth_trajectory(50)
+    still = np.tile(np.eye(4), (50, 1, 1))
+    with pytest.raises(ValueError, match="cannot align sim3: the prediction has 1 distinct position"):
+        align_trajectory(still, truth, "sim3")
+    two = still.copy()
+    two[25:, 0, 3] = 1.0
+    with pytest.raises(ValueError, match="cannot align se3: the ground truth has 2 distinct position"):
+        align_trajectory(truth, two, "se3")
+    aligned, _, _ = align_trajectory(still, truth, "se3")  # a prediction standing still (the identity baseline) is placed
+    np.testing.assert_allclose(aligned[:, :3, 3], np.broadcast_to(truth[:, :3, 3].mean(axis=0), (50, 3)), atol=1e-9)
+
+
+def test_sim3_on_a_prediction_that_does_not_move_is_one_line_naming_the_file(tmp_path):
+    line = refused(evaluate_cli(tmp_path, np.tile(np.eye(4), (300, 1, 1)), "--align", "sim3"))
+    assert line.startswith(f"Error: {tmp_path / 'pred' / '00.txt'}: cannot align sim3: the prediction has 1 distinct position")

@@ -73,8 +73,11 @@ def pose_store(path: Path, groups: dict[str, int], kitti: bool = True, source_in
 def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):
     data = shared_dataset("kitti-odom-eval")
     out = tmp_path / "eval"
-    run("evaluate", "--pred", data / "result" / "example_0", "--gt", data / "gt_poses", "--sequences", "09,10",
-        "--align", "sim3", "--out", out)
+    args = ("evaluate", "--pred", data / "result" / "example_0", "--gt", data / "gt_poses", "--sequences", "09,10",
+            "--align", "sim3", "--out", out)
+    assert refusal(*args) == (f"Error: {data / 'result/example_0/09.txt'}: 1589 poses, but the ground truth "
+                              f"{data / 'gt_poses'}/09 has 1591 frames (1589 shared); --allow-partial scores the shared frames only")
+    run(*args, "--allow-partial")  # the example skips frames, as kitti-odom-eval allows
     numbers = json.loads((out / "metrics.json").read_text())["methods"]["example_0"]["sequences"]
     published = {"09": (2.884112511407129, 0.24905618674615418, 8.38661922878607, 0.34341307706920193),
                  "10": (3.297839536933298, 0.3045899519453301, 6.630158107185018, 0.04735256371856307)}
@@ -86,6 +89,8 @@ def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):
         assert n["rpe"]["translation"]["mean"] == pytest.approx(rpe, rel=5e-4)
     table = (out / "table.md").read_text()
     assert "| example_0 | 2.88 | 0.25 | 3.30 | 0.30 |" in table
+    assert "Partial (--allow-partial): example_0 09: 1589 of 1591 ground-truth frames scored" in table
+    assert numbers["09"]["partial"] == "1589 of 1591 ground-truth frames scored"
     assert (out / "table.csv").read_text().startswith("Method,09 t_rel,09 r_rel,10 t_rel")
     for name in ("trajectories_09.png", "errors_vs_length_10.png", "errors_vs_length.png", "frame_errors_09_example_0.png"):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -148,3 +148,21 @@ def test_without_a_file_system_package_a_url_says_what_to_install(monkeypatch):
                                                r"pip install 'deeplo\[s3\]'"):
         store.open_store("s3://bucket/k.zarr")
     assert error_line(invoke("verify", "s3://bucket/k.zarr")).endswith("pip install 'deeplo[s3]'")
+
+
+def test_empty_or_truncated_checkpoints_are_one_line_with_the_path(built, tmp_path):
+    data = f"{built['url']}:00"
+    run = tmp_path / "run"
+    assert invoke("train", "--data", data, "--out", run, "--mode", "sup", "--max-steps", 1, "--batch-size", 2,
+                  "--workers", 0, "--device", "cpu", "--width", 8).exit_code == 0
+    empty = tmp_path / "empty.pt"
+    empty.write_bytes(b"")
+    truncated = run / "last.pt"
+    truncated.write_bytes(truncated.read_bytes()[:-1000])
+    unreadable = "not a deeplo checkpoint (cannot be read: empty, truncated, corrupt or another kind of file"
+    assert error_line(invoke("train", "--data", data, "--out", run, "--resume", "--max-steps", 2)).startswith(
+        f"Error: {truncated}: {unreadable}")
+    assert error_line(invoke("loss-landscape", "--data", built["url"], "--group", "00", "--pair", 0, "--checkpoint", empty,
+                             "--out", tmp_path / "l")).startswith(f"Error: {empty}: {unreadable}")
+    assert error_line(invoke("infer", "--checkpoint", empty, "--data", built["url"], "--sequences", "00",
+                             "--out", tmp_path / "p")).startswith(f"Error: {empty}: {unreadable}")

@@ -83,6 +83,8 @@ def align_trajectory(
         raise ValueError(f"cannot align {method} on {frames} of {len(prediction)} frames "
                          f"(-1 for all, else 1..{len(prediction)}; sim3 needs 2 or more)")
     source, target = prediction[:n], reference[:n]
+    if n > 1:
+        _check_spread(method, source[:, :3, 3], target[:, :3, 3])
     scale = 1.0
     if n == 1:  # the first poses: rotation (posyaw: its yaw) and translation
         source_rotation, target_rotation = source[0, :3, :3], target[0, :3, :3]
@@ -94,6 +96,23 @@ def align_trajectory(
     else:
         transform, scale = umeyama(source[:, :3, 3], target[:, :3, 3], with_scale=method == "sim3")
     return apply_alignment(prediction, transform, scale), transform, scale
+
+
+def _check_spread(method: str, source: np.ndarray, target: np.ndarray) -> None:
+    """Refuse a degenerate alignment, as evo does: the ground truth needs 3 distinct positions (posyaw: 2), and
+    for sim3 the prediction too (a scale against zero spread is undefined).
+
+    A prediction that does not move (the identity baseline) may be aligned rigidly: every optimal rotation then
+    puts it at the ground truth's centroid, so ATE and the relative metrics do not depend on which is chosen.
+    """
+    needed = 2 if method == "posyaw" else 3
+    checked = (("ground truth", target), ("prediction", source)) if method == "sim3" else (("ground truth", target),)
+    for name, positions in checked:
+        distinct = len(np.unique(np.round(positions, 9), axis=0))
+        if distinct < needed:
+            raise ValueError(f"cannot align {method}: the {name} has {distinct} distinct position(s) in the {len(positions)} "
+                             f"frames aligned on, {needed} or more needed (a trajectory that does not move has no "
+                             f"{'scale' if name == 'prediction' else 'alignment'})")
 
 
 def _point_sets(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

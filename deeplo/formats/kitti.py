@@ -124,6 +124,8 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             values = [float(field) for field in fields]
         except ValueError:
             raise KittiFormatError(f"{where}: not a number in {line.strip()[:60]!r}") from None
+        if not np.isfinite(values).all():
+            raise KittiFormatError(f"{where}: non-finite number (nan or inf) in {line.strip()[:60]!r}")
         if columns == 13 and not (values[0].is_integer() and values[0] >= 0 and (not rows or values[0] > rows[-1][0])):
             raise KittiFormatError(f"{where}: frame index {fields[0]!r} is not a non-negative integer above the last")
         rows.append(values)
