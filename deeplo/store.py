@@ -181,6 +181,14 @@ def check_scheme(url: str) -> None:
         raise StoreError(f"{url}: {scheme}:// stores need a package that is not installed: {hint}") from None
 
 
+def use_storage_options(options: Mapping[str, Any], protocol: str = "s3") -> None:
+    """Keyword arguments for the file system of ``protocol:// `` stores (s3fs: endpoint_url, key, secret, anon, ...),
+    for this process and the processes it starts (Dask's local workers, DataLoader workers: through ``FSSPEC_S3``)."""
+    merged = {**fsspec.config.conf.get(protocol, {}), **options}
+    fsspec.config.conf[protocol] = merged
+    os.environ[f"FSSPEC_{protocol.upper()}"] = json.dumps(merged)
+
+
 def open_group(url: str, group: str) -> zarr.Group:
     """Open one group of a store for reading; `StoreError` naming the store when it is not there."""
     root = open_store(url)

@@ -226,7 +226,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     }
     loader = DataLoader(data, sampler=sampler, **loader_options)
     val_loader = DataLoader(val, sampler=list(range(rank, len(val), world)), **loader_options) if val else None
-    log = _Log(run_dir, config) if rank == 0 else None
+    log = _Log(run_dir, config, position["step"]) if rank == 0 else None
     amp = _use_amp(config.amp, device, rank)
     schedule = LearningRate(config, sampler.batches_per_epoch())
 
@@ -591,19 +591,33 @@ def _record_config(path: Path, config: TrainConfig) -> None:
         path.write_text(text)
 
 
+def _logged_step(line: str) -> float:
+    """The step of a metrics.jsonl line (inf for a line cut short by a kill)."""
+    try:
+        return json.loads(line)["step"]
+    except (ValueError, KeyError, TypeError):
+        return math.inf
+
+
 class _Log:
     """metrics.jsonl (one JSON object per record) and TensorBoard scalars when tensorboard is installed."""
 
-    def __init__(self, run_dir: Path, config: TrainConfig) -> None:
+    def __init__(self, run_dir: Path, config: TrainConfig, resumed_step: int = 0) -> None:
+        """A resumed run drops the records after its checkpoint's step (a killed run logged steps it redoes)."""
         run_dir.mkdir(parents=True, exist_ok=True)
         _record_config(run_dir / "config.json", config)
-        self.file = open(run_dir / "metrics.jsonl", "a" if config.resume else "w")
+        path = run_dir / "metrics.jsonl"
+        if config.resume and path.is_file():
+            kept = [line for line in path.read_text().splitlines(keepends=True) if _logged_step(line) <= resumed_step]
+            path.with_suffix(".partial").write_text("".join(kept))
+            os.replace(path.with_suffix(".partial"), path)
+        self.file = open(path, "a" if config.resume else "w")
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:
             self.board = None
         else:
-            self.board = SummaryWriter(str(run_dir))
+            self.board = SummaryWriter(str(run_dir), purge_step=resumed_step + 1 if config.resume else None)
 
     def write(self, step: int, record: dict[str, float]) -> None:
         self.file.write(json.dumps({"step": step, **record}) + "\n")

@@ -129,6 +129,7 @@ def _check_existing(url: str, traversals: list[PlannedTraversal], overwrite: boo
 @click.option("--extrinsics", type=click.Path(file_okay=False, path_type=Path),
               help="Folder of SDK extrinsics (<sensor>.txt, ins.txt). Default: catalog oxford.extrinsics, else the shipped copies.")
 @common.dask_options
+@common.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, traversals: str | None, out: str | None, sensor: str | None,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import json
 import logging
 import os
 import re
@@ -91,6 +92,32 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
                       silence_logs=logging.CRITICAL) as cluster:
         with Client(cluster) as client:
             yield client
+
+
+STORAGE_ENV = "DEEPLO_STORAGE_OPTIONS"
+
+
+def storage_options(function):
+    """The ``--storage-options`` of a command that reads or writes stores (s3:// needs the s3 extra)."""
+
+    def apply(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+        if not value:
+            return
+        try:
+            options = json.loads(value)
+        except json.JSONDecodeError as error:
+            raise click.BadParameter(f"not JSON: {error}", param_hint="--storage-options") from None
+        if not isinstance(options, dict):
+            raise click.BadParameter("must be a JSON object of keyword arguments", param_hint="--storage-options")
+        from deeplo.store import use_storage_options
+
+        use_storage_options(options)
+
+    return click.option(
+        "--storage-options", envvar=STORAGE_ENV, expose_value=False, callback=apply, metavar="JSON",
+        help=f"s3:// stores: s3fs keyword arguments as JSON, e.g. '{{\"endpoint_url\": \"http://127.0.0.1:9000\"}}' "
+             f"(also ${STORAGE_ENV}; AWS_* variables work as usual).",
+    )(function)
 
 
 def one_line(error: BaseException) -> str:

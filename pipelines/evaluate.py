@@ -212,6 +212,7 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
               help="kitti: score a prediction on the frames it shares with the ground truth (the tables say so); "
                    "default: a prediction with other frames than the ground truth is refused.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: <first --pred>/evaluation.")
+@common.storage_options
 @click.pass_context
 def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods: tuple[str, ...], gt: str,
             sequences: str | None, alignment: str, rpe_delta: float, align_frames: int, max_time_diff: float,

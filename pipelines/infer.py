@@ -75,6 +75,7 @@ def infer_groups(
 @click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
               help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
+@common.storage_options
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str, out: Path, batch_size: int,
             device: str, workers: int, allow_other_maps: bool, raw_root: Path | None) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.tum/.npy.

@@ -46,6 +46,7 @@ def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]
 @click.option("--out", help="Store path or fsspec URL. Default: catalog kitti.store.url.")
 @click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
 @common.dask_options
+@common.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,

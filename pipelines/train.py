@@ -184,6 +184,7 @@ def _show(value: Any) -> str:
 @click.option("--max-distance", type=float, default=default("max_distance"), show_default=True, help="Association gate of the ICP loss (m).")
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
+@common.storage_options
 @click.pass_context
 def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, **options) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""

@@ -11,6 +11,7 @@ from pipelines import common
 @click.command("verify")
 @click.argument("url", metavar="STORE")
 @click.option("--group", "groups", help="Groups to check, e.g. 00,02-04. Default: every group.")
+@common.storage_options
 @common.one_line_errors
 def command(url: str, groups: str | None) -> None:
     """Check that every done frame of STORE (or of --group) has its vertex and normal chunks and that they decode.
