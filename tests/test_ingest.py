@@ -5,13 +5,17 @@ from __future__ import annotations
 import hashlib
 import os
 import shutil
+import signal
+import subprocess
+import sys
+import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-from distributed import LocalCluster
+from distributed import Client, LocalCluster
 
 from deeplo import store as store_module
 from deeplo.catalog import CatalogError, load_catalog
@@ -367,3 +371,47 @@ def test_a_read_only_folder_is_one_line(generated_root, small_shards, tmp_path):
         locked.chmod(0o755)
     assert result.exit_code == 1
     assert result.output.strip().splitlines()[-1] == f"Error: {locked / 'kitti.zarr'}: cannot be created, no permission to write in {locked}"
+
+
+# --- the fault suite: kill -9, then the rerun gives the same bytes (issue 10) -----------------------
+
+
+def ingest_process(catalog: Path, root: Path, store: Path, *extra: str) -> subprocess.Popen:
+    """`pipe ingest-kitti` in its own process group (so kill -9 reaches its scheduler and workers too)."""
+    args = [sys.executable, "-m", "pipelines.cli", "--catalog", str(catalog), "ingest-kitti", "--root", str(root),
+            "--sequences", "00", "--out", str(store), *extra]
+    return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+
+
+def wait_for(condition, process: subprocess.Popen, seconds: float = 120) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert process.poll() is None, f"the ingest ended (exit {process.returncode}) before it could be interrupted"
+        assert time.monotonic() < deadline, "timed out waiting for the ingest"
+        time.sleep(0.02)
+
+
+def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(generated_root, small_shards, one_worker_store, tmp_path):
+    store = tmp_path / "killed.zarr"
+    process = ingest_process(small_shards, generated_root, store, "--workers", "1")
+    wait_for(lambda: (store / "00/done/c/1").is_file(), process)  # two of five blocks marked done
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)
+    assert not open_store(str(store), consolidated=False)["00"]["done"][:].all()
+    result = ingest(small_shards, generated_root, store, "--workers", "1")
+    assert result.exit_code == 0 and "to do" in result.output, result.output
+    assert tree_digest(store) == tree_digest(one_worker_store)
+
+
+def test_kill_9_of_one_dask_worker_and_the_ingest_still_writes_the_same_bytes(generated_root, small_shards, one_worker_store,
+                                                                             tmp_path):
+    store = tmp_path / "worker_killed.zarr"
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        process = ingest_process(small_shards, generated_root, store, "--scheduler", cluster.scheduler_address)
+        wait_for(lambda: (store / "00/done/c/0").is_file(), process)
+        victim = next(iter(client.run(os.getpid).values()))
+        os.kill(victim, signal.SIGKILL)
+        assert process.wait(timeout=180) == 0
+    assert tree_digest(store) == tree_digest(one_worker_store)

@@ -6,8 +6,10 @@ from __future__ import annotations
 import json
 import os
 import pickle
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -205,12 +207,16 @@ def test_resume_continues_exactly(pairs_store, tmp_path, capsys):
     train(config(pairs_store, tmp_path / "twice", max_steps=6, **options))
     midway = load_checkpoint(tmp_path / "twice" / "last.pt")
     assert (midway["step"], midway["epoch"], midway["batch"]) == (6, 0, 6)
+    with open(tmp_path / "twice" / "metrics.jsonl", "a") as log:  # as if killed after logging steps it did not save
+        log.write(json.dumps({"step": 7, "loss": 1.0}) + "\n" + '{"step": 8, "lo')
     train(config(pairs_store, tmp_path / "twice", max_steps=12, resume=True, **options))
     once, twice = (load_checkpoint(tmp_path / run / "last.pt") for run in ("once", "twice"))
     assert (twice["step"], twice["epoch"], twice["batch"]) == (12, 1, 4)
     for key in ("model", "loss_weights"):
         for name, value in once[key].items():
             assert torch.equal(value, twice[key][name]), f"{key}.{name}"
+    records = [json.loads(line) for line in (tmp_path / "twice" / "metrics.jsonl").read_text().splitlines()]
+    assert [r["step"] for r in records if "loss" in r] == list(range(1, 13))  # the stray records after step 6 dropped
 
 
 def train_cli(*args: str):
@@ -493,3 +499,44 @@ def test_learning_rate_schedules():
     quick = LearningRate(TrainConfig(train=[], lr=1e-3, schedule="cosine", lr_warmup_steps=10, max_steps=100), 7)
     assert quick(0) == pytest.approx(1e-4 * 0.5 * (1 + np.cos(0))) and quick(9) == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 0.09)))
     assert quick(50) == pytest.approx(5e-4) and quick(100) == pytest.approx(0.0)
+
+
+# --- the fault suite: kill -9 of training, then --resume gives the same weights (issue 10) ---------
+
+
+def train_process(url: str, out: Path, *extra: str) -> subprocess.Popen:
+    args = [sys.executable, "-m", "pipelines.cli", "train", "--data", f"{url}:00", "--out", str(out), "--mode", "sup",
+            "--epochs", "12", "--batch-size", "4", "--workers", "0", "--device", "cpu", "--width", "8", "--log-every", "1",
+            "--seed", "5", *extra]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
+    return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+
+
+def logged(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_kill_9_of_training_then_resume_gives_the_same_weights_and_log(pairs_store, tmp_path):
+    reference = train_process(pairs_store, tmp_path / "once")
+    assert reference.wait(timeout=300) == 0, reference.stderr.read().decode()[-2000:]
+    run = tmp_path / "killed"
+    process = train_process(pairs_store, run)
+    deadline = time.monotonic() + 300
+    while not ((run / "last.pt").is_file() and any(r.get("epoch", 0) >= 1 and "loss" in r for r in logged(run))):
+        assert process.poll() is None and time.monotonic() < deadline, "training ended before it could be killed"
+        time.sleep(0.01)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)
+    assert load_checkpoint(run / "last.pt")["step"] < 48
+    resumed = train_process(pairs_store, run, "--resume")
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()[-2000:]
+    once, twice = (torch.load(path / "last.pt", weights_only=True) for path in (tmp_path / "once", run))
+    assert twice["step"] == once["step"] == 48
+    for key in ("model", "loss_weights"):
+        for name, value in once[key].items():
+            assert torch.equal(value, twice[key][name]), f"{key}.{name}"
+    for index, state in once["optimizer"]["state"].items():
+        for name, value in state.items():
+            assert torch.equal(value, twice["optimizer"]["state"][index][name]), f"optimizer {index}.{name}"
+    steps = [(r["step"], "loss" in r) for r in logged(run)]
+    assert steps == [(r["step"], "loss" in r) for r in logged(tmp_path / "once")]  # no step logged twice
