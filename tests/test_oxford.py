@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import os
 import json
 import re
 import shutil
@@ -258,6 +259,26 @@ def test_other_submap_parameters_are_refused_unless_overwrite(root, catalog, one
     assert tree_digest(store) == before
     assert build(reseeded, root, store, "--workers", "1", "--overwrite").exit_code == 0
     assert open_group(str(store), NAME).attrs["submaps"]["seed"] == 1
+
+
+def test_changed_inputs_are_refused_and_a_damaged_chunk_is_rewritten(root, catalog, one_worker, tmp_path):
+    store = tmp_path / "changed.zarr"
+    shutil.copytree(one_worker[0], store)
+    before = tree_digest(store)
+    scan = next((root / NAME / "lms_front").glob("*.bin"))
+    stat = scan.stat()
+    os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # the scan replaced (same size)
+    try:
+        result = build(catalog, root, store, "--workers", "1")
+    finally:
+        os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns))
+    assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == (
+        f"Error: {store}/{NAME}: inputs changed since the group was built: lms_front (scan sizes or modification times); "
+        "rerun with --overwrite to rebuild it")
+    (store / NAME / "normal" / "c" / "3" / "0" / "0" / "0").unlink()
+    result = build(catalog, root, store, "--workers", "1")
+    assert result.exit_code == 0 and "frame 3 normal: chunk missing; rewriting their blocks" in result.output
+    assert tree_digest(store) == before
 
 
 def truncate_scan(folder: Path) -> Path:
