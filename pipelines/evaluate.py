@@ -247,7 +247,7 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
                                                 align_frames, max_time_diff, time_offset, lengths)
             click.echo((out / "table.md").read_text())
     except (OSError, KeyError, ValueError) as error:
-        raise click.ClickException(error.args[0] if isinstance(error, KeyError) else str(error)) from None
+        raise click.ClickException(common.one_line(error)) from None
     click.echo(f"evaluate: tables, metrics.json and plots in {out}")
 
 

@@ -89,5 +89,5 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
     try:
         infer_groups(data, common.parse_groups(sequences), out, checkpoint, baseline, batch_size, device, workers,
                      allow_other_maps, raw_root)
-    except (KeyError, ValueError, RuntimeError) as error:
+    except (KeyError, ValueError, RuntimeError, OSError) as error:
         raise click.ClickException(common.one_line(error)) from None

@@ -201,7 +201,7 @@ def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dat
             groups = train_groups()
             config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, options)))
         result = train(config)
-    except (ValueError, KeyError, FileNotFoundError) as error:
+    except (ValueError, KeyError, OSError) as error:
         raise click.ClickException(common.one_line(error)) from None
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, rank 0 speaks for all
         metrics = "".join(f", {k} {v:.4g}" for k, v in result.items() if k != "step")

@@ -166,3 +166,20 @@ def test_empty_or_truncated_checkpoints_are_one_line_with_the_path(built, tmp_pa
                              "--out", tmp_path / "l")).startswith(f"Error: {empty}: {unreadable}")
     assert error_line(invoke("infer", "--checkpoint", empty, "--data", built["url"], "--sequences", "00",
                              "--out", tmp_path / "p")).startswith(f"Error: {empty}: {unreadable}")
+
+
+def test_outputs_under_a_file_are_one_line_in_every_command(built, tmp_path):
+    afile = tmp_path / "afile"
+    afile.write_text("x")
+    url = built["url"]
+    assert invoke("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", tmp_path / "p").exit_code == 0
+    commands = {
+        "infer": ("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", afile / "p"),
+        "train": ("train", "--data", f"{url}:00", "--out", afile / "run", "--max-steps", 1, "--batch-size", 2,
+                  "--workers", 0, "--device", "cpu", "--width", 8),
+        "evaluate": ("evaluate", "--pred", tmp_path / "p", "--gt", url, "--sequences", "00", "--out", afile / "e"),
+        "show": ("show", "--data", url, "--group", "00", "--out", afile / "s.png"),
+    }
+    for name, args in commands.items():
+        line = error_line(invoke(*args))
+        assert line.startswith(f"Error: {afile}") and "(a file is in the way of the folder)" in line, (name, line)
