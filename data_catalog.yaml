@@ -27,7 +27,8 @@ kitti:
     url: out/kitti.zarr               # any fsspec URL (s3://bucket/kitti.zarr, ...)
     codec:
       name: quantized                 # quantized (int16 + zstd) or lossless (float32 + zstd)
-      vertex_step: 0.00390625         # 1/256 m: vertex error <= 1.95 mm, range +-128 m
+      vertex_step: 0.00390625         # 1/256 m: vertex error <= 1.95 mm, range +-128 m (points beyond: dropped, counted);
+                                      # 120-240 m sensors (Ouster, Hesai): 1/128 (+-256 m, <= 3.9 mm) or lossless
                                       # normals as float16 (error < 0.03 deg)
       compressor: lz4                 # blosc lz4: 0.2 ms to encode a map (zstd-3: 1.8 ms) for 20% more bytes
       level: 5
