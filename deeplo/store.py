@@ -257,7 +257,7 @@ def input_digest(files: Mapping[str, Path | None], scans: Mapping[str, Sequence[
     for label, path in files.items():
         digest[label] = hashlib.sha1(path.read_bytes()).hexdigest() if path is not None and path.is_file() else "absent"
     for label, paths in scans.items():
-        stats = [(p.name, *(lambda st: (st.st_size, st.st_mtime_ns))(os.stat(p))) for p in paths]
+        stats = [(p.name, (st := os.stat(p)).st_size, st.st_mtime_ns) for p in paths]
         digest[label] = hashlib.sha1(json.dumps(stats).encode()).hexdigest()
     return digest
 
@@ -342,7 +342,7 @@ def damaged_frames(url: str, group: str) -> list[Damage]:
         array = target[name]
         for start in range(0, array.shape[0], block):
             frames = [t for t in done[(done >= start) & (done < start + block)] if (t, name) not in missing]
-            if frames and not _decodes(array, slice(frames[0], frames[-1] + 1)):
+            if frames and _decode_problem(array, slice(frames[0], frames[-1] + 1)):
                 damage += [Damage(int(t), name, problem) for t in frames if (problem := _decode_problem(array, t))]
     return sorted(damage, key=lambda d: (d.frame, d.array))
 
@@ -353,18 +353,11 @@ def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) 
     return f"{url}/{group}: {len(damage)} damaged map chunk(s) of done frames: {listed}"
 
 
-def _decodes(array: zarr.Array, frames: slice) -> bool:
+def _decode_problem(array: zarr.Array, frames: int | slice) -> str | None:
+    """Why the chunks of ``frames`` do not decode, or None when they do."""
     try:
         array[frames]
-    except Exception:  # noqa: BLE001 - any decoding failure (checksum, blosc, truncation) is damage
-        return False
-    return True
-
-
-def _decode_problem(array: zarr.Array, frame: int) -> str | None:
-    try:
-        array[frame]
-    except Exception as error:  # noqa: BLE001
+    except Exception as error:  # noqa: BLE001 - any decoding failure (checksum, blosc, truncation) is damage
         return f"chunk does not decode ({chunk_error(error)})"
     return None
 

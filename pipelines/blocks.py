@@ -19,6 +19,7 @@ from tqdm import tqdm
 from deeplo import store
 from deeplo.maps import maps_from_points
 from deeplo.store import GroupLayout
+from pipelines.common import one_line
 
 
 @dataclass
@@ -61,7 +62,7 @@ def run_blocks(
                 counts = future.result()
             except Exception as error:  # noqa: BLE001 - whatever a task raised, as one line
                 client.cancel(list(futures))
-                raise BlockError(f"{group} frames {start}-{stop - 1}: {_one_line(error)}") from None
+                raise BlockError(f"{group} frames {start}-{stop - 1}: {one_line(error)}") from None
             runs[group].counts.update(counts)
             remaining[group] -= 1
             if not remaining[group]:
@@ -74,20 +75,15 @@ class BlockError(RuntimeError):
     """A block task failed; the message is one line naming the group, frames and cause."""
 
 
-def _one_line(error: BaseException) -> str:
-    text = str(error).strip().splitlines()
-    return text[0] if text else type(error).__name__
-
-
 def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterable[np.ndarray], layout: GroupLayout,
                     names: Sequence[str] | None = None) -> Counter:
     """Turn the ``stop - start`` point clouds of a block into vertex and normal maps and write the block.
 
     Points with a coordinate beyond what the codec stores (`MapCodec.coordinate_limit`) are dropped
     first. Returns the counts of ``frames``, ``points``, points ``inside`` the image, points
-    ``outside_vertical`` (above or below its field of view), points ``beyond_range`` and ``sparse``
-    frames (`store.sparse`). An error names the
-    frame's ``names`` entry (its scan) when given.
+    ``outside_vertical`` (above or below its field of view) and points ``beyond_range``; each frame's
+    filled pixels are written to the store (``occupied``). An error names the frame's ``names`` entry
+    (its scan) when given.
     """
     shape = (stop - start, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
@@ -100,13 +96,12 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
             maps["vertex"][i], maps["normal"][i], stats = maps_from_points(points if kept.all() else points[kept], layout)
         except Exception as error:  # noqa: BLE001 - named by its frame's scan
             where = names[i] if names is not None else f"frame {start + i}"
-            raise ValueError(f"{where}: {_one_line(error)}") from None
+            raise ValueError(f"{where}: {one_line(error)}") from None
         occupied[i] = stats.occupied_pixels
         counts.update(frames=1, points=stats.points, outside_vertical=stats.outside_vertical,
                       inside=stats.points - stats.outside_vertical - stats.outside_horizontal,
                       beyond_range=int((~kept).sum()))
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
-    counts["sparse"] = int(store.sparse(occupied, shape[2] * shape[3]).sum())
     store.write_block(url, group, start, maps, occupied)
     return counts

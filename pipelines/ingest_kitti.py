@@ -65,7 +65,7 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
         opened = [kitti.open_sequence(root, name) for name in names]
         inputs = {sequence.name: sequence_inputs(root, sequence) for sequence in opened}
     except (kitti.KittiFormatError, OSError) as error:
-        raise click.ClickException(common.one_line(error) if isinstance(error, ValueError) else f"{error.filename}: {error.strerror}") from None
+        raise click.ClickException(common.one_line(error)) from None
     common.writable_store(url)
 
     tasks = []
