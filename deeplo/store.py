@@ -324,11 +324,19 @@ def missing_chunks(group: zarr.Group, frames: np.ndarray) -> list[Damage]:
     damage = []
     for name in MAP_ARRAYS:
         array = group[name]
-        per_chunk = (array.shards or array.chunks)[0]
         present = _chunk_keys(array)
-        damage += [Damage(int(t), name, "chunk missing") for t in frames
-                   if array.metadata.encode_chunk_key((int(t) // per_chunk, 0, 0, 0)) not in present]
+        damage += [Damage(int(t), name, "chunk missing") for t in frames if _chunk_key(array, int(t)) not in present]
     return sorted(damage, key=lambda d: (d.frame, d.array))
+
+
+def _chunk_key(array: zarr.Array, frame: int) -> str:
+    """The key (relative to the array) of the chunk, or shard, holding a frame of a map array."""
+    return array.metadata.encode_chunk_key((frame // (array.shards or array.chunks)[0], 0, 0, 0))
+
+
+def _chunk_present(array: zarr.Array, frame: int) -> bool:
+    store, path = array.store_path.store, array.store_path.path
+    return sync(store.exists(f"{path}/{_chunk_key(array, frame)}"))
 
 
 def damaged_frames(url: str, group: str) -> list[Damage]:
@@ -345,6 +353,23 @@ def damaged_frames(url: str, group: str) -> list[Damage]:
             if frames and _decode_problem(array, slice(frames[0], frames[-1] + 1)):
                 damage += [Damage(int(t), name, problem) for t in frames if (problem := _decode_problem(array, t))]
     return sorted(damage, key=lambda d: (d.frame, d.array))
+
+
+def read_frame(url: str, group: str, frame: int, names: Sequence[str] = MAP_ARRAYS) -> list[np.ndarray]:
+    """The maps ``names`` of one frame; `StoreError` naming store, group and frame when a done frame's chunk
+    is missing or does not decode."""
+    node = open_group(url, group)
+    done = bool(node["done"][frame])
+    maps = []
+    for name in names:
+        array = node[name]
+        if done and not _chunk_present(array, frame):
+            raise StoreError(f"{url}/{group}: frame {frame} {name}: chunk missing (zarr would read zeros)")
+        try:
+            maps.append(array[frame])
+        except Exception as error:  # noqa: BLE001 - any decoding failure is damage
+            raise StoreError(f"{url}/{group}: frame {frame} {name}: chunk does not decode ({chunk_error(error)})") from None
+    return maps
 
 
 def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) -> str:

@@ -41,9 +41,9 @@ def _slices(text: str) -> list[tuple[str, str]]:
     return pairs
 
 
-def _frame(group, row: int) -> np.ndarray:
+def _frame(data: str, group: str, row: int) -> np.ndarray:
     """The (6, H, W) network input of a store row: vertex stacked on normal."""
-    return np.concatenate([group["vertex"][row], group["normal"][row]])
+    return np.concatenate(store.read_frame(data, group, row))
 
 
 @click.command("loss-landscape")
@@ -79,13 +79,14 @@ def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | 
     if checkpoint is not None:
         torch_device = resolve_device(device)
         model = load_model(checkpoint, torch_device)
-        candidates["pred"] = predict_pair(model, _frame(node, pair), _frame(node, pair + 1), torch_device)
+        candidates["pred"] = predict_pair(model, _frame(data, group, pair), _frame(data, group, pair + 1), torch_device)
     centre = candidates[around]
     if not np.isfinite(centre).all():
         raise click.ClickException(f"pair {pair} of {group} has no ground truth; use --around identity or pred")
     perturbation, kind = perturbation_grid(_per_axis(extent, DEFAULT_RANGE, "--range"), _per_axis(step, DEFAULT_STEP, "--step"),
                                            axis_pairs, slice_points)
-    landscape = loss_landscape(node["vertex"][pair], node["normal"][pair], node["vertex"][pair + 1], centre,
+    (vertex, normal), (vertex_1,) = store.read_frame(data, group, pair), store.read_frame(data, group, pair + 1, ["vertex"])
+    landscape = loss_landscape(vertex, normal, vertex_1, centre,
                                store.read_layout(node).projection, perturbation, kind, max_distance=max_distance)
     marks = {name: perturbation_of(pose, centre) for name, pose in candidates.items()
              if name != around and np.isfinite(pose).all()}
@@ -116,7 +117,7 @@ def show_command(data: str, group: str, frame: int, out: Path) -> None:
     if frame >= node["vertex"].shape[0]:
         raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
     out.parent.mkdir(parents=True, exist_ok=True)
-    plot_maps(out, node["vertex"][frame], node["normal"][frame], title=f"{group}, frame {frame}")
+    plot_maps(out, *store.read_frame(data, group, frame), title=f"{group}, frame {frame}")
     click.echo(f"show: {out}")
 
 
@@ -135,10 +136,10 @@ def map_command(pred: Path, data: str, group: str, every: int | None, voxel: flo
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
     poses, rows = read_trajectory(pred, group_poses(data, group))
     every = every or max(1, math.ceil(len(rows) / 200))
-    vertex = store.open_group(data, group)["vertex"]
     world = np.full((int(rows.max()) + 1, 4, 4), np.nan)
     world[rows] = np.linalg.inv(poses[0]) @ poses
-    point_map = accumulate(((int(row), vertex[int(row)]) for row in rows[::every]), world, voxel, max_points)
+    scans = ((int(row), store.read_frame(data, group, int(row), ["vertex"])[0]) for row in rows[::every])
+    point_map = accumulate(scans, world, voxel, max_points)
     colours = time_colours(point_map.time)
     out.mkdir(parents=True, exist_ok=True)
     ply = write_ply(out / f"map_{group}.ply", point_map.points, colours)

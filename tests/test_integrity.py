@@ -183,3 +183,14 @@ def test_outputs_under_a_file_are_one_line_in_every_command(built, tmp_path):
     for name, args in commands.items():
         line = error_line(invoke(*args))
         assert line.startswith(f"Error: {afile}") and "(a file is in the way of the folder)" in line, (name, line)
+
+
+def test_the_figures_name_a_damaged_frame(built, damaged_copy, tmp_path):
+    (damaged_copy / "00/vertex/c/4/0/0/0").unlink()
+    chunk = damaged_copy / "00/normal/c/1/0/0/0"
+    chunk.write_bytes(chunk.read_bytes()[:-50])
+    assert error_line(invoke("show", "--data", damaged_copy, "--group", "00", "--frame", 4, "--out", tmp_path / "s.png")) == (
+        f"Error: {damaged_copy}/00: frame 4 vertex: chunk missing (zarr would read zeros)")
+    assert error_line(invoke("loss-landscape", "--data", damaged_copy, "--group", "00", "--pair", 1, "--around", "identity",
+                             "--out", tmp_path / "l")) == (
+        f"Error: {damaged_copy}/00: frame 1 normal: chunk does not decode (crc32c checksum mismatch)")
