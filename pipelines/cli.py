@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, ingest_scans, make_sample, odometry, train
+from pipelines import (build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, ingest_scans, make_sample,
+                       odometry, train, verify)
 
 CATALOG_ENV = "DEEPLO_CATALOG"
 
@@ -37,6 +38,7 @@ for command in (
     demo.command,
     odometry.command,
     ingest_scans.command,
+    verify.command,
 ):
     main.add_command(command)
 

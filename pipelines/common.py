@@ -1,12 +1,15 @@
-"""What every stage shares: the catalog, sequence lists, the Dask client, progress."""
+"""What every stage shares: the catalog, sequence lists, the Dask client, progress, one-line errors."""
 
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
+import json
+import logging
 import os
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -156,7 +159,9 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
             yield client
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD) as cluster:
+    # worker logs off: a failed task reaches the client as one line (`pipelines.blocks`), not as a task dump
+    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD,
+                      silence_logs=logging.CRITICAL) as cluster:
         with Client(cluster) as client:
             _say_dashboard(client, bokeh)
             yield client
@@ -170,3 +175,85 @@ def _say_dashboard(client: Client, bokeh: bool = True) -> None:
         click.echo("dask: the scheduler serves no dashboard")
     else:
         click.echo(f"dask: dashboard at {client.dashboard_link}")
+
+
+STORAGE_ENV = "DEEPLO_STORAGE_OPTIONS"
+
+
+def storage_options(function):
+    """The ``--storage-options`` of a command that reads or writes stores (s3:// needs the s3 extra)."""
+
+    def apply(ctx: click.Context, param: click.Parameter, value: str | None) -> None:
+        if not value:
+            return
+        try:
+            options = json.loads(value)
+        except json.JSONDecodeError as error:
+            raise click.BadParameter(f"not JSON: {error}", param_hint="--storage-options") from None
+        if not isinstance(options, dict):
+            raise click.BadParameter("must be a JSON object of keyword arguments", param_hint="--storage-options")
+        from deeplo.store import use_storage_options
+
+        use_storage_options(options)
+
+    return click.option(
+        "--storage-options", envvar=STORAGE_ENV, expose_value=False, callback=apply, metavar="JSON",
+        help=f"s3:// stores: s3fs keyword arguments as JSON, e.g. '{{\"endpoint_url\": \"http://127.0.0.1:9000\"}}' "
+             f"(also ${STORAGE_ENV}; AWS_* variables work as usual).",
+    )(function)
+
+
+def one_line(error: BaseException) -> str:
+    """An error's message as one line: an OS error as ``file: reason``; for an error re-raised from a DataLoader
+    worker (torch puts the worker's traceback in the message), the original's last line without its type."""
+    if isinstance(error, OSError) and error.filename is not None and error.strerror:
+        kind = " (a file is in the way of the folder)" if isinstance(error, (FileExistsError, NotADirectoryError)) else ""
+        return f"{error.filename}: {error.strerror}{kind}"
+    text = str(error.args[0]) if isinstance(error, KeyError) and error.args else str(error)
+    lines = [line for line in text.strip().splitlines() if line.strip()]
+    if "Original Traceback" in text and lines:
+        return lines[-1].split(": ", 1)[-1]
+    return lines[0] if lines else type(error).__name__
+
+
+def one_line_errors(function: Callable) -> Callable:
+    """Let a command's errors about its inputs (missing or damaged stores and groups, bad files) out as one line."""
+
+    @functools.wraps(function)
+    def wrapper(*args, **kwargs):
+        try:
+            return function(*args, **kwargs)
+        except (ValueError, KeyError, OSError) as error:  # deeplo.store.StoreError is a ValueError
+            raise click.ClickException(one_line(error)) from None
+
+    return wrapper
+
+
+def writable_store(url: str) -> None:
+    """Refuse an output store path that cannot become a store: one line naming the path and why.
+
+    Local paths only (an object store answers for itself): not a file, not a non-empty folder
+    that is no zarr store, not under a file, and in a folder this user may write.
+    """
+    from deeplo.store import StoreError, check_scheme
+
+    try:
+        check_scheme(url)
+    except StoreError as error:
+        raise click.ClickException(str(error)) from None
+    if "://" in url.removeprefix("file://"):
+        return
+    path = Path(url.removeprefix("file://"))
+    if path.is_file():
+        raise click.ClickException(f"{path}: is a file, not a store folder")
+    if path.is_dir():
+        if not (path / "zarr.json").is_file() and any(path.iterdir()):
+            raise click.ClickException(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise click.ClickException(f"{path}: no permission to write there")
+        return
+    parent = next(p for p in path.parents if p.exists())
+    if not parent.is_dir():
+        raise click.ClickException(f"{path}: cannot be created, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise click.ClickException(f"{path}: cannot be created, no permission to write in {parent}")

@@ -41,9 +41,9 @@ def _slices(text: str) -> list[tuple[str, str]]:
     return pairs
 
 
-def _frame(group, row: int) -> np.ndarray:
+def _frame(data: str, group: str, row: int) -> np.ndarray:
     """The (6, H, W) network input of a store row: vertex stacked on normal."""
-    return np.concatenate([group["vertex"][row], group["normal"][row]])
+    return np.concatenate(store.read_frame(data, group, row))
 
 
 @click.command("loss-landscape")
@@ -63,6 +63,7 @@ def _frame(group, row: int) -> np.ndarray:
               help="ICP association gate (m).")
 @click.option("--device", default="auto", show_default=True, help="Device of the model: auto, cpu, cuda.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@common.one_line_errors
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
@@ -78,13 +79,14 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
     if checkpoint is not None:
         torch_device = resolve_device(device)
         model = load_model(checkpoint, torch_device)
-        candidates["pred"] = predict_pair(model, _frame(node, pair), _frame(node, pair + 1), torch_device)
+        candidates["pred"] = predict_pair(model, _frame(data, group, pair), _frame(data, group, pair + 1), torch_device)
     centre = candidates[around]
     if not np.isfinite(centre).all():
         raise click.ClickException(f"pair {pair} of {group} has no ground truth; use --around identity or pred")
     perturbation, kind = perturbation_grid(_per_axis(extent, DEFAULT_RANGE, "--range"), _per_axis(step, DEFAULT_STEP, "--step"),
                                            axis_pairs, slice_points)
-    landscape = loss_landscape(node["vertex"][pair], node["normal"][pair], node["vertex"][pair + 1], centre,
+    (vertex, normal), (vertex_1,) = store.read_frame(data, group, pair), store.read_frame(data, group, pair + 1, ["vertex"])
+    landscape = loss_landscape(vertex, normal, vertex_1, centre,
                                store.read_layout(node).projection, perturbation, kind, max_distance=max_distance)
     marks = {name: perturbation_of(pose, centre) for name, pose in candidates.items()
              if name != around and np.isfinite(pose).all()}
@@ -107,6 +109,7 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
 @common.data_options(single=True)
 @click.option("--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Store row.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
+@common.one_line_errors
 def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
     data, (group,) = common.data_groups(data, sequences, single=True)
@@ -114,7 +117,7 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
     if frame >= node["vertex"].shape[0]:
         raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
     out.parent.mkdir(parents=True, exist_ok=True)
-    plot_maps(out, node["vertex"][frame], node["normal"][frame], title=f"{group}, frame {frame}")
+    plot_maps(out, *store.read_frame(data, group, frame), title=f"{group}, frame {frame}")
     click.echo(f"show: {out}")
 
 
@@ -127,6 +130,7 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
               help="Voxel size (m) of the subsampling.")
 @click.option("--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@common.one_line_errors
 def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
                 out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
@@ -134,10 +138,10 @@ def map_command(pred: Path, data: str, sequences: str | None, every: int | None,
     pred = pred / f"{group}.txt" if pred.is_dir() else pred
     poses, rows = read_trajectory(pred, group_poses(data, group))
     every = every or max(1, math.ceil(len(rows) / 200))
-    vertex = store.open_group(data, group)["vertex"]
     world = np.full((int(rows.max()) + 1, 4, 4), np.nan)
     world[rows] = np.linalg.inv(poses[0]) @ poses
-    point_map = accumulate(((int(row), vertex[int(row)]) for row in rows[::every]), world, voxel, max_points)
+    scans = ((int(row), store.read_frame(data, group, int(row), ["vertex"])[0]) for row in rows[::every])
+    point_map = accumulate(scans, world, voxel, max_points)
     colours = time_colours(point_map.time)
     out.mkdir(parents=True, exist_ok=True)
     ply = write_ply(out / f"map_{group}.ply", point_map.points, colours)

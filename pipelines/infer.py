@@ -79,6 +79,7 @@ def infer_groups(
 @click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
               help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
+@common.storage_options
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
             device: str, workers: int, allow_other_maps: bool, raw_root: Path | None) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.frames.txt/.tum/.npy.
@@ -93,5 +94,5 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
     url, groups = common.data_groups(data, sequences)
     try:
         infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root)
-    except (KeyError, ValueError, RuntimeError) as error:
-        raise click.ClickException(str(error)) from None
+    except (KeyError, ValueError, RuntimeError, OSError) as error:
+        raise click.ClickException(common.one_line(error)) from None

@@ -14,16 +14,32 @@ from deeplo.catalog import layout as catalog_layout
 from deeplo.formats import kitti
 from deeplo.store import FrameTable, GroupLayout
 from pipelines import common
-from pipelines.blocks import run_blocks, write_map_block
+from pipelines.blocks import BlockError, GroupRun, run_blocks, write_map_block
 
 
 def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str], GroupLayout]) -> dict[str, int]:
-    """Read, project and estimate normals for one block of scans, and write it (runs on a worker)."""
+    """Read, project and estimate normals for one block of scans, and write it (runs on a worker).
+
+    An error names the scan it happened on.
+    """
     url, paths, layout = payload
-    scans = [kitti.read_scan(Path(path)) for path in paths]
-    counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout)
+    scans = []
+    for path in paths:
+        try:
+            scans.append(kitti.read_scan(Path(path)))
+        except OSError as error:
+            raise ValueError(f"{path}: {error.strerror or error}") from None
+    counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout, names=paths)
     counts["dropped_nonfinite"] = sum(scan.dropped_nonfinite for scan in scans)
     return counts
+
+
+def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]:
+    """The digest of a sequence's raw inputs (`store.input_digest`), labelled by their paths under ``root``."""
+    folder = Path("sequences") / sequence.name
+    files = {str(folder / "calib.txt"): root / folder / "calib.txt", str(folder / "times.txt"): root / folder / "times.txt",
+             f"poses/{sequence.name}.txt": root / "poses" / f"{sequence.name}.txt"}
+    return store.input_digest(files, {f"{folder / 'velodyne'} (scan sizes or modification times)": sequence.scan_paths})
 
 
 @click.command("ingest-kitti")
@@ -32,6 +48,7 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str
 @click.option("--out", help="Store path or fsspec URL. Default: catalog kitti.store.url.")
 @click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
 @common.dask_options
+@common.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,
@@ -48,8 +65,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
         raise click.ClickException(f"{root}: KITTI root folder not found")
     try:  # validate every input before the store is touched
         opened = [kitti.open_sequence(root, name) for name in names]
-    except kitti.KittiFormatError as error:
-        raise click.ClickException(str(error)) from None
+        inputs = {sequence.name: sequence_inputs(root, sequence) for sequence in opened}
+    except (kitti.KittiFormatError, OSError) as error:
+        raise click.ClickException(common.one_line(error)) from None
 
     groups = []
     for sequence in opened:
@@ -57,49 +75,70 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
         attributes = {"dataset": "kitti", "sensor": section["sensor"], "source": str(root / "sequences" / sequence.name),
                       "calibration": sequence.calib, "velo_to_cam": sequence.velo_to_cam.tolist()}
         paths = [str(p) for p in sequence.scan_paths]
-        groups.append(IngestGroup(sequence.name, frames, attributes, lambda start, stop, paths=paths: paths[start:stop]))
+        groups.append(IngestGroup(sequence.name, frames, attributes, inputs[sequence.name],
+                                  lambda start, stop, paths=paths: paths[start:stop]))
     ingest("ingest-kitti", url, layout, groups, ingest_block, workers, scheduler, overwrite)
 
 
 @dataclass(frozen=True)
 class IngestGroup:
-    """One store group to write: its frames, attributes, and what a block task needs to read its scans."""
+    """One store group to write: its frames, attributes, input digest, and what a block task reads its scans from."""
 
     name: str
     frames: FrameTable
     attributes: dict[str, Any]
+    inputs: dict[str, str]  # `store.input_digest` of what the group is built from
     sources: Callable[[int, int], Any]  # (start, stop) -> what the block task reads frames [start, stop) from
 
 
 def ingest(stage: str, url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]],
            workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Prepare the groups, run ``block(group, start, stop, (url, sources, layout))`` for their pending blocks, report."""
+    common.writable_store(url)
     tasks = []
     for group in groups:
         try:
-            store.prepare_group(url, group.name, layout, group.frames, group.attributes, overwrite=overwrite)
-        except store.StoreMismatchError as error:
+            store.prepare_group(url, group.name, layout, group.frames, group.attributes, overwrite=overwrite,
+                                inputs=group.inputs)
+            damage = store.damaged_frames(url, group.name)
+        except (store.StoreMismatchError, store.StoreError) as error:
             raise click.ClickException(str(error)) from None
+        except OSError as error:
+            raise click.ClickException(f"{url}: cannot write the store ({error.strerror or error})") from None
+        if damage:
+            click.echo(store.damage_text(url, group.name, damage) + "; rewriting their blocks")
         tasks += [(group.name, start, stop, (url, group.sources(start, stop), layout))
-                  for start, stop in store.pending_blocks(url, group.name)]
+                  for start, stop in store.pending_blocks(url, group.name, damage)]
 
     click.echo(f"{stage}: {sum(len(g.frames) for g in groups)} scans in {len(groups)} sequence(s), "
                f"{sum(b - a for _, a, b, _ in tasks)} to do, into {url}")
+    runs = {}
     if tasks:
         with common.dask_client(workers, scheduler) as client:
-            runs = run_blocks(client, block, tasks, unit="scans")
-    else:
-        runs = {}
+            try:
+                runs = run_blocks(client, block, tasks, unit="scans")
+            except BlockError as error:
+                raise click.ClickException(f"{url}/{error}") from None
     store.finalize(url)
     for group in groups:
-        run = runs.get(group.name)
-        if run is None:
-            click.echo(f"{group.name}: {len(group.frames)} frames already done, nothing rewritten")
-            continue
-        counts, frames = run.counts, run.counts["frames"]
-        click.echo(
-            f"{group.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
-            f"{store.stored_bytes(url, group.name) / len(group.frames) / 1e6:.3f} MB/frame, "
-            f"{counts['outside_vertical'] / max(counts['points'], 1):.2%} of points outside the vertical FOV, "
-            f"{counts['dropped_nonfinite']} non-finite points dropped"
-        )
+        click.echo(_summary(url, group, runs.get(group.name), layout))
+
+
+def _summary(url: str, planned: IngestGroup, run: GroupRun | None, layout: GroupLayout) -> str:
+    """A group's line: frames, speed, size, points dropped, empty or near-empty frames."""
+    group = store.open_store(url, consolidated=False)[planned.name]
+    sparse = store.sparse_frames(group)
+    listed = ", ".join(f"{index:06d}" for index in group["source_index"][:][sparse[:5]]) + (", ..." if len(sparse) > 5 else "")
+    empty = f"{len(sparse)} empty or near-empty frames (under {store.SPARSE_SHARE:.0%} of pixels filled: {listed})" if len(sparse) \
+        else "no empty frames"
+    n = len(planned.frames)
+    if run is None:
+        return f"{planned.name}: {n} frames already done, nothing rewritten; {empty}"
+    counts, frames = run.counts, run.counts["frames"]
+    return (
+        f"{planned.name}: {frames} frames in {run.seconds:.1f} s ({frames / run.seconds:.1f} frames/s), "
+        f"{store.stored_bytes(url, planned.name) / n / 1e6:.3f} MB/frame, "
+        f"{counts['outside_vertical'] / max(counts['points'], 1):.2%} of points outside the vertical FOV, "
+        f"{counts['dropped_nonfinite']} non-finite points dropped, {counts['beyond_range']} points beyond the codec's "
+        f"+-{layout.codec.coordinate_limit:.0f} m dropped, {empty}"
+    )

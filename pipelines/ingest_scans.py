@@ -37,11 +37,13 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, tuple[st
 @click.option("--out", required=True, help="Store path or fsspec URL.")
 @click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
 @common.dask_options
+@common.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | None, topic: str | None, out: str,
             codec: str | None, workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Project the scans of a recording to vertex/normal maps (the catalog's kitti parameters) into STORE/<sequence>."""
+    from deeplo import store
     from deeplo.catalog import layout as catalog_layout
     from deeplo.formats.kiss import open_dataloader
     from deeplo.store import FrameTable
@@ -54,9 +56,11 @@ def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | No
     try:
         names = common.parse_names(sequences) if sequences else [None]
         opened = [open_dataloader(dataloader, root, name, topic) for name in names]  # all checked before any write
+        files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
+        inputs = store.input_digest({}, {f"{root} (file names, sizes or modification times)": files})
         groups = [IngestGroup(scans.name, FrameTable(scans.ground_truth, scans.timestamps, scans.frames),
                               {"dataset": dataloader, "sensor": dataloader, "source": str(root), "dataloader": dataloader},
-                              lambda start, stop, name=name: (dataloader, str(root), name, topic))
+                              inputs, lambda start, stop, name=name: (dataloader, str(root), name, topic))
                   for scans, name in zip(opened, names)]
         ingest("ingest-scans", out, layout, groups, ingest_block, workers, scheduler, overwrite)
     except (ScanReadError, RuntimeError, ValueError) as error:

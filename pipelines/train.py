@@ -188,6 +188,7 @@ def _show(value: Any) -> str:
 @click.option("--max-distance", type=float, default=default("max_distance"), show_default=True, help="Association gate of the ICP loss (m).")
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
+@common.storage_options
 @click.pass_context
 def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
             **options) -> None:
@@ -209,8 +210,8 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
             groups = train_groups()
             config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, options)))
         result = train(config)
-    except (ValueError, KeyError, FileNotFoundError) as error:
-        raise click.ClickException(str(error)) from None
+    except (ValueError, KeyError, OSError) as error:
+        raise click.ClickException(common.one_line(error)) from None
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, rank 0 speaks for all
         metrics = "".join(f", {k} {v:.4g}" for k, v in result.items() if k != "step")
         click.echo(f"train: {result['step']} steps in {config.out}{metrics}")
