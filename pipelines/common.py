@@ -92,19 +92,24 @@ def data_groups(spec: str, sequences: str | None = None, single: bool = False,
         raise click.UsageError(f"--data {spec} names sequences and --sequences {sequences} too: give them once")
     names = names if names is not None else sequences
     local = "://" not in url.removeprefix("file://")  # remote stores are opened only when no sequences are named
+    if not local:
+        from deeplo.store import StoreError, check_scheme
+
+        try:
+            check_scheme(url)
+        except StoreError as error:  # the file system package it needs is not installed
+            raise click.ClickException(str(error)) from None
     held = _store_groups(url) if names is None or local else None
-    if local and not Path(url.removeprefix("file://")).exists():
-        raise click.BadParameter(f"{url}: not found", param_hint="--data")
-    if held is None and (names is None or (local and stores_only)):
-        raise click.BadParameter(f"{url}: not a store" + ("" if stores_only else "; name the sequences (--sequences)"),
-                                 param_hint="--data")
+    exists = not local or Path(url.removeprefix("file://")).exists()
+    if not exists or held is None and (names is None or (local and stores_only)):
+        hint = "; name the sequences (--sequences)" if exists and not stores_only else ""
+        raise click.ClickException(f"{url}: no zarr store there{hint}")
     groups = held if names is None else parse_groups(names)
     unknown = [group for group in groups if held is not None and group not in held]
     if unknown:
-        raise click.BadParameter(f"{url} has no group {', '.join(unknown)} (has {', '.join(held) or 'none'})",
-                                 param_hint="--sequences")
+        raise click.ClickException(f"{url}: no group {unknown[0]!r} (has {held})")
     if not groups:
-        raise click.BadParameter(f"{url}: the store has no groups", param_hint="--data")
+        raise click.ClickException(f"{url}: the store has no groups")
     if single and len(groups) != 1:
         raise click.BadParameter(f"this command takes one sequence, got {', '.join(groups)}", param_hint="--sequences")
     return url, groups

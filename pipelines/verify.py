@@ -10,20 +10,18 @@ from pipelines import common
 
 @click.command("verify")
 @click.argument("url", metavar="STORE")
-@click.option("--group", "groups", help="Groups to check, e.g. 00,02-04. Default: every group.")
+@click.option("--sequences", "--group", "groups", help="Groups to check, e.g. 00,02-04 (or STORE:00,02). Default: every group.")
 @common.storage_options
 @common.one_line_errors
 def command(url: str, groups: str | None) -> None:
-    """Check that every done frame of STORE (or of --group) has its vertex and normal chunks and that they decode.
+    """Check that every done frame of STORE (or of --sequences) has its vertex and normal chunks and that they decode.
 
     Exit 1 with the list of damaged frames; rerunning the stage that built the store rewrites their blocks.
     """
+    url, names = common.data_groups(url, groups)
     root = store.open_store(url, consolidated=False)
-    names = common.parse_groups(groups) if groups else sorted(root.group_keys())
     damaged = 0
     for name in names:
-        if name not in root:
-            raise click.ClickException(f"{url}: no group {name!r} (has {sorted(root.group_keys())})")
         damage = store.damaged_frames(url, name)
         done = int(root[name]["done"][:].sum())
         if damage:

@@ -43,7 +43,7 @@ def test_data_and_sequences_resolve_alike(groups_store):
     (":09", "10", False, "names sequences and --sequences 10 too"),
     ("", None, True, "takes one sequence, got 09, 10, 2014-05-14-13-50-20"),
     ("", "09,05-03", False, "range '05-03' runs backwards"),
-    ("", "09,11", False, "has no group 11 \\(has 09, 10, 2014-05-14-13-50-20\\)"),
+    ("", "09,11", False, "no group '11' \\(has \\['09', '10', '2014-05-14-13-50-20'\\]\\)"),
 ])
 def test_data_groups_refuses_in_one_line(groups_store, spec, sequences, single, message):
     with pytest.raises(click.ClickException, match=message):
@@ -52,12 +52,12 @@ def test_data_groups_refuses_in_one_line(groups_store, spec, sequences, single, 
 
 def test_data_groups_names_a_missing_store_and_what_is_no_store(tmp_path):
     for spec, sequences in ((tmp_path / "none.zarr", None), (tmp_path / "none.zarr", "00")):
-        with pytest.raises(click.BadParameter, match=f"{tmp_path / 'none.zarr'}: not found"):
+        with pytest.raises(click.ClickException, match=f"{tmp_path / 'none.zarr'}: no zarr store there"):
             common.data_groups(str(spec), sequences)
     (tmp_path / "poses").mkdir()  # a KITTI poses folder: no store
-    with pytest.raises(click.BadParameter, match=f"{tmp_path / 'poses'}: not a store"):
+    with pytest.raises(click.ClickException, match=f"{tmp_path / 'poses'}: no zarr store there"):
         common.data_groups(str(tmp_path / "poses"), "09")
-    with pytest.raises(click.BadParameter, match="not a store; name the sequences"):
+    with pytest.raises(click.ClickException, match="no zarr store there; name the sequences"):
         common.data_groups(str(tmp_path / "poses"), stores_only=False)
     assert common.data_groups(str(tmp_path / "poses"), "09", stores_only=False) == (str(tmp_path / "poses"), ["09"])
 

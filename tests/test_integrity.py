@@ -80,7 +80,7 @@ def test_map_chunks_carry_a_crc32c_checksum_and_the_store_verifies(built):
 def test_a_deleted_chunk_is_found_by_verify_readers_and_the_rerun(built, damaged_copy, tmp_path):
     before = tree_digest(damaged_copy)
     (damaged_copy / "00/vertex/c/5/0/0/0").unlink()
-    result = invoke("verify", damaged_copy, "--group", "00")
+    result = invoke("verify", damaged_copy, "--sequences", "00")
     assert result.exit_code == 1 and f"{damaged_copy}/00: frame 5 vertex: chunk missing" in result.output
     with pytest.raises(store.StoreError, match=r"00: 1 damaged map chunk\(s\) of done frames: frame 5 vertex: chunk missing"):
         FramePairs([(str(damaged_copy), "00")])
@@ -122,16 +122,16 @@ def test_missing_stores_and_groups_are_one_line_in_every_command(built, tmp_path
         "verify": ("verify", missing),
         "infer": ("infer", "--checkpoint", checkpoint, "--data", missing, "--sequences", "00", "--out", tmp_path / "p"),
         "train": ("train", "--data", f"{missing}:00", "--out", tmp_path / "r"),
-        "evaluate": ("evaluate", "--pred", tmp_path, "--gt", missing, "--sequences", "00", "--out", tmp_path / "e"),
-        "show": ("show", "--data", missing, "--group", "00", "--out", tmp_path / "s.png"),
-        "map": ("map", "--pred", checkpoint, "--data", missing, "--group", "00", "--out", tmp_path / "m"),
-        "loss-landscape": ("loss-landscape", "--data", missing, "--group", "00", "--pair", 0, "--out", tmp_path / "l"),
+        "evaluate": ("evaluate", "--pred", tmp_path, "--data", missing, "--sequences", "00", "--out", tmp_path / "e"),
+        "show": ("show", "--data", missing, "--sequences", "00", "--out", tmp_path / "s.png"),
+        "map": ("map", "--pred", checkpoint, "--data", missing, "--sequences", "00", "--out", tmp_path / "m"),
+        "loss-landscape": ("loss-landscape", "--data", missing, "--sequences", "00", "--pair", 0, "--out", tmp_path / "l"),
     }
     for name, args in commands.items():
         assert error_line(invoke(*args)) == f"Error: {missing}: no zarr store there", name
     no_group = f"Error: {url}: no group '42' (has ['00'])"
-    assert error_line(invoke("verify", url, "--group", "42")) == no_group
-    assert error_line(invoke("show", "--data", url, "--group", "42", "--out", tmp_path / "s.png")) == no_group
+    assert error_line(invoke("verify", url, "--sequences", "42")) == no_group
+    assert error_line(invoke("show", "--data", url, "--sequences", "42", "--out", tmp_path / "s.png")) == no_group
     assert error_line(invoke("infer", "--checkpoint", checkpoint, "--data", url, "--sequences", "42",
                              "--out", tmp_path / "p")) == no_group
     assert error_line(invoke("train", "--data", f"{url}:42", "--out", tmp_path / "r")) == no_group
@@ -162,7 +162,7 @@ def test_empty_or_truncated_checkpoints_are_one_line_with_the_path(built, tmp_pa
     unreadable = "not a deeplo checkpoint (cannot be read: empty, truncated, corrupt or another kind of file"
     assert error_line(invoke("train", "--data", data, "--out", run, "--resume", "--max-steps", 2)).startswith(
         f"Error: {truncated}: {unreadable}")
-    assert error_line(invoke("loss-landscape", "--data", built["url"], "--group", "00", "--pair", 0, "--checkpoint", empty,
+    assert error_line(invoke("loss-landscape", "--data", built["url"], "--sequences", "00", "--pair", 0, "--checkpoint", empty,
                              "--out", tmp_path / "l")).startswith(f"Error: {empty}: {unreadable}")
     assert error_line(invoke("infer", "--checkpoint", empty, "--data", built["url"], "--sequences", "00",
                              "--out", tmp_path / "p")).startswith(f"Error: {empty}: {unreadable}")
@@ -178,7 +178,7 @@ def test_outputs_under_a_file_are_one_line_in_every_command(built, tmp_path):
         "train": ("train", "--data", f"{url}:00", "--out", afile / "run", "--max-steps", 1, "--batch-size", 2,
                   "--workers", 0, "--device", "cpu", "--width", 8),
         "evaluate": ("evaluate", "--pred", tmp_path / "p", "--gt", url, "--sequences", "00", "--out", afile / "e"),
-        "show": ("show", "--data", url, "--group", "00", "--out", afile / "s.png"),
+        "show": ("show", "--data", url, "--sequences", "00", "--out", afile / "s.png"),
     }
     for name, args in commands.items():
         line = error_line(invoke(*args))
@@ -189,8 +189,8 @@ def test_the_figures_name_a_damaged_frame(built, damaged_copy, tmp_path):
     (damaged_copy / "00/vertex/c/4/0/0/0").unlink()
     chunk = damaged_copy / "00/normal/c/1/0/0/0"
     chunk.write_bytes(chunk.read_bytes()[:-50])
-    assert error_line(invoke("show", "--data", damaged_copy, "--group", "00", "--frame", 4, "--out", tmp_path / "s.png")) == (
+    assert error_line(invoke("show", "--data", damaged_copy, "--sequences", "00", "--frame", 4, "--out", tmp_path / "s.png")) == (
         f"Error: {damaged_copy}/00: frame 4 vertex: chunk missing (zarr would read zeros)")
-    assert error_line(invoke("loss-landscape", "--data", damaged_copy, "--group", "00", "--pair", 1, "--around", "identity",
+    assert error_line(invoke("loss-landscape", "--data", damaged_copy, "--sequences", "00", "--pair", 1, "--around", "identity",
                              "--out", tmp_path / "l")) == (
         f"Error: {damaged_copy}/00: frame 1 normal: chunk does not decode (crc32c checksum mismatch)")
