@@ -19,25 +19,12 @@ Pairs without ground truth (NaN poses) stay NaN. Each sample draws its own trans
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from deeplo.config import Augmentation
 from deeplo.projection import ProjectionParams
-
-
-@dataclass(frozen=True)
-class Augmentation:
-    """Which transformations to draw: each with probability 1/2, yaw uniform in +-``yaw_deg`` (0: off). None by default."""
-
-    reverse: bool = False
-    mirror: bool = False
-    yaw_deg: float = 0.0
-
-    @property
-    def active(self) -> bool:
-        return self.reverse or self.mirror or self.yaw_deg > 0
 
 
 def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Augmentation,

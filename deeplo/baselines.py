@@ -28,12 +28,12 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from deeplo.config import BASELINES  # noqa: F401 (re-exported)
 from deeplo.formats import kitti, robotcar
 from deeplo.geometry import invert, make_pose
 from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.trajectories import GroupPoses, chain
 
-BASELINES = ("identity", "constant-velocity", "stereo-vo", "kiss-icp")
 
 
 def identity(group: GroupPoses) -> np.ndarray:

@@ -21,14 +21,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP  # noqa: F401 (re-exported)
 from deeplo.geometry import euler_from_pose, pose_from_euler
 from deeplo.losses import unsupervised_terms
 from deeplo.projection import ProjectionParams
 
-AXES = ("dx", "dy", "dz", "droll", "dpitch", "dyaw")
-DEFAULT_RANGE = (0.5, 0.5, 0.5, 2.0, 2.0, 2.0)  # +- m, m, m, deg, deg, deg
-DEFAULT_STEP = (0.01, 0.01, 0.01, 0.05, 0.05, 0.05)
-DEFAULT_SLICES = (("dx", "dy"), ("dpitch", "dyaw"))
 
 
 @dataclass(frozen=True)

@@ -32,39 +32,11 @@ Conventions:
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
-
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-
-@dataclass(frozen=True)
-class ModelConfig:
-    """Width and depth of the network."""
-
-    width: int = 32  # channels of the first stage; doubled at every later stage
-    blocks: tuple[int, ...] = (1, 1, 1, 1)  # basic blocks per stage (each later stage halves H and W)
-    feature: int = 1024  # channels of each sub-network's pooled feature
-    hidden: int = 512  # PoseNet hidden units
-    validity: bool = True  # add the validity masks of both frames as input channels
-    wrap: bool = True  # circular padding in azimuth (360 deg images)
-    vertex_scale: float = 10.0  # metres per network input unit
-    difference: bool = True  # add the per-pixel change between the two frames (vertex in metres, clipped) as input
-    difference_clip: float = 5.0  # metres
-    match_columns: int = 12  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
-    match_step: int = 2  # columns between two shifts
-    match_tolerance: float = 0.02  # relative range difference of a good match
-    norm: str = "batch"  # batch | group
-    groups: int = 8  # GroupNorm groups (norm="group")
-
-    def __post_init__(self) -> None:
-        object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
-        if self.norm not in ("batch", "group") or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
-            raise ValueError(f"model config needs norm batch or group, width divisible by groups and >= 1 block per stage, got {self}")
-
-    def as_dict(self) -> dict:
-        return {**asdict(self), "blocks": list(self.blocks)}
+from deeplo.config import ModelConfig
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:

@@ -38,7 +38,7 @@ import pickle
 import time
 import warnings
 import zipfile
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -51,72 +51,18 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 import deeplo
-from deeplo.augment import Augmentation, augment
+from deeplo.augment import augment
 from deeplo import store
+from deeplo.config import ModelConfig, TrainConfig
 from deeplo.data import FramePairs
 from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
 from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
-from deeplo.model import DeepLO, ModelConfig
+from deeplo.model import DeepLO
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.trajectories import chain
 
-MODES = ("sup", "uns", "auto")
-SCHEDULES = ("step", "cosine")
 RESUMABLE = ("epochs", "max_steps")  # the settings a resumed run may change (to train longer)
-
-
-@dataclass
-class TrainConfig:
-    """Every setting of a run; the paper's optimiser and schedule are the defaults."""
-
-    train: list[tuple[str, str]]  # (store url, group) of the training pairs
-    val: list[tuple[str, str]] = field(default_factory=list)  # validation groups (pairs with ground truth)
-    out: str = "runs/deeplo"
-    mode: str = "sup"  # sup | uns | auto
-    recipe: str = "paper"  # the catalog recipe the settings came from (`pipe train --recipe`); paper: these defaults
-    epochs: int = 100
-    batch_size: int = 8
-    lr: float = 1e-4
-    betas: tuple[float, float] = (0.9, 0.99)
-    weight_decay: float = 1e-5
-    schedule: str = "step"  # step: x lr_gamma every lr_step_epochs (the paper); cosine: to 0 over the run
-    lr_step_epochs: int = 20
-    lr_gamma: float = 0.5
-    lr_warmup_steps: int = 0  # linear ramp of the learning rate over the first steps
-    warmup_steps: int = 20  # uns/auto from scratch: steps towards a 1 m forward motion first
-    rotation_loss: str = "euler"  # euler | quaternion
-    max_distance: float = 1.0  # m, projective association gate of L_icp
-    skip: int = 1  # pairs (t, t+k) for k = 1..skip
-    workers: int = 2
-    device: str = "auto"  # auto | cpu | cuda
-    amp: bool = False  # bfloat16 autocast, on CUDA only (fp32 otherwise, as the paper)
-    seed: int = 0
-    resume: bool = False  # continue the run in out from its last.pt, with the settings its config.json recorded
-    init_from: str | None = None  # checkpoint to take the weights from (transfer learning; resume reads last.pt instead)
-    allow_other_maps: bool = False  # init_from a checkpoint trained on maps of other projection/normal parameters
-    max_steps: int | None = None
-    log_every: int = 10
-    augmentation: Augmentation = field(default_factory=Augmentation)
-    model: ModelConfig = field(default_factory=ModelConfig)
-
-    def __post_init__(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"mode must be one of {MODES}, got {self.mode!r}")
-        if self.schedule not in SCHEDULES:
-            raise ValueError(f"schedule must be one of {SCHEDULES}, got {self.schedule!r}")
-
-    def as_dict(self) -> dict[str, Any]:
-        return json.loads(json.dumps({**asdict(self), "model": self.model.as_dict()}))
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> TrainConfig:
-        """The config `as_dict` wrote (a run's ``config.json``)."""
-        values = {**values, **{key: [tuple(g) for g in values.get(key, [])] for key in ("train", "val")}}
-        if "betas" in values:
-            values["betas"] = tuple(values["betas"])
-        return cls(**{**values, "model": ModelConfig(**values.get("model", {})),
-                      "augmentation": Augmentation(**values.get("augmentation", {}))})
 
 
 def load_run_config(run_dir: Path) -> TrainConfig:

@@ -12,19 +12,18 @@ import json
 import os
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
 
-from deeplo import store
-from deeplo.catalog import layout as catalog_layout
-from deeplo.formats import robotcar
-from deeplo.interpolation import PoseInterpolator
-from deeplo.store import FrameTable, GroupLayout
-from deeplo.submaps import SubmapParams, SubmapPlan, iter_submaps, plan_submaps
 from pipelines import common
-from pipelines.blocks import GroupRun, run_blocks, write_map_block
+
+if TYPE_CHECKING:
+    from deeplo.formats import robotcar
+    from deeplo.store import FrameTable, GroupLayout
+    from deeplo.submaps import SubmapParams, SubmapPlan
+    from pipelines.blocks import GroupRun
 
 FRAME = ("robot frame at the centre scan: x forward, y left, z up (the vehicle frame turned by Rx(pi)); "
          "pose = T_world_robot, world = the INS's (northing, easting, down)")
@@ -41,6 +40,8 @@ class PlannedTraversal:
     attributes: dict[str, Any]
 
     def frames(self) -> FrameTable:
+        from deeplo.store import FrameTable
+
         plan = self.plan
         return FrameTable(plan.centre_poses, plan.centre_times / 1e6, plan.centre_scan)
 
@@ -48,6 +49,9 @@ class PlannedTraversal:
 def submap_block(group: str, start: int, stop: int, payload: tuple[str, tuple[SubmapPlan, robotcar.ScanLoader], GroupLayout]
                  ) -> dict[str, int]:
     """Assemble, project and write one block of submaps (runs on a worker; the plan arrives scattered)."""
+    from deeplo.submaps import iter_submaps
+    from pipelines.blocks import write_map_block
+
     url, (plan, loader), layout = payload
     clouds = (submap.points for submap in iter_submaps(plan, loader, start, stop))
     return write_map_block(url, group, start, stop, clouds, layout)
@@ -59,6 +63,10 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
 
     ``traversal_type`` (the paper's Long / Alternate / Short) is recorded in the group's attributes.
     """
+    from deeplo.formats import robotcar
+    from deeplo.interpolation import PoseInterpolator
+    from deeplo.submaps import plan_submaps
+
     path = root / name
     if not path.is_dir():
         raise ValueError(f"{path}: traversal folder not found")
@@ -86,6 +94,8 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
 
 def _check_scans(folder: Path, scan_times: np.ndarray, listing: Path) -> None:
     """Every scan of the listing exists and holds whole (x, y, reflectance) records."""
+    from deeplo.formats import robotcar
+
     if not folder.is_dir():
         raise ValueError(f"{folder}: scan folder not found")
     for t in scan_times:
@@ -103,6 +113,8 @@ def _check_existing(url: str, traversals: list[PlannedTraversal], overwrite: boo
     """Refuse to resume a group built with other submap, INS or extrinsics parameters."""
     if overwrite:
         return
+    from deeplo import store
+
     try:
         root = store.open_store(url, consolidated=False)
     except FileNotFoundError:
@@ -131,6 +143,11 @@ def _check_existing(url: str, traversals: list[PlannedTraversal], overwrite: boo
 def command(ctx: click.Context, root: Path | None, traversals: str | None, out: str | None, sensor: str | None,
             extrinsics: Path | None, workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Accumulate push-broom scans into submaps, project them and write them to STORE/<traversal>."""
+    from deeplo import store
+    from deeplo.catalog import layout as catalog_layout
+    from deeplo.submaps import SubmapParams
+    from pipelines.blocks import run_blocks
+
     section = common.catalog(ctx).get("oxford")
     if section is None:
         raise click.ClickException("the data catalog has no oxford section")
@@ -174,6 +191,8 @@ def command(ctx: click.Context, root: Path | None, traversals: str | None, out: 
 
 
 def _summary(url: str, traversal: PlannedTraversal, run: GroupRun | None) -> str:
+    from deeplo import store
+
     plan, name = traversal.plan, traversal.name
     dropped = plan.dropped
     scans = (f"{len(plan.scan_times)} scans: {int(plan.scan_used.sum())} used, {sum(dropped.values())} dropped "

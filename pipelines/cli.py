@@ -1,18 +1,49 @@
-"""`pipe`: the deeplo command line, one sub-command per stage."""
+"""`pipe`: the deeplo command line, one sub-command per stage.
+
+Commands are registered by name in `COMMANDS` and imported only when used (`pipe STAGE ...`)
+or listed (`pipe --help`). A stage module's top level imports only click and light modules
+(no torch, scipy, Dask, Zarr or numba; tests/test_cli.py checks): heavy imports go inside the
+functions that need them, so every ``--help`` answers at once.
+"""
 
 from __future__ import annotations
 
+import importlib
 import os
 from pathlib import Path
 
 import click
 
-from pipelines import build_oxford_submaps, demo, evaluate, figures, infer, ingest_kitti, make_sample, train
-
 CATALOG_ENV = "DEEPLO_CATALOG"
 
+COMMANDS = {  # name -> "module:attribute" of its click command; adding a stage is one line
+    "make-sample": "pipelines.make_sample:command",
+    "ingest-kitti": "pipelines.ingest_kitti:command",
+    "build-oxford-submaps": "pipelines.build_oxford_submaps:command",
+    "train": "pipelines.train:command",
+    "infer": "pipelines.infer:command",
+    "evaluate": "pipelines.evaluate:command",
+    "loss-landscape": "pipelines.figures:loss_landscape_command",
+    "show": "pipelines.figures:show_command",
+    "map": "pipelines.figures:map_command",
+    "demo": "pipelines.demo:command",
+}
 
-@click.group(context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+
+class LazyGroup(click.Group):
+    """A group whose sub-commands are imported from `COMMANDS` on first use (added commands win)."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return list(dict.fromkeys([*COMMANDS, *super().list_commands(ctx)]))
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name in self.commands or name not in COMMANDS:
+            return super().get_command(ctx, name)
+        module, _, attribute = COMMANDS[name].partition(":")
+        return getattr(importlib.import_module(module), attribute)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
 @click.option(
     "--catalog",
     type=click.Path(dir_okay=False, path_type=Path),
@@ -25,18 +56,6 @@ def main(ctx: click.Context, catalog: Path | None) -> None:
     """deeplo: geometry-aware deep LiDAR odometry, from raw scans to metrics."""
     ctx.obj = catalog
 
-
-for command in (
-    make_sample.command,
-    ingest_kitti.command,
-    build_oxford_submaps.command,
-    train.command,
-    infer.command,
-    evaluate.command,
-    *figures.commands,
-    demo.command,
-):
-    main.add_command(command)
 
 if __name__ == "__main__":  # pragma: no cover
     main(prog_name=os.path.basename(__file__))

@@ -7,12 +7,12 @@ import os
 import re
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
-from distributed import Client, LocalCluster
 
-from deeplo.catalog import CatalogError, load_catalog
+if TYPE_CHECKING:
+    from distributed import Client
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 
@@ -23,6 +23,8 @@ def catalog(ctx: click.Context) -> dict[str, Any]:
     path = ctx.find_root().obj or next((p for p in defaults if p.is_file()), None)
     if path is None:
         raise click.ClickException("no data catalog found: pass --catalog FILE or set DEEPLO_CATALOG")
+    from deeplo.catalog import CatalogError, load_catalog
+
     try:
         return load_catalog(path)
     except CatalogError as error:
@@ -80,6 +82,8 @@ def dask_options(function):
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
     """A client of the given scheduler, or of a local cluster of ``workers`` single-threaded processes."""
+    from distributed import Client, LocalCluster
+
     if scheduler:
         with Client(scheduler) as client:
             yield client

@@ -26,10 +26,8 @@ from pathlib import Path
 
 import click
 
-from deeplo.baselines import kiss_icp_available
-from deeplo.train import TrainConfig
-from deeplo.train import train as train_run
-from pipelines import build_oxford_submaps, evaluate, evaluate_oxford, figures, infer, ingest_kitti, make_sample
+from deeplo.config import TrainConfig
+from pipelines import build_oxford_submaps, evaluate, figures, infer, ingest_kitti, make_sample
 from pipelines.make_sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE
 from pipelines.train import config_values, recipe_values
 
@@ -101,6 +99,8 @@ class Demo:
 
     def train(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> None:
         """`pipe train --recipe quick`'s function for ``steps`` optimiser steps, without validation."""
+        from deeplo.train import train as train_run
+
         recipe = config_values({**recipe_values(self.ctx, RECIPE, mode), "width": self.size.width})
         config = TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
                              max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 4),
@@ -115,6 +115,8 @@ class Demo:
                        allow_other_maps=True)  # KITTI's projection -> the submaps'
 
     def infer(self) -> None:
+        from deeplo.baselines import kiss_icp_available
+
         kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
                  "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"}}
         oxford = {"StereoVO": {"baseline": "stereo-vo"},
@@ -132,6 +134,8 @@ class Demo:
                 self.speeds[dataset][method] = speeds[group]
 
     def evaluate(self) -> None:
+        from pipelines import evaluate_oxford
+
         evaluate.evaluate_methods(self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3")
         evaluate_oxford.evaluate_traversals(self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford",
                                             alignment="se3")

@@ -19,33 +19,26 @@ import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from typing import TYPE_CHECKING
+
 import click
 import numpy as np
 
-from deeplo.evaluate import (
-    ALIGNMENTS,
-    SegmentErrors,
-    SequenceEvaluation,
-    error_stats,
-    evaluate_sequence,
-    plot_errors_vs_length,
-    plot_frame_errors,
-    plot_trajectories,
-    read_kitti_poses,
-    relative_errors,
-    table_csv,
-    table_markdown,
-    table_row,
-)
-from deeplo.trajectories import frame_rows, group_poses
-from pipelines import common, evaluate_oxford
+from deeplo.config import ALIGNMENTS
+from pipelines import common
 from pipelines.common import slug
+
+if TYPE_CHECKING:
+    from deeplo.evaluate import SequenceEvaluation
 
 OVERALL = "overall"
 
 
 def ground_truth(gt: str, sequence: str) -> tuple[np.ndarray, np.ndarray, str]:
     """Output-frame ground-truth poses of a sequence, their frame numbers, and the top-view plane."""
+    from deeplo.evaluate import read_kitti_poses
+    from deeplo.trajectories import group_poses
+
     path = Path(gt) / f"{sequence}.txt"
     if path.is_file():
         poses, frames = read_kitti_poses(path)
@@ -66,6 +59,10 @@ def evaluate_methods(
     rpe_delta: float = 10.0,
 ) -> dict:
     """Evaluate each method's ``<folder>/<seq>.txt``, write tables, JSON and plots to ``out``; return the JSON dict."""
+    from deeplo.evaluate import (SegmentErrors, evaluate_sequence, plot_errors_vs_length, read_kitti_poses, table_csv,
+                                 table_markdown, table_row)
+    from deeplo.trajectories import frame_rows
+
     out.mkdir(parents=True, exist_ok=True)
     evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}
     for sequence in sequences:
@@ -118,6 +115,8 @@ def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
 
 def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
     """The evaluation's numbers plus the RPE over ``rpe_delta`` metres of path."""
+    from deeplo.evaluate import error_stats, relative_errors
+
     over_distance = relative_errors(evaluation.ground_truth, evaluation.prediction, rpe_delta, unit="m")
     return {
         **evaluation.to_dict(),
@@ -132,12 +131,16 @@ def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
 
 def _pooled(evaluations) -> dict:
     """The devkit's overall numbers: all segments of all sequences pooled."""
+    from deeplo.evaluate import SegmentErrors
+
     pooled = SegmentErrors.concatenate(e.segments for e in evaluations)
     return {"t_rel": pooled.t_rel, "r_rel": pooled.r_rel, "segments": len(pooled)}
 
 
 def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[str, SequenceEvaluation]) -> None:
     """Top view, error vs length, and per-frame errors of one sequence."""
+    from deeplo.evaluate import plot_errors_vs_length, plot_frame_errors, plot_trajectories
+
     reference = next(iter(evaluations.values())).ground_truth
     plot_trajectories(out / f"trajectories_{sequence}.png", reference,
                       {m: e.prediction for m, e in evaluations.items()}, plane=plane, title=f"Sequence {sequence}")
@@ -184,6 +187,8 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
             time_offset: float, distances: str | None, out: Path | None) -> None:
     """Score trajectories: Table I (KITTI devkit metric, ATE, RPE) or Table II and Fig. 7 (the tutorial's metrics);
     JSON and plots."""
+    from pipelines import evaluate_oxford
+
     if methods and len(methods) != len(preds):
         raise click.BadParameter(f"{len(methods)} --method names for {len(preds)} --pred paths", param_hint="--method")
     names = list(methods) or [p.resolve().stem if p.is_file() else p.resolve().name for p in preds]

@@ -9,13 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from deeplo import store
-from deeplo.figures import plot_landscape, plot_maps, plot_point_map
-from deeplo.infer import predict_pair, resolve_device
-from deeplo.train import load_model
-from deeplo.landscape import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP, loss_landscape, perturbation_grid, perturbation_of
-from deeplo.pointmap import accumulate, time_colours, write_ply
-from deeplo.trajectories import group_poses, read_trajectory
+from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 
 
 def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
@@ -66,6 +60,13 @@ def _frame(group, row: int) -> np.ndarray:
 def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
+    from deeplo import store
+    from deeplo.figures import plot_landscape
+    from deeplo.infer import predict_pair, resolve_device
+    from deeplo.landscape import loss_landscape, perturbation_grid, perturbation_of
+    from deeplo.train import load_model
+    from deeplo.trajectories import group_poses
+
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
     node = store.open_group(data, group)
@@ -109,6 +110,9 @@ def loss_landscape_command(data: str, group: str, pair: int, checkpoint: Path | 
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
 def show_command(data: str, group: str, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
+    from deeplo import store
+    from deeplo.figures import plot_maps
+
     node = store.open_group(data, group)
     if frame >= node["vertex"].shape[0]:
         raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
@@ -129,6 +133,11 @@ def show_command(data: str, group: str, frame: int, out: Path) -> None:
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 def map_command(pred: Path, data: str, group: str, every: int | None, voxel: float, max_points: int, out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
+    from deeplo import store
+    from deeplo.figures import plot_point_map
+    from deeplo.pointmap import accumulate, time_colours, write_ply
+    from deeplo.trajectories import group_poses, read_trajectory
+
     poses, rows = read_trajectory(pred, group_poses(data, group))
     every = every or max(1, math.ceil(len(rows) / 200))
     vertex = store.open_group(data, group)["vertex"]

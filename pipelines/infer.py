@@ -7,10 +7,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from deeplo.baselines import BASELINES, run_baseline
-from deeplo.infer import check_group, predict_motions, resolve_device
-from deeplo.train import build_model, load_checkpoint
-from deeplo.trajectories import chain, group_poses, write_trajectory
+from deeplo.config import BASELINES
 from pipelines import common
 
 
@@ -33,6 +30,11 @@ def infer_groups(
     A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
     Returns the network's frames/s per group (None for a baseline).
     """
+    from deeplo.baselines import run_baseline
+    from deeplo.infer import check_group, predict_motions, resolve_device
+    from deeplo.train import build_model, load_checkpoint
+    from deeplo.trajectories import chain, group_poses, write_trajectory
+
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of a checkpoint and a baseline")
     if checkpoint is not None:

@@ -4,19 +4,21 @@ from __future__ import annotations
 
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
 
-from deeplo import store
-from deeplo.catalog import layout as catalog_layout
-from deeplo.formats import kitti
-from deeplo.store import FrameTable, GroupLayout
 from pipelines import common
-from pipelines.blocks import run_blocks, write_map_block
+
+if TYPE_CHECKING:
+    from deeplo.store import GroupLayout
 
 
 def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str], GroupLayout]) -> dict[str, int]:
     """Read, project and estimate normals for one block of scans, and write it (runs on a worker)."""
+    from deeplo.formats import kitti
+    from pipelines.blocks import write_map_block
+
     url, paths, layout = payload
     scans = [kitti.read_scan(Path(path)) for path in paths]
     counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout)
@@ -35,6 +37,12 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,
             workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Project KITTI scans to vertex/normal maps and write them to STORE/<sequence>."""
+    from deeplo import store
+    from deeplo.catalog import layout as catalog_layout
+    from deeplo.formats import kitti
+    from deeplo.store import FrameTable
+    from pipelines.blocks import run_blocks
+
     section = common.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
     names = common.parse_sequences(sequences) if sequences else section["sequences"]

@@ -8,8 +8,6 @@ from pathlib import Path
 import click
 from tqdm import tqdm
 
-from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.synth.robotcar import write_robotcar_traversal
 from pipelines import common
 
 TRAIN_SEQUENCE, HELD_OUT_SEQUENCE = "00", "01"
@@ -36,6 +34,9 @@ def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_f
     """Write synthetic streets in KITTI format, DIR/kitti/{sequences,poses} (00 to train, 01 held out), and
     in RobotCar format, DIR/robotcar/<datetime>/ (lms_front scans, gps/ins.csv, vo/vo.csv): 2014-05-14-13-50-20
     and the held-out 2014-06-25-16-22-15."""
+    from deeplo.synth.kitti import write_kitti_sequence
+    from deeplo.synth.robotcar import write_robotcar_traversal
+
     section = common.catalog(ctx)["sample"]
     out = out or Path(section["out"])
     frames = frames or section["kitti_frames"]

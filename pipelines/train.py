@@ -21,10 +21,7 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
-from deeplo import store
-from deeplo.augment import Augmentation
-from deeplo.model import ModelConfig
-from deeplo.train import MODES, SCHEDULES, TrainConfig, load_run_config, run_changes, train
+from deeplo.config import MODES, SCHEDULES, Augmentation, ModelConfig, TrainConfig
 from pipelines import common
 
 GROUP_OPTIONS = ("data", "dataset", "split")  # the options that choose the training groups
@@ -39,6 +36,8 @@ def default(name: str):
 
 def parse_data(spec: str) -> list[tuple[str, str]]:
     """``STORE[:group,...]`` -> ``[(STORE, group), ...]``; without groups, every group of the store."""
+    from deeplo import store
+
     url, _, names = spec.rpartition(":")
     if not url or "/" in names:  # no group list (a colon of a URL scheme is not one)
         url, names = spec, ""
@@ -113,6 +112,8 @@ def resumed_config(ctx: click.Context, options: dict[str, Any],
                    train_groups: Callable[[], list[tuple[str, str]]],
                    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
+    from deeplo.train import load_run_config, run_changes
+
     recorded = load_run_config(Path(options["out"]))
     given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}
     chosen = {name: options[name] for name in given & set(options) - {"out", "resume"}}
@@ -187,6 +188,8 @@ def _show(value: Any) -> str:
 @click.pass_context
 def command(ctx: click.Context, data: tuple[str, ...], val: tuple[str, ...], dataset: str, split: str, **options) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
+    from deeplo.train import train
+
     options["out"] = str(options["out"])
     options["init_from"] = str(options["init_from"]) if options["init_from"] else None
 

@@ -12,10 +12,10 @@ from typing import Literal
 
 import numpy as np
 
+from deeplo.config import ALIGNMENTS  # noqa: F401 (re-exported)
 from deeplo.geometry import make_pose
 
 Alignment = Literal["none", "se3", "sim3", "posyaw"]
-ALIGNMENTS = ("none", "se3", "sim3", "posyaw")
 
 
 def umeyama(source: np.ndarray, target: np.ndarray, with_scale: bool = False) -> tuple[np.ndarray, float]:
