@@ -71,56 +71,131 @@ class ProjectionStats:
 
 
 def pixel_coordinates(points: np.ndarray, params: ProjectionParams) -> tuple[np.ndarray, np.ndarray]:
-    """Continuous image coordinates ``(u, v)`` of (N, 3) points (before flooring), in their dtype."""
-    x, y, z = points[:, 0], points[:, 1], points[:, 2]
-    to_degrees = np.asarray(180.0 / np.pi, dtype=points.dtype)
-    azimuth = np.arctan2(y, x) * to_degrees
-    elevation = np.arctan2(z, np.sqrt(x * x + y * y)) * to_degrees
-    u = (params.fov_h / 2 - azimuth) / params.res_h
-    v = (params.fov_up - elevation) / params.res_v
+    """Continuous image coordinates ``(u, v)`` of (N, 3+) points (before flooring).
+
+    float32 points: in float32, exactly the coordinates `project` floors; float64 points: in float64.
+    """
+    if points.dtype == np.float64:
+        x, y, z = points[:, 0], points[:, 1], points[:, 2]
+        u = (params.fov_h / 2 - np.degrees(np.arctan2(y, x))) / params.res_h
+        v = (params.fov_up - np.degrees(np.arctan2(z, np.sqrt(x * x + y * y)))) / params.res_v
+        return u, v
+    xyz = np.asarray(points, dtype=np.float32)
+    u, v = np.empty(len(xyz), np.float32), np.empty(len(xyz), np.float32)
+    _coordinates(xyz, *_constants(params), u, v)
     return u, v
 
 
-def project(points: np.ndarray, params: ProjectionParams) -> tuple[np.ndarray, ProjectionStats]:
+def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None = None) -> tuple[np.ndarray, ProjectionStats]:
     """Project (N, 3+) points to a (3, H, W) float32 vertex map, nearest point per pixel.
 
-    Empty pixels hold (0, 0, 0). Points at the origin are ignored.
+    Empty pixels hold (0, 0, 0). Points at the origin are ignored. ``out``: a C-contiguous
+    (3, H, W) float32 array to fill (overwritten) instead of a new one.
     """
-    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float32)
-    u, v = pixel_coordinates(xyz, params)
-    vertex = np.zeros((3, params.height, params.width), dtype=np.float32)
-    outside_v, outside_h, occupied = _scatter_nearest(xyz, u, v, params.wraps, vertex)
-    return vertex, ProjectionStats(len(xyz), int(outside_v), int(outside_h), int(occupied))
+    shape = (3, params.height, params.width)
+    if out is None:
+        out = np.empty(shape, np.float32)
+    elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
+        raise ValueError(f"projection output must be a C-contiguous float32 array of shape {shape}")
+    xyz = np.asarray(points, dtype=np.float32)
+    outside_v, outside_h, occupied = _scatter_nearest(xyz, *_constants(params), params.wraps, out)
+    return out, ProjectionStats(len(xyz), int(outside_v), int(outside_h), int(occupied))
+
+
+def _constants(params: ProjectionParams) -> tuple[np.float32, ...]:
+    """Eq. 1's constants in float32, the precision of the arithmetic: f_h / 2, f_up, d_h, d_v."""
+    return tuple(np.float32(value) for value in (params.fov_h / 2, params.fov_up, params.res_h, params.res_v))
+
+
+# float32 constants of `_atan2` (Cephes' atanf) and of eq. 1
+_ATANF = tuple(np.float32(c) for c in (8.05374449538e-2, -1.38776856032e-1, 1.99777106478e-1, -3.33329491539e-1))
+_TAN_PI_8, _PI_4, _PI_2, _PI = (np.float32(c) for c in (np.tan(np.pi / 8), np.pi / 4, np.pi / 2, np.pi))
+_ONE, _TINY, _DEGREES = np.float32(1.0), np.float32(1e-30), np.float32(180.0 / np.pi)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _atan2(y, x):  # pragma: no cover - compiled
+    """float32 ``atan2`` without branches or calls, so that loops over points vectorise.
+
+    Cephes' ``atanf`` after reduction to [0, tan(pi/8)]: within 2e-7 relative of the exact value,
+    float32 precision (numpy's float32 ``arctan2`` and libm's differ from each other as much).
+    """
+    ax, ay = abs(x), abs(y)
+    a = min(ax, ay) / max(max(ax, ay), _TINY)
+    reduced = a > _TAN_PI_8
+    a = (a - _ONE) / (a + _ONE) if reduced else a
+    z = a * a
+    r = (((_ATANF[0] * z + _ATANF[1]) * z + _ATANF[2]) * z + _ATANF[3]) * z * a + a
+    r = r + _PI_4 if reduced else r
+    r = _PI_2 - r if ay > ax else r
+    r = _PI - r if x < 0 else r
+    return -r if y < 0 else r
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _pixel(x, y, z, half_fov_h, fov_up, res_h, res_v):  # pragma: no cover - compiled
+    """Eq. 1 for one float32 point: continuous ``(u, v)``."""
+    u = (half_fov_h - _atan2(y, x) * _DEGREES) / res_h
+    v = (fov_up - _atan2(z, np.sqrt(x * x + y * y)) * _DEGREES) / res_v
+    return u, v
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _coordinates(xyz, half_fov_h, fov_up, res_h, res_v, u, v):  # pragma: no cover - compiled
+    for i in range(xyz.shape[0]):
+        u[i], v[i] = _pixel(xyz[i, 0], xyz[i, 1], xyz[i, 2], half_fov_h, fov_up, res_h, res_v)  # as `_pixels`
+
+
+CHUNK = 2048  # points per vectorised pass of `_scatter_nearest`
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _pixels(x, y, z, m, half_fov_h, fov_up, res_h, res_v, rows, columns, squared):  # pragma: no cover - compiled
+    """Pixel rows, columns and squared ranges of the first ``m`` points of planar x, y, z (a loop LLVM vectorises)."""
+    for k in range(m):
+        u, v = _pixel(x[k], y[k], z[k], half_fov_h, fov_up, res_h, res_v)
+        rows[k] = np.int32(np.floor(v))
+        columns[k] = np.int32(np.floor(u))
+        squared[k] = x[k] * x[k] + y[k] * y[k] + z[k] * z[k]
 
 
 @numba.njit(cache=True, nogil=True)
-def _scatter_nearest(xyz, u, v, wraps, vertex):  # pragma: no cover - compiled
+def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  # pragma: no cover - compiled
+    """Chunks of points: copied to planar x, y, z, their pixels at once, then nearest wins (against the pixel's point)."""
     height, width = vertex.shape[1], vertex.shape[2]
-    best = np.full((height, width), np.inf, dtype=np.float32)
+    vertex[:] = 0.0
+    flat = vertex.reshape(3, height * width)
+    x, y, z = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
+    rows, columns = np.empty(CHUNK, np.int32), np.empty(CHUNK, np.int32)
+    squared = np.empty(CHUNK, np.float32)
     outside_v = 0
     outside_h = 0
-    for i in range(xyz.shape[0]):
-        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
-        squared_range = x * x + y * y + z * z
-        if not squared_range > 0:
-            continue
-        r, c = int(np.floor(v[i])), int(np.floor(u[i]))
-        if r < 0 or r >= height:
-            outside_v += 1
-            continue
-        if wraps:
-            c %= width
-        elif c < 0 or c >= width:
-            outside_h += 1
-            continue
-        if squared_range < best[r, c]:
-            best[r, c] = squared_range
-            vertex[0, r, c] = x
-            vertex[1, r, c] = y
-            vertex[2, r, c] = z
     occupied = 0
-    for r in range(height):
-        for c in range(width):
-            if best[r, c] < np.inf:
+    n = points.shape[0]
+    for begin in range(0, n, CHUNK):
+        m = min(CHUNK, n - begin)
+        for k in range(m):
+            x[k], y[k], z[k] = points[begin + k, 0], points[begin + k, 1], points[begin + k, 2]
+        _pixels(x, y, z, m, half_fov_h, fov_up, res_h, res_v, rows, columns, squared)
+        for k in range(m):
+            squared_range, r, c = squared[k], rows[k], columns[k]
+            if not squared_range > 0:
+                continue
+            if r < 0 or r >= height:
+                outside_v += 1
+                continue
+            if wraps:
+                c %= width
+            elif c < 0 or c >= width:
+                outside_h += 1
+                continue
+            pixel = r * width + c
+            held = flat[0, pixel] * flat[0, pixel] + flat[1, pixel] * flat[1, pixel] + flat[2, pixel] * flat[2, pixel]
+            if held == 0:
                 occupied += 1
+            elif squared_range >= held:
+                continue
+            flat[0, pixel] = x[k]
+            flat[1, pixel] = y[k]
+            flat[2, pixel] = z[k]
     return outside_v, outside_h, occupied
