@@ -1,9 +1,13 @@
-"""Ingest benchmark on real KITTI scans: per-stage time per scan, end-to-end scans/s, bytes per frame.
+"""Ingest benchmark on real KITTI scans: per-stage ms per scan next to plain numpy, codecs, end-to-end scans/s.
 
-    python benchmarks/ingest.py [--scans 320] [--shared-data ../shared/data]
+    python benchmarks/ingest.py [--scans 200,1000] [--workers 1,2] [--compare ../main] [--shared-data ../shared/data]
 
-The six real scans of ../shared/data/kitti-odometry-seq00-frames000000-000005 are
-repeated (hard links) into a temporary sequence of ``--scans`` scans.
+The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (hard links) into a
+temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
+cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
+cluster start-up out. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
+(e.g. main, the before) interleaved with this one's, in the same run. The load average is printed
+with each figure: on a shared machine, figures taken under load are slower.
 """
 
 from __future__ import annotations
@@ -11,65 +15,127 @@ from __future__ import annotations
 import argparse
 import os
 import re
+import resource
 import shutil
+import subprocess
+import sys
 import tempfile
 import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
-from click.testing import CliRunner
-
-from deeplo import store
-from deeplo.catalog import layout as catalog_layout
-from deeplo.catalog import load_catalog
-from deeplo.formats import kitti
-from deeplo.normals import compute_normals
-from deeplo.projection import project
-from deeplo.store import FrameTable
-from pipelines.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
-REAL = "kitti-odometry-seq00-frames000000-000005"
+REAL = ("kitti-odometry-seq00-frames000000-000005", "kitti-odometry-seq00-frames000011-000060")
 
 
-def repeated_sequence(source: Path, target: Path, scans: int) -> Path:
-    """A KITTI root whose sequence 00 repeats the real scans ``scans`` times over."""
-    real = sorted((source / "sequences/00/velodyne").glob("*.bin"))
+def load() -> str:
+    return "load %.1f" % os.getloadavg()[0]
+
+
+def repeated_sequence(shared: Path, target: Path, scans: int) -> Path:
+    """A KITTI root whose sequence 00 repeats the real scans to ``scans`` scans."""
+    real = sorted(p for name in REAL for p in (shared / name / "sequences/00/velodyne").glob("*.bin"))
     velodyne = target / "sequences/00/velodyne"
     velodyne.mkdir(parents=True)
     for i in range(scans):
         os.link(real[i % len(real)], velodyne / f"{i:06d}.bin")
+    source = shared / REAL[0]
     for name in ("calib.txt", "times.txt"):
         shutil.copy(source / "sequences/00" / name, target / "sequences/00" / name)
+    times = target / "sequences/00/times.txt"
+    times.write_text("".join(f"{0.1 * i:.6e}\n" for i in range(scans)))
     (target / "poses").mkdir()
-    shutil.copy(source / "poses/00.txt", target / "poses/00.txt")
+    poses = (source / "poses/00.txt").read_text().splitlines()
+    (target / "poses/00.txt").write_text("\n".join(poses[i % len(poses)] for i in range(scans)) + "\n")
     return target
 
 
-def per_stage(root: Path, layout: store.GroupLayout, work: Path, repeats: int = 60) -> dict[str, float]:
-    """Milliseconds per scan of read, projection, normals and write, measured in this process."""
+# --- plain numpy: the same steps, the baseline of the kernels -------------------------------------
+
+def numpy_project(points: np.ndarray, params) -> np.ndarray:
+    """Eq. 1 in numpy: pixels, then the nearest point of each pixel (sort by pixel and range)."""
+    xyz = points[:, :3].astype(np.float64)
+    squared = (xyz**2).sum(axis=1)
+    u = (params.fov_h / 2 - np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))) / params.res_h
+    v = (params.fov_up - np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))) / params.res_v
+    rows, columns = np.floor(v).astype(np.int64), np.floor(u).astype(np.int64) % params.width
+    keep = (squared > 0) & (rows >= 0) & (rows < params.height)
+    pixel, squared, xyz = (rows * params.width + columns)[keep], squared[keep], xyz[keep]
+    order = np.lexsort((squared, pixel))
+    first = order[np.r_[True, pixel[order][1:] != pixel[order][:-1]]]
+    vertex = np.zeros((3, params.height * params.width), np.float32)
+    vertex[:, pixel[first]] = xyz[first].T
+    return vertex.reshape(3, params.height, params.width)
+
+
+def numpy_normals(vertex: np.ndarray, params) -> np.ndarray:
+    """The NICP window normals in numpy: shifted images for the sums, batched ``eigh``."""
+    ranges = np.linalg.norm(vertex, axis=0)
+    height, width = ranges.shape
+    sums = np.zeros((10, height, width))
+    for dr in range(-(params.window_rows // 2), params.window_rows // 2 + 1):
+        for dc in range(-(params.window_cols // 2), params.window_cols // 2 + 1):
+            shifted = np.roll(np.concatenate([vertex, ranges[None]]), (-dr, -dc), axis=(1, 2))
+            if dr > 0:
+                shifted[:, height - dr:] = 0
+            elif dr < 0:
+                shifted[:, :-dr] = 0
+            use = (shifted[3] > 0) & (np.abs(shifted[3] - ranges) <= params.range_gate)
+            d = np.where(use, shifted[:3] - vertex, 0.0)
+            sums += np.concatenate([use[None], d, [d[i] * d[j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]])
+    valid = (ranges > 0) & (sums[0] >= params.min_neighbours)
+    s = sums[:, valid]
+    mean = s[1:4] / s[0]
+    c = s[4:] / s[0] - np.stack([mean[i] * mean[j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))])
+    covariance = np.stack([c[[0, 1, 2]], c[[1, 3, 4]], c[[2, 4, 5]]]).transpose(2, 0, 1)
+    normals = np.linalg.eigh(covariance)[1][:, :, 0]
+    normals *= -np.sign((normals * vertex[:, valid].T).sum(axis=1, keepdims=True) + 1e-30)
+    normal = np.zeros_like(vertex)
+    normal[:, valid] = normals.T
+    return normal
+
+
+def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
+    """Milliseconds per scan of read, projection, normals and write in this process, and plain numpy's."""
+    from deeplo import store
+    from deeplo.catalog import layout as catalog_layout
+    from deeplo.catalog import load_catalog
+    from deeplo.formats import kitti
+    from deeplo.normals import compute_normals
+    from deeplo.projection import project
+    from deeplo.store import FrameTable
+
+    layout = catalog_layout(load_catalog(REPO / "data_catalog.yaml")["kitti"])
     sequence = kitti.open_sequence(root, "00")
-    n = layout.frames_per_block * max(1, repeats // layout.frames_per_block)
-    frames = FrameTable(sequence.poses_velo[:n], sequence.timestamps[:n], sequence.scan_indices[:n])
-    url = str(work / "stages.zarr")
-    store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"}, overwrite=True)
-    timings = {"read": 0.0, "projection": 0.0, "normals": 0.0, "write": 0.0}
+    n = layout.frames_per_block * max(1, frames // layout.frames_per_block)
+    url = str(work / f"stages-{os.getpid()}.zarr")
+    table = FrameTable(sequence.poses_velo[:n], sequence.timestamps[:n], sequence.scan_indices[:n])
+    store.prepare_group(url, "00", layout, table, {"dataset": "kitti"}, overwrite=True)
     shape = (n, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
-    project(kitti.read_scan(sequence.scan_paths[0]).points, layout.projection)  # compile once
-    compute_normals(maps["vertex"][0], layout.normals)
+    warm = kitti.read_scan(sequence.scan_paths[0]).points
+    compute_normals(project(warm, layout.projection)[0], layout.normals)  # compile or load the kernels once
+    timings = dict.fromkeys(("read", "projection", "normals", "write", "numpy projection", "numpy normals"), 0.0)
     for i, path in enumerate(sequence.scan_paths[:n]):
         t0 = time.perf_counter()
         points = kitti.read_scan(path).points
         t1 = time.perf_counter()
-        maps["vertex"][i], _ = project(points, layout.projection)
+        maps["vertex"][i] = project(points, layout.projection)[0]
         t2 = time.perf_counter()
         maps["normal"][i] = compute_normals(maps["vertex"][i], layout.normals)
         t3 = time.perf_counter()
         timings["read"] += t1 - t0
         timings["projection"] += t2 - t1
         timings["normals"] += t3 - t2
+        if i < 8:  # plain numpy is slow: a few scans
+            t4 = time.perf_counter()
+            vertex = numpy_project(points, layout.projection)
+            t5 = time.perf_counter()
+            numpy_normals(vertex, layout.normals)
+            timings["numpy projection"] += (t5 - t4) * n / 8
+            timings["numpy normals"] += (time.perf_counter() - t5) * n / 8
     t0 = time.perf_counter()
     for start in range(0, n, layout.frames_per_block):
         stop = start + layout.frames_per_block
@@ -78,78 +144,116 @@ def per_stage(root: Path, layout: store.GroupLayout, work: Path, repeats: int = 
     return {k: 1e3 * v / n for k, v in timings.items()}
 
 
-def end_to_end(root: Path, url: str, workers: int, codec: str = "quantized") -> tuple[float, float]:
-    """(scans/s of the block work as the stage reports it, wall seconds of the whole command)."""
-    started = time.perf_counter()
-    result = CliRunner().invoke(
-        main, ["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--workers", str(workers),
-               "--codec", codec, "--overwrite"], catch_exceptions=False,
-    )
-    wall = time.perf_counter() - started
-    match = re.search(r"\(([\d.]+) frames/s\)", result.output)
-    if result.exit_code or not match:
-        raise RuntimeError(result.output)
-    return float(match.group(1)), wall
+def print_stages(root: Path, work: Path) -> None:
+    s = per_stage(root, work)
+    ours = sum(s[k] for k in ("read", "projection", "normals", "write"))
+    plain = s["read"] + s["numpy projection"] + s["numpy normals"] + s["write"]
+    print(f"  per scan (ms): read {s['read']:.2f}, projection {s['projection']:.2f}, normals {s['normals']:.2f}, "
+          f"write {s['write']:.2f}; sum {ours:.2f} = {1e3 / ours:.0f} scans/s on one core ({load()})")
+    print(f"  plain numpy: projection {s['numpy projection']:.2f}, normals {s['numpy normals']:.2f}; "
+          f"sum {plain:.2f} = {1e3 / plain:.1f} scans/s: the kernels are {plain / ours:.0f}x that")
 
 
-def codec_table(root: Path, layout: store.GroupLayout, work: Path, frames: int = 32) -> list[tuple[str, float, float, float]]:
-    """(codec, MB per frame, worst vertex error in mm, ms to read one frame) for each encoding."""
+def codec_table(root: Path, work: Path, frames: int = 32) -> None:
+    """MB per frame, worst vertex and normal error and read time of each encoding."""
+    from deeplo import store
+    from deeplo.catalog import layout as catalog_layout
+    from deeplo.catalog import load_catalog
+    from deeplo.formats import kitti
+    from deeplo.maps import maps_from_points
+    from deeplo.store import FrameTable
+
+    layout = catalog_layout(load_catalog(REPO / "data_catalog.yaml")["kitti"])
     sequence = kitti.open_sequence(root, "00")
     table = FrameTable(sequence.poses_velo[:frames], sequence.timestamps[:frames], sequence.scan_indices[:frames])
     shape = (frames, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
     for i, path in enumerate(sequence.scan_paths[:frames]):
-        maps["vertex"][i], _ = project(kitti.read_scan(path).points, layout.projection)
-        maps["normal"][i] = compute_normals(maps["vertex"][i], layout.normals)
+        maps["vertex"][i], maps["normal"][i], _ = maps_from_points(kitti.read_scan(path).points, layout)
     options = {
         "lossless float32, zstd-3": store.MapCodec(name="lossless", compressor="zstd", level=3),
         "lossless float32, lz4": store.MapCodec(name="lossless", compressor="lz4", level=5),
         "quantized, zstd-3": replace(layout.codec, compressor="zstd", level=3),
-        "quantized, zstd-9": replace(layout.codec, compressor="zstd", level=9),
         "quantized, lz4": replace(layout.codec, compressor="lz4", level=5),
     }
-    options = {f"{label}{' (default)' if codec == layout.codec else ''}": codec for label, codec in options.items()}
-    rows = []
     for label, codec in options.items():
-        url = str(work / f"codec-{len(rows)}.zarr")
+        url = str(work / f"codec-{label.replace(' ', '').replace(',', '-')}.zarr")
         store.prepare_group(url, "00", replace(layout, codec=codec, frames_per_block=frames), table, {}, overwrite=True)
         store.write_block(url, "00", 0, maps)
         group = store.open_store(url, consolidated=False)["00"]
-        vertex, normal = group["vertex"], group["normal"]
-        error_mm = 1e3 * float(np.abs(vertex[:] - maps["vertex"]).max())
+        error_mm = 1e3 * float(np.abs(group["vertex"][:] - maps["vertex"]).max())
+        stored = group["normal"][:].astype(np.float64)
+        has = np.abs(maps["normal"]).sum(axis=1) > 0
+        cosine = (stored * maps["normal"]).sum(axis=1)[has] / np.linalg.norm(stored, axis=1)[has]
+        angle = float(np.degrees(np.arccos(np.clip(cosine, -1, 1))).max())
         t0 = time.perf_counter()
         for i in range(frames):
-            vertex[i], normal[i]
+            group["vertex"][i], group["normal"][i]
         read_ms = 1e3 * (time.perf_counter() - t0) / frames
-        rows.append((label, store.stored_bytes(url, "00") / frames / 1e6, error_mm, read_ms))
-    return rows
+        default = " (default)" if codec == layout.codec else ""
+        print(f"  {label + default:36s} {store.stored_bytes(url, '00') / frames / 1e6:.3f} MB/frame, vertex error "
+              f"{error_mm:.2f} mm, normal error {angle:.3f} deg, reads a frame in {read_ms:.2f} ms")
+
+
+def ingest_seconds(code: Path, root: Path, url: str, workers: int) -> tuple[float, float]:
+    """Wall and CPU seconds (all its processes) of `pipe ingest-kitti` in a fresh process running ``code``'s checkout."""
+    command = [sys.executable, "-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
+               "--out", url, "--workers", str(workers), "--overwrite"]
+    started, used = time.perf_counter(), _children_cpu()
+    result = subprocess.run(command, cwd=code, env={**os.environ, "PYTHONPATH": str(code)}, capture_output=True, text=True)
+    seconds, cpu = time.perf_counter() - started, _children_cpu() - used
+    if result.returncode or not re.search(r"frames/s", result.stdout):
+        raise RuntimeError(result.stdout + result.stderr)
+    return seconds, cpu
+
+
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
 
 
 def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scans", type=int, default=320)
+    parser.add_argument("--scans", default="200,1000", help="Scans of the short and the long end-to-end run.")
+    parser.add_argument("--workers", default="1,2")
+    parser.add_argument("--compare", type=Path, help="Another checkout (e.g. main) measured the same way, interleaved.")
     parser.add_argument("--shared-data", type=Path, default=REPO.parent / "shared" / "data")
+    parser.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--root", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    source = args.shared_data / REAL
-    if not source.is_dir():
-        raise SystemExit(f"{source}: real KITTI frames not found (pass --shared-data)")
-    layout = catalog_layout(load_catalog(REPO / "data_catalog.yaml")["kitti"])
+    if args.stages_only:  # one checkout's in-process figures (run with its PYTHONPATH)
+        print_stages(args.root, Path(tempfile.mkdtemp(dir=args.root.parent)))
+        return
+    if not all((args.shared_data / name).is_dir() for name in REAL):
+        raise SystemExit(f"{args.shared_data}: real KITTI frames {', '.join(REAL)} not found (pass --shared-data)")
+    short, long = (int(n) for n in args.scans.split(","))
+    codes = {"this checkout": REPO} | ({f"{args.compare}": args.compare.resolve()} if args.compare else {})
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        root = repeated_sequence(source, work / "dataset", args.scans)
-        stages = per_stage(root, layout, work)
-        print("per scan (ms): " + ", ".join(f"{k} {v:.2f}" for k, v in stages.items())
-              + f"; sum {sum(stages.values()):.2f} ms = {1e3 / sum(stages.values()):.0f} scans/s on one core")
-        for label, mb, error_mm, read_ms in codec_table(root, layout, work):
-            print(f"codec {label:38s} {mb:.3f} MB/frame, vertex error {error_mm:.2f} mm, "
-                  f"reads a frame (vertex + normal) in {read_ms:.2f} ms")
-        rates = {}
-        for workers in (1, 2):
-            rates[workers], wall = end_to_end(root, str(work / f"e2e-{workers}.zarr"), workers)
-            print(f"end to end, {workers} worker(s): {rates[workers]:.0f} scans/s in the blocks, "
-                  f"{args.scans / wall:.0f} scans/s including cluster start-up ({wall:.1f} s for {args.scans} scans)")
-        print(f"speed-up 1 -> 2 workers: {rates[2] / rates[1]:.2f}x; KITTI 00-10 (23,201 scans) at this rate: "
-              f"{23201 / rates[2] / 60:.1f} min")
+        roots = {n: repeated_sequence(args.shared_data, work / f"dataset-{n}", n) for n in (short, long)}
+        for label, code in codes.items():
+            print(f"in-process stages, {label}:", flush=True)
+            subprocess.run([sys.executable, __file__, "--stages-only", "--root", str(roots[short])],
+                           env={**os.environ, "PYTHONPATH": str(code)}, check=True)
+        if REPO in codes.values():
+            sys.path.insert(0, str(REPO))
+            print("codecs (this checkout):")
+            codec_table(roots[short], work)
+        rates: dict[tuple[str, int], float] = {}
+        for workers in (int(w) for w in args.workers.split(",")):
+            for label, code in codes.items():
+                runs = {n: ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers) for n in (short, long)}
+                (wall_short, cpu_short), (wall_long, cpu_long) = runs[short], runs[long]
+                rates[label, workers] = (long - short) / (wall_long - wall_short)
+                cpu_ms = 1e3 * (cpu_long - cpu_short) / (long - short)
+                print(f"end to end, {label}, {workers} worker(s): {short} scans {wall_short:.1f} s, {long} scans "
+                      f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s ({load()}); CPU {cpu_ms:.2f} ms "
+                      f"a scan (all processes), {workers * 1e3 / cpu_ms:.0f} scans/s on {workers} idle core(s)", flush=True)
+        for label in codes:
+            if (label, 1) in rates and (label, 2) in rates:
+                rate = rates[label, 2]
+                print(f"{label}: 1 -> 2 workers {rate / rates[label, 1]:.2f}x; KITTI 00-10 (23,201 scans) at "
+                      f"{rate:.0f} scans/s: {23201 / rate / 60:.1f} min")
 
 
 if __name__ == "__main__":

@@ -33,6 +33,13 @@ from deeplo.projection import ProjectionParams
 warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3 specification")
 warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part in the Zarr format 3")
 
+try:  # zarrs (`pip install deeplo[fast]`): zarr-python's codec pipeline in Rust, half the CPU per chunk, same stores
+    import zarrs  # noqa: F401 - it falls back to zarr-python's pipeline where it cannot (e.g. fsspec stores)
+except ImportError:
+    pass
+else:
+    zarr.config.set({"codec_pipeline.path": "zarrs.ZarrsCodecPipeline"})
+
 MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
 

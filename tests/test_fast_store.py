@@ -1,0 +1,58 @@
+"""The fast write path stays a standard store: zarrs-written maps read back the same with plain zarr-python."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+import zarr
+
+from deeplo import store
+from deeplo.formats import kitti
+from deeplo.maps import maps_from_points
+from deeplo.normals import NormalParams
+from deeplo.projection import ProjectionParams
+from deeplo.store import FrameTable, GroupLayout, MapCodec
+
+PLAIN_READ = """
+import sys, numpy as np, zarr
+assert "zarrs" not in sys.modules and zarr.config.get("codec_pipeline.path").startswith("zarr.")
+group = zarr.open_group(sys.argv[1], mode="r", use_consolidated=False)["00"]
+np.save(sys.argv[2], group["vertex"][:]); np.save(sys.argv[3], group["normal"][:])
+"""
+
+
+@pytest.fixture(scope="module")
+def real_maps(real_kitti_root):
+    layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=6)
+    sequence = kitti.open_sequence(real_kitti_root, "00")
+    maps = [maps_from_points(kitti.read_scan(path).points, layout) for path in sequence.scan_paths]
+    frames = FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices)
+    return layout, frames, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])}
+
+
+def test_zarrs_written_maps_read_back_the_same_with_plain_zarr_python(real_maps, tmp_path):
+    pytest.importorskip("zarrs", reason="zarrs (the fast extra) is not installed")
+    assert zarr.config.get("codec_pipeline.path") == "zarrs.ZarrsCodecPipeline"  # deeplo.store chose it
+    layout, frames, maps = real_maps
+    url = str(tmp_path / "fast.zarr")
+    store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
+    store.write_block(url, "00", 0, maps)
+    vertex_file, normal_file = tmp_path / "vertex.npy", tmp_path / "normal.npy"
+    subprocess.run([sys.executable, "-c", PLAIN_READ, url, str(vertex_file), str(normal_file)], check=True)
+    plain_vertex, plain_normal = np.load(vertex_file), np.load(normal_file)
+    group = store.open_group(url, "00")
+    np.testing.assert_array_equal(plain_vertex, group["vertex"][:])
+    np.testing.assert_array_equal(plain_normal, group["normal"][:])
+    assert np.abs(plain_vertex - maps["vertex"]).max() <= layout.codec.vertex_step / 2
+    np.testing.assert_array_equal(plain_normal, maps["normal"].astype(np.float16))
+
+
+def test_real_frames_take_at_most_0_30_mb(real_maps, tmp_path):
+    layout, frames, maps = real_maps
+    url = str(tmp_path / "size.zarr")
+    store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
+    store.write_block(url, "00", 0, maps)
+    assert store.stored_bytes(url, "00") / len(frames) <= 0.30e6
