@@ -1,20 +1,26 @@
-"""Training-side benchmark: loader pairs/s, training step time, inference Hz and parameter count.
+"""Training-side benchmark: loader pairs/s over workers, training step time, inference Hz and parameter count.
 
-    python benchmarks/train.py                      # generates a small synthetic KITTI store first
+    python benchmarks/train.py                      # ingests real KITTI scans (repeated) into a store first
     python benchmarks/train.py --store out/kitti.zarr:00 --device cuda
+    python benchmarks/train.py --compare ../main    # the loader of another checkout too, same store, same run
 
-Goals on the 2-core CI machine: >= 500 pairs/s from the loader with 2 workers, and a
-forward pass faster than KISS-ICP on the same CPU (~64 Hz).
+The loader figure is a shuffled `DataLoader` over `FramePairs` (batch 8, the store on local disk) for
+each worker count. Goals on the 2-core machine: >= 1000 pairs/s with 2 workers, and a forward pass
+faster than KISS-ICP on the same CPU (~64 Hz). The load average is printed with each loader figure.
 """
 
 from __future__ import annotations
 
+import os
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import click
+import psutil
 import torch
 from torch.utils.data import DataLoader
 
@@ -27,25 +33,51 @@ from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 
 
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared" / "data"
+
+
 def generated_store(folder: Path, frames: int) -> str:
-    """A synthetic KITTI sequence, ingested with `pipe ingest-kitti` (the catalog's projection)."""
+    """Real KITTI scans repeated to ``frames`` (synthetic ones without ../shared/data), ingested with `pipe ingest-kitti`."""
+    sys.path.insert(0, str(Path(__file__).parent))
+    from ingest import REAL, repeated_sequence  # benchmarks/ingest.py, next to this file
+
     root, url = folder / "kitti", str(folder / "kitti.zarr")
-    write_kitti_sequence(root, "00", n_frames=frames, seed=0)
+    if all((SHARED / name).is_dir() for name in REAL):
+        repeated_sequence(SHARED, root, frames)
+    else:
+        write_kitti_sequence(root, "00", n_frames=frames, seed=0)
     pipe(["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--workers", "2"], standalone_mode=False)
     return url
 
 
-def loader_rate(data: FramePairs, workers: int, batch_size: int, seconds: float) -> float:
-    """Pairs/s over whole epochs of a shuffled DataLoader (at least ``seconds`` of reading)."""
+def loader_rates(groups: list[tuple[str, str]], workers: list[int], batch_size: int, seconds: float) -> None:
+    """Print the loader's pairs/s for each worker count."""
+    data = FramePairs(groups)
+    for count in workers:
+        rate, cpu_ms = loader_rate(data, count, batch_size, seconds)
+        cores = max(count, 1)
+        print(f"  loader, {count} workers, batch {batch_size}: {rate:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
+              f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)", flush=True)
+
+
+def loader_rate(data: FramePairs, workers: int, batch_size: int, seconds: float) -> tuple[float, float]:
+    """Pairs/s over whole epochs of a shuffled DataLoader (at least ``seconds`` of reading), and CPU ms a pair."""
     sampler = EpochSampler(len(data), batch_size, seed=0)
     loader = DataLoader(data, batch_size=batch_size, sampler=sampler, num_workers=workers, persistent_workers=workers > 0)
     next(iter(loader))  # start the workers
-    pairs, started, epoch = 0, time.perf_counter(), 0
+    pairs, started, epoch, used = 0, time.perf_counter(), 0, _cpu_seconds()
     while time.perf_counter() - started < seconds:
         epoch += 1
         sampler.set_epoch(epoch)
         pairs += sum(len(batch["index"]) for batch in loader)
-    return pairs / (time.perf_counter() - started)
+    return pairs / (time.perf_counter() - started), 1e3 * (_cpu_seconds() - used) / pairs
+
+
+def _cpu_seconds() -> float:
+    """CPU seconds of this process and its children (the loader's workers) so far."""
+    me = psutil.Process()
+    return sum(sum(p.cpu_times()[:2]) for p in (me, *me.children(recursive=True)))
 
 
 def step_seconds(model: DeepLO, batch: dict, mode: str, device: torch.device, steps: int, projection) -> float:
@@ -86,22 +118,35 @@ def forward_seconds(model: DeepLO, batch: dict, device: torch.device, repeats: i
 
 @click.command()
 @click.option("--store", "spec", metavar="STORE[:group,...]", help="Store groups to read. Default: generate one.")
-@click.option("--frames", default=64, show_default=True, help="Frames of the generated sequence.")
+@click.option("--frames", default=512, show_default=True, help="Frames of the generated store.")
 @click.option("--batch-size", default=8, show_default=True)
 @click.option("--seconds", default=8.0, show_default=True, help="Reading time per loader measurement.")
 @click.option("--steps", default=5, show_default=True, help="Timed training steps per mode.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
 @click.option("--threads", default=1, show_default=True, help="Torch intra-op threads (on the shared 2-core CI machine a 2nd thread made steps 10-60x slower).")
-def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, steps: int, device: str, threads: int) -> None:
+@click.option("--workers", "worker_counts", default="0,1,2", show_default=True, help="Loader worker counts to measure.")
+@click.option("--compare", type=click.Path(file_okay=False, exists=True, path_type=Path),
+              help="Another checkout (e.g. main): its loader on the same store, measured in the same run.")
+@click.option("--loader-only", is_flag=True, hidden=True)
+def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, steps: int, device: str, threads: int,
+              worker_counts: str, compare: Path | None, loader_only: bool) -> None:
     """Print loader, training-step and inference figures of the default DeepLO configuration."""
     torch.set_num_threads(threads)
+    workers = [int(w) for w in worker_counts.split(",")]
+    if loader_only:  # one checkout's loader figures (run with its PYTHONPATH)
+        loader_rates(parse_data(spec), workers, batch_size, seconds)
+        return
     with tempfile.TemporaryDirectory() as folder:
-        groups = parse_data(spec) if spec else [(generated_store(Path(folder), frames), "00")]
+        spec = spec or f"{generated_store(Path(folder), frames)}:00"
+        groups = parse_data(spec)
         data = FramePairs(groups)
         height, width = data.projection.height, data.projection.width
         print(f"store: {len(data)} pairs of {height} x {width} maps, {torch.get_num_threads()} torch threads, device {device}")
-        for workers in (0, 2):
-            print(f"loader, {workers} workers: {loader_rate(data, workers, batch_size, seconds):8.1f} pairs/s")
+        for label, code in {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})}.items():
+            print(f"{label}:", flush=True)
+            subprocess.run([sys.executable, __file__, "--store", spec, "--loader-only", "--workers", worker_counts,
+                            "--batch-size", str(batch_size), "--seconds", str(seconds)],
+                           env={**os.environ, "PYTHONPATH": str(code)}, cwd=code, check=True)
         batch = next(iter(DataLoader(data, batch_size=batch_size, shuffle=True)))
     dev = torch.device(device)
     torch.manual_seed(0)

@@ -14,19 +14,20 @@ whose ``done`` flag is set. All groups must share projection and normal paramete
 The dataset holds only paths and small per-pair tables, so it pickles to DataLoader
 workers; each process opens the Zarr arrays itself on first use (zarr 3 runs an
 asyncio loop on a thread, and arrays inherited through ``fork`` must not be reused).
+A batch reads each of its frames once, with one orthogonal selection per group and map
+array (zarr fetches and decodes those chunks concurrently; zarrs, when installed, in Rust).
 """
 
 from __future__ import annotations
 
-import asyncio
+import contextlib
 import os
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset
-from zarr.core.sync import sync
+from torch.utils.data import Dataset, get_worker_info
 
 from deeplo import store
 from deeplo.geometry import relative
@@ -66,13 +67,14 @@ class FramePairs(Dataset):
         return self.__getitems__([index])[0]
 
     def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
-        """Samples of a batch; all their map chunks are read concurrently, in one zarr call."""
+        """Samples of a batch; each frame they need is read once."""
         arrays = self._open()
         pairs = [(int(i), *map(int, self.pairs[i])) for i in indices]  # (index, group, t, t+k)
-        frames = sorted({(g, t) for _, g, t, _ in pairs} | {(g, t1) for _, g, _, t1 in pairs})
-        reads = [arrays[g][name].getitem(t) for g, t in frames for name in store.MAP_ARRAYS]
-        maps = iter(sync(_gather(reads)))
-        stacked = {frame: torch.from_numpy(np.concatenate([next(maps), next(maps)])) for frame in frames}
+        stacked: dict[tuple[int, int], torch.Tensor] = {}
+        for g in sorted({g for _, g, _, _ in pairs}):
+            rows = sorted({t for _, h, t, _ in pairs if h == g} | {t1 for _, h, _, t1 in pairs if h == g})
+            maps = np.concatenate([arrays[g][name].oindex[rows] for name in store.MAP_ARRAYS], axis=1, dtype=np.float32)
+            stacked.update(zip(((g, row) for row in rows), torch.from_numpy(maps)))
         return [
             {
                 "frame_t": stacked[g, t],
@@ -85,25 +87,21 @@ class FramePairs(Dataset):
         ]
 
     def _open(self) -> list[dict[str, Any]]:
-        """The maps' zarr ``AsyncArray``s, opened once per process (never reuse arrays inherited through fork).
+        """The map arrays of every group, opened once per process (never reuse arrays inherited through fork).
 
-        Reading through the async arrays lets one ``sync`` call fetch and decode all chunks of
-        a batch concurrently: ~5x the pairs/s of one blocking read per frame and array.
+        DataLoader workers read through zarrs when installed (`store.fast_codecs`; they never fork), the
+        main process through zarr-python, so that it can still start workers afterwards.
         """
         if self._pid != os.getpid():
-            self._arrays = [
-                {name: store.open_group(url, group)[name]._async_array for name in store.MAP_ARRAYS}
-                for url, group in self.groups
-            ]
+            fast = store.fast_codecs() if get_worker_info() is not None else contextlib.nullcontext()
+            with fast:
+                self._arrays = [{name: store.open_group(url, group)[name] for name in store.MAP_ARRAYS}
+                                for url, group in self.groups]
             self._pid = os.getpid()
         return self._arrays
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_arrays": None, "_pid": None}
-
-
-async def _gather(reads: list) -> list:
-    return await asyncio.gather(*reads)
 
 
 def _shared_parameters(layouts: dict[str, store.GroupLayout]) -> tuple[ProjectionParams, NormalParams]:

@@ -13,9 +13,12 @@ is either fully written and marked, or rewritten on the next run.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib.util
 import json
 import warnings
+from collections.abc import Iterator
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -32,13 +35,7 @@ from deeplo.projection import ProjectionParams
 # with zarr-python (the only reader deeplo needs), which warns about them on every open.
 warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3 specification")
 warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part in the Zarr format 3")
-
-try:  # zarrs (`pip install deeplo[fast]`): zarr-python's codec pipeline in Rust, half the CPU per chunk, same stores
-    import zarrs  # noqa: F401 - it falls back to zarr-python's pipeline where it cannot (e.g. fsspec stores)
-except ImportError:
-    pass
-else:
-    zarr.config.set({"codec_pipeline.path": "zarrs.ZarrsCodecPipeline"})
+FAST_PIPELINE = "zarrs.ZarrsCodecPipeline"  # zarr-python's codec pipeline in Rust (`pip install deeplo[fast]`)
 
 MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
@@ -134,6 +131,21 @@ def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Gro
     """
     local = url.removeprefix("file://")
     return zarr.open_group(local, mode=mode, use_consolidated=None if consolidated else False)
+
+
+@contextlib.contextmanager
+def fast_codecs() -> Iterator[None]:
+    """Arrays opened inside read and write through zarrs when it is installed: half the CPU per chunk, same stores.
+
+    Only for processes that never fork afterwards (Dask and DataLoader workers): once zarrs' Rust
+    thread pool runs, a forked child hangs on its first read. zarrs falls back to zarr-python's
+    pipeline where it cannot (fsspec stores such as s3://).
+    """
+    if importlib.util.find_spec("zarrs") is None:
+        yield
+        return
+    with zarr.config.set({"codec_pipeline.path": FAST_PIPELINE}):
+        yield
 
 
 def open_group(url: str, group: str) -> zarr.Group:

@@ -1,4 +1,7 @@
-"""The fast write path stays a standard store: zarrs-written maps read back the same with plain zarr-python."""
+"""The fast write path stays a standard store: zarrs-written maps read back the same with plain zarr-python.
+
+zarrs runs only in processes that never fork (Dask and DataLoader workers), so the writes run in a subprocess.
+"""
 
 from __future__ import annotations
 
@@ -7,7 +10,6 @@ import sys
 
 import numpy as np
 import pytest
-import zarr
 
 from deeplo import store
 from deeplo.formats import kitti
@@ -35,11 +37,19 @@ def real_maps(real_kitti_root):
 
 def test_zarrs_written_maps_read_back_the_same_with_plain_zarr_python(real_maps, tmp_path):
     pytest.importorskip("zarrs", reason="zarrs (the fast extra) is not installed")
-    assert zarr.config.get("codec_pipeline.path") == "zarrs.ZarrsCodecPipeline"  # deeplo.store chose it
     layout, frames, maps = real_maps
     url = str(tmp_path / "fast.zarr")
     store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
-    store.write_block(url, "00", 0, maps)
+    code = """
+import sys, numpy as np, zarr
+from deeplo import store
+maps = dict(np.load(sys.argv[2]))
+with store.fast_codecs():
+    assert zarr.config.get("codec_pipeline.path") == store.FAST_PIPELINE
+    store.write_block(sys.argv[1], "00", 0, maps)
+"""
+    np.savez(tmp_path / "maps.npz", **maps)
+    subprocess.run([sys.executable, "-c", code, url, str(tmp_path / "maps.npz")], check=True)  # never forks
     vertex_file, normal_file = tmp_path / "vertex.npy", tmp_path / "normal.npy"
     subprocess.run([sys.executable, "-c", PLAIN_READ, url, str(vertex_file), str(normal_file)], check=True)
     plain_vertex, plain_normal = np.load(vertex_file), np.load(normal_file)
