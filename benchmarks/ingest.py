@@ -13,6 +13,7 @@ with each figure: on a shared machine, figures taken under load are slower.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import re
 import resource
@@ -98,7 +99,11 @@ def numpy_normals(vertex: np.ndarray, params) -> np.ndarray:
 
 
 def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
-    """Milliseconds per scan of read, projection, normals and write in this process, and plain numpy's."""
+    """CPU milliseconds per scan of read, projection, normals and write in this process, and plain numpy's.
+
+    CPU time, not wall time: on a shared machine it is what a core of one's own would take (the write
+    counts every thread of the process, zarr encodes on its own threads).
+    """
     from deeplo import store
     from deeplo.catalog import layout as catalog_layout
     from deeplo.catalog import load_catalog
@@ -119,28 +124,29 @@ def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
     compute_normals(project(warm, layout.projection)[0], layout.normals)  # compile or load the kernels once
     timings = dict.fromkeys(("read", "projection", "normals", "write", "numpy projection", "numpy normals"), 0.0)
     for i, path in enumerate(sequence.scan_paths[:n]):
-        t0 = time.perf_counter()
+        t0 = time.thread_time()
         points = kitti.read_scan(path).points
-        t1 = time.perf_counter()
+        t1 = time.thread_time()
         maps["vertex"][i] = project(points, layout.projection)[0]
-        t2 = time.perf_counter()
+        t2 = time.thread_time()
         maps["normal"][i] = compute_normals(maps["vertex"][i], layout.normals)
-        t3 = time.perf_counter()
+        t3 = time.thread_time()
         timings["read"] += t1 - t0
         timings["projection"] += t2 - t1
         timings["normals"] += t3 - t2
         if i < 8:  # plain numpy is slow: a few scans
-            t4 = time.perf_counter()
+            t4 = time.thread_time()
             vertex = numpy_project(points, layout.projection)
-            t5 = time.perf_counter()
+            t5 = time.thread_time()
             numpy_normals(vertex, layout.normals)
             timings["numpy projection"] += (t5 - t4) * n / 8
-            timings["numpy normals"] += (time.perf_counter() - t5) * n / 8
-    t0 = time.perf_counter()
-    for start in range(0, n, layout.frames_per_block):
-        stop = start + layout.frames_per_block
-        store.write_block(url, "00", start, {k: v[start:stop] for k, v in maps.items()})
-    timings["write"] = time.perf_counter() - t0
+            timings["numpy normals"] += (time.thread_time() - t5) * n / 8
+    t0 = time.process_time()
+    with getattr(store, "fast_codecs", contextlib.nullcontext)():  # as the ingest's workers write (where it exists)
+        for start in range(0, n, layout.frames_per_block):
+            stop = start + layout.frames_per_block
+            store.write_block(url, "00", start, {k: v[start:stop] for k, v in maps.items()})
+    timings["write"] = time.process_time() - t0
     return {k: 1e3 * v / n for k, v in timings.items()}
 
 
@@ -148,7 +154,7 @@ def print_stages(root: Path, work: Path) -> None:
     s = per_stage(root, work)
     ours = sum(s[k] for k in ("read", "projection", "normals", "write"))
     plain = s["read"] + s["numpy projection"] + s["numpy normals"] + s["write"]
-    print(f"  per scan (ms): read {s['read']:.2f}, projection {s['projection']:.2f}, normals {s['normals']:.2f}, "
+    print(f"  CPU per scan (ms): read {s['read']:.2f}, projection {s['projection']:.2f}, normals {s['normals']:.2f}, "
           f"write {s['write']:.2f}; sum {ours:.2f} = {1e3 / ours:.0f} scans/s on one core ({load()})")
     print(f"  plain numpy: projection {s['numpy projection']:.2f}, normals {s['numpy normals']:.2f}; "
           f"sum {plain:.2f} = {1e3 / plain:.1f} scans/s: the kernels are {plain / ours:.0f}x that")
@@ -182,10 +188,10 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
         store.write_block(url, "00", 0, maps)
         group = store.open_store(url, consolidated=False)["00"]
         error_mm = 1e3 * float(np.abs(group["vertex"][:] - maps["vertex"]).max())
-        stored = group["normal"][:].astype(np.float64)
-        has = np.abs(maps["normal"]).sum(axis=1) > 0
-        cosine = (stored * maps["normal"]).sum(axis=1)[has] / np.linalg.norm(stored, axis=1)[has]
-        angle = float(np.degrees(np.arccos(np.clip(cosine, -1, 1))).max())
+        stored, exact = (np.moveaxis(a, 1, -1).astype(np.float64) for a in (group["normal"][:], maps["normal"]))
+        has = np.abs(exact).sum(axis=-1) > 0
+        cross, dot = np.linalg.norm(np.cross(stored, exact), axis=-1), (stored * exact).sum(axis=-1)
+        angle = float(np.degrees(np.arctan2(cross, dot))[has].max())
         t0 = time.perf_counter()
         for i in range(frames):
             group["vertex"][i], group["normal"][i]
