@@ -20,14 +20,13 @@ array (zarr fetches and decodes those chunks concurrently; zarrs, when installed
 
 from __future__ import annotations
 
-import contextlib
 import os
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 import torch
-from torch.utils.data import Dataset, get_worker_info
+from torch.utils.data import Dataset
 
 from deeplo import store
 from deeplo.geometry import relative
@@ -89,12 +88,11 @@ class FramePairs(Dataset):
     def _open(self) -> list[dict[str, Any]]:
         """The map arrays of every group, opened once per process (never reuse arrays inherited through fork).
 
-        DataLoader workers read through zarrs when installed (`store.fast_codecs`; they never fork), the
-        main process through zarr-python, so that it can still start workers afterwards.
+        DataLoader workers read through zarrs when installed (`store.fast_codecs`), the main process
+        through zarr-python, so that it can still start workers afterwards.
         """
         if self._pid != os.getpid():
-            fast = store.fast_codecs() if get_worker_info() is not None else contextlib.nullcontext()
-            with fast:
+            with store.fast_codecs():
                 self._arrays = [{name: store.open_group(url, group)[name] for name in store.MAP_ARRAYS}
                                 for url, group in self.groups]
             self._pid = os.getpid()

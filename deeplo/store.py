@@ -17,6 +17,7 @@ import contextlib
 import hashlib
 import importlib.util
 import json
+import multiprocessing
 import warnings
 from collections.abc import Iterator
 from dataclasses import asdict, dataclass
@@ -135,13 +136,15 @@ def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Gro
 
 @contextlib.contextmanager
 def fast_codecs() -> Iterator[None]:
-    """Arrays opened inside read and write through zarrs when it is installed: half the CPU per chunk, same stores.
+    """Arrays opened inside read and write through zarrs, when installed, in worker processes: half the CPU per chunk.
 
-    Only for processes that never fork afterwards (Dask and DataLoader workers): once zarrs' Rust
-    thread pool runs, a forked child hangs on its first read. zarrs falls back to zarr-python's
-    pipeline where it cannot (fsspec stores such as s3://).
+    Only in processes multiprocessing started (Dask's workers, DataLoader workers), which fork no
+    children: once zarrs' Rust thread pool runs in a process, the children it forks hang on their
+    first read, so a top-level process (a training script, a test run, a threads-only Dask client)
+    keeps zarr-python's pipeline. zarrs falls back to it where it cannot (fsspec stores: s3://).
+    The store is the same either way.
     """
-    if importlib.util.find_spec("zarrs") is None:
+    if multiprocessing.parent_process() is None or importlib.util.find_spec("zarrs") is None:
         yield
         return
     with zarr.config.set({"codec_pipeline.path": FAST_PIPELINE}):

@@ -78,6 +78,6 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
                       inside=stats.points - stats.outside_vertical - stats.outside_horizontal)
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
-    with store.fast_codecs():  # a Dask worker process, which never forks
+    with store.fast_codecs():  # zarrs in a Dask worker process
         store.write_block(url, group, start, maps)
     return counts

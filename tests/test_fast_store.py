@@ -1,6 +1,6 @@
 """The fast write path stays a standard store: zarrs-written maps read back the same with plain zarr-python.
 
-zarrs runs only in processes that never fork (Dask and DataLoader workers), so the writes run in a subprocess.
+zarrs runs only in worker processes (Dask's, the DataLoader's), so the writes run in one.
 """
 
 from __future__ import annotations
@@ -17,6 +17,22 @@ from deeplo.maps import maps_from_points
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.store import FrameTable, GroupLayout, MapCodec
+
+FAST_WRITE = """
+import multiprocessing, sys, numpy as np, zarr
+from deeplo import store
+
+def write():  # in a worker process, as Dask's and the DataLoader's
+    with store.fast_codecs():
+        assert zarr.config.get("codec_pipeline.path") == store.FAST_PIPELINE
+        store.write_block(sys.argv[1], "00", 0, dict(np.load(sys.argv[2])))
+
+with store.fast_codecs():  # a top-level process keeps zarr-python's pipeline (it may fork)
+    assert zarr.config.get("codec_pipeline.path") != store.FAST_PIPELINE
+worker = multiprocessing.get_context("fork").Process(target=write)
+worker.start(); worker.join()
+sys.exit(worker.exitcode)
+"""
 
 PLAIN_READ = """
 import sys, numpy as np, zarr
@@ -40,16 +56,8 @@ def test_zarrs_written_maps_read_back_the_same_with_plain_zarr_python(real_maps,
     layout, frames, maps = real_maps
     url = str(tmp_path / "fast.zarr")
     store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
-    code = """
-import sys, numpy as np, zarr
-from deeplo import store
-maps = dict(np.load(sys.argv[2]))
-with store.fast_codecs():
-    assert zarr.config.get("codec_pipeline.path") == store.FAST_PIPELINE
-    store.write_block(sys.argv[1], "00", 0, maps)
-"""
     np.savez(tmp_path / "maps.npz", **maps)
-    subprocess.run([sys.executable, "-c", code, url, str(tmp_path / "maps.npz")], check=True)  # never forks
+    subprocess.run([sys.executable, "-c", FAST_WRITE, url, str(tmp_path / "maps.npz")], check=True)
     vertex_file, normal_file = tmp_path / "vertex.npy", tmp_path / "normal.npy"
     subprocess.run([sys.executable, "-c", PLAIN_READ, url, str(vertex_file), str(normal_file)], check=True)
     plain_vertex, plain_normal = np.load(vertex_file), np.load(normal_file)

@@ -119,3 +119,10 @@ def test_generated_ground_and_facade_normals_match_the_scene():
         assert chosen.sum() > 500
         assert np.median(errors[chosen]) < 1.0, label
         assert np.percentile(errors[chosen], 80) < 2.0, label
+
+
+def test_normals_fill_a_given_buffer(real_kitti_root):
+    vertex, _ = project(kitti.read_scan(real_kitti_root / "sequences/00/velodyne/000001.bin").points, PARAMS)
+    out = np.full_like(vertex, 7.0)  # stale content is overwritten, invalid pixels included
+    assert compute_normals(vertex, NORMALS, out=out) is out
+    np.testing.assert_array_equal(out, compute_normals(vertex, NORMALS))

@@ -74,3 +74,14 @@ def test_real_scan_vertices_are_raw_points_and_nearest(real_kitti_root):
     # KITTI's HDL-64E reaches about +2 deg up and -25 deg down: a few percent fall outside 2..-24 deg
     assert 0.0 < stats.share_outside_vertical < 0.1
     assert valid.mean() > 0.8
+
+
+def test_projection_fills_a_given_buffer_and_refuses_a_wrong_one(real_kitti_root):
+    points = kitti.read_scan(real_kitti_root / "sequences/00/velodyne/000001.bin").points
+    expected, _ = project(points, PARAMS)
+    out = np.full((3, PARAMS.height, PARAMS.width), 7.0, np.float32)  # stale content is overwritten
+    vertex, _ = project(points, PARAMS, out=out)
+    assert vertex is out
+    np.testing.assert_array_equal(out, expected)
+    with pytest.raises(ValueError, match="C-contiguous float32"):
+        project(points, PARAMS, out=np.zeros((3, PARAMS.height, PARAMS.width), np.float64))
