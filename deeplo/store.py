@@ -74,6 +74,13 @@ class MapCodec:
         """The stored dtype of a map array (what a reader gets)."""
         return "float16" if self.name == "quantized" and array_name == "normal" else "float32"
 
+    def on_grid(self, array_name: str, values: np.ndarray) -> np.ndarray:
+        """Quantized vertices snapped to their grid, rounding half to even as numcodecs does: then every codec
+        pipeline (zarr-python's, zarrs') encodes the same integers. Other arrays as they are."""
+        if self.name != "quantized" or array_name != "vertex":
+            return values
+        return np.round(values / np.float32(self.vertex_step)) * np.float32(self.vertex_step)
+
     def max_abs(self, array_name: str) -> float:
         """Largest vertex magnitude the encoding represents (inf when lossless)."""
         quantized_vertex = self.name == "quantized" and array_name == "vertex"
@@ -230,7 +237,7 @@ def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray]) -
                 f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
                 f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
             )
-        target[name][start:stop] = maps[name]
+        target[name][start:stop] = codec.on_grid(name, maps[name])
     target["done"][start:stop] = True
     return int(sum(maps[name].nbytes for name in MAP_ARRAYS))
 
