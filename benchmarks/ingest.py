@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import multiprocessing
 import os
 import re
 import resource
@@ -227,8 +228,12 @@ def run() -> None:
     parser.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
     parser.add_argument("--root", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
-    if args.stages_only:  # one checkout's in-process figures (run with its PYTHONPATH)
-        print_stages(args.root, Path(tempfile.mkdtemp(dir=args.root.parent)))
+    if args.stages_only:  # one checkout's in-process figures (run with its PYTHONPATH), in a worker process as
+        # the ingest's tasks run (zarrs, when installed, writes only in worker processes: `store.fast_codecs`)
+        worker = multiprocessing.get_context("spawn").Process(
+            target=print_stages, args=(args.root, Path(tempfile.mkdtemp(dir=args.root.parent))))
+        worker.start()
+        worker.join()
         return
     if not all((args.shared_data / name).is_dir() for name in REAL):
         raise SystemExit(f"{args.shared_data}: real KITTI frames {', '.join(REAL)} not found (pass --shared-data)")

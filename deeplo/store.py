@@ -79,7 +79,10 @@ class MapCodec:
         pipeline (zarr-python's, zarrs') encodes the same integers. Other arrays as they are."""
         if self.name != "quantized" or array_name != "vertex":
             return values
-        return np.round(values / np.float32(self.vertex_step)) * np.float32(self.vertex_step)
+        snapped = values / np.float32(self.vertex_step)  # one new array, then in place
+        np.round(snapped, out=snapped)
+        snapped *= np.float32(self.vertex_step)
+        return snapped
 
     def max_abs(self, array_name: str) -> float:
         """Largest vertex magnitude the encoding represents (inf when lossless)."""
