@@ -17,11 +17,12 @@ raise `deeplo.store.StoreError`, one line naming the store, group and frame.
 The dataset holds only paths and small per-pair tables, so it pickles to DataLoader
 workers; each process opens the Zarr arrays itself on first use (zarr 3 runs an
 asyncio loop on a thread, and arrays inherited through ``fork`` must not be reused).
+A batch reads each of its frames once, with one orthogonal selection per group and map
+array (zarr fetches and decodes those chunks concurrently; zarrs, when installed, in Rust).
 """
 
 from __future__ import annotations
 
-import asyncio
 import os
 from collections.abc import Sequence
 from typing import Any
@@ -29,7 +30,6 @@ from typing import Any
 import numpy as np
 import torch
 from torch.utils.data import Dataset
-from zarr.core.sync import sync
 
 from deeplo import store
 from deeplo.geometry import relative
@@ -73,20 +73,13 @@ class FramePairs(Dataset):
         return self.__getitems__([index])[0]
 
     def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
-        """Samples of a batch; all their map chunks are read concurrently, in one zarr call."""
-        arrays = self._open()
+        """Samples of a batch; each frame they need is read once."""
         pairs = [(int(i), *map(int, self.pairs[i])) for i in indices]  # (index, group, t, t+k)
-        frames = sorted({(g, t) for _, g, t, _ in pairs} | {(g, t1) for _, g, _, t1 in pairs})
-        reads = [arrays[g][name].getitem(t) for g, t in frames for name in store.MAP_ARRAYS]
-        results = sync(_gather(reads))
-        for k, result in enumerate(results):
-            if isinstance(result, BaseException):
-                (g, t), name = frames[k // len(store.MAP_ARRAYS)], store.MAP_ARRAYS[k % len(store.MAP_ARRAYS)]
-                url, group = self.groups[g]
-                raise store.StoreError(f"{url}/{group}: frame {t} {name}: chunk does not decode "
-                                       f"({store.chunk_error(result)}); rerun the stage that built the store to rewrite it")
-        maps = iter(results)
-        stacked = {frame: torch.from_numpy(np.concatenate([next(maps), next(maps)])) for frame in frames}
+        stacked: dict[tuple[int, int], torch.Tensor] = {}
+        for g in sorted({g for _, g, _, _ in pairs}):
+            rows = sorted({t for _, h, t, _ in pairs if h == g} | {t1 for _, h, _, t1 in pairs if h == g})
+            maps = np.concatenate([self._read(g, name, rows) for name in store.MAP_ARRAYS], axis=1, dtype=np.float32)
+            stacked.update(zip(((g, row) for row in rows), torch.from_numpy(maps)))
         return [
             {
                 "frame_t": stacked[g, t],
@@ -99,25 +92,35 @@ class FramePairs(Dataset):
         ]
 
     def _open(self) -> list[dict[str, Any]]:
-        """The maps' zarr ``AsyncArray``s, opened once per process (never reuse arrays inherited through fork).
+        """The map arrays of every group, opened once per process (never reuse arrays inherited through fork).
 
-        Reading through the async arrays lets one ``sync`` call fetch and decode all chunks of
-        a batch concurrently: ~5x the pairs/s of one blocking read per frame and array.
+        DataLoader workers read through zarrs when installed (`store.fast_codecs`), the main process
+        through zarr-python, so that it can still start workers afterwards.
         """
         if self._pid != os.getpid():
-            self._arrays = [
-                {name: store.open_group(url, group)[name]._async_array for name in store.MAP_ARRAYS}
-                for url, group in self.groups
-            ]
+            with store.fast_codecs():
+                self._arrays = [{name: store.open_group(url, group)[name] for name in store.MAP_ARRAYS}
+                                for url, group in self.groups]
             self._pid = os.getpid()
         return self._arrays
 
+    def _read(self, g: int, name: str, rows: list[int]) -> np.ndarray:
+        """Rows of one map array of group ``g``; a chunk that does not decode is one error naming its frame."""
+        array = self._open()[g][name]
+        try:
+            return array.oindex[rows]
+        except Exception:  # noqa: BLE001 - find the frame whose chunk it is
+            for row in rows:
+                try:
+                    array[row]
+                except Exception as error:  # noqa: BLE001
+                    url, group = self.groups[g]
+                    raise store.StoreError(f"{url}/{group}: frame {row} {name}: chunk does not decode "
+                                           f"({store.chunk_error(error)}); rerun the stage that built the store to rewrite it") from None
+            raise
+
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_arrays": None, "_pid": None}
-
-
-async def _gather(reads: list) -> list:
-    return await asyncio.gather(*reads, return_exceptions=True)
 
 
 def _shared_parameters(layouts: dict[str, store.GroupLayout]) -> tuple[ProjectionParams, NormalParams]:

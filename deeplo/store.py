@@ -19,11 +19,14 @@ records a digest of the raw inputs it was built from (``inputs``), so a changed 
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import importlib.util
 import json
+import multiprocessing
 import os
 import warnings
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +46,7 @@ from deeplo.projection import ProjectionParams
 # with zarr-python (the only reader deeplo needs), which warns about them on every open.
 warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3 specification")
 warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part in the Zarr format 3")
+FAST_PIPELINE = "zarrs.ZarrsCodecPipeline"  # zarr-python's codec pipeline in Rust (`pip install deeplo[fast]`)
 
 MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
@@ -98,6 +102,16 @@ class MapCodec:
     def dtype(self, array_name: str) -> str:
         """The stored dtype of a map array (what a reader gets)."""
         return "float16" if self.name == "quantized" and array_name == "normal" else "float32"
+
+    def on_grid(self, array_name: str, values: np.ndarray) -> np.ndarray:
+        """Quantized vertices snapped to their grid, rounding half to even as numcodecs does: then every codec
+        pipeline (zarr-python's, zarrs') encodes the same integers. Other arrays as they are."""
+        if self.name != "quantized" or array_name != "vertex":
+            return values
+        snapped = values / np.float32(self.vertex_step)  # one new array, then in place
+        np.round(snapped, out=snapped)
+        snapped *= np.float32(self.vertex_step)
+        return snapped
 
     def max_abs(self, array_name: str) -> float:
         """Largest vertex magnitude the encoding represents (inf when lossless)."""
@@ -187,6 +201,23 @@ def use_storage_options(options: Mapping[str, Any], protocol: str = "s3") -> Non
     merged = {**fsspec.config.conf.get(protocol, {}), **options}
     fsspec.config.conf[protocol] = merged
     os.environ[f"FSSPEC_{protocol.upper()}"] = json.dumps(merged)
+
+
+@contextlib.contextmanager
+def fast_codecs() -> Iterator[None]:
+    """Arrays opened inside read and write through zarrs, when installed, in worker processes: half the CPU per chunk.
+
+    Only in processes multiprocessing started (Dask's workers, DataLoader workers), which fork no
+    children: once zarrs' Rust thread pool runs in a process, the children it forks hang on their
+    first read, so a top-level process (a training script, a test run, a threads-only Dask client)
+    keeps zarr-python's pipeline. zarrs falls back to it where it cannot (fsspec stores: s3://).
+    The store is the same either way.
+    """
+    if multiprocessing.parent_process() is None or importlib.util.find_spec("zarrs") is None:
+        yield
+        return
+    with zarr.config.set({"codec_pipeline.path": FAST_PIPELINE}):
+        yield
 
 
 def open_group(url: str, group: str) -> zarr.Group:
@@ -299,7 +330,7 @@ def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], o
                     f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
                     f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
                 )
-            target[name][start:stop] = maps[name]
+            target[name][start:stop] = codec.on_grid(name, maps[name])
         if occupied is not None and "occupied" in target:
             target["occupied"][start:stop] = occupied
         target["done"][start:stop] = True

@@ -104,5 +104,6 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
                       beyond_range=int((~kept).sum()))
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
-    store.write_block(url, group, start, maps, occupied)
+    with store.fast_codecs():  # zarrs in a Dask worker process
+        store.write_block(url, group, start, maps, occupied)
     return counts

@@ -9,13 +9,7 @@ from pathlib import Path
 import click
 import numpy as np
 
-from deeplo import store
-from deeplo.figures import plot_landscape, plot_maps, plot_point_map
-from deeplo.infer import predict_pair, resolve_device
-from deeplo.train import load_model
-from deeplo.landscape import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP, loss_landscape, perturbation_grid, perturbation_of
-from deeplo.pointmap import accumulate, time_colours, write_ply
-from deeplo.trajectories import group_poses, read_trajectory
+from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from pipelines import common
 
 
@@ -43,6 +37,8 @@ def _slices(text: str) -> list[tuple[str, str]]:
 
 def _frame(data: str, group: str, row: int) -> np.ndarray:
     """The (6, H, W) network input of a store row: vertex stacked on normal."""
+    from deeplo import store
+
     return np.concatenate(store.read_frame(data, group, row))
 
 
@@ -67,6 +63,13 @@ def _frame(data: str, group: str, row: int) -> np.ndarray:
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
+    from deeplo import store
+    from deeplo.figures import plot_landscape
+    from deeplo.infer import predict_pair, resolve_device
+    from deeplo.landscape import loss_landscape, perturbation_grid, perturbation_of
+    from deeplo.train import load_model
+    from deeplo.trajectories import group_poses
+
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
     data, (group,) = common.data_groups(data, sequences, single=True)
@@ -113,6 +116,9 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
 def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
     data, (group,) = common.data_groups(data, sequences, single=True)
+    from deeplo import store
+    from deeplo.figures import plot_maps
+
     node = store.open_group(data, group)
     if frame >= node["vertex"].shape[0]:
         raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
@@ -135,6 +141,11 @@ def map_command(pred: Path, data: str, sequences: str | None, every: int | None,
                 out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
     data, (group,) = common.data_groups(data, sequences, single=True)
+    from deeplo import store
+    from deeplo.figures import plot_point_map
+    from deeplo.pointmap import accumulate, time_colours, write_ply
+    from deeplo.trajectories import group_poses, read_trajectory
+
     pred = pred / f"{group}.txt" if pred.is_dir() else pred
     poses, rows = read_trajectory(pred, group_poses(data, group))
     every = every or max(1, math.ceil(len(rows) / 200))

@@ -8,10 +8,7 @@ import click
 import numpy as np
 from tqdm import tqdm
 
-from deeplo.baselines import BASELINES, run_baseline
-from deeplo.infer import check_group, predict_motions, resolve_device
-from deeplo.train import build_model, load_checkpoint
-from deeplo.trajectories import chain, group_poses, write_trajectory
+from deeplo.config import BASELINES
 from pipelines import common
 
 
@@ -34,6 +31,11 @@ def infer_groups(
     A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
     Returns the network's frames/s per group (None for a baseline).
     """
+    from deeplo.baselines import run_baseline
+    from deeplo.infer import check_group, predict_motions, resolve_device
+    from deeplo.train import build_model, load_checkpoint
+    from deeplo.trajectories import chain, group_poses, write_trajectory
+
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of a checkpoint and a baseline")
     if checkpoint is not None:

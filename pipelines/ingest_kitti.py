@@ -5,16 +5,16 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from deeplo import store
-from deeplo.catalog import layout as catalog_layout
-from deeplo.formats import kitti
-from deeplo.store import FrameTable, GroupLayout
 from pipelines import common
-from pipelines.blocks import BlockError, GroupRun, run_blocks, write_map_block
+
+if TYPE_CHECKING:
+    from deeplo.formats import kitti
+    from deeplo.store import FrameTable, GroupLayout
+    from pipelines.blocks import GroupRun
 
 
 def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str], GroupLayout]) -> dict[str, int]:
@@ -22,6 +22,9 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str
 
     An error names the scan it happened on.
     """
+    from deeplo.formats import kitti
+    from pipelines.blocks import write_map_block
+
     url, paths, layout = payload
     scans = []
     for path in paths:
@@ -36,6 +39,8 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str
 
 def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]:
     """The digest of a sequence's raw inputs (`store.input_digest`), labelled by their paths under ``root``."""
+    from deeplo import store
+
     folder = Path("sequences") / sequence.name
     files = {str(folder / "calib.txt"): root / folder / "calib.txt", str(folder / "times.txt"): root / folder / "times.txt",
              f"poses/{sequence.name}.txt": root / "poses" / f"{sequence.name}.txt"}
@@ -54,6 +59,10 @@ def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,
             workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Project KITTI scans to vertex/normal maps and write them to STORE/<sequence>."""
+    from deeplo.catalog import layout as catalog_layout
+    from deeplo.formats import kitti
+    from deeplo.store import FrameTable
+
     section = common.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
     names = common.parse_sequences(sequences) if sequences else section["sequences"]
@@ -94,6 +103,9 @@ class IngestGroup:
 def ingest(stage: str, url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]],
            workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Prepare the groups, run ``block(group, start, stop, (url, sources, layout))`` for their pending blocks, report."""
+    from deeplo import store
+    from pipelines.blocks import BlockError, run_blocks
+
     common.writable_store(url)
     tasks = []
     for group in groups:
@@ -126,6 +138,8 @@ def ingest(stage: str, url: str, layout: GroupLayout, groups: list[IngestGroup],
 
 def _summary(url: str, planned: IngestGroup, run: GroupRun | None, layout: GroupLayout) -> str:
     """A group's line: frames, speed, size, points dropped, empty or near-empty frames."""
+    from deeplo import store
+
     group = store.open_store(url, consolidated=False)[planned.name]
     sparse = store.sparse_frames(group)
     listed = ", ".join(f"{index:06d}" for index in group["source_index"][:][sparse[:5]]) + (", ..." if len(sparse) > 5 else "")

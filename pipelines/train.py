@@ -22,9 +22,7 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
-from deeplo.augment import Augmentation
-from deeplo.model import ModelConfig
-from deeplo.train import MODES, SCHEDULES, TrainConfig, load_run_config, run_changes, train
+from deeplo.config import MODES, SCHEDULES, Augmentation, ModelConfig, TrainConfig
 from pipelines import common
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
@@ -113,6 +111,8 @@ def resumed_config(ctx: click.Context, options: dict[str, Any],
                    train_groups: Callable[[], list[tuple[str, str]]],
                    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
+    from deeplo.train import load_run_config, run_changes
+
     recorded = load_run_config(Path(options["out"]))
     given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}
     chosen = {name: options[name] for name in given & set(options) - {"out", "resume"}}
@@ -193,6 +193,8 @@ def _show(value: Any) -> str:
 def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
             **options) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
+    from deeplo.train import train
+
     options["out"] = str(options["out"])
     options["init_from"] = str(options["init_from"]) if options["init_from"] else None
 

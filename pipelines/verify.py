@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import click
 
-from deeplo import store
 from pipelines import common
 
 
@@ -18,6 +17,8 @@ def command(url: str, groups: str | None) -> None:
 
     Exit 1 with the list of damaged frames; rerunning the stage that built the store rewrites their blocks.
     """
+    from deeplo import store
+
     url, names = common.data_groups(url, groups)
     root = store.open_store(url, consolidated=False)
     damaged = 0

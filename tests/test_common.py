@@ -25,7 +25,7 @@ def groups_store(tmp_path) -> str:
 
 def test_every_store_command_spells_data_and_sequences():
     for name in STORE_COMMANDS:
-        options = {opt for param in main.commands[name].params for opt in param.opts}
+        options = {opt for param in main.get_command(None, name).params for opt in param.opts}
         assert {"--data", "--sequences"} <= options, name
         assert "--group" not in options, name
 
