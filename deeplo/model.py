@@ -27,10 +27,15 @@ Conventions:
   global change between two frames (how far, which way round) lives in exactly those
   statistics: with GroupNorm the rotation head never left the identity on generated
   drives (1000 steps) and the translation learned slowly. Under DDP each process
-  normalises over its own batch (use a batch of 8 or more per GPU).
+  normalises over its own batch (use a batch of 8 or more per GPU). ``normal_norm`` gives NormalNet
+  its own: GroupNorm in VertexNet with BatchNorm in NormalNet (``norm="group", normal_norm="batch"``)
+  balanced the two errors best on the development drive (held-out 0.51x / 0.55x the baselines in
+  translation / rotation, against 0.68x / 0.25x with BatchNorm throughout), not yet the default.
 """
 
 from __future__ import annotations
+
+from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
@@ -130,7 +135,7 @@ class DeepLO(nn.Module):
         self.config = config
         c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
         self.vertex_net = FeatureNet(c_in + len(self.shifts), config)
-        self.normal_net = FeatureNet(c_in, config)
+        self.normal_net = FeatureNet(c_in, replace(config, norm=config.normal_norm or config.norm))
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:

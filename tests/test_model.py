@@ -80,6 +80,19 @@ def test_config_validation_and_round_trip():
     config = ModelConfig(width=16, blocks=[2, 1, 1])
     assert config.blocks == (2, 1, 1)
     assert ModelConfig(**config.as_dict()) == config
+    with pytest.raises(ValueError):
+        ModelConfig(normal_norm="layer")
+
+
+def _norm_kinds(net: torch.nn.Module) -> set[type]:
+    return {type(m) for m in net.modules() if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.GroupNorm))}
+
+
+def test_normal_net_may_normalise_otherwise_than_vertex_net():
+    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, norm="group", normal_norm="batch"))
+    kinds = _norm_kinds
+    assert kinds(model.vertex_net) == {torch.nn.GroupNorm} and kinds(model.normal_net) == {torch.nn.BatchNorm2d}
+    assert _norm_kinds(DeepLO(SMALL)) == {torch.nn.BatchNorm2d}
 
 
 def test_column_matches_peak_at_the_turn_of_the_sensor():
