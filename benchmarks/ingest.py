@@ -167,7 +167,7 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     from deeplo.catalog import layout as catalog_layout
     from deeplo.catalog import load_catalog
     from deeplo.formats import kitti
-    from deeplo.maps import maps_from_points
+    from deeplo.scan_maps import maps_with_stats
     from deeplo.store import FrameTable
 
     layout = catalog_layout(load_catalog(REPO / "data_catalog.yaml")["kitti"])
@@ -176,7 +176,7 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     shape = (frames, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
     for i, path in enumerate(sequence.scan_paths[:frames]):
-        maps["vertex"][i], maps["normal"][i], _ = maps_from_points(kitti.read_scan(path).points, layout)
+        maps["vertex"][i], maps["normal"][i], _ = maps_with_stats(kitti.read_scan(path).points, layout.projection, layout.normals)
     options = {
         "lossless float32, zstd-3": store.MapCodec(name="lossless", compressor="zstd", level=3),
         "lossless float32, lz4": store.MapCodec(name="lossless", compressor="lz4", level=5),

@@ -9,7 +9,7 @@ from pipelines import common
 
 @click.command("verify")
 @click.argument("url", metavar="STORE")
-@click.option("--sequences", "--group", "groups", help="Groups to check, e.g. 00,02-04 (or STORE:00,02). Default: every group.")
+@click.option("--sequences", "groups", help="Groups to check, e.g. 00,02-04 (or STORE:00,02). Default: every group.")
 @common.storage_options
 @common.one_line_errors
 def command(url: str, groups: str | None) -> None:

@@ -13,7 +13,7 @@ import pytest
 
 from deeplo import store
 from deeplo.formats import kitti
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps as scan_maps
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.store import FrameTable, GroupLayout, MapCodec
@@ -46,7 +46,7 @@ np.save(sys.argv[2], group["vertex"][:]); np.save(sys.argv[3], group["normal"][:
 def real_maps(real_kitti_root):
     layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=6)
     sequence = kitti.open_sequence(real_kitti_root, "00")
-    maps = [maps_from_points(kitti.read_scan(path).points, layout) for path in sequence.scan_paths]
+    maps = [scan_maps(kitti.read_scan(path).points, layout.projection, layout.normals) for path in sequence.scan_paths]
     frames = FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices)
     return layout, frames, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])}
 

@@ -11,7 +11,7 @@ import pytest
 from deeplo import store
 from deeplo.data import FramePairs
 from deeplo.formats import kitti
-from deeplo.maps import maps_from_points
+from deeplo.scan_maps import maps as scan_maps
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.store import FrameTable, GroupLayout, MapCodec
@@ -35,7 +35,7 @@ print("ok", len(data))
 def real_store(real_kitti_root, tmp_path_factory):
     layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=6)
     sequence = kitti.open_sequence(real_kitti_root, "00")
-    maps = [maps_from_points(kitti.read_scan(path).points, layout) for path in sequence.scan_paths]
+    maps = [scan_maps(kitti.read_scan(path).points, layout.projection, layout.normals) for path in sequence.scan_paths]
     url = str(tmp_path_factory.mktemp("loader") / "real.zarr")
     store.prepare_group(url, "00", layout, FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices), {})
     store.write_block(url, "00", 0, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])})
