@@ -34,3 +34,19 @@ def changed_catalog(change, folder: Path, name: str = "bad.yaml") -> Path:
     path = folder / name
     path.write_text(yaml.safe_dump(data))
     return path
+
+
+@pytest.fixture(scope="session")
+def street_scans() -> tuple:
+    """Two simulated HDL-64E scans of a street, ``T_t_t1`` = 0.8 m and 1.5 deg of yaw apart: (points_t, points_t1, truth)."""
+    import numpy as np
+
+    from deeplo.geometry import pose_from_euler
+    from deeplo.synth.kitti import simulate_hdl64
+    from deeplo.synth.scene import build_street
+
+    scene = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7)
+    pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
+    truth = pose_from_euler([0.8, 0.05, 0.01], [0.3, -0.2, 1.5], degrees=True)
+    rng = np.random.default_rng(0)
+    return simulate_hdl64(scene, pose_t, rng), simulate_hdl64(scene, pose_t @ truth, rng), truth

@@ -24,8 +24,6 @@ from deeplo.losses import (
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
 from deeplo.projection import pixel_coordinates as numpy_pixel_coordinates
-from deeplo.synth.kitti import simulate_hdl64
-from deeplo.synth.scene import build_street
 
 KITTI = ProjectionParams()
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -68,14 +66,11 @@ def unimodal(values: np.ndarray) -> bool:
 
 
 @pytest.fixture(scope="module")
-def generated_pair() -> dict:
+def generated_pair(street_scans) -> dict:
     """Two simulated HDL-64E scans of a street, 0.8 m and 1.5 deg of yaw apart, with the true T_t_t1."""
-    scene = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7)
-    pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
-    truth = pose_from_euler([0.8, 0.05, 0.01], [0.3, -0.2, 1.5], degrees=True)
-    rng = np.random.default_rng(0)
-    vertex_t, normal_t = maps_of(simulate_hdl64(scene, pose_t, rng))
-    vertex_t1, _ = maps_of(simulate_hdl64(scene, pose_t @ truth, rng))
+    points_t, points_t1, truth = street_scans
+    vertex_t, normal_t = maps_of(points_t)
+    vertex_t1, _ = maps_of(points_t1)
     return {"vertex_t": vertex_t, "normal_t": normal_t, "vertex_t1": vertex_t1, "truth": truth}
 
 

@@ -26,8 +26,7 @@ from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
 from deeplo.refine import RefineParams, refine
 from deeplo.store import PARAMETER_KEYS, open_group
-from deeplo.synth.kitti import simulate_hdl64, write_kitti_sequence
-from deeplo.synth.scene import build_street
+from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 
 
@@ -47,14 +46,11 @@ def test_import_deeplo_is_cheap_and_maps_needs_no_store():
 
 
 @pytest.fixture(scope="module")
-def generated_pair() -> dict:
+def generated_pair(street_scans) -> dict:
     """Maps of two simulated HDL-64E scans of a street and their true ``T_t_t1`` (0.8 m, 1.5 deg of yaw)."""
-    scene = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7)
-    pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
-    truth = pose_from_euler([0.8, 0.05, 0.01], [0.3, -0.2, 1.5], degrees=True)
-    rng = np.random.default_rng(0)
-    vertex_t, normal_t = deeplo.maps(simulate_hdl64(scene, pose_t, rng))
-    vertex_t1, _ = deeplo.maps(simulate_hdl64(scene, pose_t @ truth, rng))
+    points_t, points_t1, truth = street_scans
+    vertex_t, normal_t = deeplo.maps(points_t)
+    vertex_t1, _ = deeplo.maps(points_t1)
     return {"vertex_t": vertex_t, "normal_t": normal_t, "vertex_t1": vertex_t1, "truth": truth}
 
 
