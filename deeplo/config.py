@@ -41,10 +41,11 @@ class ModelConfig:
     norm: str = "batch"  # batch | group
     normal_norm: str = ""  # NormalNet's normalisation where it differs from ``norm`` (batch | group)
     groups: int = 8  # GroupNorm groups (norm="group")
+    heads: str = "shared"  # shared: the summed feature feeds both heads (the paper); split: VertexNet -> translation, NormalNet -> rotation
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
-        if not {self.norm, self.normal_norm or self.norm} <= {"batch", "group"} or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
+        if not {self.norm, self.normal_norm or self.norm} <= {"batch", "group"} or self.heads not in ("shared", "split", "split-see") or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
             raise ValueError(f"model config needs norm batch or group, width divisible by groups and >= 1 block per stage, got {self}")
 
     def as_dict(self) -> dict:

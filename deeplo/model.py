@@ -114,6 +114,8 @@ class PoseNet(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.trunk = nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
+        self.rotation_trunk = (nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
+                               if config.heads.startswith("split") else None)
         self.translation = nn.Linear(config.hidden, 3)
         self.rotation = nn.Linear(config.hidden, 4)
         for head in (self.translation, self.rotation):  # start at the identity motion
@@ -122,9 +124,10 @@ class PoseNet(nn.Module):
         with torch.no_grad():
             self.rotation.bias[0] = 1.0
 
-    def forward(self, feature: Tensor) -> tuple[Tensor, Tensor]:
+    def forward(self, feature: Tensor, rotation_feature: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """``rotation_feature``: the rotation head's own feature (split heads; its own hidden layer too)."""
         h = self.trunk(feature)
-        q = self.rotation(h)
+        q = self.rotation(h if self.rotation_trunk is None else self.rotation_trunk(rotation_feature))
         return self.translation(h), q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
 
 
@@ -136,7 +139,8 @@ class DeepLO(nn.Module):
         self.config = config
         c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
         self.vertex_net = FeatureNet(c_in + len(self.shifts), config)
-        self.normal_net = FeatureNet(c_in, replace(config, norm=config.normal_norm or config.norm))
+        matches_to_normal = len(self.shifts) if config.heads.startswith("split") else 0  # the rotation's net sees the turn cue
+        self.normal_net = FeatureNet(c_in + matches_to_normal, replace(config, norm=config.normal_norm or config.norm))
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
@@ -152,9 +156,16 @@ class DeepLO(nn.Module):
             valid = torch.cat([valid_t, valid_t1], dim=1)
             vertex, normal = torch.cat([vertex, valid], dim=1), torch.cat([normal, valid], dim=1)
         if self.shifts:
-            vertex = torch.cat([vertex, column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1),
-                                                       self.shifts, c.match_tolerance)], dim=1)
-        return self.pose_net(self.vertex_net(vertex) + self.normal_net(normal))
+            matches = column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), self.shifts, c.match_tolerance)
+            vertex = torch.cat([vertex, matches], dim=1)
+            if c.heads.startswith("split"):
+                normal = torch.cat([normal, matches], dim=1)
+        vertex_feature, normal_feature = self.vertex_net(vertex), self.normal_net(normal)
+        if c.heads == "split":
+            return self.pose_net(vertex_feature, normal_feature)
+        if c.heads == "split-see":
+            return self.pose_net(vertex_feature, normal_feature + vertex_feature.detach())
+        return self.pose_net(vertex_feature + normal_feature)
 
     @property
     def shifts(self) -> tuple[int, ...]:

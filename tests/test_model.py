@@ -115,3 +115,17 @@ def test_input_channels_follow_the_configuration():
     for model in (plain, full):
         t, q = model(*frames())
         assert t.shape == (2, 3) and torch.isfinite(q).all()
+
+
+def test_split_heads_train_each_subnetwork_for_one_head():
+    """heads="split": the translation comes from VertexNet alone, the rotation from NormalNet alone."""
+    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="split"))
+    assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels  # both see the column matches
+    for head, fed, unfed in ((lambda t, q: t.sum(), "vertex_net", "normal_net"), (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net")):
+        model.zero_grad(set_to_none=True)
+        head(*model(*frames())).backward()
+        grads = {n: p.grad for n, p in model.named_parameters()}
+        assert any(g is not None and g.abs().sum() > 0 for n, g in grads.items() if n.startswith(fed)), fed
+        assert all(g is None or g.abs().sum() == 0 for n, g in grads.items() if n.startswith(unfed)), unfed
+    with pytest.raises(ValueError):
+        ModelConfig(heads="both")
