@@ -41,15 +41,20 @@ class ModelConfig:
     norm: str = "batch"  # batch | group
     normal_norm: str = ""  # NormalNet's normalisation where it differs from ``norm`` (batch | group)
     groups: int = 8  # GroupNorm groups (norm="group")
-    heads: str = "shared"  # shared: the summed feature feeds both heads (the paper); split: VertexNet -> translation, NormalNet -> rotation
+    heads: str = "split"  # split: translation from VertexNet, rotation from NormalNet (+ VertexNet's feature, no gradient); shared: the paper's sum
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "blocks", tuple(int(b) for b in self.blocks))
-        if not {self.norm, self.normal_norm or self.norm} <= {"batch", "group"} or self.heads not in ("shared", "split", "split-see") or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
+        if not {self.norm, self.normal_norm or self.norm} <= {"batch", "group"} or self.heads not in ("shared", "split") or self.width % self.groups or not self.blocks or min(self.blocks) < 1:
             raise ValueError(f"model config needs norm batch or group, width divisible by groups and >= 1 block per stage, got {self}")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "blocks": list(self.blocks)}
+
+    @classmethod
+    def recorded(cls, values: dict[str, Any]) -> ModelConfig:
+        """The config a checkpoint or ``config.json`` recorded; one from before ``heads`` existed had the paper's sum."""
+        return cls(**{"heads": "shared", **values})
 
 
 @dataclass(frozen=True)
@@ -114,5 +119,5 @@ class TrainConfig:
         values = {**values, **{key: [tuple(g) for g in values.get(key, [])] for key in ("train", "val")}}
         if "betas" in values:
             values["betas"] = tuple(values["betas"])
-        return cls(**{**values, "model": ModelConfig(**values.get("model", {})),
+        return cls(**{**values, "model": ModelConfig.recorded(values["model"]) if "model" in values else ModelConfig(),
                       "augmentation": Augmentation(**values.get("augmentation", {}))})

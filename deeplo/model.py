@@ -115,7 +115,7 @@ class PoseNet(nn.Module):
         super().__init__()
         self.trunk = nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
         self.rotation_trunk = (nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
-                               if config.heads.startswith("split") else None)
+                               if config.heads == "split" else None)
         self.translation = nn.Linear(config.hidden, 3)
         self.rotation = nn.Linear(config.hidden, 4)
         for head in (self.translation, self.rotation):  # start at the identity motion
@@ -139,7 +139,7 @@ class DeepLO(nn.Module):
         self.config = config
         c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
         self.vertex_net = FeatureNet(c_in + len(self.shifts), config)
-        matches_to_normal = len(self.shifts) if config.heads.startswith("split") else 0  # the rotation's net sees the turn cue
+        matches_to_normal = len(self.shifts) if config.heads == "split" else 0  # the rotation's net sees the turn cue
         self.normal_net = FeatureNet(c_in + matches_to_normal, replace(config, norm=config.normal_norm or config.norm))
         self.pose_net = PoseNet(config)
 
@@ -158,12 +158,10 @@ class DeepLO(nn.Module):
         if self.shifts:
             matches = column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), self.shifts, c.match_tolerance)
             vertex = torch.cat([vertex, matches], dim=1)
-            if c.heads.startswith("split"):
+            if c.heads == "split":
                 normal = torch.cat([normal, matches], dim=1)
         vertex_feature, normal_feature = self.vertex_net(vertex), self.normal_net(normal)
-        if c.heads == "split":
-            return self.pose_net(vertex_feature, normal_feature)
-        if c.heads == "split-see":
+        if c.heads == "split":  # the rotation head reads VertexNet's feature too, but trains NormalNet alone
             return self.pose_net(vertex_feature, normal_feature + vertex_feature.detach())
         return self.pose_net(vertex_feature + normal_feature)
 

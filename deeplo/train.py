@@ -399,11 +399,11 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
     if missing:
         raise ValueError(f"{path}: not a deeplo checkpoint (missing {missing})")
-    trained = checkpoint["architecture"]
     try:
-        architecture = architecture or ModelConfig(**trained)
+        trained = ModelConfig.recorded(checkpoint["architecture"]).as_dict()
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: not a deeplo checkpoint (architecture {trained!r}: {error})") from None
+        raise ValueError(f"{path}: not a deeplo checkpoint (architecture {checkpoint['architecture']!r}: {error})") from None
+    architecture = architecture or ModelConfig(**trained)
     if exact and trained != architecture.as_dict():
         raise ValueError(f"{path}: checkpoint architecture {trained} differs from this run's {architecture.as_dict()}")
     expected, weights = DeepLO(architecture).state_dict(), checkpoint["model"]
@@ -435,7 +435,7 @@ def _read_checkpoint(path: Path) -> Any:
 
 def build_model(checkpoint: dict[str, Any]) -> DeepLO:
     """The network of a loaded checkpoint (`load_checkpoint`), in eval mode on the CPU."""
-    model = DeepLO(ModelConfig(**checkpoint["architecture"]))
+    model = DeepLO(ModelConfig.recorded(checkpoint["architecture"]))
     model.load_state_dict(checkpoint["model"])
     return model.eval()
 

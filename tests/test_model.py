@@ -55,8 +55,9 @@ def test_azimuth_padding_wraps_around():
 
 def test_validity_channels_see_empty_pixels():
     model = DeepLO(SMALL)
-    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2  # both frames, their change, both validity masks
-    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).normal_net.stem[0].in_channels == 9
+    matches = len(model.shifts)  # split heads: NormalNet sees the column matches too
+    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2 + matches  # both frames, their change, both validity masks
+    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).normal_net.stem[0].in_channels == 9 + matches
 
 
 def test_both_subnetworks_and_both_heads_get_gradients():
@@ -79,7 +80,9 @@ def test_config_validation_and_round_trip():
         ModelConfig(width=12, groups=8)
     config = ModelConfig(width=16, blocks=[2, 1, 1])
     assert config.blocks == (2, 1, 1)
-    assert ModelConfig(**config.as_dict()) == config
+    assert ModelConfig(**config.as_dict()) == config == ModelConfig.recorded(config.as_dict())
+    before_heads = {k: v for k, v in config.as_dict().items() if k != "heads"}  # a checkpoint of an earlier version
+    assert ModelConfig.recorded(before_heads).heads == "shared"
     with pytest.raises(ValueError):
         ModelConfig(normal_norm="layer")
 
@@ -111,14 +114,16 @@ def test_input_channels_follow_the_configuration():
     plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0))
     full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
     assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
-    assert full.normal_net.stem[0].in_channels == 6 + 3 + 2 and full.vertex_net.stem[0].in_channels == 11 + 5
+    assert full.normal_net.stem[0].in_channels == full.vertex_net.stem[0].in_channels == 11 + 5
+    shared = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2, heads="shared"))
+    assert shared.normal_net.stem[0].in_channels == 11 and shared.vertex_net.stem[0].in_channels == 11 + 5
     for model in (plain, full):
         t, q = model(*frames())
         assert t.shape == (2, 3) and torch.isfinite(q).all()
 
 
 def test_split_heads_train_each_subnetwork_for_one_head():
-    """heads="split": the translation comes from VertexNet alone, the rotation from NormalNet alone."""
+    """heads="split": only the translation trains VertexNet, only the rotation NormalNet (shared: both train both)."""
     model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="split"))
     assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels  # both see the column matches
     for head, fed, unfed in ((lambda t, q: t.sum(), "vertex_net", "normal_net"), (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net")):
@@ -127,5 +132,8 @@ def test_split_heads_train_each_subnetwork_for_one_head():
         grads = {n: p.grad for n, p in model.named_parameters()}
         assert any(g is not None and g.abs().sum() > 0 for n, g in grads.items() if n.startswith(fed)), fed
         assert all(g is None or g.abs().sum() == 0 for n, g in grads.items() if n.startswith(unfed)), unfed
+    shared = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="shared"))
+    shared(*frames())[1][:, 1:].sum().backward()
+    assert all(p.grad is not None for p in shared.vertex_net.parameters()) and shared.pose_net.rotation_trunk is None
     with pytest.raises(ValueError):
         ModelConfig(heads="both")
