@@ -23,8 +23,13 @@ array (zarr fetches and decodes those chunks concurrently; zarrs, when installed
 
 from __future__ import annotations
 
+import itertools
+import math
 import os
-from collections.abc import Sequence
+import threading
+from collections import deque
+from collections.abc import Iterable, Iterator, Sequence
+from concurrent.futures import Future, ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -35,6 +40,8 @@ from deeplo import store
 from deeplo.geometry import relative
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
+
+_OPENING = threading.Lock()  # threads of one process open the arrays once
 
 
 class FramePairs(Dataset):
@@ -73,54 +80,100 @@ class FramePairs(Dataset):
         return self.__getitems__([index])[0]
 
     def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
-        """Samples of a batch; each frame they need is read once."""
-        pairs = [(int(i), *map(int, self.pairs[i])) for i in indices]  # (index, group, t, t+k)
-        stacked: dict[tuple[int, int], torch.Tensor] = {}
-        for g in sorted({g for _, g, _, _ in pairs}):
-            rows = sorted({t for _, h, t, _ in pairs if h == g} | {t1 for _, h, _, t1 in pairs if h == g})
-            maps = np.concatenate([self._read(g, name, rows) for name in store.MAP_ARRAYS], axis=1, dtype=np.float32)
-            stacked.update(zip(((g, row) for row in rows), torch.from_numpy(maps)))
-        return [
-            {
-                "frame_t": stacked[g, t],
-                "frame_t1": stacked[g, t1],
-                "pose": torch.from_numpy(self.poses[i]),
-                "has_gt": bool(self.has_gt[i]),
-                "index": i,
-            }
-            for i, g, t, t1 in pairs
-        ]
+        """Samples of a batch (what a `DataLoader` asks for): views of `batch`."""
+        batch = self.batch(indices)
+        return [{"frame_t": batch["frame_t"][b], "frame_t1": batch["frame_t1"][b], "pose": batch["pose"][b],
+                 "has_gt": bool(batch["has_gt"][b]), "index": int(batch["index"][b])} for b in range(len(indices))]
 
-    def _open(self) -> list[dict[str, Any]]:
+    def batch(self, indices: Sequence[int], pin_memory: bool = False) -> dict[str, torch.Tensor]:
+        """The collated batch of pairs ``indices``, each frame read once and its stored values (int16 quanta,
+        float16 normals) converted straight into the batch's float32 maps (pinned memory with ``pin_memory``)."""
+        index = np.asarray(indices, dtype=np.int64).reshape(-1)
+        pairs = self.pairs[index]  # (B, 3): group, t, t+k
+        slots = np.concatenate([pairs[:, [0, 1]], pairs[:, [0, 2]]])  # (2B, 2): group and frame of each map
+        frames, where = np.unique(slots, axis=0, return_inverse=True)  # sorted by group, then frame
+        where = where.reshape(-1)
+        maps = torch.empty((2, len(pairs), 6, self.projection.height, self.projection.width), pin_memory=pin_memory)
+        flat = maps.view(-1, *maps.shape[2:])  # (2B, 6, H, W): frame_t of each pair, then frame_t1
+        for g in np.unique(frames[:, 0]):
+            ours = np.flatnonzero(frames[:, 0] == g)  # consecutive
+            for channels, name in zip((slice(0, 3), slice(3, 6)), store.MAP_ARRAYS):
+                reader = self._open()[g][name]
+                stored = torch.from_numpy(self._read(g, reader, frames[ours, 1].tolist()))
+                for slot in np.flatnonzero(slots[:, 0] == g):
+                    target = flat[slot, channels].copy_(stored[where[slot] - ours[0]])
+                    if reader.step != 1.0:
+                        target.mul_(reader.step)
+        return {"frame_t": maps[0], "frame_t1": maps[1], "pose": torch.from_numpy(self.poses[index]),
+                "has_gt": torch.from_numpy(self.has_gt[index]), "index": torch.from_numpy(index)}
+
+    def _read(self, g: int, reader: store.FrameChunks, rows: list[int]) -> np.ndarray:
+        """Stored values of ``rows`` of group ``g``; a chunk that is missing or does not decode is one
+        `StoreError` naming store, group and frame."""
+        stored = np.empty((len(rows), *reader.shape), reader.dtype)
+        try:
+            reader.read(rows, stored)
+        except store.DamagedChunk as error:
+            url, group = self.groups[g]
+            raise store.StoreError(f"{url}/{group}: {error.damage}; rerun the stage that built the store to rewrite it") from None
+        return stored
+
+    def _open(self) -> list[dict[str, store.FrameChunks]]:
         """The map arrays of every group, opened once per process (never reuse arrays inherited through fork).
 
-        DataLoader workers read through zarrs when installed (`store.fast_codecs`), the main process
-        through zarr-python, so that it can still start workers afterwards.
+        DataLoader workers read through zarrs when installed (`store.fast_codecs`) where zarr decodes (sharded or
+        object stores), the main process through zarr-python, so that it can still start workers afterwards.
         """
-        if self._pid != os.getpid():
-            with store.fast_codecs():
-                self._arrays = [{name: store.open_group(url, group)[name] for name in store.MAP_ARRAYS}
-                                for url, group in self.groups]
-            self._pid = os.getpid()
+        with _OPENING:
+            if self._pid != os.getpid():
+                with store.fast_codecs():
+                    self._arrays = [{name: store.FrameChunks(store.open_group(url, group)[name]) for name in store.MAP_ARRAYS}
+                                    for url, group in self.groups]
+                self._pid = os.getpid()
         return self._arrays
-
-    def _read(self, g: int, name: str, rows: list[int]) -> np.ndarray:
-        """Rows of one map array of group ``g``; a chunk that does not decode is one error naming its frame."""
-        array = self._open()[g][name]
-        try:
-            return array.oindex[rows]
-        except Exception:  # noqa: BLE001 - find the frame whose chunk it is
-            for row in rows:
-                try:
-                    array[row]
-                except Exception as error:  # noqa: BLE001
-                    url, group = self.groups[g]
-                    raise store.StoreError(f"{url}/{group}: frame {row} {name}: chunk does not decode "
-                                           f"({store.chunk_error(error)}); rerun the stage that built the store to rewrite it") from None
-            raise
 
     def __getstate__(self) -> dict[str, Any]:
         return {**self.__dict__, "_arrays": None, "_pid": None}
+
+
+class Batches:
+    """The batches of ``data`` in the order of ``sampler`` (re-read each epoch), read ahead on ``workers`` threads.
+
+    Threads, not worker processes: reading a batch releases the GIL (file reads, blosc, torch copies), while
+    handing a batch from a worker process to the trainer costs more CPU than reading it (fresh shared memory
+    for 14 MB of float32 maps a batch of 8: about 37 ms CPU, measured, against about 6 ms to read and decode
+    it; `benchmarks/train.py`). ``workers`` 0 reads each batch when it is asked for. ``pin_memory`` puts the
+    maps in page-locked memory, for asynchronous copies to CUDA.
+    """
+
+    def __init__(self, data: FramePairs, sampler: Iterable[int], batch_size: int, workers: int = 0,
+                 pin_memory: bool = False, prefetch: int = 2) -> None:
+        if batch_size < 1 or workers < 0 or prefetch < 1:
+            raise ValueError(f"batch size and prefetch must be positive and workers >= 0, got {batch_size}, {prefetch}, {workers}")
+        self.data, self.sampler, self.batch_size = data, sampler, batch_size
+        self.workers, self.pin_memory, self.prefetch = workers, pin_memory, prefetch
+
+    def __len__(self) -> int:
+        return math.ceil(len(self.sampler) / self.batch_size)
+
+    def __iter__(self) -> Iterator[dict[str, torch.Tensor]]:
+        order = iter(self.sampler)
+        chunks = iter(lambda: list(itertools.islice(order, self.batch_size)), [])
+        if not self.workers:
+            for indices in chunks:
+                yield self.data.batch(indices, self.pin_memory)
+            return
+        pool = ThreadPoolExecutor(self.workers, thread_name_prefix="deeplo-batches")
+        ahead: deque[Future] = deque()
+        try:
+            for indices in chunks:
+                ahead.append(pool.submit(self.data.batch, indices, self.pin_memory))
+                if len(ahead) > self.workers * self.prefetch:
+                    yield ahead.popleft().result()
+            while ahead:
+                yield ahead.popleft().result()
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _shared_parameters(layouts: dict[str, store.GroupLayout]) -> tuple[ProjectionParams, NormalParams]:

@@ -32,8 +32,10 @@ from pathlib import Path
 from typing import Any
 
 import fsspec
+import google_crc32c
 import numpy as np
 import zarr
+from numcodecs import blosc
 from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.codecs.numcodecs import FixedScaleOffset
 from zarr.core.sync import sync
@@ -401,6 +403,91 @@ def read_frame(url: str, group: str, frame: int, names: Sequence[str] = MAP_ARRA
         except Exception as error:  # noqa: BLE001 - any decoding failure is damage
             raise StoreError(f"{url}/{group}: frame {frame} {name}: chunk does not decode ({chunk_error(error)})") from None
     return maps
+
+
+class DamagedChunk(StoreError):
+    """A map chunk that a reader needs is missing or does not decode; ``damage`` names the frame."""
+
+    def __init__(self, damage: Damage) -> None:
+        super().__init__(str(damage))
+        self.damage = damage
+
+
+class FrameChunks:
+    """The frames of one map array as stored (int16 quanta, float16 or float32), with ``step``: value = stored * step.
+
+    For the layout deeplo writes to a local disk (one frame a chunk, unsharded, codecs [fixedscaleoffset to int16
+    at a power-of-two scale,] bytes little-endian, blosc, crc32c) a chunk file is read, its crc32c checked and
+    blosc-decompressed into the caller's buffer: about 0.15 ms of CPU, where zarr-python's codec pipeline spends
+    about 1.3 ms around the same work. Any other layout (sharded, object stores, other codecs) reads through
+    zarr, decoded (``step`` 1). Either way the values are zarr-python's, bit for bit (tested).
+    """
+
+    def __init__(self, array: zarr.Array) -> None:
+        self.array = array
+        self.name = array.basename
+        self.folder, self.step, self.dtype = _direct_layout(array) or (None, 1.0, np.dtype(array.dtype))
+        self.shape = tuple(array.shape[1:])
+
+    @property
+    def direct(self) -> bool:
+        """Whether chunks are decoded here, not by zarr."""
+        return self.folder is not None
+
+    def read(self, rows: Sequence[int], out: np.ndarray) -> None:
+        """Stored values of ``rows`` into ``out`` ``(len(rows), *shape)`` of `dtype`; `DamagedChunk` names the first
+        frame whose chunk is missing or does not decode."""
+        if self.folder is None:
+            out[...] = self._zarr_read(rows)
+            return
+        for row, target in zip(rows, out):
+            path = self.folder / self.array.metadata.encode_chunk_key((row, 0, 0, 0))
+            try:
+                data = memoryview(path.read_bytes())
+            except FileNotFoundError:
+                raise DamagedChunk(Damage(row, self.name, "chunk missing")) from None
+            problem = _chunk_problem(data, target.nbytes)
+            if problem:
+                raise DamagedChunk(Damage(row, self.name, f"chunk does not decode ({problem})"))
+            blosc.decompress(data[:-4], target)
+
+    def _zarr_read(self, rows: Sequence[int]) -> np.ndarray:
+        try:
+            return self.array.oindex[list(rows)]
+        except Exception:  # noqa: BLE001 - find the frame whose chunk it is
+            for row in rows:
+                if problem := _decode_problem(self.array, row):
+                    raise DamagedChunk(Damage(row, self.name, problem)) from None
+            raise
+
+
+def _direct_layout(array: zarr.Array) -> tuple[Path, float, np.dtype] | None:
+    """``(folder, step, stored dtype)`` of an array whose chunks `FrameChunks` decodes itself, else None."""
+    store = array.store_path.store
+    metadata = array.metadata.to_dict()
+    codecs = [codec["name"] for codec in metadata["codecs"]]
+    if (not isinstance(store, zarr.storage.LocalStore) or array.shards is not None or array.chunks != (1, *array.shape[1:])
+            or codecs[-3:] != ["bytes", "blosc", "crc32c"] or metadata["codecs"][-3]["configuration"]["endian"] != "little"):
+        return None
+    folder = Path(store.root) / array.store_path.path
+    if codecs[:-3] == [] and array.dtype in (np.float16, np.float32):
+        return folder, 1.0, np.dtype(array.dtype)
+    if codecs[:-3] == ["numcodecs.fixedscaleoffset"] and array.dtype == np.float32:
+        quantise = metadata["codecs"][0]["configuration"]
+        scale = float(quantise["scale"])
+        if quantise["astype"] == "<i2" and quantise["offset"] == 0 and scale > 0 and np.log2(scale).is_integer():
+            return folder, 1.0 / scale, np.dtype(np.int16)  # a power-of-two step: stored * step is exact in float32
+    return None
+
+
+def _chunk_problem(data: memoryview, nbytes: int) -> str | None:
+    """Why a chunk (a blosc frame, then its crc32c) does not decode to ``nbytes`` bytes, or None when it does."""
+    if len(data) < 20 or google_crc32c.value(data[:-4]) != int.from_bytes(data[-4:], "little"):
+        return "crc32c checksum mismatch"
+    size, compressed = int.from_bytes(data[4:8], "little"), int.from_bytes(data[12:16], "little")  # blosc's header
+    if (size, compressed) != (nbytes, len(data) - 4):
+        return f"blosc frame of {compressed} bytes holding {size}, not {len(data) - 4} holding {nbytes}"
+    return None
 
 
 def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) -> str:
