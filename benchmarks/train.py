@@ -4,8 +4,8 @@
     python benchmarks/train.py --store out/kitti.zarr:00 --device cuda
     python benchmarks/train.py --compare ../main    # the loader of another checkout too, same store, same run
 
-The loader figure is a shuffled `DataLoader` over `FramePairs` (batch 8, the store on local disk) for
-each worker count. Goals on the 2-core machine: >= 1000 pairs/s with 2 workers, and a forward pass
+The loader figures are shuffled epochs of `FramePairs` (batch 8, the store on local disk) for each worker
+count, read by the trainer's `Batches` (threads) and by a `DataLoader` of worker processes. Goals on the 2-core machine: >= 1000 pairs/s with 2 workers, and a forward pass
 faster than KISS-ICP on the same CPU (~64 Hz). The load average is printed with each loader figure.
 """
 
@@ -24,6 +24,7 @@ import psutil
 import torch
 from torch.utils.data import DataLoader
 
+from deeplo import data as loaders
 from deeplo.data import FramePairs
 from deeplo.losses import LossBalance
 from deeplo.model import DeepLO, ModelConfig, count_parameters
@@ -33,6 +34,7 @@ from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 
 
+Batches = getattr(loaders, "Batches", None)  # a checkout measured with --compare may predate it
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
 
@@ -52,20 +54,30 @@ def generated_store(folder: Path, frames: int) -> str:
 
 
 def loader_rates(groups: list[tuple[str, str]], workers: list[int], batch_size: int, seconds: float) -> None:
-    """Print the loader's pairs/s for each worker count."""
+    """Print pairs/s and CPU ms a pair for each worker count: the trainer's `Batches` (threads, where the checkout
+    has them) and a `DataLoader` of worker processes over the same `FramePairs`."""
     data = FramePairs(groups)
-    for count in workers:
-        rate, cpu_ms = loader_rate(data, count, batch_size, seconds)
-        cores = max(count, 1)
-        print(f"  loader, {count} workers, batch {batch_size}: {rate:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
-              f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)", flush=True)
+    kinds = ("threads", "processes") if Batches is not None else ("processes",)
+    for kind in kinds:
+        rates = {}
+        for count in workers:
+            rates[count], cpu_ms = loader_rate(data, kind, count, batch_size, seconds)
+            cores = max(count, 1)
+            print(f"  loader, {count} worker {kind}, batch {batch_size}: {rates[count]:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
+                  f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)", flush=True)
+        if len(rates) > 1:
+            print(f"  measured scaling, {kind}: " + ", ".join(f"{count}: {rate / rates[workers[0]]:.2f}x" for count, rate in rates.items()))
 
 
-def loader_rate(data: FramePairs, workers: int, batch_size: int, seconds: float) -> tuple[float, float]:
-    """Pairs/s over whole epochs of a shuffled DataLoader (at least ``seconds`` of reading), and CPU ms a pair."""
+def loader_rate(data: FramePairs, kind: str, workers: int, batch_size: int, seconds: float) -> tuple[float, float]:
+    """Pairs/s over whole shuffled epochs (at least ``seconds`` of reading) and CPU ms a pair, of ``workers``
+    threads (`Batches`) or processes (`DataLoader`)."""
     sampler = EpochSampler(len(data), batch_size, seed=0)
-    loader = DataLoader(data, batch_size=batch_size, sampler=sampler, num_workers=workers, persistent_workers=workers > 0)
-    next(iter(loader))  # start the workers
+    if kind == "threads":
+        loader = Batches(data, sampler, batch_size, workers=workers)
+    else:
+        loader = DataLoader(data, batch_size=batch_size, sampler=sampler, num_workers=workers, persistent_workers=workers > 0)
+    next(iter(loader))  # start the workers, open the arrays
     pairs, started, epoch, used = 0, time.perf_counter(), 0, _cpu_seconds()
     while time.perf_counter() - started < seconds:
         epoch += 1

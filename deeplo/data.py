@@ -14,11 +14,14 @@ A done frame's map chunks must be there and decode: a missing one (zarr would re
 found when the dataset is made, an undecodable one (checksum, truncation) when it is read; both
 raise `deeplo.store.StoreError`, one line naming the store, group and frame.
 
-The dataset holds only paths and small per-pair tables, so it pickles to DataLoader
-workers; each process opens the Zarr arrays itself on first use (zarr 3 runs an
+A batch (`FramePairs.batch`) reads each of its frames once, straight from the local chunk files
+where the store has the layout deeplo writes (`deeplo.store.FrameChunks`: crc32c, blosc, then the
+stored int16 / float16 values converted into the batch's float32 maps), through zarr otherwise.
+`Batches` reads batches ahead on threads: what the trainer uses.
+
+The dataset holds only paths and small per-pair tables, so it also pickles to DataLoader
+worker processes; each process opens the Zarr arrays itself on first use (zarr 3 runs an
 asyncio loop on a thread, and arrays inherited through ``fork`` must not be reused).
-A batch reads each of its frames once, with one orthogonal selection per group and map
-array (zarr fetches and decodes those chunks concurrently; zarrs, when installed, in Rust).
 """
 
 from __future__ import annotations
@@ -150,7 +153,7 @@ class Batches:
                  pin_memory: bool = False, prefetch: int = 2) -> None:
         if batch_size < 1 or workers < 0 or prefetch < 1:
             raise ValueError(f"batch size and prefetch must be positive and workers >= 0, got {batch_size}, {prefetch}, {workers}")
-        self.data, self.sampler, self.batch_size = data, sampler, batch_size
+        self.dataset, self.sampler, self.batch_size = data, sampler, batch_size
         self.workers, self.pin_memory, self.prefetch = workers, pin_memory, prefetch
 
     def __len__(self) -> int:
@@ -161,13 +164,13 @@ class Batches:
         chunks = iter(lambda: list(itertools.islice(order, self.batch_size)), [])
         if not self.workers:
             for indices in chunks:
-                yield self.data.batch(indices, self.pin_memory)
+                yield self.dataset.batch(indices, self.pin_memory)
             return
         pool = ThreadPoolExecutor(self.workers, thread_name_prefix="deeplo-batches")
         ahead: deque[Future] = deque()
         try:
             for indices in chunks:
-                ahead.append(pool.submit(self.data.batch, indices, self.pin_memory))
+                ahead.append(pool.submit(self.dataset.batch, indices, self.pin_memory))
                 if len(ahead) > self.workers * self.prefetch:
                     yield ahead.popleft().result()
             while ahead:

@@ -441,9 +441,9 @@ class FrameChunks:
             out[...] = self._zarr_read(rows)
             return
         for row, target in zip(rows, out):
-            path = self.folder / self.array.metadata.encode_chunk_key((row, 0, 0, 0))
             try:
-                data = memoryview(path.read_bytes())
+                with open(f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}", "rb") as file:
+                    data = memoryview(file.read())
             except FileNotFoundError:
                 raise DamagedChunk(Damage(row, self.name, "chunk missing")) from None
             problem = _chunk_problem(data, target.nbytes)
@@ -461,7 +461,7 @@ class FrameChunks:
             raise
 
 
-def _direct_layout(array: zarr.Array) -> tuple[Path, float, np.dtype] | None:
+def _direct_layout(array: zarr.Array) -> tuple[str, float, np.dtype] | None:
     """``(folder, step, stored dtype)`` of an array whose chunks `FrameChunks` decodes itself, else None."""
     store = array.store_path.store
     metadata = array.metadata.to_dict()
@@ -469,7 +469,7 @@ def _direct_layout(array: zarr.Array) -> tuple[Path, float, np.dtype] | None:
     if (not isinstance(store, zarr.storage.LocalStore) or array.shards is not None or array.chunks != (1, *array.shape[1:])
             or codecs[-3:] != ["bytes", "blosc", "crc32c"] or metadata["codecs"][-3]["configuration"]["endian"] != "little"):
         return None
-    folder = Path(store.root) / array.store_path.path
+    folder = f"{store.root}/{array.store_path.path}"
     if codecs[:-3] == [] and array.dtype in (np.float16, np.float32):
         return folder, 1.0, np.dtype(array.dtype)
     if codecs[:-3] == ["numcodecs.fixedscaleoffset"] and array.dtype == np.float32:

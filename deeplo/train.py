@@ -54,7 +54,7 @@ import deeplo
 from deeplo.augment import augment
 from deeplo import store
 from deeplo.config import ModelConfig, TrainConfig
-from deeplo.data import FramePairs
+from deeplo.data import Batches, FramePairs
 from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
 from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
 from deeplo.model import DeepLO
@@ -164,14 +164,9 @@ def train(config: TrainConfig) -> dict[str, Any]:
     net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if world > 1 else model
 
     sampler = EpochSampler(len(data), config.batch_size, config.seed, rank, world)
-    loader_options = {
-        "batch_size": config.batch_size,
-        "num_workers": config.workers,
-        "persistent_workers": config.workers > 0,
-        "pin_memory": device.type == "cuda",
-    }
-    loader = DataLoader(data, sampler=sampler, **loader_options)
-    val_loader = DataLoader(val, sampler=list(range(rank, len(val), world)), **loader_options) if val else None
+    loader_options = {"batch_size": config.batch_size, "workers": config.workers, "pin_memory": device.type == "cuda"}
+    loader = Batches(data, sampler, **loader_options)
+    val_loader = Batches(val, list(range(rank, len(val), world)), **loader_options) if val else None
     log = _Log(run_dir, config, position["step"]) if rank == 0 else None
     amp = _use_amp(config.amp, device, rank)
     schedule = LearningRate(config, sampler.batches_per_epoch())
@@ -340,7 +335,7 @@ def objective(
 
 
 @torch.no_grad()
-def evaluate(model: DeepLO, loader: DataLoader, device: torch.device, amp: bool = False) -> dict[str, float]:
+def evaluate(model: DeepLO, loader: Batches | DataLoader, device: torch.device, amp: bool = False) -> dict[str, float]:
     """Validation metrics (`pair_metrics`) of the model's poses for the loader's pairs, over all ranks."""
     model.eval()
     predicted: dict[int, np.ndarray] = {}
