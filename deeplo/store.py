@@ -35,7 +35,7 @@ import fsspec
 import google_crc32c
 import numpy as np
 import zarr
-from numcodecs import blosc
+from numcodecs import Blosc, blosc
 from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.codecs.numcodecs import FixedScaleOffset
 from zarr.core.sync import sync
@@ -54,6 +54,7 @@ MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
 SPARSE_SHARE = 0.01  # a frame with fewer filled pixels than this share of the image is near-empty
 LOSSLESS_LIMIT = 1e6  # metres: larger coordinates are corrupt (no LiDAR measures 1000 km), dropped before projection
+SHUFFLES = {"noshuffle": Blosc.NOSHUFFLE, "shuffle": Blosc.SHUFFLE, "bitshuffle": Blosc.BITSHUFFLE}  # blosc configuration names
 EXTRAS = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}  # URL scheme -> fsspec package hint
 
 
@@ -332,7 +333,7 @@ def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], o
                     f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
                     f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
                 )
-            target[name][start:stop] = codec.on_grid(name, maps[name])
+            FrameChunks(target[name]).write(start, codec.on_grid(name, maps[name]))
         if occupied is not None and "occupied" in target:
             target["occupied"][start:stop] = occupied
         target["done"][start:stop] = True
@@ -417,10 +418,11 @@ class FrameChunks:
     """The frames of one map array as stored (int16 quanta, float16 or float32), with ``step``: value = stored * step.
 
     For the layout deeplo writes to a local disk (one frame a chunk, unsharded, codecs [fixedscaleoffset to int16
-    at a power-of-two scale,] bytes little-endian, blosc, crc32c) a chunk file is read, its crc32c checked and
-    blosc-decompressed into the caller's buffer: about 0.15 ms of CPU, where zarr-python's codec pipeline spends
-    about 1.3 ms around the same work. Any other layout (sharded, object stores, other codecs) reads through
-    zarr, decoded (``step`` 1). Either way the values are zarr-python's, bit for bit (tested).
+    at a power-of-two scale,] bytes little-endian, blosc, crc32c) chunk files are read and written here: a read
+    checks the crc32c and blosc-decompresses into the caller's buffer (about 0.15 ms of CPU a chunk, where
+    zarr-python's codec pipeline spends about 1.3 ms around the same work), a write encodes as zarr does. Any
+    other layout (sharded, object stores, other codecs) goes through zarr, decoded (``step`` 1). Either way
+    the values and bytes are zarr-python's (tested).
     """
 
     def __init__(self, array: zarr.Array) -> None:
@@ -450,6 +452,25 @@ class FrameChunks:
             if problem:
                 raise DamagedChunk(Damage(row, self.name, f"chunk does not decode ({problem})"))
             blosc.decompress(data[:-4], target)
+
+    def write(self, start: int, values: np.ndarray) -> None:
+        """Frames ``start, start + 1, ...`` of the array from float32 ``values``, every chunk (zeros too), as zarr
+        writes them: the same bytes (tested), each chunk file replaced whole."""
+        if self.folder is None:
+            self.array[start: start + len(values)] = values
+            return
+        blosc_config = self.array.metadata.to_dict()["codecs"][-2]["configuration"]
+        compressor = Blosc(cname=blosc_config["cname"], clevel=blosc_config["clevel"], blocksize=blosc_config["blocksize"],
+                           shuffle=SHUFFLES[blosc_config["shuffle"]], typesize=blosc_config["typesize"])
+        for row, frame in enumerate(values, start):
+            stored = np.round(frame / np.float32(self.step)).astype(self.dtype) if self.step != 1.0 else frame.astype(self.dtype)
+            compressed = compressor.encode(stored)
+            path = f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}"
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(f"{path}.partial", "wb") as file:
+                file.write(compressed)
+                file.write(google_crc32c.value(compressed).to_bytes(4, "little"))
+            os.replace(f"{path}.partial", path)
 
     def _zarr_read(self, rows: Sequence[int]) -> np.ndarray:
         try:

@@ -1,6 +1,7 @@
-"""The fast write path stays a standard store: zarrs-written maps read back the same with plain zarr-python.
+"""The fast write paths stay a standard store: chunks deeplo writes itself are the bytes zarr-python writes, and
+zarrs-written maps (sharded or object stores) read back the same with plain zarr-python.
 
-zarrs runs only in worker processes (Dask's, the DataLoader's), so the writes run in one.
+zarrs runs only in worker processes (Dask's, the DataLoader's), so its writes run in one.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ import sys
 
 import numpy as np
 import pytest
+import zarr
 
 from deeplo import store
 from deeplo.formats import kitti
@@ -74,3 +76,24 @@ def test_real_frames_take_at_most_0_30_mb(real_maps, tmp_path):
     store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
     store.write_block(url, "00", 0, maps)
     assert store.stored_bytes(url, "00") / len(frames) <= 0.30e6
+
+
+@pytest.mark.parametrize("codec", [MapCodec(), MapCodec(name="lossless")], ids=["quantized", "lossless"])
+def test_chunks_written_without_zarr_are_the_bytes_zarr_writes(real_maps, tmp_path, codec):
+    layout, frames, maps = real_maps
+    layout = GroupLayout(layout.projection, layout.normals, codec, frames_per_block=layout.frames_per_block)
+    ours, zarrs_own = str(tmp_path / "direct.zarr"), str(tmp_path / "zarr.zarr")
+    for url in (ours, zarrs_own):
+        store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
+    store.write_block(ours, "00", 0, maps)
+    group = store.open_store(zarrs_own, mode="r+", consolidated=False)["00"]
+    assert all(store.FrameChunks(group[name]).direct for name in store.MAP_ARRAYS)
+    with zarr.config.set({"array.write_empty_chunks": True}):
+        for name in store.MAP_ARRAYS:
+            group[name][:] = codec.on_grid(name, maps[name])
+    chunks = sorted(p.relative_to(tmp_path / "zarr.zarr") for name in store.MAP_ARRAYS
+                    for p in (tmp_path / "zarr.zarr/00" / name).glob("c/**/*") if p.is_file())
+    assert len(chunks) == 2 * len(frames)
+    for chunk in chunks:
+        assert (tmp_path / "direct.zarr" / chunk).read_bytes() == (tmp_path / "zarr.zarr" / chunk).read_bytes(), chunk
+    assert not list((tmp_path / "direct.zarr").rglob("*.partial"))
