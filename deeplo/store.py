@@ -32,8 +32,10 @@ from pathlib import Path
 from typing import Any
 
 import fsspec
+import google_crc32c
 import numpy as np
 import zarr
+from numcodecs import Blosc, blosc
 from zarr.codecs import BloscCodec, Crc32cCodec
 from zarr.codecs.numcodecs import FixedScaleOffset
 from zarr.core.sync import sync
@@ -52,6 +54,7 @@ MAP_ARRAYS = ("vertex", "normal")
 PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded", "source_index_digest")
 SPARSE_SHARE = 0.01  # a frame with fewer filled pixels than this share of the image is near-empty
 LOSSLESS_LIMIT = 1e6  # metres: larger coordinates are corrupt (no LiDAR measures 1000 km), dropped before projection
+SHUFFLES = {"noshuffle": Blosc.NOSHUFFLE, "shuffle": Blosc.SHUFFLE, "bitshuffle": Blosc.BITSHUFFLE}  # blosc configuration names
 EXTRAS = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}  # URL scheme -> fsspec package hint
 
 
@@ -330,7 +333,7 @@ def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], o
                     f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
                     f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
                 )
-            target[name][start:stop] = codec.on_grid(name, maps[name])
+            FrameChunks(target[name]).write(start, codec.on_grid(name, maps[name]))
         if occupied is not None and "occupied" in target:
             target["occupied"][start:stop] = occupied
         target["done"][start:stop] = True
@@ -401,6 +404,111 @@ def read_frame(url: str, group: str, frame: int, names: Sequence[str] = MAP_ARRA
         except Exception as error:  # noqa: BLE001 - any decoding failure is damage
             raise StoreError(f"{url}/{group}: frame {frame} {name}: chunk does not decode ({chunk_error(error)})") from None
     return maps
+
+
+class DamagedChunk(StoreError):
+    """A map chunk that a reader needs is missing or does not decode; ``damage`` names the frame."""
+
+    def __init__(self, damage: Damage) -> None:
+        super().__init__(str(damage))
+        self.damage = damage
+
+
+class FrameChunks:
+    """The frames of one map array as stored (int16 quanta, float16 or float32), with ``step``: value = stored * step.
+
+    For the layout deeplo writes to a local disk (one frame a chunk, unsharded, codecs [fixedscaleoffset to int16
+    at a power-of-two scale,] bytes little-endian, blosc, crc32c) chunk files are read and written here: a read
+    checks the crc32c and blosc-decompresses into the caller's buffer (about 0.15 ms of CPU a chunk, where
+    zarr-python's codec pipeline spends about 1.3 ms around the same work), a write encodes as zarr does. Any
+    other layout (sharded, object stores, other codecs) goes through zarr, decoded (``step`` 1). Either way
+    the values and bytes are zarr-python's (tested).
+    """
+
+    def __init__(self, array: zarr.Array) -> None:
+        self.array = array
+        self.name = array.basename
+        self.folder, self.step, self.dtype = _direct_layout(array) or (None, 1.0, np.dtype(array.dtype))
+        self.shape = tuple(array.shape[1:])
+
+    @property
+    def direct(self) -> bool:
+        """Whether chunks are decoded here, not by zarr."""
+        return self.folder is not None
+
+    def read(self, rows: Sequence[int], out: np.ndarray) -> None:
+        """Stored values of ``rows`` into ``out`` ``(len(rows), *shape)`` of `dtype`; `DamagedChunk` names the first
+        frame whose chunk is missing or does not decode."""
+        if self.folder is None:
+            out[...] = self._zarr_read(rows)
+            return
+        for row, target in zip(rows, out):
+            try:
+                with open(f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}", "rb") as file:
+                    data = memoryview(file.read())
+            except FileNotFoundError:
+                raise DamagedChunk(Damage(row, self.name, "chunk missing")) from None
+            problem = _chunk_problem(data, target.nbytes)
+            if problem:
+                raise DamagedChunk(Damage(row, self.name, f"chunk does not decode ({problem})"))
+            blosc.decompress(data[:-4], target)
+
+    def write(self, start: int, values: np.ndarray) -> None:
+        """Frames ``start, start + 1, ...`` of the array from float32 ``values``, every chunk (zeros too), as zarr
+        writes them: the same bytes (tested), each chunk file replaced whole."""
+        if self.folder is None:
+            self.array[start: start + len(values)] = values
+            return
+        blosc_config = self.array.metadata.to_dict()["codecs"][-2]["configuration"]
+        compressor = Blosc(cname=blosc_config["cname"], clevel=blosc_config["clevel"], blocksize=blosc_config["blocksize"],
+                           shuffle=SHUFFLES[blosc_config["shuffle"]], typesize=blosc_config["typesize"])
+        for row, frame in enumerate(values, start):
+            stored = np.round(frame / np.float32(self.step)).astype(self.dtype) if self.step != 1.0 else frame.astype(self.dtype)
+            compressed = compressor.encode(stored)
+            path = f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}"
+            os.makedirs(os.path.dirname(path), exist_ok=True)
+            with open(f"{path}.partial", "wb") as file:
+                file.write(compressed)
+                file.write(google_crc32c.value(compressed).to_bytes(4, "little"))
+            os.replace(f"{path}.partial", path)
+
+    def _zarr_read(self, rows: Sequence[int]) -> np.ndarray:
+        try:
+            return self.array.oindex[list(rows)]
+        except Exception:  # noqa: BLE001 - find the frame whose chunk it is
+            for row in rows:
+                if problem := _decode_problem(self.array, row):
+                    raise DamagedChunk(Damage(row, self.name, problem)) from None
+            raise
+
+
+def _direct_layout(array: zarr.Array) -> tuple[str, float, np.dtype] | None:
+    """``(folder, step, stored dtype)`` of an array whose chunks `FrameChunks` decodes itself, else None."""
+    store = array.store_path.store
+    metadata = array.metadata.to_dict()
+    codecs = [codec["name"] for codec in metadata["codecs"]]
+    if (not isinstance(store, zarr.storage.LocalStore) or array.shards is not None or array.chunks != (1, *array.shape[1:])
+            or codecs[-3:] != ["bytes", "blosc", "crc32c"] or metadata["codecs"][-3]["configuration"]["endian"] != "little"):
+        return None
+    folder = f"{store.root}/{array.store_path.path}"
+    if codecs[:-3] == [] and array.dtype in (np.float16, np.float32):
+        return folder, 1.0, np.dtype(array.dtype)
+    if codecs[:-3] == ["numcodecs.fixedscaleoffset"] and array.dtype == np.float32:
+        quantise = metadata["codecs"][0]["configuration"]
+        scale = float(quantise["scale"])
+        if quantise["astype"] == "<i2" and quantise["offset"] == 0 and scale > 0 and np.log2(scale).is_integer():
+            return folder, 1.0 / scale, np.dtype(np.int16)  # a power-of-two step: stored * step is exact in float32
+    return None
+
+
+def _chunk_problem(data: memoryview, nbytes: int) -> str | None:
+    """Why a chunk (a blosc frame, then its crc32c) does not decode to ``nbytes`` bytes, or None when it does."""
+    if len(data) < 20 or google_crc32c.value(data[:-4]) != int.from_bytes(data[-4:], "little"):
+        return "crc32c checksum mismatch"
+    size, compressed = int.from_bytes(data[4:8], "little"), int.from_bytes(data[12:16], "little")  # blosc's header
+    if (size, compressed) != (nbytes, len(data) - 4):
+        return f"blosc frame of {compressed} bytes holding {size}, not {len(data) - 4} holding {nbytes}"
+    return None
 
 
 def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) -> str:
