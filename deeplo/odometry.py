@@ -5,9 +5,11 @@ Each step of `Odometry.register_frame` is one step of the method:
 1. maps: project the scan (eq. 1) and estimate its normals (`deeplo.maps`);
 2. initial guess: the network's ``T_t_t1`` of the previous and this scan (with a checkpoint),
    else the previous motion (constant velocity; the identity for the first pair);
-3. refinement: minimise the unsupervised ``L_icp`` of the pair from that guess (`deeplo.refine`;
-   ``refine=0`` keeps the guess: the paper's network-only output);
-4. update: chain the motion onto the last pose.
+3. refinement: minimise the unsupervised ``L_icp`` of the scan against the local map of the last
+   ``local_map`` scans, rendered from the guessed pose (`deeplo.local_map`, `deeplo.refine`;
+   ``local_map=1``: against the previous scan; ``refine=0`` keeps the guess: the paper's
+   network-only output);
+4. update: chain the motion onto the last pose and add the scan to the local map.
 
 Poses are ``T_world_sensor`` (4, 4) float64 in the frame of the first scan, which is the identity.
 """
@@ -18,16 +20,18 @@ from pathlib import Path
 
 import numpy as np
 
+from deeplo.local_map import LocalMap
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.refine import RefineParams, refine
 from deeplo.scan_maps import maps
 
 DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 7 from the previous motion
+DEFAULT_LOCAL_MAP = 5  # scans; on the generated drives the drift fell with every scan added up to 8, by less after 4
 
 
 class Odometry:
-    """Scan-to-scan DeepLO odometry: maps, network (with a checkpoint), refinement, chaining.
+    """DeepLO odometry: maps, network (with a checkpoint), refinement against a local map, chaining.
 
     ``projection`` and ``normals`` default to the checkpoint's training maps (KITTI's without a
     checkpoint); maps of other parameters than a checkpoint's are refused unless ``allow_other_maps``.
@@ -41,6 +45,7 @@ class Odometry:
         normals: NormalParams | None = None,
         device: str = "cpu",
         allow_other_maps: bool = False,
+        local_map: int = DEFAULT_LOCAL_MAP,
     ) -> None:
         self.model = None
         if checkpoint is not None:
@@ -54,6 +59,7 @@ class Odometry:
         self.projection = projection or ProjectionParams()
         self.normals = normals or NormalParams()
         self.refine_params = RefineParams(iterations=refine)
+        self.local_map = LocalMap(local_map, self.projection, self.normals)
         self.device = device
         self._poses: list[np.ndarray] = []
         self.timestamps: list[float | None] = []
@@ -71,16 +77,21 @@ class Odometry:
         if self._last_maps is None:
             pose = np.eye(4)
         else:
-            last_vertex, last_normal = self._last_maps
-            motion = self._initial_guess(last_vertex, last_normal, vertex, normal)
+            motion = self._initial_guess(*self._last_maps, vertex, normal)
             if self.refine_params.iterations:
-                motion = refine(last_vertex, last_normal, vertex, motion, self.projection, self.refine_params)
+                motion = motion @ self._refinement(vertex, self._poses[-1] @ motion)
             self._last_motion = motion
             pose = self._poses[-1] @ motion
         self._last_maps = vertex, normal
+        self.local_map.add(vertex, pose)
         self._poses.append(pose)
         self.timestamps.append(timestamp)
         return pose.copy()
+
+    def _refinement(self, vertex: np.ndarray, guess: np.ndarray) -> np.ndarray:
+        """The correction ``inv(guess) @ pose`` that registers a scan's vertex map to the local map seen from ``guess``."""
+        map_vertex, map_normal = self.local_map.render(guess)
+        return refine(map_vertex, map_normal, vertex, np.eye(4), self.projection, self.refine_params)
 
     def _initial_guess(self, vertex_t: np.ndarray, normal_t: np.ndarray, vertex_t1: np.ndarray,
                        normal_t1: np.ndarray) -> np.ndarray:

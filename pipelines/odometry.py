@@ -78,17 +78,21 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--dataloader", help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
                                    "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).")
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording (--dataloader).")
-@click.option("--kitti-correction", is_flag=True,
+@click.option("--local-map", type=click.IntRange(min=1),
+              help="Scans in the local map each scan is refined against, rendered from its guessed pose (1: the "
+                   "previous scan alone). Default: 5.")
+@click.option("--kitti-correction/--no-kitti-correction", default=None,
               help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
-                   "does it too). Off by default: stores and trained networks use the scans as they are.")
+                   "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
+                   "scans as they are, and a network sees the maps it was trained on).")
 @click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Torch CPU threads. Refinement's tensors (one scan's points) run fastest on one; on a busy "
                    "2-core machine two ran ten times slower.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, dataloader: str | None, topic: str | None, kitti_correction: bool, device: str,
-            threads: int) -> None:
+            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None,
+            kitti_correction: bool | None, device: str, threads: int) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -100,16 +104,18 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     import torch
 
     from deeplo.catalog import layout
-    from deeplo.odometry import DEFAULT_REFINE, Odometry
+    from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
 
     torch.set_num_threads(threads)
 
     section = common.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine
+    local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
     if checkpoint is None and refine == 0:
         raise click.UsageError("--refine 0 needs a --checkpoint (without one, refinement is the estimator)")
     if dataloader is not None and (root is None or kitti_correction):
         raise click.UsageError("--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)")
+    kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
     if dataloader is None:
         root = root or Path(section["raw_root"])
         names = common.parse_sequences(sequences) if sequences else section["sequences"]
@@ -117,7 +123,7 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
         names = common.parse_names(sequences) if sequences else None
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
-        odometry_options = {"checkpoint": checkpoint, "refine": refine, "device": device}
+        odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device}
         if checkpoint is None:
             maps = layout(section)
             odometry_options.update(projection=maps.projection, normals=maps.normals)
@@ -131,4 +137,5 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz "
-               f"({'network + ' if checkpoint else ''}{refine} refinement iterations at most per pair)")
+               f"({'network + ' if checkpoint else ''}{refine} refinement iterations at most per scan, against a local map "
+               f"of {local_map} scans{', KITTI elevation correction' if kitti_correction and dataloader is None else ''})")

@@ -19,7 +19,8 @@ from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
 from deeplo.formats import kitti
 from deeplo.infer import predict_pair
 from deeplo.model import DeepLO, ModelConfig
-from deeplo.odometry import DEFAULT_REFINE
+from deeplo.local_map import LocalMap
+from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
 from deeplo.geometry import invert, pose_from_euler
 from deeplo.losses import unsupervised_terms
 from deeplo.normals import NormalParams, compute_normals
@@ -92,6 +93,47 @@ def test_refinement_needs_the_coarse_gate_from_metres_off(generated_pair, offset
     assert pose_error(truth, coarse)[0] < 0.01 and pose_error(truth, fixed)[0] > 0.05
 
 
+# --- the local map ----------------------------------------------------------------------------------------------------
+
+
+def test_a_scan_rendered_from_its_own_pose_is_its_own_maps_and_the_map_is_nearest_wins(generated_pair):
+    vertex, normal = generated_pair["vertex_t"], generated_pair["normal_t"]
+    somewhere = pose_from_euler([30.0, -4.0, 1.0], [1.0, -2.0, 40.0], degrees=True)
+    local_map = LocalMap(2, ProjectionParams(), NormalParams())
+    local_map.add(vertex, somewhere)
+    rendered, rendered_normal = local_map.render(somewhere)
+    np.testing.assert_allclose(rendered, vertex, atol=1e-4)  # float64 moves there and back
+    assert (np.abs(rendered).sum(0) > 0).sum() == (np.abs(vertex).sum(0) > 0).sum()
+    np.testing.assert_allclose(rendered_normal, normal, atol=1e-3)
+    # the next scan, 0.8 m on, seen from its own (true) pose: its pixels are its own or the nearer of the two
+    later = somewhere @ generated_pair["truth"]
+    local_map.add(generated_pair["vertex_t1"], later)
+    both, _ = local_map.render(later)
+    own = generated_pair["vertex_t1"]
+    own_range, both_range = np.linalg.norm(own, axis=0), np.linalg.norm(both, axis=0)
+    assert (both_range[own_range > 0] <= own_range[own_range > 0] + 1e-3).all()
+    assert (both_range > 0).sum() > (own_range > 0).sum()  # the earlier scan fills pixels this one left empty
+    local_map.add(vertex, somewhere)  # a third scan: the oldest leaves
+    assert len(local_map) == 2
+    with pytest.raises(ValueError, match="at least one scan"):
+        LocalMap(0, ProjectionParams(), NormalParams())
+
+
+def test_the_local_map_halves_the_heading_drift_of_scan_to_scan_on_a_generated_drive(tmp_path):
+    truth = write_kitti_sequence(tmp_path, "00", n_frames=30, seed=0)
+    scans = [kitti.read_scan(path).points for path in kitti.open_sequence(tmp_path, "00").scan_paths]
+    errors = {}
+    for frames in (1, DEFAULT_LOCAL_MAP):
+        odometry = Odometry(local_map=frames)
+        for scan in scans:
+            odometry.register_frame(scan)
+        poses = odometry.poses
+        per_pair = [pose_error(t, p)[1] for t, p in zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:])]
+        errors[frames] = np.mean(per_pair), pose_error(truth[-1], poses[-1])[1]
+    (pair_1, end_1), (pair_map, end_map) = errors[1], errors[DEFAULT_LOCAL_MAP]
+    assert pair_map < 0.7 * pair_1 and end_map < 0.6 * end_1, errors
+
+
 # --- deeplo.Odometry and `pipe odometry` -----------------------------------------------------------------------------
 
 
@@ -112,7 +154,7 @@ def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_tak
     assert "odometry: 6 frames in" in result.output and " Hz" in result.output
     sequence = kitti.open_sequence(real_kitti_root, "00")
     odometry = Odometry()
-    returned = np.array([odometry.register_frame(kitti.read_scan(p).points, t)
+    returned = np.array([odometry.register_frame(kitti.correct_elevation(kitti.read_scan(p).points), t)  # the default
                          for p, t in zip(sequence.scan_paths, sequence.timestamps)])
     np.testing.assert_array_equal(returned, odometry.poses)
     expected = kitti.velo_to_cam(odometry.poses, sequence.velo_to_cam)  # camera 0, as the devkit wants
@@ -188,7 +230,7 @@ def test_dataloader_reads_through_kiss_icp(real_kitti_root, tmp_path):
     assert result.exit_code == 0, result.output
     through_kiss, _ = read_kitti_poses(tmp_path / "kiss" / "00.txt")  # camera 0 too (the dataloader's apply_calibration)
     for correction, tolerance in ((True, 1e-3), (False, 0.1)):  # KISS-ICP corrects KITTI's elevation by 0.205 deg
-        options = ["--kitti-correction"] if correction else []
+        options = ["--kitti-correction" if correction else "--no-kitti-correction"]
         assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours", *options).exit_code == 0
         ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
         assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < tolerance
