@@ -1,21 +1,29 @@
 """`pipe odometry` against the ground truth and KISS-ICP, in one run on the same CPU.
 
-    python benchmarks/odometry.py [--real DATASET] [--checkpoint CKPT | --train-steps 400] [--threads 0]
+    python benchmarks/odometry.py [--real DATASET ...] [--checkpoint CKPT | --train-steps 400] [--threads 0]
 
 1. Real scans (default ``../shared/data/kitti-odometry-seq00-frames000011-000060``, KITTI 00 scans
-   11-60): `pipe odometry` without a checkpoint (the previous motion starts the refinement), with and
-   without ``--kitti-correction``, next to KISS-ICP's own ``OdometryPipeline`` with its default
-   configuration and its KITTI dataloader (which applies the same correction) on the same folder.
+   11-60): `pipe odometry` without a checkpoint (the previous motion starts the refinement) as it
+   runs by default (a local map of 5 scans, KITTI's elevation correction), without the correction,
+   and scan to scan (``--local-map 1``) with and without it, next to KISS-ICP's own
+   ``OdometryPipeline`` with its default configuration and its KITTI dataloader (which applies the
+   same correction, and has no point timestamps to deskew with) on the same folder.
 2. The held-out synthetic drive (``pipe make-sample --frames 300 --held-out-frames 100 --seed 11``,
-   sequence 01): `pipe odometry --checkpoint` with ``--refine 0`` (the network alone) and the default
-   refinement, next to no checkpoint. The checkpoint is ``--checkpoint``, else one trained here
-   (``pipe train --mode sup --max-steps N --recipe quick`` on sequence 00, as benchmarks/learn.py).
+   sequence 01; its simulated sensor has no elevation error, so ``--no-kitti-correction``):
+   `pipe odometry --checkpoint` with ``--refine 0`` (the network alone) and the default refinement,
+   next to no checkpoint, scan to scan and against the local map. The checkpoint is
+   ``--checkpoint``, else one trained here (``pipe train --mode sup --max-steps N --recipe quick``
+   on sequence 00, as benchmarks/learn.py).
 
 Per method: mean per-pair translation (m) and rotation (deg) error of ``inv(T_gt) @ T`` in the
 Velodyne frame, end-point drift (distance of the last position from the ground truth's, in % of the
-path), and Hz: frames / seconds of the registration loop (scan read included for `pipe odometry`,
-excluded for KISS-ICP, whose own timer measures ``register_frame`` only). ``--threads 0`` leaves
-both at their defaults (`pipe odometry`: one torch thread; KISS-ICP: all cores); N gives both N.
+path) and what it is made of: the drift of the true motions with the estimated rotations put in
+(heading) and with the estimated translations put in (position); Hz: frames / seconds of the
+registration loop (scan read included for `pipe odometry`, excluded for KISS-ICP, whose own timer
+measures ``register_frame`` only); and CPU milliseconds a scan, of all threads, which a busy CPU
+distorts less than wall time (`pipe odometry`: the whole command, reading and writing included;
+KISS-ICP: its loop, reading included). ``--threads 0`` leaves both at their defaults (`pipe
+odometry`: one torch thread; KISS-ICP: all cores); N gives both N.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from __future__ import annotations
 import os
 import re
 import tempfile
+import time
 from pathlib import Path
 
 import click
@@ -36,6 +45,11 @@ from deeplo.geometry import invert, relative
 from pipelines.cli import main
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry-seq00-frames000011-000060"
+REAL_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction)": (),
+             "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
+             "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),
+             "deeplo, no checkpoint, scan to scan, --no-kitti-correction (the former default)": ("--local-map", 1,
+                                                                                                "--no-kitti-correction")}
 
 
 def pipe(*args) -> str:
@@ -45,37 +59,57 @@ def pipe(*args) -> str:
     return result.output
 
 
-def scores(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float, float]:
-    """Mean per-pair translation (m) and rotation (deg) error, and end-point drift (% of the path)."""
+Scores = tuple[float, float, float, float, float]
+
+
+def scores(poses: np.ndarray, truth: np.ndarray) -> Scores:
+    """Mean per-pair translation (m) and rotation (deg) error; end-point drift, of it all, of the
+    rotations alone and of the translations alone (% of the path)."""
     estimated, true = relative(poses[:-1], poses[1:]), relative(truth[:-1], truth[1:])
     difference = invert(true) @ estimated
     translation = np.linalg.norm(difference[:, :3, 3], axis=1).mean()
     rotation = np.degrees(Rotation.from_matrix(difference[:, :3, :3]).magnitude()).mean()
-    end = invert(poses[0]) @ poses[-1]
-    end_true = invert(truth[0]) @ truth[-1]
-    drift = np.linalg.norm(end[:3, 3] - end_true[:3, 3]) / np.linalg.norm(true[:, :3, 3], axis=1).sum()
-    return float(translation), float(rotation), float(100 * drift)
+    path = np.linalg.norm(true[:, :3, 3], axis=1).sum()
+    headings, positions = true.copy(), true.copy()
+    headings[:, :3, :3], positions[:, :3, 3] = estimated[:, :3, :3], estimated[:, :3, 3]
+    drifts = [100 * np.linalg.norm(end_point(motions) - end_point(true)) / path for motions in (estimated, headings, positions)]
+    return float(translation), float(rotation), *map(float, drifts)
 
 
-def deeplo_run(root: Path, sequence: str, out: Path, threads: int, *options) -> tuple[np.ndarray, float]:
-    """`pipe odometry`'s Velodyne-frame poses and its Hz (from its summary line)."""
+def end_point(motions: np.ndarray) -> np.ndarray:
+    """The last position of a chain of relative motions (n, 4, 4) started at the identity."""
+    pose = np.eye(4)
+    for motion in motions:
+        pose = pose @ motion
+    return pose[:3, 3]
+
+
+Run = tuple[np.ndarray, float, float]  # Velodyne-frame poses, Hz, CPU milliseconds a scan
+
+
+def deeplo_run(root: Path, sequence: str, out: Path, threads: int, *options) -> Run:
+    """`pipe odometry`'s poses, its Hz (from its summary line) and the CPU time of the whole command a scan."""
     options = (*options, "--threads", threads) if threads else options
+    started = time.process_time()
     output = pipe("odometry", "--root", root, "--sequences", sequence, "--out", out, *options)
+    cpu = time.process_time() - started
     hz = float(re.search(r"frames in [\d.]+ s, ([\d.]+) Hz", output).group(1))
     poses, _ = read_kitti_poses(out / f"{sequence}.txt")
-    return kitti.cam_to_velo(poses, kitti.open_sequence(root, sequence).velo_to_cam), hz
+    return kitti.cam_to_velo(poses, kitti.open_sequence(root, sequence).velo_to_cam), hz, 1e3 * cpu / len(poses)
 
 
-def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> tuple[np.ndarray, float]:
-    """KISS-ICP's own pipeline (default config, its KITTI dataloader): Velodyne-frame poses and Hz (its timer)."""
+def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
+    """KISS-ICP's own pipeline (default config, its KITTI dataloader): poses, Hz (its timer), CPU time of its loop a scan."""
     from kiss_icp.datasets import dataset_factory
     from kiss_icp.pipeline import OdometryPipeline
 
     config = work / "kiss.yaml"
     config.write_text(f"out_dir: {work / 'kiss'}\n" + (f"registration:\n  max_num_threads: {threads}\n" if threads else ""))
     pipeline = OdometryPipeline(dataset_factory("kitti", root, sequence=sequence), config=config)
+    started = time.process_time()  # all its threads
     pipeline._run_pipeline()  # its loop as run() runs it; run()'s TUM writer fails on its KITTI timestamps under numpy 2
-    return pipeline.poses, len(pipeline.poses) / (pipeline.times.sum() * 1e-9)
+    cpu = time.process_time() - started
+    return pipeline.poses, len(pipeline.poses) / (pipeline.times.sum() * 1e-9), 1e3 * cpu / len(pipeline.poses)
 
 
 def make_sample(work: Path) -> Path:
@@ -95,44 +129,47 @@ def train(root: Path, work: Path, steps: int) -> Path:
 
 
 @click.command()
-@click.option("--real", type=click.Path(file_okay=False, exists=True, path_type=Path), default=REAL, show_default=True)
+@click.option("--real", type=click.Path(file_okay=False, exists=True, path_type=Path), multiple=True, default=[REAL],
+              show_default=True, help="KITTI folder(s) of real scans (sequence 00), each its own table.")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Checkpoint trained on the generated drive of seed 11 (sequence 00); default: train one here.")
 @click.option("--sample", type=click.Path(file_okay=False, exists=True, path_type=Path),
               help="KITTI folder of that generated sample (make-sample --frames 300 --held-out-frames 100 --seed 11).")
 @click.option("--train-steps", default=400, show_default=True, help="Steps of the checkpoint trained here.")
 @click.option("--threads", default=0, show_default=True, help="Threads of both methods (0: their defaults).")
-def benchmark(real: Path, checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int) -> None:
+def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        truth = kitti.open_sequence(real, "00").poses_velo
-        rows = {}
-        for repeat in range(2):  # alternate the methods: the CPU is shared, its load changes
-            runs = {"deeplo, no checkpoint": deeplo_run(real, "00", work / "plain", threads),
-                    "deeplo, no checkpoint, --kitti-correction": deeplo_run(real, "00", work / "corrected", threads,
-                                                                           "--kitti-correction"),
-                    "KISS-ICP (its pipeline, default config)": kiss_run(real, "00", work, threads)}
-            for name, (poses, hz) in runs.items():
-                rows.setdefault(name, (scores(poses, truth), []))[1].append(hz)
-        report(f"{len(truth)} real KITTI 00 scans ({real.name})", rows)
+        for folder in real:
+            truth = kitti.open_sequence(folder, "00").poses_velo
+            rows = {}
+            for repeat in range(2):  # alternate the methods: the CPU is shared, its load changes
+                runs = {name: deeplo_run(folder, "00", work / "real", threads, *options) for name, options in REAL_RUNS.items()}
+                runs["KISS-ICP (its pipeline, default config)"] = kiss_run(folder, "00", work, threads)
+                for name, (poses, hz, cpu) in runs.items():
+                    rows.setdefault(name, (scores(poses, truth), []))[1].append((hz, cpu))
+            report(f"{len(truth)} real KITTI 00 scans ({folder.name})", rows)
 
         sample = sample or make_sample(work)
         checkpoint = checkpoint or train(sample, work, train_steps)
         held_out = kitti.open_sequence(sample, "01").poses_velo
         rows = {}
-        for name, options in {"no checkpoint (refinement from the previous motion)": (),
+        for name, options in {"no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1, "--no-kitti-correction"),
+                              "no checkpoint (local map)": ("--no-kitti-correction",),
                               f"{checkpoint.name}, --refine 0 (network only)": ("--checkpoint", checkpoint, "--refine", 0),
-                              f"{checkpoint.name}, refined (default)": ("--checkpoint", checkpoint)}.items():
-            poses, hz = deeplo_run(sample, "01", work / "synthetic", threads, *options)
-            rows[name] = (scores(poses, held_out), [hz])
+                              f"{checkpoint.name}, refined (default: local map)": ("--checkpoint", checkpoint)}.items():
+            poses, hz, cpu = deeplo_run(sample, "01", work / "synthetic", threads, *options)
+            rows[name] = (scores(poses, held_out), [(hz, cpu)])
         report(f"{len(held_out)} scans of the held-out generated drive (seed 12, sequence 01)", rows)
 
 
-def report(title: str, rows: dict[str, tuple[tuple[float, float, float], list[float]]]) -> None:
+def report(title: str, rows: dict[str, tuple[Scores, list[tuple[float, float]]]]) -> None:
     click.echo(f"\n{title}; CPU cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
-    click.echo(f"| method | t err (m) | r err (deg) | end-point drift (% of path) | Hz (each run) |\n|---|---:|---:|---:|---:|")
-    for name, ((t, r, drift), hz) in rows.items():
-        click.echo(f"| {name} | {t:.4f} | {r:.4f} | {drift:.2f} | {' / '.join(f'{h:.1f}' for h in hz)} |")
+    click.echo("| method | t err (m) | r err (deg) | end-point drift (% of path) | of the rotations alone | "
+               "of the translations alone | Hz (each run) | CPU ms a scan (each run) |\n|---|---:|---:|---:|---:|---:|---:|---:|")
+    for name, ((t, r, drift, heading, position), runs) in rows.items():
+        click.echo(f"| {name} | {t:.4f} | {r:.4f} | {drift:.2f} | {heading:.2f} | {position:.2f} | "
+                   f"{' / '.join(f'{hz:.1f}' for hz, _ in runs)} | {' / '.join(f'{cpu:.0f}' for _, cpu in runs)} |")
 
 
 if __name__ == "__main__":
