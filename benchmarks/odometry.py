@@ -48,7 +48,7 @@ REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry
 REAL_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction)": (),
              "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
              "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),
-             "deeplo, no checkpoint, scan to scan, --no-kitti-correction (the former default)": ("--local-map", 1,
+             "deeplo, no checkpoint, scan to scan, --no-kitti-correction": ("--local-map", 1,
                                                                                                 "--no-kitti-correction")}
 
 
