@@ -73,7 +73,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Trained DeepLO: its prediction starts the refinement. Default: none (the previous motion does).")
 @click.option("--refine", type=click.IntRange(min=0),
-              help="Gauss-Newton iterations of test-time refinement per pair, at most (0: the network's output as it "
+              help="Gauss-Newton iterations of test-time refinement per scan, at most (0: the network's output as it "
                    "is). Default: 10.")
 @click.option("--dataloader", help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
                                    "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).")
@@ -137,5 +137,11 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz "
-               f"({'network + ' if checkpoint else ''}{refine} refinement iterations at most per scan, against a local map "
-               f"of {local_map} scans{', KITTI elevation correction' if kitti_correction and dataloader is None else ''})")
+               f"({method(checkpoint is not None, refine, local_map, kitti_correction and dataloader is None)})")
+
+
+def method(network: bool, refine: int, local_map: int, corrected: bool) -> str:
+    """What the summary line says was run, e.g. ``network + 10 refinement iterations at most per scan (local map of 5)``."""
+    steps = (["network"] if network else []) + (
+        [f"{refine} refinement iterations at most per scan (local map of {local_map})"] if refine else [])
+    return " + ".join(steps) + ("; KITTI elevation correction" if corrected else "")

@@ -213,8 +213,10 @@ def test_bad_input_is_one_line_naming_the_file(real_kitti_root, tmp_path):
     assert "Traceback" not in result.output
 
 
-def test_refine_default_is_the_libraries():
-    assert f"Default: {DEFAULT_REFINE}." in " ".join(pipe("odometry", "--help").output.split())
+def test_refine_and_local_map_defaults_are_the_libraries():
+    help_text = " ".join(pipe("odometry", "--help").output.split())
+    assert f"iterations of test-time refinement per scan, at most (0: the network's output as it is). Default: {DEFAULT_REFINE}." in help_text
+    assert f"(1: the previous scan alone). Default: {DEFAULT_LOCAL_MAP}." in help_text
 
 
 def test_dataloader_without_the_kiss_extra_says_what_to_install(real_kitti_root, tmp_path, monkeypatch):
