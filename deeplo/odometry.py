@@ -27,8 +27,8 @@ from deeplo.refine import RefineParams, refine
 from deeplo.scan_maps import maps
 
 DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 7 from the previous motion
-DEFAULT_LOCAL_MAP = 5  # scans; on the generated training drive (seed 11) the drift fell from 2.2 % scan to scan
-# to 0.63 / 0.31 / 0.23 / 0.14 % with 2 / 4 / 5 / 8 scans: 5 takes most of it for little rendering
+DEFAULT_LOCAL_MAP = 5  # scans; on a generated training drive (make-sample --seed 11, 100 scans) the drift fell from
+# 2.2 % scan to scan to 0.63 / 0.31 / 0.23 / 0.14 % with 2 / 4 / 5 / 8 scans: 5 takes most of it for little rendering
 
 
 class Odometry:
