@@ -92,7 +92,7 @@ class TrainConfig:
     rotation_loss: str = "euler"  # euler | quaternion
     max_distance: float = 1.0  # m, projective association gate of L_icp
     skip: int = 1  # pairs (t, t+k) for k = 1..skip
-    workers: int = 2
+    workers: int = 2  # threads reading batches ahead (`deeplo.data.Batches`)
     device: str = "auto"  # auto | cpu | cuda
     amp: bool = False  # bfloat16 autocast, on CUDA only (fp32 otherwise, as the paper)
     seed: int = 0

@@ -169,7 +169,7 @@ def _show(value: Any) -> str:
               help="step: x0.5 every --lr-step-epochs (the paper); cosine: to zero over the run (--max-steps or --epochs).")
 @click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="step schedule: multiply the learning rate by 0.5 every this many epochs.")
 @click.option("--lr-warmup-steps", type=click.IntRange(min=0), default=default("lr_warmup_steps"), show_default=True, help="Linear learning-rate ramp over the first steps.")
-@click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="DataLoader worker processes.")
+@click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="Threads reading batches ahead (0: each batch is read when the step needs it).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=default("device"), show_default=True)
 @click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast, CUDA only (ignored with a warning elsewhere). Off: fp32, as the paper.")
 @click.option("--seed", type=int, default=default("seed"), show_default=True)
