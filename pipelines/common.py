@@ -169,11 +169,23 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
     # worker logs off: a failed task reaches the client as one line (`pipelines.blocks`), not as a task dump
-    with LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD,
-                      silence_logs=logging.CRITICAL) as cluster:
+    with environment_kept(), LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                          dashboard_address=DASHBOARD, silence_logs=logging.CRITICAL) as cluster:
         with Client(cluster) as client:
             _say_dashboard(client, bokeh)
             yield client
+
+
+@contextlib.contextmanager
+def environment_kept() -> Iterator[None]:
+    """This process's environment as it was, afterwards: Dask's nannies set ``OMP_NUM_THREADS=1`` (and more) in
+    it to spawn their workers, and a torch imported later in the same process (`pipe demo`) then ran on one thread."""
+    saved = dict(os.environ)
+    try:
+        yield
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
 
 
 def _say_dashboard(client: Client, bokeh: bool = True) -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib.util
+import os
 import urllib.request
 
 import click
@@ -74,6 +75,8 @@ def test_the_local_cluster_serves_its_dashboard_and_says_where(capsys):
 def test_without_bokeh_the_cluster_runs_and_says_there_is_no_dashboard(capsys, monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bokeh" else real(name, *a))
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
     with common.dask_client(1, None) as client:
         assert client.submit(sum, [1, 2]).result() == 3
     assert capsys.readouterr().out == "dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')\n"
+    assert "OMP_NUM_THREADS" not in os.environ  # the nannies' setting for their workers: a later torch would run on one thread
