@@ -37,9 +37,9 @@ Conventions:
   drives (1000 steps) and the translation learned slowly. Under DDP each process
   normalises over its own batch (use a batch of 8 or more per GPU). ``normal_norm`` gives NormalNet
   its own: GroupNorm in VertexNet with BatchNorm in NormalNet (``norm="group", normal_norm="batch"``)
-  balanced the two errors best on the development drive (held-out 0.51x / 0.55x the baselines in
-  translation / rotation, against 0.68x / 0.25x with BatchNorm throughout) but not on a fresh drive
-  or unsupervised, so it is not the default.
+  gave held-out 0.51x / 0.55x the baselines in translation / rotation with shared heads on the
+  development drive (BatchNorm throughout: 0.68x / 0.25x) but not on a fresh drive or unsupervised,
+  so it is not the default.
 """
 
 from __future__ import annotations
