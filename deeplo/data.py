@@ -98,10 +98,11 @@ class FramePairs(Dataset):
         where = where.reshape(-1)
         maps = torch.empty((2, len(pairs), 6, self.projection.height, self.projection.width), pin_memory=pin_memory)
         flat = maps.view(-1, *maps.shape[2:])  # (2B, 6, H, W): frame_t of each pair, then frame_t1
+        arrays = self._open()
         for g in np.unique(frames[:, 0]):
             ours = np.flatnonzero(frames[:, 0] == g)  # consecutive
             for channels, name in zip((slice(0, 3), slice(3, 6)), store.MAP_ARRAYS):
-                reader = self._open()[g][name]
+                reader = arrays[g][name]
                 stored = torch.from_numpy(self._read(g, reader, frames[ours, 1].tolist()))
                 for slot in np.flatnonzero(slots[:, 0] == g):
                     target = flat[slot, channels].copy_(stored[where[slot] - ours[0]])
