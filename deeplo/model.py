@@ -146,9 +146,10 @@ class DeepLO(nn.Module):
         super().__init__()
         self.config = config
         c_in = 6 + (3 if config.difference else 0) + (2 if config.validity else 0)
-        self.vertex_net = FeatureNet(c_in + len(self.shifts), config)
-        matches_to_normal = len(self.shifts) if config.heads == "split" else 0  # the rotation's net sees the turn cue
-        self.normal_net = FeatureNet(c_in + matches_to_normal, replace(config, norm=config.normal_norm or config.norm))
+        vertex_in = c_in + len(self.shifts)
+        self.vertex_net = FeatureNet(vertex_in, config)
+        normal_in = c_in + vertex_in if config.heads == "split" else c_in  # split: the rotation's net sees every input
+        self.normal_net = FeatureNet(normal_in, replace(config, norm=config.normal_norm or config.norm))
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
@@ -166,8 +167,8 @@ class DeepLO(nn.Module):
         if self.shifts:
             matches = column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), self.shifts, c.match_tolerance)
             vertex = torch.cat([vertex, matches], dim=1)
-            if c.heads == "split":
-                normal = torch.cat([normal, matches], dim=1)
+        if c.heads == "split":
+            normal = torch.cat([normal, vertex], dim=1)
         vertex_feature, normal_feature = self.vertex_net(vertex), self.normal_net(normal)
         if c.heads == "split":  # the rotation head reads VertexNet's feature too, but trains NormalNet alone
             return self.pose_net(vertex_feature, normal_feature + vertex_feature.detach())

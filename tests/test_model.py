@@ -55,9 +55,11 @@ def test_azimuth_padding_wraps_around():
 
 def test_validity_channels_see_empty_pixels():
     model = DeepLO(SMALL)
-    matches = len(model.shifts)  # split heads: NormalNet sees the column matches too
-    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2 + matches  # both frames, their change, both validity masks
-    assert DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False)).normal_net.stem[0].in_channels == 9 + matches
+    vertex_in = 6 + 3 + 2 + len(model.shifts)  # both frames, their change, both validity masks, the column matches
+    assert model.vertex_net.stem[0].in_channels == vertex_in
+    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2 + vertex_in  # split heads: NormalNet sees VertexNet's input too
+    no_validity = DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False))
+    assert no_validity.normal_net.stem[0].in_channels == 9 + 9 + len(model.shifts)
 
 
 def test_both_subnetworks_and_both_heads_get_gradients():
@@ -111,10 +113,11 @@ def test_column_matches_peak_at_the_turn_of_the_sensor():
 
 
 def test_input_channels_follow_the_configuration():
-    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0))
+    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0,
+                               heads="shared"))  # the paper's network
     full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
     assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
-    assert full.normal_net.stem[0].in_channels == full.vertex_net.stem[0].in_channels == 11 + 5
+    assert full.vertex_net.stem[0].in_channels == 11 + 5 and full.normal_net.stem[0].in_channels == 11 + 11 + 5
     shared = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2, heads="shared"))
     assert shared.normal_net.stem[0].in_channels == 11 and shared.vertex_net.stem[0].in_channels == 11 + 5
     for model in (plain, full):
@@ -125,7 +128,7 @@ def test_input_channels_follow_the_configuration():
 def test_split_heads_train_each_subnetwork_for_one_head():
     """heads="split": only the translation trains VertexNet, only the rotation NormalNet (shared: both train both)."""
     model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="split"))
-    assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels  # both see the column matches
+    assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels + 11  # it sees every input
     for head, fed, unfed in ((lambda t, q: t.sum(), "vertex_net", "normal_net"), (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net")):
         model.zero_grad(set_to_none=True)
         head(*model(*frames())).backward()
