@@ -8,11 +8,11 @@ unit quaternion in separate heads from the sum.
 
 Split heads (``heads="split"``, the default): the translation head reads VertexNet's feature
 and the rotation head NormalNet's plus VertexNet's without its gradient, each through its own
-hidden layer, so VertexNet trains for the translation and NormalNet (which then also sees the
-column matches) for the rotation. Sharing the convolutional features made the two heads compete:
-on generated drives, 1000 steps, with the rotation head frozen the held-out translation error
-fell from 0.68x to 0.41x the baselines'. Split, the same check gives 0.50x / 0.42x supervised
-and 0.49x / 0.60x unsupervised (shared: 0.68x / 0.25x and 0.63x / 0.56x), at the same compute.
+hidden layer, so VertexNet trains for the translation and NormalNet for the rotation; NormalNet
+then sees every input, VertexNet's channels (vertices, their change, the column matches) next to
+its normals. Sharing the convolutional features made the two heads compete: on generated drives,
+1000 steps, with the rotation head frozen the held-out translation error fell from 0.68x to 0.41x
+the baselines'. The README's "Does it learn?" gives the split heads' figures on three drives.
 
 Conventions:
 - Quaternions are scalar-first ``(w, x, y, z)`` everywhere in deeplo's torch code
