@@ -1,6 +1,7 @@
 """`pipe odometry` against the ground truth and KISS-ICP, in one run on the same CPU.
 
-    python benchmarks/odometry.py [--real DATASET ...] [--checkpoint CKPT | --train-steps 400] [--threads 0]
+    python benchmarks/odometry.py [--real DATASET ...] [--checkpoint CKPT | --train-steps 400 | --no-synthetic]
+                                  [--threads 0]
 
 1. Real scans (default ``../shared/data/kitti-odometry-seq00-frames000011-000060``, KITTI 00 scans
    11-60): `pipe odometry` without a checkpoint (the previous motion starts the refinement) as it
@@ -18,10 +19,13 @@
 Per method: mean per-pair translation (m) and rotation (deg) error of ``inv(T_gt) @ T`` in the
 Velodyne frame, end-point drift (distance of the last position from the ground truth's, in % of the
 path) and what it is made of: the drift of the true motions with the estimated rotations put in
-(heading) and with the estimated translations put in (position); Hz: frames / seconds of the
-registration loop (scan read included for `pipe odometry`, excluded for KISS-ICP, whose own timer
-measures ``register_frame`` only); and CPU milliseconds a scan, of all threads, which a busy CPU
-distorts less than wall time (`pipe odometry`: the whole command, reading and writing included;
+(heading) and with the estimated translations put in (position); the KITTI devkit's metric on
+segments of 10-40 m from every scan (`deeplo.evaluate.kitti_metric`; the devkit's 100-800 m do not
+fit these drives), which depends less on one end point; the yaw gain, the least-squares slope of
+the estimated yaw of each pair on the true one (with an offset; 1: no bias, below 1: turns
+underestimated); Hz: frames / seconds of the registration loop (scan read included for `pipe
+odometry`, excluded for KISS-ICP, whose own timer measures ``register_frame`` only); and CPU
+milliseconds a scan, of all threads, which a busy CPU distorts less than wall time (`pipe odometry`: the whole command, reading and writing included;
 KISS-ICP: its loop, reading included). ``--threads 0`` leaves both at their defaults (`pipe
 odometry`: one torch thread; KISS-ICP: all cores); N gives both N.
 """
@@ -33,12 +37,14 @@ import re
 import tempfile
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import click
 import numpy as np
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
+from deeplo.evaluate.kitti_metric import segment_errors
 from deeplo.evaluate.trajectory_io import read_kitti_poses
 from deeplo.formats import kitti
 from deeplo.geometry import invert, relative
@@ -59,12 +65,22 @@ def pipe(*args) -> str:
     return result.output
 
 
-Scores = tuple[float, float, float, float, float]
+class Scores(NamedTuple):
+    translation: float  # m, mean per pair
+    rotation: float  # deg, mean per pair
+    drift: float  # % of the path, end point
+    heading: float  # % of the path, end point with only the estimated rotations
+    position: float  # % of the path, end point with only the estimated translations
+    segment_translation: float  # %, devkit metric on 10-40 m segments
+    segment_rotation: float  # deg / 100 m, the same
+    yaw_gain: float  # slope of estimated on true yaw per pair
+
+
+SEGMENTS = (10.0, 20.0, 30.0, 40.0)  # m
 
 
 def scores(poses: np.ndarray, truth: np.ndarray) -> Scores:
-    """Mean per-pair translation (m) and rotation (deg) error; end-point drift, of it all, of the
-    rotations alone and of the translations alone (% of the path)."""
+    """Per-pair errors, end-point drift and its parts, the devkit metric on short segments, the yaw gain."""
     estimated, true = relative(poses[:-1], poses[1:]), relative(truth[:-1], truth[1:])
     difference = invert(true) @ estimated
     translation = np.linalg.norm(difference[:, :3, 3], axis=1).mean()
@@ -73,7 +89,15 @@ def scores(poses: np.ndarray, truth: np.ndarray) -> Scores:
     headings, positions = true.copy(), true.copy()
     headings[:, :3, :3], positions[:, :3, 3] = estimated[:, :3, :3], estimated[:, :3, 3]
     drifts = [100 * np.linalg.norm(end_point(motions) - end_point(true)) / path for motions in (estimated, headings, positions)]
-    return float(translation), float(rotation), *map(float, drifts)
+    segments = segment_errors(truth, poses, lengths=SEGMENTS, step_size=1)
+    return Scores(float(translation), float(rotation), *map(float, drifts), segments.t_rel, segments.r_rel,
+                  yaw_gain(estimated, true))
+
+
+def yaw_gain(estimated: np.ndarray, true: np.ndarray) -> float:
+    """Least-squares slope (with an offset) of the estimated yaw of (n, 4, 4) motions on the true yaw."""
+    yaws = [Rotation.from_matrix(motions[:, :3, :3]).as_rotvec()[:, 2] for motions in (estimated, true)]
+    return float(np.polyfit(yaws[1], yaws[0], 1)[0])
 
 
 def end_point(motions: np.ndarray) -> np.ndarray:
@@ -137,7 +161,10 @@ def train(root: Path, work: Path, steps: int) -> Path:
               help="KITTI folder of that generated sample (make-sample --frames 300 --held-out-frames 100 --seed 11).")
 @click.option("--train-steps", default=400, show_default=True, help="Steps of the checkpoint trained here.")
 @click.option("--threads", default=0, show_default=True, help="Threads of both methods (0: their defaults).")
-def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int) -> None:
+@click.option("--synthetic/--no-synthetic", default=True, show_default=True,
+              help="Also the held-out generated drive (trains a checkpoint unless --checkpoint).")
+def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int,
+              synthetic: bool) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         for folder in real:
@@ -149,6 +176,8 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
                 for name, (poses, hz, cpu) in runs.items():
                     rows.setdefault(name, (scores(poses, truth), []))[1].append((hz, cpu))
             report(f"{len(truth)} real KITTI 00 scans ({folder.name})", rows)
+        if not synthetic:
+            return
 
         sample = sample or make_sample(work)
         checkpoint = checkpoint or train(sample, work, train_steps)
@@ -166,9 +195,11 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
 def report(title: str, rows: dict[str, tuple[Scores, list[tuple[float, float]]]]) -> None:
     click.echo(f"\n{title}; CPU cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
     click.echo("| method | t err (m) | r err (deg) | end-point drift (% of path) | of the rotations alone | "
-               "of the translations alone | Hz (each run) | CPU ms a scan (each run) |\n|---|---:|---:|---:|---:|---:|---:|---:|")
-    for name, ((t, r, drift, heading, position), runs) in rows.items():
-        click.echo(f"| {name} | {t:.4f} | {r:.4f} | {drift:.2f} | {heading:.2f} | {position:.2f} | "
+               "of the translations alone | 10-40 m segments: t (%) | r (deg/100 m) | yaw gain | Hz (each run) | "
+               "CPU ms a scan (each run) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    for name, (s, runs) in rows.items():
+        click.echo(f"| {name} | {s.translation:.4f} | {s.rotation:.4f} | {s.drift:.2f} | {s.heading:.2f} | "
+                   f"{s.position:.2f} | {s.segment_translation:.2f} | {s.segment_rotation:.2f} | {s.yaw_gain:.3f} | "
                    f"{' / '.join(f'{hz:.1f}' for hz, _ in runs)} | {' / '.join(f'{cpu:.0f}' for _, cpu in runs)} |")
 
 
