@@ -23,7 +23,7 @@ path) and what it is made of: the drift of the true motions with the estimated r
 segments of 10-40 m from every scan (`deeplo.evaluate.kitti_metric`; the devkit's 100-800 m do not
 fit these drives), which depends less on one end point; the yaw gain, the least-squares slope of
 the estimated yaw of each pair on the true one (with an offset; 1: no bias, below 1: turns
-underestimated); Hz: frames / seconds of the registration loop (scan read included for `pipe
+underestimated; none on a drive that hardly turns); Hz: frames / seconds of the registration loop (scan read included for `pipe
 odometry`, excluded for KISS-ICP, whose own timer measures ``register_frame`` only); and CPU
 milliseconds a scan, of all threads, which a busy CPU distorts less than wall time (`pipe odometry`: the whole command, reading and writing included;
 KISS-ICP: its loop, reading included). ``--threads 0`` leaves both at their defaults (`pipe
@@ -94,9 +94,12 @@ def scores(poses: np.ndarray, truth: np.ndarray) -> Scores:
                   yaw_gain(estimated, true))
 
 
-def yaw_gain(estimated: np.ndarray, true: np.ndarray) -> float:
-    """Least-squares slope (with an offset) of the estimated yaw of (n, 4, 4) motions on the true yaw."""
+def yaw_gain(estimated: np.ndarray, true: np.ndarray, min_spread_deg: float = 0.02) -> float:
+    """Least-squares slope (with an offset) of the estimated yaw of (n, 4, 4) motions on the true yaw;
+    NaN where the true yaws hardly vary (their standard deviation below ``min_spread_deg``)."""
     yaws = [Rotation.from_matrix(motions[:, :3, :3]).as_rotvec()[:, 2] for motions in (estimated, true)]
+    if np.degrees(yaws[1].std()) < min_spread_deg:
+        return float("nan")
     return float(np.polyfit(yaws[1], yaws[0], 1)[0])
 
 
