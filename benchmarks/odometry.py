@@ -23,11 +23,12 @@ path) and what it is made of: the drift of the true motions with the estimated r
 segments of 10-40 m from every scan (`deeplo.evaluate.kitti_metric`; the devkit's 100-800 m do not
 fit these drives), which depends less on one end point; the yaw gain, the least-squares slope of
 the estimated yaw of each pair on the true one (with an offset; 1: no bias, below 1: turns
-underestimated; none on a drive that hardly turns); Hz: frames / seconds of the registration loop (scan read included for `pipe
-odometry`, excluded for KISS-ICP, whose own timer measures ``register_frame`` only); and CPU
-milliseconds a scan, of all threads, which a busy CPU distorts less than wall time (`pipe odometry`: the whole command, reading and writing included;
-KISS-ICP: its loop, reading included). ``--threads 0`` leaves both at their defaults (`pipe
-odometry`: one torch thread; KISS-ICP: all cores); N gives both N.
+underestimated; none on a drive that hardly turns); Hz: frames / seconds of the registration
+loop (scan read included for `pipe odometry`, excluded for KISS-ICP, whose own timer measures
+``register_frame`` only); and CPU milliseconds a scan, of all threads, which a busy CPU distorts
+less than wall time (`pipe odometry`: the whole command, reading and writing included; KISS-ICP:
+its loop, reading included). ``--threads 0`` leaves both at their defaults (`pipe odometry`: one
+torch thread; KISS-ICP: all cores); N gives both N.
 """
 
 from __future__ import annotations
