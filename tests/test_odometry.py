@@ -93,6 +93,29 @@ def test_refinement_needs_the_coarse_gate_from_metres_off(generated_pair, offset
     assert pose_error(truth, coarse)[0] < 0.01 and pose_error(truth, fixed)[0] > 0.05
 
 
+def test_a_turn_of_a_fraction_of_a_pixel_is_the_objectives_minimum_from_either_side():
+    """On KITTI 00 11-60 both deeplo and KISS-ICP turn 5-10 % less than the ground truth per pair (README); on a
+    simulated pair with exact truth, a 0.2 deg turn (0.4 of a 0.5 deg pixel) is no such minimum: the minimum
+    from no turn and from twice the turn is the same and within 2 % of the truth, and the default stopping rule
+    ends within 5 % of it."""
+    from deeplo.synth.kitti import simulate_hdl64
+    from deeplo.synth.scene import build_street
+
+    scene, rng = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7), np.random.default_rng(0)
+    pose_t, truth = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0]), pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, 0.2], degrees=True)
+    (vertex_t, normal_t), (vertex_t1, _) = (deeplo.maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth))
+
+    def turn(start_deg: float, params: RefineParams) -> float:
+        start = pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, start_deg], degrees=True)
+        pose = refine(vertex_t, normal_t, vertex_t1, start, ProjectionParams(), params)
+        return float(np.degrees(Rotation.from_matrix(pose[:3, :3]).as_rotvec()[2]))
+
+    converged = RefineParams(iterations=50, tolerance=1e-6)
+    from_none, from_twice = turn(0.0, converged), turn(0.4, converged)
+    assert abs(from_none - from_twice) < 1e-3 and abs(from_none - 0.2) < 0.004, (from_none, from_twice)
+    assert abs(turn(0.0, RefineParams()) - 0.2) < 0.01
+
+
 # --- the local map ----------------------------------------------------------------------------------------------------
 
 
