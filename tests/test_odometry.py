@@ -31,6 +31,15 @@ from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 
 
+@pytest.fixture(autouse=True)
+def one_torch_thread():
+    """Refinement on one thread, as `pipe odometry` runs it (and the 2-core test machine wants)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 def test_import_deeplo_is_cheap_and_maps_needs_no_store():
     code = "import sys, deeplo; print(sorted({'torch', 'numba', 'zarr'} & set(sys.modules)))"
     assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
