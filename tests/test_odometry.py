@@ -110,8 +110,10 @@ def test_a_turn_of_a_fraction_of_a_pixel_is_the_objectives_minimum_from_either_s
     from deeplo.synth.kitti import simulate_hdl64
     from deeplo.synth.scene import build_street
 
-    scene, rng = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7), np.random.default_rng(0)
-    pose_t, truth = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0]), pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, 0.2], degrees=True)
+    scene = build_street(np.column_stack([np.linspace(-60, 60, 241), np.zeros(241)]), seed=7)
+    pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
+    truth = pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, 0.2], degrees=True)
+    rng = np.random.default_rng(0)
     (vertex_t, normal_t), (vertex_t1, _) = (deeplo.maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth))
 
     def turn(start_deg: float, params: RefineParams) -> float:
