@@ -155,11 +155,21 @@ def dask_options(function):
 
 DASHBOARD = ":8787"  # Dask's own default; a busy port gets another one (Dask says which)
 
+LOCAL_CLUSTER_CONFIG = {  # what the local cluster's workers run with; each cost a block task's CPU, measured
+    # Dask's nannies set glibc's trim threshold to 64 kB, so every freed buffer went back to the system and each
+    # scan's arrays were page-faulted in afresh: ~2000 page faults and a third of the task's CPU a scan
+    "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
+    # the statistical profiler (the dashboard's profile page) samples every thread's stack every 10 ms
+    "distributed.worker.profile.enabled": False,
+}
+
 
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
     """A client of the given scheduler, or of a local cluster of ``workers`` single-threaded processes
-    serving the Dask dashboard (when bokeh is installed); prints the dashboard's address either way."""
+    (`LOCAL_CLUSTER_CONFIG`) serving the Dask dashboard (when bokeh is installed); prints the dashboard's address
+    either way."""
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
@@ -169,8 +179,9 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
     # worker logs off: a failed task reaches the client as one line (`pipelines.blocks`), not as a task dump
-    with environment_kept(), LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                          dashboard_address=DASHBOARD, silence_logs=logging.CRITICAL) as cluster:
+    with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), \
+            LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD,
+                         silence_logs=logging.CRITICAL) as cluster:
         with Client(cluster) as client:
             _say_dashboard(client, bokeh)
             yield client

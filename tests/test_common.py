@@ -80,3 +80,15 @@ def test_without_bokeh_the_cluster_runs_and_says_there_is_no_dashboard(capsys, m
         assert client.submit(sum, [1, 2]).result() == 3
     assert capsys.readouterr().out == "dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')\n"
     assert "OMP_NUM_THREADS" not in os.environ  # the nannies' setting for their workers: a later torch would run on one thread
+
+
+def test_local_workers_keep_freed_memory_and_run_no_profiler(monkeypatch):
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+
+    def worker_settings() -> tuple[str | None, bool]:
+        import dask
+
+        return os.environ.get("MALLOC_TRIM_THRESHOLD_"), dask.config.get("distributed.worker.profile.enabled")
+
+    with common.dask_client(1, None) as client:
+        assert list(client.run(worker_settings).values()) == [(None, False)]  # Dask's defaults: ("65536", True)
