@@ -202,16 +202,46 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
               f"{error_mm:.2f} mm, normal error {angle:.3f} deg, reads a frame in {read_ms:.2f} ms")
 
 
-def ingest_seconds(code: Path, root: Path, url: str, workers: int) -> tuple[float, float]:
-    """Wall and CPU seconds (all its processes) of `pipe ingest-kitti` in a fresh process running ``code``'s checkout."""
+ROLES = ("client, scheduler and nannies", "workers", "other")
+
+
+def ingest_seconds(code: Path, root: Path, url: str, workers: int) -> tuple[float, float, dict[str, float]]:
+    """Wall and CPU seconds of `pipe ingest-kitti` in a fresh process running ``code``'s checkout: all its processes
+    (exact, from the kernel's accounting of waited-for children) and by `ROLES` (sampled every 50 ms)."""
+    import psutil  # a requirement of distributed
+
     command = [sys.executable, "-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
                "--out", url, "--workers", str(workers), "--overwrite"]
     started, used = time.perf_counter(), _children_cpu()
-    result = subprocess.run(command, cwd=code, env={**os.environ, "PYTHONPATH": str(code)}, capture_output=True, text=True)
+    process = subprocess.Popen(command, cwd=code, env={**os.environ, "PYTHONPATH": str(code)}, text=True,
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    sampled: dict[int, tuple[str, float]] = {}
+    with contextlib.suppress(psutil.Error):
+        main = psutil.Process(process.pid)
+        while process.poll() is None:
+            for member in [main, *main.children(recursive=True)]:
+                with contextlib.suppress(psutil.Error):
+                    times = member.cpu_times()
+                    role = sampled[member.pid][0] if member.pid in sampled else _role(member, process.pid)
+                    sampled[member.pid] = role, times.user + times.system
+            time.sleep(0.05)
+    stdout, stderr = process.communicate()
     seconds, cpu = time.perf_counter() - started, _children_cpu() - used
-    if result.returncode or not re.search(r"frames/s", result.stdout):
-        raise RuntimeError(result.stdout + result.stderr)
-    return seconds, cpu
+    if process.returncode or not re.search(r"frames/s", stdout):
+        raise RuntimeError(stdout + stderr)
+    roles = dict.fromkeys(ROLES, 0.0)
+    for role, seconds_used in sampled.values():
+        roles[role] += seconds_used
+    return seconds, cpu, roles
+
+
+def _role(process, main: int) -> str:
+    """Which of `ROLES` a process of the ingest's tree is: the nannies run in the `pipe` process, the workers
+    are its multiprocessing children (not its resource tracker)."""
+    command = " ".join(process.cmdline())
+    if process.pid == main:
+        return ROLES[0]
+    return ROLES[1] if process.ppid() == main and "spawn_main" in command else ROLES[2]
 
 
 def _children_cpu() -> float:
@@ -254,12 +284,15 @@ def run() -> None:
         for workers in (int(w) for w in args.workers.split(",")):
             for label, code in codes.items():
                 runs = {n: ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers) for n in (short, long)}
-                (wall_short, cpu_short), (wall_long, cpu_long) = runs[short], runs[long]
+                (wall_short, cpu_short, roles_short), (wall_long, cpu_long, roles_long) = runs[short], runs[long]
                 rates[label, workers] = (long - short) / (wall_long - wall_short)
                 cpu_ms = 1e3 * (cpu_long - cpu_short) / (long - short)
+                split = ", ".join(f"{role} {1e3 * (roles_long[role] - roles_short[role]) / (long - short):.2f}"
+                                  for role in ROLES)
                 print(f"end to end, {label}, {workers} worker(s): {short} scans {wall_short:.1f} s, {long} scans "
-                      f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s ({load()}); CPU {cpu_ms:.2f} ms "
-                      f"a scan (all processes), {workers * 1e3 / cpu_ms:.0f} scans/s on {workers} idle core(s)", flush=True)
+                      f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s (wall, {load()}); CPU "
+                      f"{cpu_ms:.2f} ms a scan in all processes ({split}), so {workers * 1e3 / cpu_ms:.0f} scans/s "
+                      f"on {workers} idle core(s)", flush=True)
         for label in codes:
             if (label, 1) in rates and (label, 2) in rates:
                 rate = rates[label, 2]
