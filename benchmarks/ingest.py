@@ -202,6 +202,30 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
               f"{error_mm:.2f} mm, normal error {angle:.3f} deg, reads a frame in {read_ms:.2f} ms")
 
 
+IDLE_CLUSTER = """
+import sys, time, psutil
+from pipelines.common import dask_client
+
+def tree_cpu():
+    return sum(sum(p.cpu_times()[:2]) for p in [psutil.Process(), *psutil.Process().children(recursive=True)])
+
+with dask_client(2, None) as client:
+    client.submit(sum, [1]).result()
+    time.sleep(2)
+    cpu, started = tree_cpu(), time.perf_counter()
+    time.sleep(float(sys.argv[1]))
+    print(1e3 * (tree_cpu() - cpu) / (time.perf_counter() - started))
+"""
+
+
+def idle_cluster_cpu(code: Path, seconds: float = 15) -> float:
+    """CPU milliseconds a second that ``code``'s local cluster of 2 workers (`pipelines.common.dask_client`) takes
+    while it waits for tasks: the periodic work that a slower run pays more of per scan."""
+    result = subprocess.run([sys.executable, "-c", IDLE_CLUSTER, str(seconds)], cwd=code, capture_output=True, text=True,
+                            env={**os.environ, "PYTHONPATH": str(code)}, check=True)
+    return float(result.stdout.strip().splitlines()[-1])
+
+
 ROLES = ("client, scheduler and nannies", "workers", "other")
 
 
@@ -280,6 +304,9 @@ def run() -> None:
             sys.path.insert(0, str(REPO))
             print("codecs (this checkout):")
             codec_table(roots[short], work)
+        for label, code in codes.items():
+            print(f"idle local cluster of 2 workers, {label}: {idle_cluster_cpu(code):.1f} ms CPU a second ({load()})",
+                  flush=True)
         rates: dict[tuple[str, int], float] = {}
         for workers in (int(w) for w in args.workers.split(",")):
             for label, code in codes.items():

@@ -161,6 +161,12 @@ LOCAL_CLUSTER_CONFIG = {  # what the local cluster's workers run with; each cost
     "distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None,
     # the statistical profiler (the dashboard's profile page) samples every thread's stack every 10 ms
     "distributed.worker.profile.enabled": False,
+    # periodic checks: an idle 2-worker cluster took 77 ms CPU a second, 15 ms with these. The event-loop health
+    # check (a loop blocked over 3 s is still reported), the nannies' memory check of their worker (a block task's
+    # memory is bounded), the system monitor (the dashboard's CPU and memory plots)
+    "distributed.admin.tick.interval": "1s",  # Dask: 20 ms
+    "distributed.worker.memory.monitor-interval": "1s",  # Dask: 100 ms
+    "distributed.admin.system-monitor.interval": "2s",  # Dask: 500 ms
 }
 
 
