@@ -185,7 +185,8 @@ def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  
                 outside_v += 1
                 continue
             if wraps:
-                c %= width
+                if c < 0 or c >= width:  # only at azimuth -180 deg and its rounding: no integer division a point
+                    c %= width
             elif c < 0 or c >= width:
                 outside_h += 1
                 continue
