@@ -161,13 +161,15 @@ def _pixels(x, y, z, m, half_fov_h, fov_up, res_h, res_v, rows, columns, squared
 
 @numba.njit(cache=True, nogil=True)
 def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  # pragma: no cover - compiled
-    """Chunks of points: copied to planar x, y, z, their pixels at once, then nearest wins (against the pixel's point)."""
+    """Chunks of points: copied to planar x, y, z, their pixels at once, then nearest wins (against the squared
+    range of the pixel's point so far)."""
     height, width = vertex.shape[1], vertex.shape[2]
     vertex[:] = 0.0
     flat = vertex.reshape(3, height * width)
     x, y, z = np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32), np.empty(CHUNK, np.float32)
     rows, columns = np.empty(CHUNK, np.int32), np.empty(CHUNK, np.int32)
     squared = np.empty(CHUNK, np.float32)
+    nearest = np.zeros(height * width, np.float32)  # squared range of each pixel's point, 0: none yet
     outside_v = 0
     outside_h = 0
     occupied = 0
@@ -191,11 +193,12 @@ def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  
                 outside_h += 1
                 continue
             pixel = r * width + c
-            held = flat[0, pixel] * flat[0, pixel] + flat[1, pixel] * flat[1, pixel] + flat[2, pixel] * flat[2, pixel]
+            held = nearest[pixel]
             if held == 0:
                 occupied += 1
             elif squared_range >= held:
                 continue
+            nearest[pixel] = squared_range
             flat[0, pixel] = x[k]
             flat[1, pixel] = y[k]
             flat[2, pixel] = z[k]
