@@ -78,7 +78,7 @@ def _invariants(c00, c01, c02, c11, c12, c22):  # pragma: no cover - compiled
     return trace, minors, det, isotropic
 
 
-NEWTON_STEPS = 100  # at most; real neighbourhoods take 3-8
+NEWTON_STEPS = 100  # at most; real neighbourhoods take 3-8 (99%)
 
 
 @numba.njit(cache=True, nogil=True, inline="always", error_model="numpy")

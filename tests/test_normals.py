@@ -126,3 +126,31 @@ def test_normals_fill_a_given_buffer(real_kitti_root):
     out = np.full_like(vertex, 7.0)  # stale content is overwritten, invalid pixels included
     assert compute_normals(vertex, NORMALS, out=out) is out
     np.testing.assert_array_equal(out, compute_normals(vertex, NORMALS))
+
+
+def test_the_row_at_once_solve_gives_the_one_pixel_solve_bit_for_bit(real_kitti_root):
+    from deeplo.normals import SUMS, _accumulate, _padded
+
+    vertex, _ = project(kitti.read_scan(real_kitti_root / "sequences/00/velodyne/000002.bin").points, PARAMS)
+    normal = compute_normals(vertex, NORMALS)
+    half_rows, half_cols, width = NORMALS.window_rows // 2, NORMALS.window_cols // 2, vertex.shape[2]
+    padded = _padded(vertex, half_cols, True)
+    solved = 0
+    for r in (0, 20, 45, vertex.shape[1] - 1):
+        sums = np.zeros((SUMS, width), np.float32)  # the window sums as the kernel adds them
+        for rr in range(max(0, r - half_rows), min(vertex.shape[1], r + half_rows + 1)):
+            for dc in range(2 * half_cols + 1):
+                _accumulate(padded, r, rr, dc, half_cols, width, np.float32(NORMALS.range_gate), sums)
+        for c in range(width):
+            n, centre = np.float64(sums[0, c]), vertex[:, r, c].astype(np.float64)
+            expected = np.zeros(3)
+            if padded[3, r, c + half_cols] > 0 and n >= NORMALS.min_neighbours:
+                mx, my, mz = (np.float64(sums[k, c]) / n for k in (1, 2, 3))
+                expected = np.array(_smallest_eigenvector(
+                    np.float64(sums[4, c]) / n - mx * mx, np.float64(sums[5, c]) / n - mx * my,
+                    np.float64(sums[6, c]) / n - mx * mz, np.float64(sums[7, c]) / n - my * my,
+                    np.float64(sums[8, c]) / n - my * mz, np.float64(sums[9, c]) / n - mz * mz))
+                expected *= -1.0 if expected @ centre > 0 else 1.0
+                solved += bool(expected.any())
+            assert normal[:, r, c].tobytes() == expected.astype(np.float32).tobytes(), (r, c)
+    assert solved > 1000
