@@ -5,7 +5,8 @@
 The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (hard links) into a
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
 cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
-cluster start-up out. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
+cluster start-up out; the same blocks then run in one and two plain processes without Dask, what the cores
+give. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
 (e.g. main, the before) interleaved with this one's, in the same run. The load average is printed
 with each figure: on a shared machine, figures taken under load are slower.
 """
@@ -273,6 +274,44 @@ def _children_cpu() -> float:
     return usage.ru_utime + usage.ru_stime
 
 
+def plain_processes(root: Path, url: str, processes: int) -> tuple[float, float]:
+    """Scans/s and CPU ms a scan of the ingest's block function in ``processes`` plain processes, no Dask: it
+    rewrites the full blocks of ``url``, the store `pipe ingest-kitti` wrote from ``root``."""
+    from deeplo import store
+
+    layout = store.read_layout(store.open_store(url)["00"])
+    paths = sorted(str(p) for p in (root / "sequences/00/velodyne").glob("*.bin"))
+    block = layout.frames_per_block
+    starts = list(range(0, len(paths) - len(paths) % block, block))
+    context = multiprocessing.get_context("spawn")
+    results = context.Queue()
+    workers = [context.Process(target=_blocks, args=(url, paths, layout, starts[i::processes], results))
+               for i in range(processes)]
+    for worker in workers:
+        worker.start()
+    timings = [results.get() for _ in workers]
+    for worker in workers:
+        worker.join()
+    scans = len(starts) * block
+    return scans / max(wall for wall, _ in timings), 1e3 * sum(cpu for _, cpu in timings) / scans
+
+
+def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> None:
+    """`ingest_block` on the blocks at ``starts``, timed after one untimed block (imports, numba's cache)."""
+    from pipelines.ingest_kitti import ingest_block
+
+    block = layout.frames_per_block
+
+    def write(start: int) -> None:
+        ingest_block("00", start, start + block, (url, paths[start:start + block], layout))
+
+    write(starts[0])
+    wall, cpu = time.perf_counter(), time.process_time()
+    for start in starts:
+        write(start)
+    results.put((time.perf_counter() - wall, time.process_time() - cpu))
+
+
 def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default="200,1000", help="Scans of the short and the long end-to-end run.")
@@ -320,6 +359,11 @@ def run() -> None:
                       f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s (wall, {load()}); CPU "
                       f"{cpu_ms:.2f} ms a scan in all processes ({split}), so {workers * 1e3 / cpu_ms:.0f} scans/s "
                       f"on {workers} idle core(s)", flush=True)
+        if REPO in codes.values():  # the same blocks without Dask: what the cores give
+            for processes in (1, 2):
+                rate, cpu_ms = plain_processes(roots[long], str(work / f"e2e-{long}.zarr"), processes)
+                print(f"the block function without Dask, this checkout, {processes} plain process(es): {rate:.0f} "
+                      f"scans/s (wall, {load()}), {cpu_ms:.2f} ms CPU a scan", flush=True)
         for label in codes:
             if (label, 1) in rates and (label, 2) in rates:
                 rate = rates[label, 2]
