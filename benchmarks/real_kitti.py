@@ -39,7 +39,7 @@ def benchmark(checkpoint: Path, steps: int, recipe: str, data: Path, threads: in
         pipe("train", "--data", f"{url}:00", "--mode", "uns", "--init-from", checkpoint, "--out", run, "--max-steps", steps,
              "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", recipe, "--workers", 0)
         rows[f"+ {steps} unsupervised steps on these frames"] = model_errors(url, run / "last.pt", "00")
-    click.echo(f"\n50 real KITTI 00 scans (11-60, 49 pairs), mean per-pair error:")
+    click.echo("\n50 real KITTI 00 scans (11-60, 49 pairs), mean per-pair error:")
     click.echo(f"{'method':52s} {'t err (m)':>10s} {'r err (deg)':>12s}")
     for method, (t, r) in rows.items():
         click.echo(f"{method:52s} {t:10.3f} {r:12.3f}")

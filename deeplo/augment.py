@@ -14,6 +14,7 @@ Each transformation maps a real pair to another real pair with its exact ground 
 A sensor that drives forward then also "drives" backwards, sideways and mirrored, so the
 network cannot read the motion off the look of a scene: it has to compare the two frames.
 Pairs without ground truth (NaN poses) stay NaN. Each sample draws its own transformation.
+At inference `MirrorAverage` averages a network's prediction with the mirrored pair's.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from __future__ import annotations
 import math
 
 import torch
-from torch import Tensor
+from torch import Tensor, nn
 
 from deeplo.config import Augmentation
 from deeplo.projection import ProjectionParams
@@ -52,6 +53,27 @@ def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Au
         frame_t, frame_t1 = (rotate_frames(roll_columns(f, shift), turn[:, :3, :3]) for f in (frame_t, frame_t1))
         pose = turn @ pose @ turn.transpose(1, 2)
     return {**batch, "frame_t": frame_t, "frame_t1": frame_t1, "pose": pose}
+
+
+class MirrorAverage(nn.Module):
+    """A pose network whose ``(t, q)`` is averaged with its prediction for the mirrored pair, mirrored back.
+
+    Test-time augmentation with the same exact symmetry as ``mirror``: the result is mirror-equivariant
+    by construction, and two predictions' independent errors partly cancel (one forward pass of 2B pairs).
+    """
+
+    def __init__(self, network: nn.Module) -> None:
+        super().__init__()
+        self.network = network
+
+    def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
+        both = (torch.cat([frame, mirror_frames(frame)]) for frame in (frame_t, frame_t1))
+        t, q = self.network(*both)
+        (t, t_mirrored), (q, q_mirrored) = t.chunk(2), q.chunk(2)
+        t_mirrored = t_mirrored * t.new_tensor([1.0, -1.0, 1.0])  # M T M: y of the translation and
+        q_mirrored = q_mirrored * q.new_tensor([1.0, -1.0, 1.0, -1.0])  # x and z of the quaternion (wxyz) change sign
+        q_mirrored = torch.where((q * q_mirrored).sum(-1, keepdim=True) < 0, -q_mirrored, q_mirrored)
+        return (t + t_mirrored) / 2, nn.functional.normalize(q + q_mirrored, dim=-1)
 
 
 def invert(pose: Tensor) -> Tensor:

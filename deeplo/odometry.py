@@ -36,6 +36,7 @@ class Odometry:
 
     ``projection`` and ``normals`` default to the checkpoint's training maps (KITTI's without a
     checkpoint); maps of other parameters than a checkpoint's are refused unless ``allow_other_maps``.
+    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained).
     """
 
     def __init__(
@@ -47,10 +48,11 @@ class Odometry:
         device: str = "cpu",
         allow_other_maps: bool = False,
         local_map: int = DEFAULT_LOCAL_MAP,
+        mirror_average: bool | None = None,
     ) -> None:
         self.model = None
         if checkpoint is not None:
-            self.model, trained = _load(Path(checkpoint), device)
+            self.model, trained = _load(Path(checkpoint), device, mirror_average)
             projection = projection or _trained_projection(trained, checkpoint)
             normals = normals or NormalParams(**trained["normals"])
             if not allow_other_maps:
@@ -105,12 +107,12 @@ class Odometry:
                             self.device)
 
 
-def _load(path: Path, device: str):
-    """The network of a checkpoint and the checkpoint's record (torch is imported only here)."""
+def _load(path: Path, device: str, mirror_average: bool | None):
+    """The network of a checkpoint (`deeplo.train.build_model`) and the checkpoint's record (torch is imported only here)."""
     from deeplo.train import build_model, load_checkpoint
 
     trained = load_checkpoint(path)
-    return build_model(trained).to(device), trained
+    return build_model(trained, mirror_average).to(device), trained
 
 
 def _trained_projection(trained: dict, path: str | Path) -> ProjectionParams:

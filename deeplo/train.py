@@ -51,7 +51,7 @@ from torch.utils.data import DataLoader, Sampler
 from tqdm import tqdm
 
 import deeplo
-from deeplo.augment import augment
+from deeplo.augment import MirrorAverage, augment
 from deeplo import store
 from deeplo.config import ModelConfig, TrainConfig
 from deeplo.data import Batches, FramePairs
@@ -428,16 +428,26 @@ def _read_checkpoint(path: Path) -> Any:
         ) from None
 
 
-def build_model(checkpoint: dict[str, Any]) -> DeepLO:
-    """The network of a loaded checkpoint (`load_checkpoint`), in eval mode on the CPU."""
+def build_model(checkpoint: dict[str, Any], mirror_average: bool | None = None) -> DeepLO | MirrorAverage:
+    """The network of a loaded checkpoint (`load_checkpoint`), in eval mode on the CPU.
+
+    ``mirror_average`` wraps it in `MirrorAverage`; by default when it was trained with mirroring.
+    """
     model = DeepLO(ModelConfig.recorded(checkpoint["architecture"]))
     model.load_state_dict(checkpoint["model"])
-    return model.eval()
+    if mirror_average is None:
+        mirror_average = trained_with_mirroring(checkpoint)
+    return (MirrorAverage(model) if mirror_average else model).eval()
 
 
-def load_model(path: Path, device: str | torch.device = "cpu") -> DeepLO:
-    """The trained network of a checkpoint, in eval mode."""
-    return build_model(load_checkpoint(path)).to(device)
+def trained_with_mirroring(checkpoint: dict[str, Any]) -> bool:
+    """Whether a checkpoint's run augmented with left-right mirroring."""
+    return bool(checkpoint.get("config", {}).get("augmentation", {}).get("mirror", False))
+
+
+def load_model(path: Path, device: str | torch.device = "cpu", mirror_average: bool | None = None) -> DeepLO | MirrorAverage:
+    """The trained network of a checkpoint, in eval mode (`build_model`)."""
+    return build_model(load_checkpoint(path), mirror_average).to(device)
 
 
 def check_maps(checkpoint: dict[str, Any], path: Path, projection: ProjectionParams, normals: NormalParams, where: str) -> None:

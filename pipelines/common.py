@@ -74,6 +74,13 @@ def data_options(function=None, *, single: bool = False):
     return decorate if function is None else decorate(function)
 
 
+def mirror_average_option(function):
+    """``--mirror-average/--no-mirror-average`` of a command that runs a checkpoint (None: as it was trained)."""
+    return click.option("--mirror-average/--no-mirror-average", default=None,
+                        help="Average the network's prediction with that of the mirrored pair (exact, 2x the network's "
+                             "time). Default: when the checkpoint was trained with --mirror.")(function)
+
+
 def split_data(spec: str) -> tuple[str, str | None]:
     """``STORE[:09,10]`` -> ``(STORE, "09,10" or None)`` (the colon of a URL scheme or a path is not one)."""
     url, _, names = spec.rpartition(":")

@@ -23,12 +23,14 @@ def infer_groups(
     workers: int = 0,
     allow_other_maps: bool = False,
     raw_root: Path | None = None,
+    mirror_average: bool | None = None,
 ) -> dict[str, float | None]:
     """Write ``out/<group>.{txt,frames.txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
 
     A group whose maps have other projection or normal parameters than the checkpoint's
     training data is refused (before anything is written) unless ``allow_other_maps``.
     A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
+    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained).
     Returns the network's frames/s per group (None for a baseline).
     """
     from deeplo.baselines import run_baseline
@@ -44,7 +46,7 @@ def infer_groups(
             for name in groups:
                 check_group(trained, checkpoint, data, name)
         torch_device = resolve_device(device)
-        model = build_model(trained).to(torch_device)
+        model = build_model(trained, mirror_average).to(torch_device)
     speeds: dict[str, float | None] = {}
     for name in groups:
         group = group_poses(data, name)
@@ -76,6 +78,7 @@ def infer_groups(
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader worker processes.")
+@common.mirror_average_option
 @click.option("--allow-other-maps", is_flag=True,
               help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
 @click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
@@ -83,7 +86,7 @@ def infer_groups(
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
 @common.storage_options
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
-            device: str, workers: int, allow_other_maps: bool, raw_root: Path | None) -> None:
+            device: str, workers: int, mirror_average: bool | None, allow_other_maps: bool, raw_root: Path | None) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.frames.txt/.tum/.npy.
 
     <seq>.txt is KITTI format, 12 numbers a line (evo and the devkit read it as it is); <seq>.frames.txt
@@ -95,6 +98,7 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
     url, groups = common.data_groups(data, sequences)
     try:
-        infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root)
+        infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root,
+                     mirror_average)
     except (KeyError, ValueError, RuntimeError, OSError) as error:
         raise click.ClickException(common.one_line(error)) from None

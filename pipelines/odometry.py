@@ -85,6 +85,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
               help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
                    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
                    "scans as they are, and a network sees the maps it was trained on).")
+@common.mirror_average_option
 @click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="Torch CPU threads. Refinement's tensors (one scan's points) run fastest on one; on a busy "
@@ -92,7 +93,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
             refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None,
-            kitti_correction: bool | None, device: str, threads: int) -> None:
+            kitti_correction: bool | None, mirror_average: bool | None, device: str, threads: int) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -123,7 +124,8 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
         names = common.parse_names(sequences) if sequences else None
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
-        odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device}
+        odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,
+                            "mirror_average": mirror_average}
         if checkpoint is None:
             maps = layout(section)
             odometry_options.update(projection=maps.projection, normals=maps.normals)

@@ -6,10 +6,13 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.augment import Augmentation, augment, invert, mirror_frames, roll_columns, rotate_frames, yaw_matrix
+from deeplo.augment import Augmentation, MirrorAverage, augment, invert, mirror_frames, roll_columns, rotate_frames, yaw_matrix
+from deeplo.config import ModelConfig
+from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.formats.kitti import read_scan
 from deeplo.geometry import pose_from_euler
-from deeplo.losses import unsupervised_terms
+from deeplo.losses import pose_matrix, unsupervised_terms
+from deeplo.model import DeepLO
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
 
@@ -92,3 +95,26 @@ def test_pairs_without_ground_truth_stay_without():
 def test_inverse_of_a_rigid_pose():
     pose = torch.from_numpy(pose_from_euler([[1.0, -2.0, 0.5]], [[0.1, -0.3, 1.2]]))
     torch.testing.assert_close(invert(pose) @ pose, torch.eye(4, dtype=pose.dtype)[None])
+
+
+def mirrored(pose: torch.Tensor) -> torch.Tensor:
+    m = torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0], dtype=pose.dtype))
+    return m @ pose @ m
+
+
+def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions():
+    torch.manual_seed(0)
+    network = DeepLO(ModelConfig(width=8, blocks=(1, 1), feature=32, hidden=16, match_columns=2)).double().eval()
+    averaged = MirrorAverage(network)
+    frames = torch.randn(3, 6, 16, 64, dtype=torch.float64), torch.randn(3, 6, 16, 64, dtype=torch.float64)
+    with torch.no_grad():
+        pose = pose_matrix(*averaged(*frames))
+        pose_of_mirror = pose_matrix(*averaged(*(mirror_frames(f) for f in frames)))
+        plain, plain_of_mirror = pose_matrix(*network(*frames)), pose_matrix(*network(*(mirror_frames(f) for f in frames)))
+    torch.testing.assert_close(pose_of_mirror, mirrored(pose), atol=1e-9, rtol=0)  # equivariant by construction
+    assert not torch.allclose(plain_of_mirror, mirrored(plain), atol=1e-3)  # which the untrained network is not
+    torch.testing.assert_close(pose[:, :3, 3], (plain[:, :3, 3] + mirrored(plain_of_mirror)[:, :3, 3]) / 2)
+    rotations = (p[:, :3, :3].numpy() for p in (pose, plain, mirrored(plain_of_mirror)))
+    average, first, second = rotations
+    between = rotation_error(np.swapaxes(first, 1, 2) @ second)
+    np.testing.assert_allclose(rotation_error(np.swapaxes(first, 1, 2) @ average), between / 2, rtol=1e-6)  # halfway

@@ -93,7 +93,6 @@ def test_real_ground_normals_are_vertical(real_kitti_root):
 
 
 def test_generated_ground_and_facade_normals_match_the_scene():
-    from deeplo.geometry import transform_points
     from deeplo.synth.kitti import simulate_hdl64
     from deeplo.synth.scene import FACADE, GROUND, build_street
     from deeplo.synth.trajectory import vehicle_path

@@ -16,13 +16,14 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 import torch
-import yaml
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
 from deeplo import store
 from deeplo.catalog import CatalogError, load_catalog
 from deeplo.data import FramePairs
+from deeplo.augment import MirrorAverage
+from deeplo.config import Augmentation
 from deeplo.geometry import pose_from_euler, relative
 from deeplo.losses import pose_matrix, unsupervised_terms
 from deeplo.scan_maps import maps
@@ -172,6 +173,16 @@ def test_supervised_overfits_sixteen_pairs(pairs_store, tmp_path):
     after = pair_errors(load_model(tmp_path / "sup" / "last.pt"), pairs_store)
     assert after["val_t_err"] < before["val_t_err"] / 10, (before, after)
     assert after["val_r_err"] < before["val_r_err"] / 5, (before, after)  # 1.6 -> 0.18-0.19 deg in 360 steps, whichever heads
+
+
+def test_a_network_trained_with_mirroring_predicts_as_the_average_with_the_mirrored_pair(pairs_store, tmp_path):
+    for mirror in (False, True):
+        train(config(pairs_store, tmp_path / str(mirror), max_steps=1, val=[], augmentation=Augmentation(mirror=mirror)))
+    assert isinstance(load_model(tmp_path / "False" / "last.pt"), DeepLO)
+    averaged = load_model(tmp_path / "True" / "last.pt")
+    assert isinstance(averaged, MirrorAverage) and isinstance(load_model(tmp_path / "True" / "last.pt", mirror_average=False), DeepLO)
+    plain_weights, averaged_weights = load_model(tmp_path / "True" / "last.pt", mirror_average=False).state_dict(), averaged.network.state_dict()
+    assert all(torch.equal(value, averaged_weights[name]) for name, value in plain_weights.items())
 
 
 def test_tensorboard_groups_the_tags_and_records_the_config_as_hparams(pairs_store, tmp_path):
