@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 from deeplo.baselines import constant_velocity
 from deeplo.data import FramePairs
 from deeplo.evaluate.plots import save_png
+from deeplo.geometry import euler_from_pose
 from deeplo.infer import predict_motions
 from deeplo.train import load_model, pair_metrics
 from deeplo.trajectories import group_poses
@@ -67,6 +68,16 @@ def baselines(url: str, group: str) -> dict[str, tuple[float, float]]:
 def model_errors(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
     motions = predict_motions(load_model(checkpoint), url, group).motions
     return errors(url, group, dict(enumerate(motions)))
+
+
+def gains(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
+    """Least-squares slopes of the predicted on the true forward motion and yaw of a group's pairs (1: unbiased;
+    under 1: the answers shrink towards the mean motion, as a regression that does not see the motion does)."""
+    data = FramePairs([(url, group)], skips=(1,))
+    predicted, truth = predict_motions(load_model(checkpoint), url, group).motions, data.poses.astype(np.float64)
+    slope = [np.polyfit(truth[:, 0, 3], predicted[:, 0, 3], 1)[0]]
+    slope += [np.polyfit(euler_from_pose(truth)[:, 2], euler_from_pose(predicted)[:, 2], 1)[0]]
+    return slope[0], slope[1]
 
 
 def learning_curve(url: str, run: Path, mode: str, steps: int, every: int, recipe: str) -> list[dict[str, float]]:
@@ -132,18 +143,21 @@ def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train
                 curves[mode] = learning_curve(url, work / mode, mode, steps, every, recipe)
                 final = curves[mode][-1]
                 ratio = (final["held_out_t"] / best[0], final["held_out_r"] / best[1])
-                rows.append((seed, f"DeepLO {mode}", final["held_out_t"], final["held_out_r"], *ratio))
+                slopes = gains(url, work / mode / "last.pt", HELD_OUT)
+                rows.append((seed, f"DeepLO {mode}", final["held_out_t"], final["held_out_r"], *ratio, *slopes))
                 click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")
                 shutil.copyfile(work / mode / "last.pt", out / f"{mode}_{seed}.pt")  # for benchmarks/real_kitti.py
-            rows += [(seed, name, t, r, t / best[0], r / best[1]) for name, (t, r) in reference.items()]
+            rows += [(seed, name, t, r, t / best[0], r / best[1], np.nan, np.nan) for name, (t, r) in reference.items()]
             results[seed] = {"baselines": reference, "curves": curves}
             plot_curves(out / f"learning_curve_{seed}.png", seed, curves, reference)
     (out / "learn.json").write_text(json.dumps({"recipe": recipe, "steps": steps, "results": results}, indent=1))
     click.echo(f"\nheld-out drive 01, mean per-pair error after {steps} steps of batch 8 (recipe {recipe}); "
-               "ratio: to the better of identity and constant velocity")
-    click.echo(f"{'seed':>4s} {'method':18s} {'t err (m)':>10s} {'r err (deg)':>12s} {'t ratio':>8s} {'r ratio':>8s}")
-    for seed, method, t, r, t_ratio, r_ratio in rows:
-        click.echo(f"{seed:4d} {method:18s} {t:10.3f} {r:12.3f} {t_ratio:8.2f} {r_ratio:8.2f}")
+               "ratio: to the better of identity and constant velocity; gain: slope of the predicted on the true forward "
+               "motion and yaw")
+    click.echo(f"{'seed':>4s} {'method':18s} {'t err (m)':>10s} {'r err (deg)':>12s} {'t ratio':>8s} {'r ratio':>8s} "
+               f"{'fwd gain':>9s} {'yaw gain':>9s}")
+    for seed, method, t, r, t_ratio, r_ratio, forward, yaw in rows:
+        click.echo(f"{seed:4d} {method:18s} {t:10.3f} {r:12.3f} {t_ratio:8.2f} {r_ratio:8.2f} {forward:9.2f} {yaw:9.2f}")
     click.echo(f"curves: {out}/learning_curve_*.png")
 
 
