@@ -36,7 +36,7 @@ class ModelConfig:
     difference: bool = True  # add the per-pixel change between the two frames (vertex in metres, clipped) as input
     difference_clip: float = 5.0  # metres
     match_columns: int = 12  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
-    match_step: int = 2  # columns between two shifts
+    match_step: int = 1  # columns between two shifts (1: every half degree of turn)
     match_tolerance: float = 0.02  # relative range difference of a good match
     norm: str = "batch"  # batch | group
     normal_norm: str = ""  # NormalNet's normalisation where it differs from ``norm`` (batch | group)
@@ -53,8 +53,9 @@ class ModelConfig:
 
     @classmethod
     def recorded(cls, values: dict[str, Any]) -> ModelConfig:
-        """The config a checkpoint or ``config.json`` recorded; one from before ``heads`` existed had the paper's sum."""
-        return cls(**{"heads": "shared", **values})
+        """The config a checkpoint or ``config.json`` recorded; one from before ``heads`` existed had the paper's sum,
+        one that does not name ``match_step`` the step of 2 columns of that time."""
+        return cls(**{"heads": "shared", "match_step": 2, **values})
 
 
 @dataclass(frozen=True)

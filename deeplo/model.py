@@ -25,9 +25,11 @@ Conventions:
 - Inputs beyond the paper's (``difference``, ``match_columns``): each sub-network also gets the
   per-pixel change between the frames (vertices in metres, clipped; normals) where both pixels
   hold a point, and VertexNet how well the two range images match at column shifts of
-  +-``match_columns`` (`column_matches`). The same information as the two maps, in the form a
+  +-``match_columns``, every ``match_step`` columns (`column_matches`). The same information as the two maps, in the form a
   motion takes: a turn is a column shift, a step forward a change of range. They cut the
   held-out error of short (1000-step) trainings; ``difference=False, match_columns=0`` is the paper's input.
+  A shift every column (0.5 deg of turn) rather than every second one took the held-out rotation
+  of the two weakest runs from 0.58x to 0.47x and from 0.63x to 0.38x the baselines' (README).
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``).
 - BatchNorm, as the paper's ResNets. Per-sample normalisation (``norm="group"``, GroupNorm)
