@@ -85,6 +85,9 @@ def test_config_validation_and_round_trip():
     assert ModelConfig(**config.as_dict()) == config == ModelConfig.recorded(config.as_dict())
     before_heads = {k: v for k, v in config.as_dict().items() if k != "heads"}  # a checkpoint of an earlier version
     assert ModelConfig.recorded(before_heads).heads == "shared"
+    assert config.match_step == 1 and ModelConfig.recorded(config.as_dict()).match_step == 1
+    before_match_step = {k: v for k, v in config.as_dict().items() if k != "match_step"}
+    assert ModelConfig.recorded(before_match_step).match_step == 2  # the step of the time
     with pytest.raises(ValueError):
         ModelConfig(normal_norm="layer")
 
