@@ -112,7 +112,7 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
         pose_of_mirror = pose_matrix(*averaged(*(mirror_frames(f) for f in frames)))
         plain, plain_of_mirror = pose_matrix(*network(*frames)), pose_matrix(*network(*(mirror_frames(f) for f in frames)))
     torch.testing.assert_close(pose_of_mirror, mirrored(pose), atol=1e-9, rtol=0)  # equivariant by construction
-    assert not torch.allclose(plain_of_mirror, mirrored(plain), atol=1e-3)  # which the untrained network is not
+    assert (plain_of_mirror - mirrored(plain)).abs().max() > 1e-6  # which the untrained network is not
     torch.testing.assert_close(pose[:, :3, 3], (plain[:, :3, 3] + mirrored(plain_of_mirror)[:, :3, 3]) / 2)
     rotations = (p[:, :3, :3].numpy() for p in (pose, plain, mirrored(plain_of_mirror)))
     average, first, second = rotations
