@@ -75,9 +75,9 @@ def gains(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
     under 1: the answers shrink towards the mean motion, as a regression that does not see the motion does)."""
     data = FramePairs([(url, group)], skips=(1,))
     predicted, truth = predict_motions(load_model(checkpoint), url, group).motions, data.poses.astype(np.float64)
-    slope = [np.polyfit(truth[:, 0, 3], predicted[:, 0, 3], 1)[0]]
-    slope += [np.polyfit(euler_from_pose(truth)[:, 2], euler_from_pose(predicted)[:, 2], 1)[0]]
-    return slope[0], slope[1]
+    forward = np.polyfit(truth[:, 0, 3], predicted[:, 0, 3], 1)[0]
+    yaw = np.polyfit(euler_from_pose(truth)[:, 2], euler_from_pose(predicted)[:, 2], 1)[0]
+    return forward, yaw
 
 
 def learning_curve(url: str, run: Path, mode: str, steps: int, every: int, recipe: str) -> list[dict[str, float]]:
