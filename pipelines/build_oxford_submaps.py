@@ -15,11 +15,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import click
-import numpy as np
 
 from pipelines import common
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from deeplo.formats import robotcar
     from deeplo.store import FrameTable, GroupLayout
     from deeplo.submaps import SubmapParams, SubmapPlan
@@ -64,6 +65,8 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
 
     ``traversal_type`` (the paper's Long / Alternate / Short) is recorded in the group's attributes.
     """
+    import numpy as np
+
     from deeplo import store
     from deeplo.formats import robotcar
     from deeplo.interpolation import PoseInterpolator

@@ -22,13 +22,14 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
 from deeplo.config import ALIGNMENTS
 from pipelines import common
 from pipelines.common import slug
 
 if TYPE_CHECKING:
+    import numpy as np
+
     from deeplo.evaluate import SequenceEvaluation
 
 OVERALL = "overall"
@@ -36,6 +37,8 @@ OVERALL = "overall"
 
 def ground_truth(gt: str, sequence: str) -> tuple[np.ndarray, np.ndarray, str]:
     """Output-frame ground-truth poses of a sequence, their frame numbers, and the top-view plane."""
+    import numpy as np
+
     from deeplo.evaluate import read_kitti_poses
     from deeplo.trajectories import group_poses
 
@@ -118,6 +121,8 @@ def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, refer
                    allow_partial: bool) -> tuple[np.ndarray, np.ndarray, str | None]:
     """The prediction's poses and frames when they are the ground truth's; with ``allow_partial`` those they share,
     and a note saying how many of how many. Else a ValueError naming both counts."""
+    import numpy as np
+
     shared = np.isin(frames, reference_frames)
     if len(frames) == len(reference_frames) and shared.all():
         return prediction, frames, None

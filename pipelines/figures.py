@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import math
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
 from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from pipelines import common
+
+if TYPE_CHECKING:
+    import numpy as np
 
 
 def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
@@ -37,6 +40,8 @@ def _slices(text: str) -> list[tuple[str, str]]:
 
 def _frame(data: str, group: str, row: int) -> np.ndarray:
     """The (6, H, W) network input of a store row: vertex stacked on normal."""
+    import numpy as np
+
     from deeplo import store
 
     return np.concatenate(store.read_frame(data, group, row))
@@ -63,6 +68,8 @@ def _frame(data: str, group: str, row: int) -> np.ndarray:
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
+    import numpy as np
+
     from deeplo import store
     from deeplo.figures import plot_landscape
     from deeplo.infer import predict_pair, resolve_device
@@ -140,6 +147,8 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
 def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
                 out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
+    import numpy as np
+
     data, (group,) = common.data_groups(data, sequences, single=True)
     from deeplo import store
     from deeplo.figures import plot_point_map

@@ -5,8 +5,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
-from tqdm import tqdm
 
 from deeplo.config import BASELINES
 from pipelines import common
@@ -33,6 +31,9 @@ def infer_groups(
     ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained).
     Returns the network's frames/s per group (None for a baseline).
     """
+    import numpy as np
+    from tqdm import tqdm
+
     from deeplo.baselines import run_baseline
     from deeplo.infer import check_group, predict_motions, resolve_device
     from deeplo.train import build_model, load_checkpoint

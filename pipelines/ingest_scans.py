@@ -14,7 +14,6 @@ from typing import Any
 
 import click
 
-from deeplo.formats.scans import ScanReadError
 from pipelines import common
 
 
@@ -46,6 +45,7 @@ def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | No
     from deeplo import store
     from deeplo.catalog import layout as catalog_layout
     from deeplo.formats.kiss import open_dataloader
+    from deeplo.formats.scans import ScanReadError
     from deeplo.store import FrameTable
     from pipelines.ingest_kitti import IngestGroup, ingest
 

@@ -6,7 +6,6 @@ import time
 from pathlib import Path
 
 import click
-from tqdm import tqdm
 
 from pipelines import common
 
@@ -17,6 +16,8 @@ HELD_OUT_TRAVERSAL = "2014-06-25-16-22-15"  # another seed, never trained on: na
 
 def _progress(description: str, total: int | None = None):
     """A wrapper that shows a progress bar over an iterable of frames."""
+    from tqdm import tqdm
+
     return lambda frames: tqdm(frames, total=total, unit="scans", desc=description)
 
 

@@ -11,13 +11,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 import click
-import numpy as np
 
-from deeplo.formats import kitti
-from deeplo.formats.scans import ScanReadError, ScanSequence, kitti_sequence
 from pipelines import common
 
 if TYPE_CHECKING:
+    import numpy as np
+
+    from deeplo.formats.scans import ScanSequence
     from deeplo.odometry import Odometry
 
 
@@ -37,6 +37,8 @@ def run(sequence: ScanSequence, odometry: Odometry) -> tuple[np.ndarray, float]:
 
 def write_outputs(out: Path, sequence: ScanSequence, poses: np.ndarray) -> dict[str, Path]:
     """``<name>.txt`` (KITTI, 12 numbers a line), ``<name>.frames.txt`` and, with timestamps, ``<name>.tum``."""
+    import numpy as np
+
     from deeplo.evaluate.trajectory_io import write_kitti_poses, write_tum_poses
 
     out.mkdir(parents=True, exist_ok=True)
@@ -55,6 +57,8 @@ def write_outputs(out: Path, sequence: ScanSequence, poses: np.ndarray) -> dict[
 def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, topic: str | None,
                    kitti_correction: bool = False) -> list[ScanSequence]:
     """The sequences to run, all validated before any scan is registered."""
+    from deeplo.formats.scans import kitti_sequence
+
     if dataloader is None:
         if not root.is_dir():
             raise click.ClickException(f"{root}: KITTI root folder not found")
@@ -105,6 +109,8 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     import torch
 
     from deeplo.catalog import layout
+    from deeplo.formats import kitti
+    from deeplo.formats.scans import ScanReadError
     from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
 
     torch.set_num_threads(threads)

@@ -8,7 +8,7 @@ from click.testing import CliRunner
 
 from pipelines.cli import COMMANDS, main
 
-HEAVY = ("torch", "scipy", "dask", "distributed", "zarr", "numba", "matplotlib")
+HEAVY = ("torch", "numpy", "scipy", "dask", "distributed", "zarr", "numba", "matplotlib", "tqdm")
 
 LOAD_EVERY_COMMAND = """
 import json, sys
