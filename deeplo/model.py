@@ -156,22 +156,23 @@ class DeepLO(nn.Module):
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         c = self.config
-        vertex = torch.cat([frame_t[:, :3], frame_t1[:, :3]], dim=1) / c.vertex_scale
-        normal = torch.cat([frame_t[:, 3:], frame_t1[:, 3:]], dim=1)
+        normal = [frame_t[:, 3:], frame_t1[:, 3:]]
+        vertex = [frame_t[:, :3] / c.vertex_scale, frame_t1[:, :3] / c.vertex_scale]
         valid_t, valid_t1 = _valid(frame_t), _valid(frame_t1)
         if c.difference:  # the same information, at the scale of a motion (metres), where both pixels hold a point
             change = (frame_t1 - frame_t) * (valid_t * valid_t1)
-            vertex = torch.cat([vertex, change[:, :3].clamp(-c.difference_clip, c.difference_clip)], dim=1)
-            normal = torch.cat([normal, change[:, 3:]], dim=1)
+            vertex.append(change[:, :3].clamp(-c.difference_clip, c.difference_clip))
+            normal.append(change[:, 3:])
         if c.validity:
-            valid = torch.cat([valid_t, valid_t1], dim=1)
-            vertex, normal = torch.cat([vertex, valid], dim=1), torch.cat([normal, valid], dim=1)
+            vertex += [valid_t, valid_t1]
+            normal += [valid_t, valid_t1]
         if self.shifts:
-            matches = column_matches(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), self.shifts, c.match_tolerance)
-            vertex = torch.cat([vertex, matches], dim=1)
-        if c.heads == "split":
-            normal = torch.cat([normal, vertex], dim=1)
-        vertex_feature, normal_feature = self.vertex_net(vertex), self.normal_net(normal)
+            vertex.append(column_matches(_range(frame_t), _range(frame_t1), self.shifts, c.match_tolerance))
+        inputs = torch.cat(normal + vertex, dim=1)  # one copy: NormalNet's channels, then VertexNet's
+        normal_channels = sum(x.shape[1] for x in normal)
+        vertex_input = inputs[:, normal_channels:]
+        normal_input = inputs if c.heads == "split" else inputs[:, :normal_channels]
+        vertex_feature, normal_feature = self.vertex_net(vertex_input), self.normal_net(normal_input)
         if c.heads == "split":  # the rotation head reads VertexNet's feature too, but trains NormalNet alone
             return self.pose_net(vertex_feature, normal_feature + vertex_feature.detach())
         return self.pose_net(vertex_feature + normal_feature)
@@ -190,12 +191,21 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
     of the sensor by ``a`` degrees about the vertical moves the scene by ``a / res_h`` columns, so the
     best-matching shift tells the turn, which a convolution alone would have to learn to find.
     """
-    matches = []
-    for shift in shifts:
-        moved = torch.roll(range_t1, -shift, dims=-1)  # moved[c] = range_t1[c + shift]
-        score = torch.exp(-(moved - range_t).abs() / (tolerance * range_t).clamp_min(1e-6))
-        matches.append(torch.where((range_t > 0) & (moved > 0), score, 0.0))
-    return torch.stack(matches, dim=1)
+    reach, width = max(abs(shift) for shift in shifts), range_t.shape[-1]
+    wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
+    empty_t, empty_t1 = range_t <= 0, wrapped <= 0
+    scale = -1.0 / (tolerance * range_t).clamp_min(1e-6)
+    matches = range_t.new_empty((range_t.shape[0], len(shifts), *range_t.shape[1:]))
+    for i, shift in enumerate(shifts):
+        columns = slice(reach + shift, reach + shift + width)  # wrapped[..., columns][c] = range_t1[c + shift], a view
+        torch.mul((wrapped[..., columns] - range_t).abs_(), scale, out=matches[:, i]).exp_()
+        matches[:, i].masked_fill_(empty_t | empty_t1[..., columns], 0.0)
+    return matches
+
+
+def _range(frame: Tensor) -> Tensor:
+    """(B, H, W) range of each pixel (``norm(dim=1)`` of a channel slice is ~10x slower on CPU)."""
+    return frame[:, :3].square().sum(dim=1).sqrt()
 
 
 def _valid(frame: Tensor) -> Tensor:
