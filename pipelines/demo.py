@@ -5,7 +5,7 @@ The steps (each a `pipe` command or its function, called in-process):
 1. ``make-sample``: KITTI-format sequences 00 (train) and 01 (held out, another seed), RobotCar-format
    traversals 2014-05-14-13-50-20 (train) and 2014-06-25-16-22-15 (held out, another seed);
 2. ``ingest-kitti`` and ``build-oxford-submaps``: the Zarr stores;
-3. ``train`` with the catalog's ``quick`` recipe: supervised and unsupervised on KITTI 00, without
+3. ``train`` with the catalog's ``quick`` recipe, side by side: supervised and unsupervised on KITTI 00, without
    validation (nothing is chosen on held-out data, and the unsupervised run sees no ground truth);
    then each fine-tuned on the training traversal's submaps (``init_from``): DeepLO-S supervised on
    its INS poses, DeepLO-U unsupervised;
@@ -18,9 +18,12 @@ The steps (each a `pipe` command or its function, called in-process):
 
 from __future__ import annotations
 
+import contextlib
 import json
+import multiprocessing
 import time
 from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -75,8 +78,8 @@ class Demo:
         self._step("make sample data", self.make_sample)
         self._step("ingest KITTI", self.ingest_kitti)
         self._step("build Oxford submaps", self.build_oxford_submaps)
-        self._step("train supervised (KITTI)", lambda: self.train("kitti-sup", "sup", kitti_train, self.size.steps))
-        self._step("train unsupervised (KITTI)", lambda: self.train("kitti-uns", "uns", kitti_train, self.size.steps))
+        self._step("train supervised and unsupervised (KITTI)", lambda: self.train(
+            {f"kitti-{mode}": self.config(f"kitti-{mode}", mode, kitti_train, self.size.steps) for mode in ("sup", "uns")}))
         self._step("fine-tune on Oxford (DeepLO-S, DeepLO-U)", lambda: self.finetune(oxford_train))
         self._step("infer", self.infer)
         self._step("evaluate", self.evaluate)
@@ -97,22 +100,34 @@ class Demo:
         self.ctx.invoke(build_oxford_submaps.command, root=self.sample / "robotcar",
                         traversals=f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", out=self.oxford, workers=2)
 
-    def train(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> None:
-        """`pipe train --recipe quick`'s function for ``steps`` optimiser steps, without validation."""
-        from deeplo.train import train as train_run
-
+    def config(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> TrainConfig:
+        """`pipe train --recipe quick`'s settings for ``steps`` optimiser steps, without validation."""
         recipe = config_values({**recipe_values(self.ctx, RECIPE, mode), "width": self.size.width})
-        config = TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
-                             max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 4),
-                             **recipe, **options)
-        result = train_run(config)
-        click.echo(f"train: {name}: {result['step']} steps")
+        return TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
+                           max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 20),
+                           **recipe, **options)
+
+    def train(self, runs: dict[str, TrainConfig]) -> None:
+        """The runs side by side, each in its own process on one thread (on 2 cores two such runs took 1.3x less
+        time than one after the other on two threads each); one progress bar over the steps they have logged."""
+        from tqdm import tqdm
+
+        context = multiprocessing.get_context("spawn")  # a fresh interpreter: no fork of this one's threads
+        with ProcessPoolExecutor(len(runs), mp_context=context) as pool, \
+                tqdm(total=sum(config.max_steps for config in runs.values()), unit="step", desc=" + ".join(runs)) as bar:
+            futures = {name: pool.submit(train_alone, config) for name, config in runs.items()}
+            while not all(future.done() for future in futures.values()):
+                time.sleep(1.0)
+                bar.update(sum(_logged_step(Path(config.out)) for config in runs.values()) - bar.n)
+        for name, future in futures.items():
+            click.echo(f"train: {name}: {future.result()['step']} steps (log: {Path(runs[name].out) / LOG})")
 
     def finetune(self, groups: list[tuple[str, str]]) -> None:
         """The KITTI models on the training traversal: DeepLO-S on its INS poses, DeepLO-U without them."""
-        for name, mode in (("oxford-sup", "sup"), ("oxford-uns", "uns")):
-            self.train(name, mode, groups, self.size.finetune_steps, init_from=str(self.runs / f"kitti-{mode}" / "last.pt"),
-                       allow_other_maps=True)  # KITTI's projection -> the submaps'
+        self.train({name: self.config(name, mode, groups, self.size.finetune_steps,
+                                      init_from=str(self.runs / f"kitti-{mode}" / "last.pt"),
+                                      allow_other_maps=True)  # KITTI's projection -> the submaps'
+                    for name, mode in (("oxford-sup", "sup"), ("oxford-uns", "uns"))})
 
     def infer(self) -> None:
         from deeplo.baselines import kiss_icp_available
@@ -265,6 +280,31 @@ SCORES = {"t_rel": "t_rel (%)", "t_pair": "per-pair t err (m)", "r_pair": "per-p
 def _scores(numbers: dict) -> dict[str, float]:
     """t_rel and the mean per-pair (RPE over one frame) errors of a method's numbers on one sequence."""
     return {"t_rel": numbers["t_rel"], "t_pair": numbers["rpe"]["translation"]["mean"], "r_pair": numbers["rpe"]["rotation"]["mean"]}
+
+
+LOG = "train.log"
+
+
+def train_alone(config: TrainConfig) -> dict:
+    """`deeplo.train.train` on one thread, its output (progress bars, notes) to ``train.log`` in its run folder."""
+    import torch
+
+    from deeplo.train import train
+
+    torch.set_num_threads(1)
+    Path(config.out).mkdir(parents=True, exist_ok=True)
+    with open(Path(config.out) / LOG, "w") as log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        return train(config)
+
+
+def _logged_step(run: Path) -> int:
+    """The last step a run has written to its ``metrics.jsonl`` (0 before the first)."""
+    try:
+        lines = (run / "metrics.jsonl").read_text().splitlines()
+    except FileNotFoundError:
+        return 0
+    steps = [json.loads(line).get("step", 0) for line in lines[-3:] if line.endswith("}")]
+    return max(steps, default=0)
 
 
 def _number(record: dict, key: str, digits: int) -> str:

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import multiprocessing
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import click
@@ -14,11 +16,18 @@ ROBOTCAR_TRAVERSAL = "2014-05-14-13-50-20"  # named as the paper's first test tr
 HELD_OUT_TRAVERSAL = "2014-06-25-16-22-15"  # another seed, never trained on: named as the paper's Short test traversal
 
 
-def _progress(description: str, total: int | None = None):
-    """A wrapper that shows a progress bar over an iterable of frames."""
+def _progress(description: str, total: int | None = None, position: int | None = None):
+    """A wrapper that shows a progress bar over an iterable of frames (on line ``position`` of several)."""
     from tqdm import tqdm
 
-    return lambda frames: tqdm(frames, total=total, unit="scans", desc=description)
+    return lambda frames: tqdm(frames, total=total, unit="scans", desc=description, position=position)
+
+
+def _write_kitti(root: Path, sequence: str, count: int, seed: int, position: int) -> None:
+    """One KITTI-format sequence, in a process of its own (a spawned one; a function it can import)."""
+    from deeplo.synth.kitti import write_kitti_sequence
+
+    write_kitti_sequence(root, sequence, n_frames=count, seed=seed, progress=_progress(f"kitti {sequence}", count, position))
 
 
 @click.command("make-sample")
@@ -35,7 +44,6 @@ def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_f
     """Write synthetic streets in KITTI format, DIR/kitti/{sequences,poses} (00 to train, 01 held out), and
     in RobotCar format, DIR/robotcar/<datetime>/ (lms_front scans, gps/ins.csv, vo/vo.csv): 2014-05-14-13-50-20
     and the held-out 2014-06-25-16-22-15."""
-    from deeplo.synth.kitti import write_kitti_sequence
     from deeplo.synth.robotcar import write_robotcar_traversal
 
     section = common.catalog(ctx)["sample"]
@@ -46,12 +54,12 @@ def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_f
     robotcar_length = section["robotcar_length_m"] if robotcar_length is None else robotcar_length
     held_out_robotcar_length = robotcar_length if held_out_robotcar_length is None else held_out_robotcar_length
     root = out / "kitti"
-    plan = [(TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1)]
+    plan = [(sequence, count, sequence_seed) for sequence, count, sequence_seed in
+            ((TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1)) if count >= 2]
     started = time.perf_counter()
-    for sequence, count, sequence_seed in plan:
-        if count < 2:
-            continue
-        write_kitti_sequence(root, sequence, n_frames=count, seed=sequence_seed, progress=_progress(f"kitti {sequence}", count))
+    with ProcessPoolExecutor(len(plan), mp_context=multiprocessing.get_context("spawn")) as pool:  # side by side
+        for done in [pool.submit(_write_kitti, root, *sequence, position) for position, sequence in enumerate(plan)]:
+            done.result()
     click.echo(f"make-sample: KITTI-format sequences {TRAIN_SEQUENCE} ({frames} scans) and {HELD_OUT_SEQUENCE} "
                f"({held_out_frames} scans) in {root} ({time.perf_counter() - started:.1f} s)")
     for name, length, traversal_seed in ((ROBOTCAR_TRAVERSAL, robotcar_length, seed),
