@@ -55,7 +55,7 @@ class DemoSize:
 
 SIZES = {
     "large": DemoSize(600, 300, 300.0, 1000, 100, 8, 32, "0.5,2", "0.01,0.05", 31),
-    "default": DemoSize(200, 220, 150.0, 170, 16, 8, 32, "0.5,2", "0.02,0.1", 15),
+    "default": DemoSize(200, 220, 150.0, 150, 16, 8, 32, "0.5,2", "0.04,0.2", 15),
     "small": DemoSize(40, 220, 120.0, 12, 4, 4, 8, "0.3,1.5", "0.02,0.1", 9),
 }
 BASELINES = {"Identity": "identity", "Constant velocity": "constant-velocity"}
