@@ -201,8 +201,9 @@ class Demo:
         lines.append("")
         if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
             lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
-                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 22 minutes on 2 cores), the "
-                      "budget of the README's generalisation check, where both modes were ahead of both baselines per pair.", ""]
+                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 23 minutes on 2 cores), the "
+                      "budget of the README's generalisation check; measured there, both modes were ahead of both baselines "
+                      "in t_rel and in both per-pair errors.", ""]
         return lines
 
     def _evaluation_section(self, dataset: str, title: str) -> list[str]:
@@ -319,7 +320,7 @@ def _fields(size: DemoSize) -> str:
 @click.command("demo")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo"), show_default=True, help="Output folder.")
 @click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
-              help="default: under 5 minutes on 2 cores; large: enough training to learn (about 22 minutes); small: CI.")
+              help="default: under 5 minutes on 2 cores; large: enough training to learn (about 23 minutes); small: CI.")
 @click.option("--small", is_flag=True, help="Same as --size small.")
 @click.pass_context
 def command(ctx: click.Context, out: Path, size: str, small: bool) -> None:
