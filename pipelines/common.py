@@ -16,6 +16,8 @@ from typing import TYPE_CHECKING, Any
 import click
 
 if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
+
     from distributed import Client
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
@@ -198,6 +200,15 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
         with Client(cluster) as client:
             _say_dashboard(client, bokeh)
             yield client
+
+
+def side_by_side(jobs: int) -> ProcessPoolExecutor:
+    """A pool of ``jobs`` spawned processes (fresh interpreters: no fork of this one's threads) for work that
+    runs side by side on the cores; each job must be a function its process can import."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
 @contextlib.contextmanager

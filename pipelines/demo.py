@@ -20,17 +20,15 @@ from __future__ import annotations
 
 import contextlib
 import json
-import multiprocessing
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import click
 
 from deeplo.config import TrainConfig
-from pipelines import build_oxford_submaps, evaluate, figures, infer, ingest_kitti, make_sample
+from pipelines import build_oxford_submaps, common, evaluate, figures, infer, ingest_kitti, make_sample
 from pipelines.make_sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE
 from pipelines.train import config_values, recipe_values
 
@@ -112,8 +110,7 @@ class Demo:
         time than one after the other on two threads each); one progress bar over the steps they have logged."""
         from tqdm import tqdm
 
-        context = multiprocessing.get_context("spawn")  # a fresh interpreter: no fork of this one's threads
-        with ProcessPoolExecutor(len(runs), mp_context=context) as pool, \
+        with common.side_by_side(len(runs)) as pool, \
                 tqdm(total=sum(config.max_steps for config in runs.values()), unit="step", desc=" + ".join(runs)) as bar:
             futures = {name: pool.submit(train_alone, config) for name, config in runs.items()}
             while not all(future.done() for future in futures.values()):

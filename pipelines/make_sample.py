@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import multiprocessing
 import time
-from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import click
@@ -57,7 +55,7 @@ def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_f
     plan = [(sequence, count, sequence_seed) for sequence, count, sequence_seed in
             ((TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1)) if count >= 2]
     started = time.perf_counter()
-    with ProcessPoolExecutor(len(plan), mp_context=multiprocessing.get_context("spawn")) as pool:  # side by side
+    with common.side_by_side(len(plan)) as pool:
         for done in [pool.submit(_write_kitti, root, *sequence, position) for position, sequence in enumerate(plan)]:
             done.result()
     click.echo(f"make-sample: KITTI-format sequences {TRAIN_SEQUENCE} ({frames} scans) and {HELD_OUT_SEQUENCE} "
