@@ -59,6 +59,7 @@ class ProjectionStats:
     outside_vertical: int
     outside_horizontal: int
     occupied_pixels: int
+    beyond_limit: int = 0  # points with a coordinate beyond `project`'s ``limit``
 
     @property
     def share_outside_vertical(self) -> float:
@@ -66,7 +67,7 @@ class ProjectionStats:
 
     @property
     def share_inside(self) -> float:
-        inside = self.points - self.outside_vertical - self.outside_horizontal
+        inside = self.points - self.outside_vertical - self.outside_horizontal - self.beyond_limit
         return inside / self.points if self.points else 0.0
 
 
@@ -86,11 +87,13 @@ def pixel_coordinates(points: np.ndarray, params: ProjectionParams) -> tuple[np.
     return u, v
 
 
-def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None = None) -> tuple[np.ndarray, ProjectionStats]:
+def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None = None,
+            limit: float = np.inf) -> tuple[np.ndarray, ProjectionStats]:
     """Project (N, 3+) points to a (3, H, W) float32 vertex map, nearest point per pixel.
 
-    Empty pixels hold (0, 0, 0). Points at the origin are ignored. ``out``: a C-contiguous
-    (3, H, W) float32 array to fill (overwritten) instead of a new one.
+    Empty pixels hold (0, 0, 0). Points at the origin are ignored, and so are points with a coordinate
+    beyond +-``limit`` (counted: what a store's codec cannot hold). ``out``: a C-contiguous (3, H, W)
+    float32 array to fill (overwritten) instead of a new one.
     """
     shape = (3, params.height, params.width)
     if out is None:
@@ -98,8 +101,9 @@ def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None
     elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
         raise ValueError(f"projection output must be a C-contiguous float32 array of shape {shape}")
     xyz = np.asarray(points, dtype=np.float32)
-    outside_v, outside_h, occupied = _scatter_nearest(xyz, *_constants(params), params.wraps, out)
-    return out, ProjectionStats(len(xyz), int(outside_v), int(outside_h), int(occupied))
+    outside_v, outside_h, occupied, beyond = _scatter_nearest(xyz, *_constants(params), params.wraps,
+                                                              np.float32(min(limit, np.finfo(np.float32).max)), out)
+    return out, ProjectionStats(len(xyz), int(outside_v), int(outside_h), int(occupied), int(beyond))
 
 
 def _constants(params: ProjectionParams) -> tuple[np.float32, ...]:
@@ -160,7 +164,7 @@ def _pixels(x, y, z, m, half_fov_h, fov_up, res_h, res_v, rows, columns, squared
 
 
 @numba.njit(cache=True, nogil=True)
-def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  # pragma: no cover - compiled
+def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, limit, vertex):  # pragma: no cover - compiled
     """Chunks of points: copied to planar x, y, z, their pixels at once, then nearest wins (against the squared
     range of the pixel's point so far)."""
     height, width = vertex.shape[1], vertex.shape[2]
@@ -173,6 +177,7 @@ def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  
     outside_v = 0
     outside_h = 0
     occupied = 0
+    beyond = 0
     n = points.shape[0]
     for begin in range(0, n, CHUNK):
         m = min(CHUNK, n - begin)
@@ -182,6 +187,9 @@ def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  
         for k in range(m):
             squared_range, r, c = squared[k], rows[k], columns[k]
             if not squared_range > 0:
+                continue
+            if max(abs(x[k]), abs(y[k]), abs(z[k])) > limit:
+                beyond += 1
                 continue
             if r < 0 or r >= height:
                 outside_v += 1
@@ -202,4 +210,4 @@ def _scatter_nearest(points, half_fov_h, fov_up, res_h, res_v, wraps, vertex):  
             flat[0, pixel] = x[k]
             flat[1, pixel] = y[k]
             flat[2, pixel] = z[k]
-    return outside_v, outside_h, occupied
+    return outside_v, outside_h, occupied, beyond

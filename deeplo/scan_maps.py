@@ -15,9 +15,10 @@ def maps(points: np.ndarray, projection: ProjectionParams = ProjectionParams(),
     return vertex, normal
 
 
-def maps_with_stats(points: np.ndarray, projection: ProjectionParams,
-                    normals: NormalParams) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
-    """`maps` and what the projection did with the points (how many fell outside the image)."""
-    vertex, stats = project(points, projection)
+def maps_with_stats(points: np.ndarray, projection: ProjectionParams, normals: NormalParams,
+                    limit: float = np.inf) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
+    """`maps` and what the projection did with the points (how many fell outside the image); points with a
+    coordinate beyond +-``limit`` are left out (`project`)."""
+    vertex, stats = project(points, projection, limit=limit)
     normal = compute_normals(vertex, normals, wraps=projection.wraps)
     return vertex, normal, stats

@@ -88,20 +88,18 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
     shape = (stop - start, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
     occupied = np.zeros(stop - start, np.int32)
-    limit = layout.codec.coordinate_limit
     counts = Counter()
     for i, points in enumerate(clouds):
         try:
-            kept = (np.abs(points[:, :3]) <= limit).all(axis=1)
-            inside = points if kept.all() else points[kept]
-            maps["vertex"][i], maps["normal"][i], stats = maps_with_stats(inside, layout.projection, layout.normals)
+            maps["vertex"][i], maps["normal"][i], stats = maps_with_stats(points, layout.projection, layout.normals,
+                                                                           layout.codec.coordinate_limit)
         except Exception as error:  # noqa: BLE001 - named by its frame's scan
             where = names[i] if names is not None else f"frame {start + i}"
             raise ValueError(f"{where}: {one_line(error)}") from None
         occupied[i] = stats.occupied_pixels
-        counts.update(frames=1, points=stats.points, outside_vertical=stats.outside_vertical,
-                      inside=stats.points - stats.outside_vertical - stats.outside_horizontal,
-                      beyond_range=int((~kept).sum()))
+        counts.update(frames=1, points=stats.points - stats.beyond_limit, outside_vertical=stats.outside_vertical,
+                      inside=stats.points - stats.outside_vertical - stats.outside_horizontal - stats.beyond_limit,
+                      beyond_range=stats.beyond_limit)
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
     with store.fast_codecs():  # zarrs in a Dask worker process

@@ -45,6 +45,15 @@ def test_points_outside_the_vertical_fov_are_dropped_and_counted():
     assert (np.linalg.norm(vertex, axis=0) > 0).sum() == 1
 
 
+def test_points_beyond_the_limit_are_dropped_and_counted_not_nearest():
+    points = np.array([[10, 0, 0], [0, -700, 0], [700, 0.5, 0], [-300, 0, 0]], np.float32)
+    vertex, stats = project(points, PARAMS, limit=650.0)
+    assert stats.beyond_limit == 2 and stats.points == 4 and stats.share_inside == pytest.approx(2 / 4)
+    assert (np.linalg.norm(vertex, axis=0) > 0).sum() == 2
+    assert np.abs(vertex).max() <= 650.0
+    assert project(points, PARAMS)[1].beyond_limit == 0
+
+
 def test_nearest_point_wins_its_pixel():
     near, far = np.array([5.0, 0.01, 0.0]), np.array([20.0, 0.04, 0.0])
     for order in ([far, near], [near, far]):
