@@ -15,10 +15,11 @@ def maps(points: np.ndarray, projection: ProjectionParams = ProjectionParams(),
     return vertex, normal
 
 
-def maps_with_stats(points: np.ndarray, projection: ProjectionParams, normals: NormalParams,
-                    limit: float = np.inf) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
+def maps_with_stats(points: np.ndarray, projection: ProjectionParams, normals: NormalParams, limit: float = np.inf,
+                    out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
     """`maps` and what the projection did with the points (how many fell outside the image); points with a
-    coordinate beyond +-``limit`` are left out (`project`)."""
-    vertex, stats = project(points, projection, limit=limit)
-    normal = compute_normals(vertex, normals, wraps=projection.wraps)
+    coordinate beyond +-``limit`` are left out (`project`). ``out``: the (vertex, normal) arrays to fill."""
+    vertex, normal = out or (None, None)
+    vertex, stats = project(points, projection, out=vertex, limit=limit)
+    normal = compute_normals(vertex, normals, wraps=projection.wraps, out=normal)
     return vertex, normal, stats

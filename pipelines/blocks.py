@@ -6,6 +6,7 @@ says, the scan); the client re-raises it as that line, never as Dask's task dump
 
 from __future__ import annotations
 
+import threading
 import time
 from collections import Counter, defaultdict
 from collections.abc import Callable, Iterable, Sequence
@@ -85,14 +86,13 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
     filled pixels are written to the store (``occupied``). An error names the frame's ``names`` entry
     (its scan) when given.
     """
-    shape = (stop - start, 3, layout.projection.height, layout.projection.width)
-    maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
+    maps = _block_buffers((stop - start, 3, layout.projection.height, layout.projection.width))
     occupied = np.zeros(stop - start, np.int32)
     counts = Counter()
     for i, points in enumerate(clouds):
         try:
-            maps["vertex"][i], maps["normal"][i], stats = maps_with_stats(points, layout.projection, layout.normals,
-                                                                           layout.codec.coordinate_limit)
+            *_, stats = maps_with_stats(points, layout.projection, layout.normals, layout.codec.coordinate_limit,
+                                        out=(maps["vertex"][i], maps["normal"][i]))
         except Exception as error:  # noqa: BLE001 - named by its frame's scan
             where = names[i] if names is not None else f"frame {start + i}"
             raise ValueError(f"{where}: {one_line(error)}") from None
@@ -105,3 +105,14 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
     with store.fast_codecs():  # zarrs in a Dask worker process
         store.write_block(url, group, start, maps, occupied)
     return counts
+
+
+_BUFFERS = threading.local()
+
+
+def _block_buffers(shape: tuple[int, ...]) -> dict[str, np.ndarray]:
+    """This thread's vertex and normal arrays of a block, reused from block to block: fresh ones of 14 MB each were
+    page-faulted in for every block, a sixth of a scan's CPU."""
+    if getattr(_BUFFERS, "shape", None) != shape:
+        _BUFFERS.shape, _BUFFERS.maps = shape, {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
+    return _BUFFERS.maps

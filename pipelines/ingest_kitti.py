@@ -26,14 +26,20 @@ def ingest_block(group: str, start: int, stop: int, payload: tuple[str, list[str
     from pipelines.blocks import write_map_block
 
     url, paths, layout = payload
-    scans = []
-    for path in paths:
-        try:
-            scans.append(kitti.read_scan(Path(path)))
-        except OSError as error:
-            raise ValueError(f"{path}: {error.strerror or error}") from None
-    counts = write_map_block(url, group, start, stop, (scan.points for scan in scans), layout, names=paths)
-    counts["dropped_nonfinite"] = sum(scan.dropped_nonfinite for scan in scans)
+    dropped = 0
+
+    def clouds():  # one scan in memory at a time
+        nonlocal dropped
+        for path in paths:
+            try:
+                scan = kitti.read_scan(Path(path))
+            except OSError as error:
+                raise ValueError(f"{path}: {error.strerror or error}") from None
+            dropped += scan.dropped_nonfinite
+            yield scan.points
+
+    counts = write_map_block(url, group, start, stop, clouds(), layout, names=paths)
+    counts["dropped_nonfinite"] = dropped
     return counts
 
 
