@@ -41,6 +41,7 @@ from zarr.codecs.numcodecs import FixedScaleOffset
 from zarr.core.sync import sync
 
 import deeplo
+from deeplo.half import to_float16
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 
@@ -463,7 +464,10 @@ class FrameChunks:
         compressor = Blosc(cname=blosc_config["cname"], clevel=blosc_config["clevel"], blocksize=blosc_config["blocksize"],
                            shuffle=SHUFFLES[blosc_config["shuffle"]], typesize=blosc_config["typesize"])
         for row, frame in enumerate(values, start):
-            stored = np.round(frame / np.float32(self.step)).astype(self.dtype) if self.step != 1.0 else frame.astype(self.dtype)
+            if self.step != 1.0:
+                stored = np.round(frame / np.float32(self.step)).astype(self.dtype)
+            else:
+                stored = to_float16(frame) if self.dtype == np.float16 else frame.astype(self.dtype)
             compressed = compressor.encode(stored)
             path = f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}"
             os.makedirs(os.path.dirname(path), exist_ok=True)
