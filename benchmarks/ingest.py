@@ -5,8 +5,8 @@
 The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (hard links) into a
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
 cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
-cluster start-up out; the same blocks then run in one and two plain processes without Dask, what the cores
-give. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
+cluster start-up out (each the fastest of ``--repeat`` runs: other load only slows a run); the same
+blocks then run in one and two plain processes without Dask, what the cores give. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
 (e.g. main, the before) interleaved with this one's, in the same run. The load average is printed
 with each figure: on a shared machine, figures taken under load are slower.
 """
@@ -316,6 +316,7 @@ def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default="200,1000", help="Scans of the short and the long end-to-end run.")
     parser.add_argument("--workers", default="1,2")
+    parser.add_argument("--repeat", type=int, default=3, help="Runs of each size, the fastest counts (others' load only slows).")
     parser.add_argument("--compare", type=Path, help="Another checkout (e.g. main) measured the same way, interleaved.")
     parser.add_argument("--shared-data", type=Path, default=REPO.parent / "shared" / "data")
     parser.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
@@ -349,7 +350,8 @@ def run() -> None:
         rates: dict[tuple[str, int], float] = {}
         for workers in (int(w) for w in args.workers.split(",")):
             for label, code in codes.items():
-                runs = {n: ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers) for n in (short, long)}
+                runs = {n: min((ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers)
+                                for _ in range(args.repeat)), key=lambda run: run[0]) for n in (short, long)}
                 (wall_short, cpu_short, roles_short), (wall_long, cpu_long, roles_long) = runs[short], runs[long]
                 rates[label, workers] = (long - short) / (wall_long - wall_short)
                 cpu_ms = 1e3 * (cpu_long - cpu_short) / (long - short)

@@ -92,6 +92,7 @@ class TrainConfig:
     warmup_steps: int = 20  # uns/auto from scratch: steps towards a 1 m forward motion first
     rotation_loss: str = "euler"  # euler | quaternion
     max_distance: float = 1.0  # m, projective association gate of L_icp
+    geometry: bool = False  # supervised pairs also train on the unsupervised objective (L_icp, L_fov)
     skip: int = 1  # pairs (t, t+k) for k = 1..skip
     workers: int = 2  # threads reading batches ahead (`deeplo.data.Batches`)
     device: str = "auto"  # auto | cpu | cuda

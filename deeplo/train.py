@@ -322,13 +322,13 @@ def objective(
 ) -> tuple[Tensor, dict[str, Tensor]]:
     """Balanced loss of a batch (`with_targets`) and its mean terms: supervised pairs, then unsupervised ones."""
     supervised, target = batch["supervised"], batch["pose"]
-    unsupervised = ~supervised
+    geometric = torch.ones_like(supervised) if config.geometry else ~supervised
     terms: dict[str, Tensor] = {}
     if supervised.any():
         terms |= supervised_terms(t[supervised], q[supervised], target[supervised], config.rotation_loss)
-    if unsupervised.any():
-        frame_t, frame_t1 = batch["frame_t"][unsupervised], batch["frame_t1"][unsupervised]
-        pose = pose_matrix(t[unsupervised], q[unsupervised])
+    if geometric.any():
+        frame_t, frame_t1 = batch["frame_t"][geometric], batch["frame_t1"][geometric]
+        pose = pose_matrix(t[geometric], q[geometric])
         terms |= unsupervised_terms(frame_t[:, :3], frame_t[:, 3:], frame_t1[:, :3], pose, projection, config.max_distance)
     terms = {name: value.mean() for name, value in terms.items()}
     return balance(terms), terms

@@ -185,6 +185,8 @@ def _show(value: Any) -> str:
 @click.option("--yaw-deg", type=click.FloatRange(min=0, max=180), default=Augmentation.yaw_deg, show_default=True,
               help="Augment: both frames turned about the vertical by up to this many degrees (whole pixels; 360 deg images).")
 @click.option("--rotation-loss", type=click.Choice(["euler", "quaternion"]), default=default("rotation_loss"), show_default=True)
+@click.option("--geometry/--no-geometry", default=default("geometry"), show_default=True,
+              help="sup/auto: the supervised pairs also train on the unsupervised loss (ICP and field of view), balanced with it.")
 @click.option("--max-distance", type=float, default=default("max_distance"), show_default=True, help="Association gate of the ICP loss (m).")
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)

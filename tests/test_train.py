@@ -568,3 +568,17 @@ def test_kill_9_of_training_then_resume_gives_the_same_weights_and_log(pairs_sto
             assert torch.equal(value, twice["optimizer"]["state"][index][name]), f"optimizer {index}.{name}"
     steps = [(r["step"], "loss" in r) for r in logged(run)]
     assert steps == [(r["step"], "loss" in r) for r in logged(tmp_path / "once")]  # no step logged twice
+
+
+@pytest.mark.parametrize(("geometry", "expected"), [(False, {"t", "r"}), (True, {"t", "r", "icp", "fov"})])
+def test_geometry_adds_the_unsupervised_terms_to_supervised_pairs(geometry, expected):
+    rng = np.random.default_rng(0)
+    frames = torch.from_numpy(rng.normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32))
+    batch = {"frame_t": frames[:, 0], "frame_t1": frames[:, 1], "pose": torch.eye(4).repeat(2, 1, 1),
+             "has_gt": torch.tensor([True, True])}
+    config = TrainConfig(train=[], mode="sup", geometry=geometry)
+    t, q = torch.zeros(2, 3, requires_grad=True), torch.tensor([[1.0, 0, 0, 0]]).repeat(2, 1)
+    loss, terms = objective(t, q, with_targets(batch, 0, config), config, LossBalance(), SMALL)
+    assert set(terms) == expected and terms["t"].item() == 0.0
+    loss.backward()
+    assert (t.grad.abs().sum() > 0) == geometry  # at the true pose only the geometry pulls
