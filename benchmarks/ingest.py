@@ -235,8 +235,9 @@ def ingest_seconds(code: Path, root: Path, url: str, workers: int) -> tuple[floa
     (exact, from the kernel's accounting of waited-for children) and by `ROLES` (sampled every 50 ms)."""
     import psutil  # a requirement of distributed
 
+    shutil.rmtree(url, ignore_errors=True)  # a fresh store: rebuilding one deletes its chunks first, O(N) on one core
     command = [sys.executable, "-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
-               "--out", url, "--workers", str(workers), "--overwrite"]
+               "--out", url, "--workers", str(workers)]
     started, used = time.perf_counter(), _children_cpu()
     process = subprocess.Popen(command, cwd=code, env={**os.environ, "PYTHONPATH": str(code)}, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)

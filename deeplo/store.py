@@ -25,6 +25,7 @@ import importlib.util
 import json
 import multiprocessing
 import os
+import shutil
 import warnings
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass
@@ -261,6 +262,8 @@ def prepare_group(
         if inputs is not None:
             _check_inputs(url, group, existing.get("inputs"), dict(inputs))
         return False
+    if group in root and isinstance(root.store, zarr.storage.LocalStore):  # zarr deletes file by file: 1 ms a chunk
+        shutil.rmtree(Path(root.store.root) / root.path / group)
     target = root.create_group(group, overwrite=True)
     target.attrs.update({**attributes, **wanted, "inputs": dict(inputs or {}), "deeplo_version": deeplo.__version__})
     n = len(frames)

@@ -26,7 +26,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.stats import truncnorm
 
 from deeplo.geometry import invert, transform_points
 from deeplo.interpolation import PoseInterpolator
@@ -60,6 +59,8 @@ class SubmapParams:
 
     def spacing_distribution(self):
         """The frozen ``scipy.stats.truncnorm`` of centre spacings."""
+        from scipy.stats import truncnorm  # 1.7 s to import: not for every stage that reads the catalog
+
         scale = self.spacing_sigma
         return truncnorm((self.spacing_min - self.spacing_mean) / scale,
                          (self.spacing_max - self.spacing_mean) / scale, loc=self.spacing_mean, scale=scale)
