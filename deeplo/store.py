@@ -331,13 +331,14 @@ def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], o
         if start % int(target.attrs["frames_per_block"]):
             raise ValueError(f"block start {start} is not aligned to the blocks of {url}/{group}")
         for name in MAP_ARRAYS:
-            peak = float(np.abs(maps[name]).max(initial=0.0))
+            peak = max(float(maps[name].max(initial=0.0)), -float(maps[name].min(initial=0.0)))  # no |values| copy
             if peak > codec.max_abs(name):
                 raise ValueError(
                     f"{url}/{group}: {name} value {peak:.1f} exceeds the {codec.name} codec's range "
                     f"(+-{codec.max_abs(name):.1f}); use a larger step or the lossless codec"
                 )
-            FrameChunks(target[name]).write(start, codec.on_grid(name, maps[name]))
+            chunks = FrameChunks(target[name])  # which quantises itself when it writes the chunks
+            chunks.write(start, maps[name] if chunks.direct else codec.on_grid(name, maps[name]))
         if occupied is not None and "occupied" in target:
             target["occupied"][start:stop] = occupied
         target["done"][start:stop] = True
