@@ -1,6 +1,6 @@
 """Ingest benchmark on real KITTI scans: per-stage ms per scan next to plain numpy, codecs, end-to-end scans/s.
 
-    python benchmarks/ingest.py [--scans 200,1000] [--workers 1,2] [--compare ../main] [--shared-data ../shared/data]
+    python benchmarks/ingest.py [--scans 200,2000] [--workers 1,2] [--compare ../main] [--shared-data ../shared/data]
 
 The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (hard links) into a
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
@@ -315,7 +315,7 @@ def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> N
 
 def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scans", default="200,1000", help="Scans of the short and the long end-to-end run.")
+    parser.add_argument("--scans", default="200,2000", help="Scans of the short and the long end-to-end run.")
     parser.add_argument("--workers", default="1,2")
     parser.add_argument("--repeat", type=int, default=3, help="Runs of each size, the fastest counts (others' load only slows).")
     parser.add_argument("--compare", type=Path, help="Another checkout (e.g. main) measured the same way, interleaved.")
