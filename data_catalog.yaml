@@ -111,6 +111,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     mirror: true
     sup:
       skip: 3                         # pairs (t, t+k), k = 1..3: the same scene with 1-3x the motion
+      geometry: true                  # the unsupervised loss on top: held-out rotation 0.58 -> 0.54x on 4 drives
     uns:
       skip: 2                         # the ICP loss associates within 1 m of the prediction: shorter pairs
     auto:
