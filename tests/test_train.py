@@ -482,12 +482,16 @@ def test_catalog_splits_are_disjoint(tmp_path):
         load_catalog(overlapping)
 
 
+def random_pairs(has_gt: bool) -> dict[str, torch.Tensor]:
+    """A batch of two pairs of random frames at the identity pose."""
+    frames = torch.from_numpy(np.random.default_rng(0).normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32))
+    return {"frame_t": frames[:, 0], "frame_t1": frames[:, 1], "pose": torch.eye(4).repeat(2, 1, 1),
+            "has_gt": torch.tensor([has_gt, has_gt])}
+
+
 @pytest.mark.parametrize(("init_from", "expected"), [(None, {"t", "r"}), ("pretrained.pt", {"icp", "fov"})])
 def test_unsupervised_warm_up_runs_from_scratch_only(init_from, expected):
-    rng = np.random.default_rng(0)
-    frames = torch.from_numpy(rng.normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32))
-    batch = {"frame_t": frames[:, 0], "frame_t1": frames[:, 1], "pose": torch.eye(4).repeat(2, 1, 1),
-             "has_gt": torch.tensor([False, False])}
+    batch = random_pairs(has_gt=False)
     config = TrainConfig(train=[], mode="uns", init_from=init_from)
     t, q = torch.zeros(2, 3), torch.tensor([[1.0, 0, 0, 0]]).repeat(2, 1)
     _, terms = objective(t, q, with_targets(batch, 0, config), config, LossBalance(), SMALL)
@@ -572,10 +576,7 @@ def test_kill_9_of_training_then_resume_gives_the_same_weights_and_log(pairs_sto
 
 @pytest.mark.parametrize(("geometry", "expected"), [(False, {"t", "r"}), (True, {"t", "r", "icp", "fov"})])
 def test_geometry_adds_the_unsupervised_terms_to_supervised_pairs(geometry, expected):
-    rng = np.random.default_rng(0)
-    frames = torch.from_numpy(rng.normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32))
-    batch = {"frame_t": frames[:, 0], "frame_t1": frames[:, 1], "pose": torch.eye(4).repeat(2, 1, 1),
-             "has_gt": torch.tensor([True, True])}
+    batch = random_pairs(has_gt=True)
     config = TrainConfig(train=[], mode="sup", geometry=geometry)
     t, q = torch.zeros(2, 3, requires_grad=True), torch.tensor([[1.0, 0, 0, 0]]).repeat(2, 1)
     loss, terms = objective(t, q, with_targets(batch, 0, config), config, LossBalance(), SMALL)
