@@ -6,8 +6,9 @@ The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (h
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
 cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
 cluster start-up out (each the fastest of ``--repeat`` runs: other load only slows a run); the same
-blocks then run in one and two plain processes without Dask, what the cores give. ``--compare CHECKOUT`` runs the same measurements with another checkout's code
-(e.g. main, the before) interleaved with this one's, in the same run. The load average is printed
+blocks then run in one and two plain processes without Dask, what the cores give. ``--compare
+CHECKOUT`` runs the same measurements with another checkout's code (e.g. main, the before)
+interleaved with this one's, in the same run. The load average is printed
 with each figure: on a shared machine, figures taken under load are slower.
 """
 

@@ -66,9 +66,13 @@ class ProjectionStats:
         return self.outside_vertical / self.points if self.points else 0.0
 
     @property
+    def inside(self) -> int:
+        """Points that landed in the image."""
+        return self.points - self.outside_vertical - self.outside_horizontal - self.beyond_limit
+
+    @property
     def share_inside(self) -> float:
-        inside = self.points - self.outside_vertical - self.outside_horizontal - self.beyond_limit
-        return inside / self.points if self.points else 0.0
+        return self.inside / self.points if self.points else 0.0
 
 
 def pixel_coordinates(points: np.ndarray, params: ProjectionParams) -> tuple[np.ndarray, np.ndarray]:

@@ -320,7 +320,8 @@ def objective(
     balance: LossBalance,
     projection: ProjectionParams,
 ) -> tuple[Tensor, dict[str, Tensor]]:
-    """Balanced loss of a batch (`with_targets`) and its mean terms: supervised pairs, then unsupervised ones."""
+    """Balanced loss of a batch (`with_targets`) and its mean terms: the supervised pairs' terms, then the ICP and
+    field-of-view terms of the unsupervised pairs (of every pair with ``geometry``)."""
     supervised, target = batch["supervised"], batch["pose"]
     geometric = torch.ones_like(supervised) if config.geometry else ~supervised
     terms: dict[str, Tensor] = {}

@@ -80,8 +80,8 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
                     names: Sequence[str] | None = None) -> Counter:
     """Turn the ``stop - start`` point clouds of a block into vertex and normal maps and write the block.
 
-    Points with a coordinate beyond what the codec stores (`MapCodec.coordinate_limit`) are dropped
-    first. Returns the counts of ``frames``, ``points``, points ``inside`` the image, points
+    Points with a coordinate beyond what the codec stores (`MapCodec.coordinate_limit`) are left out
+    of the projection. Returns the counts of ``frames``, ``points``, points ``inside`` the image, points
     ``outside_vertical`` (above or below its field of view) and points ``beyond_range``; each frame's
     filled pixels are written to the store (``occupied``). An error names the frame's ``names`` entry
     (its scan) when given.
@@ -98,8 +98,7 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
             raise ValueError(f"{where}: {one_line(error)}") from None
         occupied[i] = stats.occupied_pixels
         counts.update(frames=1, points=stats.points - stats.beyond_limit, outside_vertical=stats.outside_vertical,
-                      inside=stats.points - stats.outside_vertical - stats.outside_horizontal - stats.beyond_limit,
-                      beyond_range=stats.beyond_limit)
+                      inside=stats.inside, beyond_range=stats.beyond_limit)
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
     with store.fast_codecs():  # zarrs in a Dask worker process
