@@ -47,11 +47,13 @@ def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Au
         m = torch.diag(torch.tensor([1.0, -1.0, 1.0, 1.0], dtype=pose.dtype, device=pose.device))
         pose = torch.where(flip[:, None, None], m @ pose @ m, pose)
     if augmentation.yaw_deg > 0 and params.wraps:
-        limit = int(augmentation.yaw_deg / params.res_h)
-        shift = torch.randint(-limit, limit + 1, (n,), generator=generator).to(pose.device)
-        turn = yaw_matrix(-shift.to(pose.dtype) * math.radians(params.res_h))  # +k columns = -k pixels of azimuth
+        shift, turn = column_turns(augmentation.yaw_deg, params, n, generator, pose)
         frame_t, frame_t1 = (rotate_frames(roll_columns(f, shift), turn[:, :3, :3]) for f in (frame_t, frame_t1))
         pose = turn @ pose @ turn.transpose(1, 2)
+    if augmentation.turn_deg > 0 and params.wraps:
+        shift, turn = column_turns(augmentation.turn_deg, params, n, generator, pose)
+        frame_t1 = rotate_frames(roll_columns(frame_t1, shift), turn[:, :3, :3])
+        pose = pose @ turn.transpose(1, 2)
     return {**batch, "frame_t": frame_t, "frame_t1": frame_t1, "pose": pose}
 
 
@@ -84,6 +86,14 @@ def invert(pose: Tensor) -> Tensor:
     inverse[:, :3, 3] = -(rotation @ pose[:, :3, 3:]).squeeze(-1)
     inverse[:, 3, 3] = 1.0
     return inverse
+
+
+def column_turns(limit_deg: float, params: ProjectionParams, n: int, generator: torch.Generator,
+                 like: Tensor) -> tuple[Tensor, Tensor]:
+    """``n`` column shifts uniform in +-``limit_deg`` (whole pixels) and their (n, 4, 4) turns about z, as ``like``."""
+    limit = int(limit_deg / params.res_h)
+    shift = torch.randint(-limit, limit + 1, (n,), generator=generator).to(like.device)
+    return shift, yaw_matrix(-shift.to(like.dtype) * math.radians(params.res_h))  # +k columns = -k pixels of azimuth
 
 
 def yaw_matrix(angle: Tensor) -> Tensor:

@@ -60,15 +60,17 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class Augmentation:
-    """Which transformations to draw: each with probability 1/2, yaw uniform in +-``yaw_deg`` (0: off). None by default."""
+    """Which transformations to draw (`deeplo.augment`): each with probability 1/2, the turns of both frames
+    (``yaw_deg``) and of the second frame alone (``turn_deg``) uniform in +- that many degrees (0: off). None by default."""
 
     reverse: bool = False
     mirror: bool = False
     yaw_deg: float = 0.0
+    turn_deg: float = 0.0
 
     @property
     def active(self) -> bool:
-        return self.reverse or self.mirror or self.yaw_deg > 0
+        return self.reverse or self.mirror or self.yaw_deg > 0 or self.turn_deg > 0
 
 
 @dataclass

@@ -54,7 +54,9 @@ def test_rolling_moves_column_c_to_c_plus_shift_and_wraps():
     assert rolled[1, 0, 0].tolist() == [1, 2, 3, 4, 5, 6, 7, 8, 9, 0]
 
 
-def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_kitti_root):
+@pytest.mark.parametrize("augmentation", [Augmentation(mirror=True, yaw_deg=180.0), Augmentation(turn_deg=10.0)],
+                         ids=["mirror+yaw", "turn"])
+def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_kitti_root, augmentation):
     """The ICP loss of the augmented pair at its augmented pose equals the original's at the true pose."""
     folder = real_kitti_root / "sequences" / "00" / "velodyne"
     points = read_scan(folder / "000000.bin").points[:, :3]
@@ -66,11 +68,22 @@ def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_
     def icp(b: dict) -> torch.Tensor:
         return unsupervised_terms(b["frame_t"][:, :3], b["frame_t"][:, 3:], b["frame_t1"][:, :3], b["pose"], KITTI)["icp"]
 
-    augmented = augment(batch, KITTI, Augmentation(mirror=True, yaw_deg=180.0), torch.Generator().manual_seed(0))
+    augmented = augment(batch, KITTI, augmentation, torch.Generator().manual_seed(0))
     assert not torch.equal(augmented["pose"], batch["pose"])
     np.testing.assert_allclose(icp(augmented).numpy(), icp(batch).numpy(), rtol=0.05)
     wrong = {**augmented, "pose": batch["pose"]}  # the original pose no longer fits the turned frames
     assert (icp(wrong) > 1.5 * icp(batch)).sum() >= 4
+
+
+def test_turn_changes_the_yaw_motion_alone():
+    """Only the second frame turns: the translation stays, the yaw changes by the turn, in whole pixels."""
+    pose = torch.from_numpy(pose_from_euler(np.random.default_rng(0).normal(size=(64, 3)), np.zeros((64, 3)))).float()
+    batch = {"frame_t": torch.randn(64, 6, 4, 720), "frame_t1": torch.randn(64, 6, 4, 720), "pose": pose}
+    out = augment(batch, KITTI, Augmentation(turn_deg=3.0), torch.Generator().manual_seed(2))
+    assert torch.equal(out["frame_t"], batch["frame_t"])
+    torch.testing.assert_close(out["pose"][:, :3, 3], pose[:, :3, 3])
+    yaw = torch.rad2deg(torch.atan2(out["pose"][:, 1, 0], out["pose"][:, 0, 0]))
+    assert yaw.abs().max() <= 3.0 + 1e-4 and len(torch.unique(torch.round(yaw * 2))) == 13  # -6..6 half degrees
 
 
 def test_reverse_swaps_frames_and_inverts_the_pose():
@@ -89,7 +102,7 @@ def test_reverse_swaps_frames_and_inverts_the_pose():
 def test_pairs_without_ground_truth_stay_without():
     batch = {"frame_t": torch.zeros(4, 6, 52, 720), "frame_t1": torch.zeros(4, 6, 52, 720),
              "pose": torch.full((4, 4, 4), float("nan"))}
-    assert torch.isnan(augment(batch, KITTI, Augmentation(True, True, 180.0), torch.Generator().manual_seed(0))["pose"]).all()
+    assert torch.isnan(augment(batch, KITTI, Augmentation(True, True, 180.0, 5.0), torch.Generator().manual_seed(0))["pose"]).all()
 
 
 def test_inverse_of_a_rigid_pose():
