@@ -6,7 +6,8 @@ The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (h
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
 cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
 cluster start-up out (each the fastest of ``--repeat`` runs: other load only slows a run); the same
-blocks then run in one and two plain processes without Dask, what the cores give. ``--compare
+blocks then run in one and two plain processes without Dask, what the cores give, and a pure-arithmetic
+and a memory-streaming loop in one and two processes, what this machine gives. ``--compare
 CHECKOUT`` runs the same measurements with another checkout's code (e.g. main, the before)
 interleaved with this one's, in the same run. The load average is printed
 with each figure: on a shared machine, figures taken under load are slower.
@@ -314,6 +315,56 @@ def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> N
     results.put((time.perf_counter() - wall, time.process_time() - cpu))
 
 
+def machine_scaling(seconds: float = 3.0) -> dict[str, float]:
+    """What 2 processes give over 1 on this machine, for pure arithmetic and for streaming through memory
+    (the ceiling of any workers' scaling here: kernels that move memory share its bandwidth)."""
+    context = multiprocessing.get_context("spawn")
+
+    def rate(loop, processes: int) -> float:
+        results = context.Queue()
+        workers = [context.Process(target=loop, args=(seconds, results)) for _ in range(processes)]
+        for worker in workers:
+            worker.start()
+        total = sum(results.get() for _ in workers)
+        for worker in workers:
+            worker.join()
+        return total
+
+    return {loop.__name__.strip("_"): max(rate(loop, 2) for _ in range(2)) / max(rate(loop, 1) for _ in range(2))
+            for loop in (_arithmetic, _streaming)}
+
+
+def _arithmetic(seconds: float, results) -> None:
+    """Loop iterations a second of a dependent multiply-add chain (registers only)."""
+    import numba
+
+    chain = numba.njit(_chain)
+    chain(1)
+    done, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        chain(10_000_000)
+        done += 10_000_000
+    results.put(done / (time.perf_counter() - start))
+
+
+def _chain(n: int) -> float:
+    x = 0.0
+    for _ in range(n):
+        x = x * 0.999999 + 1.0
+    return x
+
+
+def _streaming(seconds: float, results) -> None:
+    """Passes a second of a multiply over 32 MB into another 32 MB (beyond the caches)."""
+    a = np.ones(8_000_000, np.float32)
+    b = np.empty_like(a)
+    done, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        np.multiply(a, 1.0001, out=b)
+        done += 1
+    results.put(done / (time.perf_counter() - start))
+
+
 def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default="200,2000", help="Scans of the short and the long end-to-end run.")
@@ -368,6 +419,9 @@ def run() -> None:
                 rate, cpu_ms = plain_processes(roots[long], str(work / f"e2e-{long}.zarr"), processes)
                 print(f"the block function without Dask, this checkout, {processes} plain process(es): {rate:.0f} "
                       f"scans/s (wall, {load()}), {cpu_ms:.2f} ms CPU a scan", flush=True)
+        ceiling = machine_scaling()
+        print(f"this machine, 1 -> 2 processes: pure arithmetic {ceiling['arithmetic']:.2f}x, streaming through "
+              f"memory {ceiling['streaming']:.2f}x ({load()})", flush=True)
         for label in codes:
             if (label, 1) in rates and (label, 2) in rates:
                 rate = rates[label, 2]
