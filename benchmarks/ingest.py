@@ -286,17 +286,22 @@ def plain_processes(root: Path, url: str, processes: int) -> tuple[float, float]
     paths = sorted(str(p) for p in (root / "sequences/00/velodyne").glob("*.bin"))
     block = layout.frames_per_block
     starts = list(range(0, len(paths) - len(paths) % block, block))
-    context = multiprocessing.get_context("spawn")
-    results = context.Queue()
-    workers = [context.Process(target=_blocks, args=(url, paths, layout, starts[i::processes], results))
-               for i in range(processes)]
-    for worker in workers:
-        worker.start()
-    timings = [results.get() for _ in workers]
-    for worker in workers:
-        worker.join()
+    timings = _spawned(_blocks, [(url, paths, layout, starts[i::processes]) for i in range(processes)])
     scans = len(starts) * block
     return scans / max(wall for wall, _ in timings), 1e3 * sum(cpu for _, cpu in timings) / scans
+
+
+def _spawned(target, arguments: list[tuple]) -> list:
+    """What ``target(*args, results)`` puts in ``results``, from one spawned process per ``args``, all at once."""
+    context = multiprocessing.get_context("spawn")
+    results = context.Queue()
+    workers = [context.Process(target=target, args=(*args, results)) for args in arguments]
+    for worker in workers:
+        worker.start()
+    values = [results.get() for _ in workers]
+    for worker in workers:
+        worker.join()
+    return values
 
 
 def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> None:
@@ -318,17 +323,8 @@ def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> N
 def machine_scaling(seconds: float = 3.0) -> dict[str, float]:
     """What 2 processes give over 1 on this machine, for pure arithmetic and for streaming through memory
     (the ceiling of any workers' scaling here: kernels that move memory share its bandwidth)."""
-    context = multiprocessing.get_context("spawn")
-
     def rate(loop, processes: int) -> float:
-        results = context.Queue()
-        workers = [context.Process(target=loop, args=(seconds, results)) for _ in range(processes)]
-        for worker in workers:
-            worker.start()
-        total = sum(results.get() for _ in workers)
-        for worker in workers:
-            worker.join()
-        return total
+        return sum(_spawned(loop, [(seconds,)] * processes))
 
     return {loop.__name__.strip("_"): max(rate(loop, 2) for _ in range(2)) / max(rate(loop, 1) for _ in range(2))
             for loop in (_arithmetic, _streaming)}
