@@ -45,7 +45,7 @@ class Some(dict):
     """A mapping schema whose keys may each be left out."""
 
 
-TRAINING = {"lr": NUMBER, "schedule": str, "lr_warmup_steps": int, "lr_step_epochs": int, "lr_gamma": NUMBER,
+TRAINING = {"lr": NUMBER, "loss_weight_lr": NUMBER, "schedule": str, "lr_warmup_steps": int, "lr_step_epochs": int, "lr_gamma": NUMBER,
             "weight_decay": NUMBER, "warmup_steps": int, "skip": int, "max_distance": NUMBER, "rotation_loss": str,
             "geometry": bool, "reverse": bool, "mirror": bool, "yaw_deg": NUMBER, "turn_deg": NUMBER, "width": int}
 RECIPE = Some({**TRAINING, **{mode: Some(TRAINING) for mode in ("sup", "uns", "auto")}})  # per-mode values win

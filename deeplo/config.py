@@ -91,6 +91,7 @@ class TrainConfig:
     lr_step_epochs: int = 20
     lr_gamma: float = 0.5
     lr_warmup_steps: int = 0  # linear ramp of the learning rate over the first steps
+    loss_weight_lr: float | None = None  # peak learning rate of the learned loss weights s (None: lr), same schedule
     warmup_steps: int = 20  # uns/auto from scratch: steps towards a 1 m forward motion first
     rotation_loss: str = "euler"  # euler | quaternion
     max_distance: float = 1.0  # m, projective association gate of L_icp

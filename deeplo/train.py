@@ -144,7 +144,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
     model = DeepLO(config.model).to(device)
     balance = LossBalance().to(device)
     optimizer = torch.optim.Adam(
-        [{"params": model.parameters()}, {"params": balance.parameters(), "weight_decay": 0.0}],
+        [{"params": model.parameters(), "lr_scale": 1.0},
+         {"params": balance.parameters(), "weight_decay": 0.0, "lr_scale": (config.loss_weight_lr or config.lr) / config.lr}],
         lr=config.lr, betas=config.betas, weight_decay=config.weight_decay,
     )
     position = {"step": 0, "epoch": 0, "batch": 0, "best": math.inf}
@@ -194,7 +195,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             if world > 1:
                 _average_gradients(balance)
             for group in optimizer.param_groups:
-                group["lr"] = schedule(step)
+                group["lr"] = schedule(step) * group["lr_scale"]
             optimizer.step()
             step, done, pairs = step + 1, done + 1, pairs + len(t) * world
             bar.update()

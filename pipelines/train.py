@@ -169,6 +169,8 @@ def _show(value: Any) -> str:
               help="step: x0.5 every --lr-step-epochs (the paper); cosine: to zero over the run (--max-steps or --epochs).")
 @click.option("--lr-step-epochs", type=click.IntRange(min=1), default=default("lr_step_epochs"), show_default=True, help="step schedule: multiply the learning rate by 0.5 every this many epochs.")
 @click.option("--lr-warmup-steps", type=click.IntRange(min=0), default=default("lr_warmup_steps"), show_default=True, help="Linear learning-rate ramp over the first steps.")
+@click.option("--loss-weight-lr", type=click.FloatRange(min=0, min_open=True), default=default("loss_weight_lr"),
+              help="Peak learning rate of the learned loss weights s, on the same schedule (default: --lr).")
 @click.option("--workers", type=click.IntRange(min=0), default=default("workers"), show_default=True, help="Threads reading batches ahead (0: each batch is read when the step needs it).")
 @click.option("--device", type=click.Choice(["auto", "cpu", "cuda"]), default=default("device"), show_default=True)
 @click.option("--amp/--no-amp", default=default("amp"), show_default=True, help="bfloat16 autocast, CUDA only (ignored with a warning elsewhere). Off: fp32, as the paper.")

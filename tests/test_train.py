@@ -533,6 +533,16 @@ def test_learning_rate_schedules():
     assert quick(50) == pytest.approx(5e-4) and quick(100) == pytest.approx(0.0)
 
 
+def test_the_loss_weights_learn_at_their_own_rate(pairs_store, tmp_path):
+    """The weights s move about their learning rate a step (Adam), the network's parameters by theirs."""
+    moved = {}
+    for name, rate in (("same", None), ("own", 1e-2)):
+        train(config(pairs_store, tmp_path / name, max_steps=5, lr=1e-5, loss_weight_lr=rate, val=[]))
+        s = load_checkpoint(tmp_path / name / "last.pt", TINY)["loss_weights"]
+        moved[name] = max(abs(value.item() + 3.0) for value in s.values())
+    assert moved["same"] < 1e-4 and 0.02 < moved["own"] < 0.06, moved
+
+
 # --- the fault suite: kill -9 of training, then --resume gives the same weights (issue 10) ---------
 
 
