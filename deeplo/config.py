@@ -38,6 +38,7 @@ class ModelConfig:
     match_columns: int = 12  # VertexNet also sees how well the ranges match at column shifts of up to +-this many
     match_step: int = 1  # columns between two shifts (1: every half degree of turn)
     match_tolerance: float = 0.02  # relative range difference of a good match
+    align: bool = False  # turn frame t+1 first by the column shift (of those) where the ranges match best (360 deg images)
     norm: str = "batch"  # batch | group
     normal_norm: str = ""  # NormalNet's normalisation where it differs from ``norm`` (batch | group)
     groups: int = 8  # GroupNorm groups (norm="group")

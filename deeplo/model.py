@@ -30,6 +30,10 @@ Conventions:
   held-out error of short (1000-step) trainings; ``difference=False, match_columns=0`` is the paper's input.
   A shift every column (0.5 deg of turn) rather than every second one took the held-out rotation
   of the two weakest runs from 0.58x to 0.47x and from 0.63x to 0.38x the baselines' (README).
+- ``align``: before anything else, frame t+1 is turned about the vertical by the whole-column shift at
+  which the two range images match best over the whole image (`best_shifts`), so that the network sees
+  the pair with most of the turn taken out and predicts the rest; the pose is the network's composed
+  with that turn. The coarse turn is measured, not learned, so it is the same on a drive never seen.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``).
 - BatchNorm, as the paper's ResNets. Per-sample normalisation (``norm="group"``, GroupNorm)
@@ -46,12 +50,14 @@ Conventions:
 
 from __future__ import annotations
 
+import math
 from dataclasses import replace
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from deeplo.augment import roll_columns, rotate_frames, yaw_matrix
 from deeplo.config import ModelConfig
 
 
@@ -155,6 +161,15 @@ class DeepLO(nn.Module):
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
+        if not (self.config.align and self.config.wrap and self.shifts):
+            return self.predict(frame_t, frame_t1)
+        shift = best_shifts(_range(frame_t), _range(frame_t1), self.shifts, self.config.match_tolerance)
+        angle = shift.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
+        t, q = self.predict(frame_t, rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3]))
+        return t, then_turn(q, angle)
+
+    def predict(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
+        """The network's own ``(t, q)`` of the pair as given."""
         c = self.config
         normal = [frame_t[:, 3:], frame_t1[:, 3:]]
         vertex = [frame_t[:, :3] / c.vertex_scale, frame_t1[:, :3] / c.vertex_scale]
@@ -201,6 +216,21 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
         torch.mul((wrapped[..., columns] - range_t).abs_(), scale, out=matches[:, i]).exp_()
         matches[:, i].masked_fill_(empty_t | empty_t1[..., columns], 0.0)
     return matches
+
+
+def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:
+    """(B,) the shift of ``shifts`` at which `column_matches` sums highest over the image (ties: the smallest |shift|)."""
+    by_size = sorted(shifts, key=abs)
+    with torch.no_grad():
+        score = column_matches(range_t, range_t1, tuple(by_size), tolerance).sum(dim=(2, 3))
+    return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
+
+
+def then_turn(q: Tensor, angle: Tensor) -> Tensor:
+    """Unit quaternions (B, 4, wxyz) of ``R(q) Rz(angle)``: the turn about z applied first."""
+    cos, sin = torch.cos(angle / 2), torch.sin(angle / 2)
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([w * cos - z * sin, x * cos + y * sin, y * cos - x * sin, z * cos + w * sin], dim=-1)
 
 
 def _range(frame: Tensor) -> Tensor:

@@ -27,6 +27,7 @@ from pipelines import common
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg, turn_deg
+MODEL_OPTIONS = ("width", "align")  # the network's settings that `pipe train` takes
 PAPER = "paper"  # the recipe of TrainConfig's defaults: the paper's settings
 
 
@@ -92,12 +93,12 @@ def with_recipe(ctx: click.Context, options: dict[str, Any]) -> dict[str, Any]:
 
 
 def config_values(options: dict[str, Any], model: ModelConfig = ModelConfig()) -> dict[str, Any]:
-    """Flat command options as `TrainConfig` fields (the augmentation and width options nested)."""
-    values = {k: v for k, v in options.items() if k not in (*AUGMENTATION_OPTIONS, "width")}
+    """Flat command options as `TrainConfig` fields (the augmentation and model options nested)."""
+    values = {k: v for k, v in options.items() if k not in (*AUGMENTATION_OPTIONS, *MODEL_OPTIONS)}
     if any(k in options for k in AUGMENTATION_OPTIONS):
         values["augmentation"] = Augmentation(**{k: options[k] for k in AUGMENTATION_OPTIONS if k in options})
-    if "width" in options:
-        values["model"] = replace(model, width=options["width"])
+    if any(k in options for k in MODEL_OPTIONS):
+        values["model"] = replace(model, **{k: options[k] for k in MODEL_OPTIONS if k in options})
     return values
 
 
@@ -193,6 +194,8 @@ def _show(value: Any) -> str:
               help="sup/auto: the supervised pairs also train on the unsupervised loss (ICP and field of view), balanced with it.")
 @click.option("--max-distance", type=float, default=default("max_distance"), show_default=True, help="Association gate of the ICP loss (m).")
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
+@click.option("--align/--no-align", default=ModelConfig.align, show_default=True,
+              help="Turn frame t+1 first by the whole-column shift where the two range images match best; the network predicts the rest.")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
 @common.storage_options
 @click.pass_context

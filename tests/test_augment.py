@@ -131,3 +131,28 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
     average, first, second = rotations
     between = rotation_error(np.swapaxes(first, 1, 2) @ second)
     np.testing.assert_allclose(rotation_error(np.swapaxes(first, 1, 2) @ average), between / 2, rtol=1e-6)  # halfway
+
+
+
+def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root):
+    """With ``align`` the network sees the pair with the best whole-column turn taken out: turning frame t+1
+    by k more columns turns the predicted pose by exactly that, whatever the weights; a scan and itself turned
+    come out at the turn before any training."""
+    scans = [read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / f"{i:06d}.bin").points[:, :3] for i in (0, 2)]
+    frame_t, frame_t1 = (frame_of(points.astype(np.float64)).float() for points in scans)
+    small = dict(width=8, feature=32, hidden=16)
+    torch.manual_seed(0)
+    aligning, plain = DeepLO(ModelConfig(**small, align=True)).eval(), DeepLO(ModelConfig(**small)).eval()
+    shift = torch.tensor([-7])
+    turn = yaw_matrix(-shift.float() * np.radians(KITTI.res_h))  # 3.5 deg
+
+    def turned(frame: torch.Tensor) -> torch.Tensor:
+        return rotate_frames(roll_columns(frame, shift), turn[:, :3, :3])
+
+    with torch.no_grad():
+        pose, pose_turned = (pose_matrix(*aligning(frame_t, f)) for f in (frame_t1, turned(frame_t1)))
+        itself = [pose_matrix(*network(frame_t, turned(frame_t)))[0].double().numpy() for network in (aligning, plain)]
+    torch.testing.assert_close(pose_turned, pose @ turn.transpose(1, 2), atol=1e-5, rtol=0)
+    expected = turn[0].transpose(0, 1).double().numpy()
+    assert np.degrees(rotation_error(itself[0] @ np.linalg.inv(expected))) < 0.1
+    assert np.degrees(rotation_error(itself[1] @ np.linalg.inv(expected))) > 3.4
