@@ -109,6 +109,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     schedule: cosine
     lr_warmup_steps: 50
     mirror: true
+    align: true                       # frame t+1 turned by the best whole-column match first: held-out rotation 0.58 -> 0.40x on 3 drives
     sup:
       skip: 3                         # pairs (t, t+k), k = 1..3: the same scene with 1-3x the motion
       geometry: true                  # the unsupervised loss on top: held-out rotation 0.58 -> 0.54x on 4 drives

@@ -504,18 +504,21 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
     from pipelines.cli import main
 
     def change(catalog):
-        catalog["recipes"]["fast"] = {"lr": 2e-3, "schedule": "cosine", "skip": 2, "mirror": True, "uns": {"skip": 1}}
+        catalog["recipes"]["fast"] = {"lr": 2e-3, "schedule": "cosine", "skip": 2, "mirror": True, "align": True,
+                                     "loss_weight_lr": 1e-2, "uns": {"skip": 1}}
 
     path = changed_catalog(change, tmp_path)
     common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--workers", "0",
               "--width", "8", "--device", "cpu"]  # fmt: skip
-    runs = {"sup": ["--recipe", "fast", "--lr", "5e-4"], "uns": ["--recipe", "fast", "--mode", "uns"], "paper": []}
+    runs = {"sup": ["--recipe", "fast", "--lr", "5e-4"], "uns": ["--recipe", "fast", "--mode", "uns", "--no-align"], "paper": []}
     for name, extra in runs.items():
         result = CliRunner().invoke(main, [*common, "--out", str(tmp_path / name), *extra])
         assert result.exit_code == 0, result.output
     sup, uns, paper = (json.loads((tmp_path / name / "config.json").read_text()) for name in runs)
     assert (sup["recipe"], sup["lr"], sup["schedule"], sup["skip"], sup["augmentation"]["mirror"]) == ("fast", 5e-4, "cosine", 2, True)
     assert (uns["lr"], uns["skip"]) == (2e-3, 1)  # the recipe's per-mode value wins over its common one
+    assert (sup["model"]["align"], uns["model"]["align"], paper["model"]["align"]) == (True, False, False)
+    assert (sup["loss_weight_lr"], paper["loss_weight_lr"]) == (1e-2, None)
     defaults = TrainConfig(train=[])
     assert (paper["recipe"], paper["lr"], paper["schedule"], paper["skip"]) == ("paper", defaults.lr, "step", 1)
     assert paper["augmentation"] == {"reverse": False, "mirror": False, "yaw_deg": 0.0, "turn_deg": 0.0}
