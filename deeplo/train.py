@@ -144,10 +144,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
     model = DeepLO(config.model).to(device)
     balance = LossBalance().to(device)
     optimizer = torch.optim.Adam(
-        [{"params": model.parameters(), "lr_scale": 1.0},
-         {"params": balance.parameters(), "weight_decay": 0.0, "lr_scale": (config.loss_weight_lr or config.lr) / config.lr}],
+        [{"params": model.parameters()}, {"params": balance.parameters(), "weight_decay": 0.0}],
         lr=config.lr, betas=config.betas, weight_decay=config.weight_decay,
     )
+    lr_scales = (1.0, (config.loss_weight_lr or config.lr) / config.lr)  # the network's, the loss weights'
     position = {"step": 0, "epoch": 0, "batch": 0, "best": math.inf}
     generator = torch.Generator().manual_seed(config.seed + 1_000_003 * rank)  # augmentation draws
     if config.resume:
@@ -194,8 +194,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
             loss.backward()
             if world > 1:
                 _average_gradients(balance)
-            for group in optimizer.param_groups:
-                group["lr"] = schedule(step) * group["lr_scale"]
+            for group, scale in zip(optimizer.param_groups, lr_scales):
+                group["lr"] = schedule(step) * scale
             optimizer.step()
             step, done, pairs = step + 1, done + 1, pairs + len(t) * world
             bar.update()
