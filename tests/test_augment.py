@@ -133,7 +133,6 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
     np.testing.assert_allclose(rotation_error(np.swapaxes(first, 1, 2) @ average), between / 2, rtol=1e-6)  # halfway
 
 
-
 def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root):
     """With ``align`` the network sees the pair with the best whole-column turn taken out: turning frame t+1
     by k more columns turns the predicted pose by exactly that, whatever the weights; a scan and itself turned
