@@ -5,7 +5,8 @@
 The real scans of ../shared/data (KITTI 00, scans 0-5 and 11-60) are repeated (hard links) into a
 temporary sequence. End to end is `pipe ingest-kitti` as a user runs it (a fresh process and local
 cluster each time); the marginal rate ``(N2 - N1) / (T2 - T1)`` of a short and a long run leaves
-cluster start-up out (each the fastest of ``--repeat`` runs: other load only slows a run); the same
+cluster start-up out (each the fastest of ``--repeat`` rounds, which interleave the worker counts: other
+load only slows a run, and the machine's drift falls on every setting alike); the same
 blocks then run in one and two plain processes without Dask, what the cores give, and a pure-arithmetic
 and a memory-streaming loop in one and two processes, what this machine gives. ``--compare
 CHECKOUT`` runs the same measurements with another checkout's code (e.g. main, the before)
@@ -365,7 +366,8 @@ def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default="200,2000", help="Scans of the short and the long end-to-end run.")
     parser.add_argument("--workers", default="1,2")
-    parser.add_argument("--repeat", type=int, default=3, help="Runs of each size, the fastest counts (others' load only slows).")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="Rounds of every end-to-end run, interleaved; the fastest of each counts (others' load only slows).")
     parser.add_argument("--compare", type=Path, help="Another checkout (e.g. main) measured the same way, interleaved.")
     parser.add_argument("--shared-data", type=Path, default=REPO.parent / "shared" / "data")
     parser.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
@@ -397,11 +399,18 @@ def run() -> None:
             print(f"idle local cluster of 2 workers, {label}: {idle_cluster_cpu(code):.1f} ms CPU a second ({load()})",
                   flush=True)
         rates: dict[tuple[str, int], float] = {}
-        for workers in (int(w) for w in args.workers.split(",")):
-            for label, code in codes.items():
-                runs = {n: min((ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers)
-                                for _ in range(args.repeat)), key=lambda run: run[0]) for n in (short, long)}
-                (wall_short, cpu_short, roles_short), (wall_long, cpu_long, roles_long) = runs[short], runs[long]
+        worker_counts = [int(w) for w in args.workers.split(",")]
+        runs: dict[tuple[str, int, int], list] = {}
+        for _ in range(args.repeat):  # interleaved: the machine's drift over minutes falls on every setting alike
+            for workers in worker_counts:
+                for label, code in codes.items():
+                    for n in (short, long):
+                        runs.setdefault((label, workers, n), []).append(
+                            ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers))
+        for workers in worker_counts:
+            for label in codes:
+                (wall_short, cpu_short, roles_short), (wall_long, cpu_long, roles_long) = (
+                    min(runs[label, workers, n], key=lambda run: run[0]) for n in (short, long))
                 rates[label, workers] = (long - short) / (wall_long - wall_short)
                 cpu_ms = 1e3 * (cpu_long - cpu_short) / (long - short)
                 split = ", ".join(f"{role} {1e3 * (roles_long[role] - roles_short[role]) / (long - short):.2f}"
@@ -421,8 +430,16 @@ def run() -> None:
         for label in codes:
             if (label, 1) in rates and (label, 2) in rates:
                 rate = rates[label, 2]
-                print(f"{label}: 1 -> 2 workers {rate / rates[label, 1]:.2f}x; KITTI 00-10 (23,201 scans) at "
-                      f"{rate:.0f} scans/s: {23201 / rate / 60:.1f} min")
+                rounds = [_round_rate(runs, label, 2, i, short, long) / _round_rate(runs, label, 1, i, short, long)
+                          for i in range(args.repeat)]
+                print(f"{label}: 1 -> 2 workers {rate / rates[label, 1]:.2f}x (round by round: "
+                      f"{', '.join(f'{r:.2f}x' for r in rounds)}); KITTI 00-10 (23,201 scans) at {rate:.0f} scans/s: "
+                      f"{23201 / rate / 60:.1f} min")
+
+
+def _round_rate(runs: dict, label: str, workers: int, round_: int, short: int, long: int) -> float:
+    """The marginal scans/s of one round's short and long run."""
+    return (long - short) / (runs[label, workers, long][round_][0] - runs[label, workers, short][round_][0])
 
 
 if __name__ == "__main__":

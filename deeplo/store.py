@@ -571,9 +571,22 @@ def read_layout(group: zarr.Group) -> GroupLayout:
 
 
 def stored_bytes(url: str, group: str) -> int:
-    """Bytes the group's map arrays occupy in the store."""
+    """Bytes the group's map arrays occupy in the store. A local store's are its files' sizes: zarr lists and sizes
+    one chunk at a time (0.3 ms a frame, serial after an ingest's parallel blocks)."""
     target = open_store(url, consolidated=False)[group]
-    return int(sum(target[name].nbytes_stored() for name in MAP_ARRAYS))
+    total = 0
+    for name in MAP_ARRAYS:
+        array = target[name]
+        store = array.store_path.store
+        local = isinstance(store, zarr.storage.LocalStore)
+        total += _folder_bytes(f"{store.root}/{array.store_path.path}") if local else array.nbytes_stored()
+    return total
+
+
+def _folder_bytes(folder: str) -> int:
+    with os.scandir(folder) as entries:
+        return sum(_folder_bytes(entry.path) if entry.is_dir(follow_symlinks=False) else entry.stat().st_size
+                   for entry in entries)
 
 
 def _digest(source_index: np.ndarray) -> str:

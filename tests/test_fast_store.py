@@ -97,3 +97,15 @@ def test_chunks_written_without_zarr_are_the_bytes_zarr_writes(real_maps, tmp_pa
     for chunk in chunks:
         assert (tmp_path / "direct.zarr" / chunk).read_bytes() == (tmp_path / "zarr.zarr" / chunk).read_bytes(), chunk
     assert not list((tmp_path / "direct.zarr").rglob("*.partial"))
+
+
+def test_stored_bytes_of_a_local_store_are_what_zarr_counts(tmp_path):
+    layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=4)
+    shape = (4, 3, layout.projection.height, layout.projection.width)
+    rng = np.random.default_rng(0)
+    maps = {"vertex": rng.uniform(-50, 50, shape).astype(np.float32), "normal": rng.uniform(-1, 1, shape).astype(np.float32)}
+    url = str(tmp_path / "bytes.zarr")
+    store.prepare_group(url, "00", layout, FrameTable(np.tile(np.eye(4), (4, 1, 1)), np.arange(4.0), np.arange(4)), {})
+    store.write_block(url, "00", 0, maps)
+    group = zarr.open_group(url, mode="r")["00"]
+    assert store.stored_bytes(url, "00") == sum(group[name].nbytes_stored() for name in store.MAP_ARRAYS) > 4 * 0.2e6
