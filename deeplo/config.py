@@ -39,6 +39,7 @@ class ModelConfig:
     match_step: int = 1  # columns between two shifts (1: every half degree of turn)
     match_tolerance: float = 0.02  # relative range difference of a good match
     align: bool = False  # turn frame t+1 first by the column shift (of those) where the ranges match best (360 deg images)
+    align_far: float = 0.0  # align on frame t's pixels beyond this range (m), weighted by cos^2 of azimuth (0: all alike)
     norm: str = "batch"  # batch | group
     normal_norm: str = ""  # NormalNet's normalisation where it differs from ``norm`` (batch | group)
     groups: int = 8  # GroupNorm groups (norm="group")

@@ -34,6 +34,8 @@ Conventions:
   which the two range images match best over the whole image (`best_shifts`), so that the network sees
   the pair with most of the turn taken out and predicts the rest; the pose is the network's composed
   with that turn. The coarse turn is measured, not learned, so it is the same on a drive never seen.
+  ``align_far``: only frame t's far pixels choose the shift, weighted towards ahead and behind, where the
+  sensor's own forward motion moves a point's bearing least (`best_shifts`).
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``).
 - BatchNorm, as the paper's ResNets. Per-sample normalisation (``norm="group"``, GroupNorm)
@@ -163,7 +165,7 @@ class DeepLO(nn.Module):
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         if not (self.config.align and self.config.wrap and self.shifts):
             return self.predict(frame_t, frame_t1)
-        shift = best_shifts(_range(frame_t), _range(frame_t1), self.shifts, self.config.match_tolerance)
+        shift = best_shifts(_range(frame_t), _range(frame_t1), self.shifts, self.config.match_tolerance, self.config.align_far)
         angle = shift.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
         t, q = self.predict(frame_t, rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3]))
         return t, then_turn(q, angle)
@@ -218,11 +220,22 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
     return matches
 
 
-def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:
-    """(B,) the shift of ``shifts`` at which `column_matches` sums highest over the image (ties: the smallest |shift|)."""
+def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float = 0.0) -> Tensor:
+    """(B,) the shift of ``shifts`` at which `column_matches` sums highest over the image (ties: the smallest |shift|).
+
+    ``far`` > 0: only frame t's pixels beyond ``far`` metres count, weighted by cos^2 of their azimuth (a 360 deg
+    image, column 0 at 180 deg). A forward move of d turns the bearing of a point at range r and azimuth a by about
+    d sin(a) / r, which a near wall beside a curving street shows as much as the turn itself; far points ahead
+    and behind show the turn alone. Frame t's pixels alone choose: turning frame t+1 shifts the score exactly.
+    """
     by_size = sorted(shifts, key=abs)
     with torch.no_grad():
-        score = column_matches(range_t, range_t1, tuple(by_size), tolerance).sum(dim=(2, 3))
+        matches = column_matches(range_t, range_t1, tuple(by_size), tolerance)
+        if far > 0:
+            width = range_t.shape[-1]
+            azimuth = math.pi - (torch.arange(width, device=range_t.device) + 0.5) * (2 * math.pi / width)
+            matches = matches * ((range_t > far) * azimuth.cos().square())[:, None]
+        score = matches.sum(dim=(2, 3))
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
 

@@ -27,7 +27,7 @@ from pipelines import common
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg, turn_deg
-MODEL_OPTIONS = ("width", "align")  # the network's settings that `pipe train` takes
+MODEL_OPTIONS = ("width", "align", "align_far")  # the network's settings that `pipe train` takes
 PAPER = "paper"  # the recipe of TrainConfig's defaults: the paper's settings
 
 
@@ -196,6 +196,9 @@ def _show(value: Any) -> str:
 @click.option("--width", type=click.IntRange(min=8), default=ModelConfig.width, show_default=True, help="Channels of the first network stage.")
 @click.option("--align/--no-align", default=ModelConfig.align, show_default=True,
               help="Turn frame t+1 first by the whole-column shift where the two range images match best; the network predicts the rest.")
+@click.option("--align-far", type=click.FloatRange(min=0), default=ModelConfig.align_far, show_default=True,
+              help="--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth: those whose "
+                   "bearing the sensor's own forward motion changes least (0: every pixel alike).")
 @click.option("--log-every", type=click.IntRange(min=1), default=default("log_every"), show_default=True)
 @common.storage_options
 @click.pass_context
