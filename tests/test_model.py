@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, column_matches, count_parameters
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_shifts, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -114,6 +114,22 @@ def test_column_matches_peak_at_the_turn_of_the_sensor():
     assert shifts[int(matches.mean(dim=(0, 2, 3)).argmax())] == 4
     assert (matches[:, :, :, :10] == 0).all() and matches.max() <= 1.0
 
+
+
+def test_far_alignment_reads_the_turn_where_near_walls_slide():
+    """Near walls beside the car (5-6 m, two thirds of the image) slide by +5 columns, the far scene ahead and
+    behind (30-60 m) turns by -2: every pixel alike picks the slide, ``far`` the turn."""
+    width, turn, slide = 720, -2, 5
+    generator = torch.Generator().manual_seed(0)
+    columns = torch.arange(width)
+    beside = ((columns >= 60) & (columns < 300)) | ((columns >= 420) & (columns < 660))  # azimuth 30-150 deg either side
+    range_t = torch.where(beside, 5.0, 30.0) + torch.rand(1, 8, width, generator=generator) * torch.where(beside, 1.0, 30.0)
+    range_t1 = torch.zeros_like(range_t)
+    for moved, shift in ((~beside, turn), (beside, slide)):  # frame t's column c is frame t+1's column c + shift
+        range_t1[..., (columns[moved] + shift) % width] = range_t[..., moved]
+    shifts = tuple(range(-12, 13))
+    assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02)) == slide
+    assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02, far=20.0)) == turn
 
 def test_input_channels_follow_the_configuration():
     plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0,
