@@ -115,7 +115,6 @@ def test_column_matches_peak_at_the_turn_of_the_sensor():
     assert (matches[:, :, :, :10] == 0).all() and matches.max() <= 1.0
 
 
-
 def test_far_alignment_reads_the_turn_where_near_walls_slide():
     """Near walls beside the car (5-6 m, two thirds of the image) slide by +5 columns, the far scene ahead and
     behind (30-60 m) turns by -2: every pixel alike picks the slide, ``far`` the turn."""
@@ -130,6 +129,7 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
     shifts = tuple(range(-12, 13))
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02)) == slide
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02, far=20.0)) == turn
+
 
 def test_input_channels_follow_the_configuration():
     plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0,
