@@ -9,7 +9,10 @@ Each transformation maps a real pair to another real pair with its exact ground 
   ``M = diag(1, -1, 1)``;
 - ``yaw``: both frames turned about the vertical axis by a whole number of pixels,
   ``k * res_h`` degrees: the columns roll by ``k`` (360 deg images only) and every vertex and
-  normal turns with them; ``S T S^-1``.
+  normal turns with them; ``S T S^-1``;
+- ``turn``: frame t+1 alone turned so; ``T S^-1``;
+- ``scale``: the whole scene scaled by ``s`` about the sensor: every point keeps its pixel, vertices
+  scale by ``s``, normals stay; the translation scales by ``s``, the rotation stays.
 
 A sensor that drives forward then also "drives" backwards, sideways and mirrored, so the
 network cannot read the motion off the look of a scene: it has to compare the two frames.
@@ -54,6 +57,12 @@ def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Au
         shift, turn = column_turns(augmentation.turn_deg, params, n, generator, pose)
         frame_t1 = rotate_frames(roll_columns(frame_t1, shift), turn[:, :3, :3])
         pose = pose @ turn.transpose(1, 2)
+    if augmentation.scale > 0:
+        reach = math.log1p(augmentation.scale)
+        factor = torch.where(draw(), torch.empty(n).uniform_(-reach, reach, generator=generator).exp().to(pose.device), 1.0)
+        frame_t, frame_t1 = (scale_frames(f, factor) for f in (frame_t, frame_t1))
+        pose = pose.clone()
+        pose[:, :3, 3] *= factor[:, None].to(pose.dtype)
     return {**batch, "frame_t": frame_t, "frame_t1": frame_t1, "pose": pose}
 
 
@@ -108,6 +117,13 @@ def mirror_frames(frames: Tensor) -> Tensor:
     """(B, 6, H, W) maps mirrored left-right: columns reversed, y of vertices and normals negated."""
     sign = torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0], dtype=frames.dtype, device=frames.device)
     return frames.flip(-1) * sign[:, None, None]
+
+
+def scale_frames(frames: Tensor, factor: Tensor) -> Tensor:
+    """(B, 6, H, W) maps of the scene scaled by ``factor`` (B,) about the sensor: vertices scaled, normals kept."""
+    ones = torch.ones_like(factor)
+    gain = torch.stack([factor] * 3 + [ones] * 3, dim=1).to(frames.dtype)
+    return frames * gain[:, :, None, None]
 
 
 def roll_columns(frames: Tensor, shift: Tensor) -> Tensor:

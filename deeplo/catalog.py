@@ -47,7 +47,7 @@ class Some(dict):
 
 TRAINING = {"lr": NUMBER, "loss_weight_lr": NUMBER, "schedule": str, "lr_warmup_steps": int, "lr_step_epochs": int,
             "lr_gamma": NUMBER, "weight_decay": NUMBER, "warmup_steps": int, "skip": int, "max_distance": NUMBER,
-            "rotation_loss": str, "geometry": bool, "reverse": bool, "mirror": bool, "yaw_deg": NUMBER, "turn_deg": NUMBER,
+            "rotation_loss": str, "geometry": bool, "reverse": bool, "mirror": bool, "yaw_deg": NUMBER, "turn_deg": NUMBER, "scale": NUMBER,
             "width": int, "align": bool, "align_far": float}
 RECIPE = Some({**TRAINING, **{mode: Some(TRAINING) for mode in ("sup", "uns", "auto")}})  # per-mode values win
 TYPES = {str: str}  # a mapping with free keys: traversal -> the paper's traversal type (Long, Alternate, Short)

@@ -63,16 +63,18 @@ class ModelConfig:
 @dataclass(frozen=True)
 class Augmentation:
     """Which transformations to draw (`deeplo.augment`): each with probability 1/2, the turns of both frames
-    (``yaw_deg``) and of the second frame alone (``turn_deg``) uniform in +- that many degrees (0: off). None by default."""
+    (``yaw_deg``) and of the second frame alone (``turn_deg``) uniform in +- that many degrees, the scale of the
+    scene (``scale``) log-uniform in ``[1 / (1 + scale), 1 + scale]`` (0: off). None by default."""
 
     reverse: bool = False
     mirror: bool = False
     yaw_deg: float = 0.0
     turn_deg: float = 0.0
+    scale: float = 0.0
 
     @property
     def active(self) -> bool:
-        return self.reverse or self.mirror or self.yaw_deg > 0 or self.turn_deg > 0
+        return self.reverse or self.mirror or self.yaw_deg > 0 or self.turn_deg > 0 or self.scale > 0
 
 
 @dataclass

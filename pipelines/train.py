@@ -26,7 +26,7 @@ from deeplo.config import MODES, SCHEDULES, Augmentation, ModelConfig, TrainConf
 from pipelines import common
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
-AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg, turn_deg
+AUGMENTATION_OPTIONS = tuple(Augmentation.__dataclass_fields__)  # reverse, mirror, yaw_deg, turn_deg, scale
 MODEL_OPTIONS = ("width", "align", "align_far")  # the network's settings that `pipe train` takes
 PAPER = "paper"  # the recipe of TrainConfig's defaults: the paper's settings
 
@@ -189,6 +189,8 @@ def _show(value: Any) -> str:
               help="Augment: both frames turned about the vertical by up to this many degrees (whole pixels; 360 deg images).")
 @click.option("--turn-deg", type=click.FloatRange(min=0, max=180), default=Augmentation.turn_deg, show_default=True,
               help="Augment: the second frame alone turned about the vertical by up to this many degrees (another yaw motion).")
+@click.option("--scale", type=click.FloatRange(min=0), default=Augmentation.scale, show_default=True,
+              help="Augment: half the pairs' scenes scaled about the sensor by 1/(1+F)..1+F, log-uniform (the translation with them).")
 @click.option("--rotation-loss", type=click.Choice(["euler", "quaternion"]), default=default("rotation_loss"), show_default=True)
 @click.option("--geometry/--no-geometry", default=default("geometry"), show_default=True,
               help="sup/auto: the supervised pairs also train on the unsupervised loss (ICP and field of view), balanced with it.")

@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.augment import Augmentation, MirrorAverage, augment, invert, mirror_frames, roll_columns, rotate_frames, yaw_matrix
+from deeplo.augment import (Augmentation, MirrorAverage, augment, invert, mirror_frames, roll_columns, rotate_frames, scale_frames,
+                            yaw_matrix)
 from deeplo.config import ModelConfig
 from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.formats.kitti import read_scan
@@ -45,6 +46,28 @@ def test_rolled_and_rotated_map_is_the_projection_of_the_turned_scan(real_points
 def test_mirrored_map_is_the_projection_of_the_mirrored_scan(real_points):
     expected = frame_of(real_points * [1.0, -1.0, 1.0])
     assert agreement(mirror_frames(frame_of(real_points)), expected) > 0.995
+
+
+def test_scaled_vertex_map_is_the_projection_of_the_scaled_scan(real_points):
+    """Every point keeps its pixel. The normals stay the surfaces' own; the estimator on the scaled scan
+    would differ where its fixed 0.5 m range gate takes other neighbours."""
+    scaled = scale_frames(frame_of(real_points), torch.tensor([1.2], dtype=torch.float64))
+    assert agreement(scaled[:, :3], frame_of(real_points * 1.2)[:, :3]) > 0.999
+
+
+def test_scale_scales_the_translation_with_the_vertices_and_keeps_the_rotation():
+    pose = torch.from_numpy(pose_from_euler(np.random.default_rng(0).normal(size=(64, 3)), np.ones((64, 3)))).float()
+    frames = torch.rand(64, 6, 4, 8) + 0.5
+    batch = {"frame_t": frames, "frame_t1": frames.clone(), "pose": pose}
+    out = augment(batch, KITTI, Augmentation(scale=0.25), torch.Generator().manual_seed(3))
+    factor = out["frame_t"][:, 0, 0, 0] / frames[:, 0, 0, 0]
+    scaled = (factor - 1).abs() > 1e-6
+    assert 10 < int(scaled.sum()) < 54 and factor.min() >= 1 / 1.25 - 1e-6 and factor.max() <= 1.25 + 1e-6
+    torch.testing.assert_close(out["frame_t"][:, :3], frames[:, :3] * factor[:, None, None, None])
+    torch.testing.assert_close(out["frame_t1"], out["frame_t"])
+    assert torch.equal(out["frame_t"][:, 3:], frames[:, 3:])
+    torch.testing.assert_close(out["pose"][:, :3, 3], pose[:, :3, 3] * factor[:, None])
+    assert torch.equal(out["pose"][:, :3, :3], pose[:, :3, :3])
 
 
 def test_rolling_moves_column_c_to_c_plus_shift_and_wraps():

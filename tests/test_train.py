@@ -521,7 +521,7 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
     assert (sup["loss_weight_lr"], paper["loss_weight_lr"]) == (1e-2, None)
     defaults = TrainConfig(train=[])
     assert (paper["recipe"], paper["lr"], paper["schedule"], paper["skip"]) == ("paper", defaults.lr, "step", 1)
-    assert paper["augmentation"] == {"reverse": False, "mirror": False, "yaw_deg": 0.0, "turn_deg": 0.0}
+    assert paper["augmentation"] == {"reverse": False, "mirror": False, "yaw_deg": 0.0, "turn_deg": 0.0, "scale": 0.0}
     unknown = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "x"), "--recipe", "nope"])
     assert unknown.exit_code != 0 and "no training recipe 'nope'" in error_line(unknown)
     resumed = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "sup"), "--resume", "--max-steps", "2", "--no-mirror"])
