@@ -111,10 +111,6 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     mirror: true
     align: true                       # frame t+1 turned by the best whole-column match first: held-out rotation 0.58 -> 0.40x on 3 drives
     align_far: 20.0                   # that match on pixels beyond 20 m, ahead and behind: yaw slope 0.36 -> 0.76 on the training drives
+    skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion (sup: 3 -> 2, held-out t 0.58 -> 0.47x on 2 drives)
     sup:
-      skip: 3                         # pairs (t, t+k), k = 1..3: the same scene with 1-3x the motion
       geometry: true                  # the unsupervised loss on top: held-out rotation 0.58 -> 0.54x on 4 drives
-    uns:
-      skip: 2                         # the ICP loss associates within 1 m of the prediction: shorter pairs
-    auto:
-      skip: 2
