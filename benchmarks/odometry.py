@@ -5,14 +5,15 @@
 
 1. Real scans (default ``../shared/data/kitti-odometry-seq00-frames000011-000060``, KITTI 00 scans
    11-60): `pipe odometry` without a checkpoint (the previous motion starts the refinement) as it
-   runs by default (a local map of 5 scans, KITTI's elevation correction), without the correction,
+   runs by default (a local map of 5 scans, KITTI's elevation correction, the plane weight 0.5),
+   with the training loss's unweighted objective (``--plane-weight 0``), without the correction,
    and scan to scan (``--local-map 1``) with and without it, next to KISS-ICP's own
    ``OdometryPipeline`` with its default configuration and its KITTI dataloader (which applies the
    same correction, and has no point timestamps to deskew with) on the same folder.
 2. The held-out synthetic drive (``pipe make-sample --frames 300 --held-out-frames 100 --seed 11``,
    sequence 01; its simulated sensor has no elevation error, so ``--no-kitti-correction``):
    `pipe odometry --checkpoint` with ``--refine 0`` (the network alone) and the default refinement,
-   next to no checkpoint, scan to scan and against the local map. The checkpoint is
+   next to no checkpoint, scan to scan and against the local map, with and without the plane weight. The checkpoint is
    ``--checkpoint``, else one trained here (``pipe train --mode sup --max-steps N --recipe quick``
    on sequence 00, as benchmarks/learn.py).
 
@@ -52,7 +53,8 @@ from deeplo.geometry import invert, relative
 from pipelines.cli import main
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry-seq00-frames000011-000060"
-REAL_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction)": (),
+REAL_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction, plane weight)": (),
+             "deeplo, no checkpoint, --plane-weight 0 (the loss's unweighted mean)": ("--plane-weight", 0),
              "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
              "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),
              "deeplo, no checkpoint, scan to scan, --no-kitti-correction": ("--local-map", 1,
@@ -188,6 +190,7 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
         held_out = kitti.open_sequence(sample, "01").poses_velo
         rows = {}
         for name, options in {"no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1, "--no-kitti-correction"),
+                              "no checkpoint, --plane-weight 0": ("--plane-weight", 0, "--no-kitti-correction"),
                               "no checkpoint (local map)": ("--no-kitti-correction",),
                               f"{checkpoint.name}, --refine 0 (network only)": ("--checkpoint", checkpoint, "--refine", 0),
                               f"{checkpoint.name}, refined (default: local map)": ("--checkpoint", checkpoint)}.items():

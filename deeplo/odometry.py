@@ -36,7 +36,8 @@ class Odometry:
 
     ``projection`` and ``normals`` default to the checkpoint's training maps (KITTI's without a
     checkpoint); maps of other parameters than a checkpoint's are refused unless ``allow_other_maps``.
-    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained).
+    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained);
+    ``plane_weight``: see `deeplo.refine` (0: the training loss's unweighted objective).
     """
 
     def __init__(
@@ -49,6 +50,7 @@ class Odometry:
         allow_other_maps: bool = False,
         local_map: int = DEFAULT_LOCAL_MAP,
         mirror_average: bool | None = None,
+        plane_weight: float = RefineParams.plane_weight,
     ) -> None:
         self.model = None
         if checkpoint is not None:
@@ -61,7 +63,7 @@ class Odometry:
                 check_maps(trained, Path(checkpoint), projection, normals, "Odometry(projection, normals)")
         self.projection = projection or ProjectionParams()
         self.normals = normals or NormalParams()
-        self.refine_params = RefineParams(iterations=refine)
+        self.refine_params = RefineParams(iterations=refine, plane_weight=plane_weight)
         self.local_map = LocalMap(local_map, self.projection, self.normals)
         self.device = device
         self._poses: list[np.ndarray] = []

@@ -10,11 +10,20 @@ Each iteration is a Gauss-Newton step on SE(3) with Levenberg damping:
 
 1. associate the points of frame t+1 under the current ``T`` (transform, project, look up);
 2. keep the pairs within the gate; weight each by ``1 / max(|r|, l1_floor)``, the iteratively
-   reweighted least squares of the L1 residual the loss uses;
+   reweighted least squares of the L1 residual the loss uses, times ``|n . v'|^plane_weight``
+   (below);
 3. solve ``(H + damping diag(H)) xi = -g`` with the Jacobian ``[n, v' x n]`` of the residual
    under a left perturbation ``T <- exp(xi) T``;
 4. update ``T``; stop when the step is below ``tolerance`` (0.3 mm, 0.017 deg), once the gate is at its
    final size.
+
+The plane weight: ``|n . v'|`` is the distance of a pair's tangent plane from the sensor, range
+times the cosine of incidence. Pairs on far planes seen head-on weigh more than near or grazing
+ones, whose pixel spans more of the surface along the ray and whose estimated normal turns the
+in-pixel offset into residual. ``plane_weight = 0`` is the loss's own unweighted mean; the
+default 0.5 (``sqrt(range cos)``) was chosen on generated drives of seeds 21 and 31 (their
+per-pair rotation error 0.0065 -> 0.0040 deg, drift 0.35 -> 0.18 %), and holds on real KITTI
+scans (README).
 
 The gate shrinks coarse to fine, halving from ``initial_distance`` to ``max_distance`` (the
 training loss's 1 m), so a start half a metre and a few degrees off still finds its pairs.
@@ -39,12 +48,15 @@ class RefineParams:
     max_distance: float = 1.0  # m, final association gate (the training loss's)
     initial_distance: float = 4.0  # m, first gate; halved every iteration down to max_distance
     l1_floor: float = 0.01  # m, residuals below it get the same IRLS weight (Huber-like near zero)
+    plane_weight: float = 0.5  # pairs weighted by |n . v'| to this power (0: the loss's unweighted mean)
     damping: float = 1e-6  # Levenberg: times diag(H)
     tolerance: float = 3e-4  # stop once the step (m and rad) is below it at the final gate
 
     def __post_init__(self) -> None:
         if self.iterations < 0:
             raise ValueError(f"refine iterations must be >= 0, got {self.iterations}")
+        if self.plane_weight < 0:
+            raise ValueError(f"refine plane_weight must be >= 0, got {self.plane_weight}")
         if not 0 < self.max_distance <= self.initial_distance:
             raise ValueError("refine needs 0 < max_distance <= initial_distance")
 
@@ -89,7 +101,10 @@ def _gauss_newton_step(pairs: Association, gate: float, params: RefineParams) ->
         return None
     normal, moved, residual = pairs.normal[0], pairs.moved[0], pairs.residual[0]
     jacobian = torch.cat([normal, _cross(moved, normal)])  # (6, N): dr / d(rho, phi)
-    weight = torch.where(kept, 1.0 / residual.abs().clamp_min(params.l1_floor), 0.0)  # masks beat indexing here
+    weight = 1.0 / residual.abs().clamp_min(params.l1_floor)
+    if params.plane_weight:
+        weight = weight * (normal * moved).sum(0).abs() ** params.plane_weight
+    weight = torch.where(kept, weight, 0.0)  # masks beat indexing here
     weighted = jacobian * weight
     hessian = (weighted @ jacobian.T).double()
     gradient = (weighted @ residual).double()

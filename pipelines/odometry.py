@@ -85,6 +85,9 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--local-map", type=click.IntRange(min=1),
               help="Scans in the local map each scan is refined against, rendered from its guessed pose (1: the "
                    "previous scan alone). Default: 5.")
+@click.option("--plane-weight", type=click.FloatRange(min=0),
+              help="Refinement weighs each pair by |n . v|^P, the distance of its plane from the sensor (0: the "
+                   "training loss's unweighted mean). Default: 0.5.")
 @click.option("--kitti-correction/--no-kitti-correction", default=None,
               help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
                    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
@@ -96,7 +99,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
                    "2-core machine two ran ten times slower.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None,
+            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, plane_weight: float | None,
             kitti_correction: bool | None, mirror_average: bool | None, device: str, threads: int) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
 
@@ -112,12 +115,14 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     from deeplo.formats import kitti
     from deeplo.formats.scans import ScanReadError
     from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
+    from deeplo.refine import RefineParams
 
     torch.set_num_threads(threads)
 
     section = common.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine
     local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
+    plane_weight = RefineParams.plane_weight if plane_weight is None else plane_weight
     if checkpoint is None and refine == 0:
         raise click.UsageError("--refine 0 needs a --checkpoint (without one, refinement is the estimator)")
     if dataloader is not None and (root is None or kitti_correction):
@@ -131,7 +136,7 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,
-                            "mirror_average": mirror_average}
+                            "mirror_average": mirror_average, "plane_weight": plane_weight}
         if checkpoint is None:
             maps = layout(section)
             odometry_options.update(projection=maps.projection, normals=maps.normals)
