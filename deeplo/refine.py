@@ -2,7 +2,8 @@
 
 The objective is ``L_icp`` of `deeplo.losses` (truncated mean of ``|n_t . (T v_t+1 - v_t)|``
 under projective association on the pair's vertex and normal maps), and the association
-is that module's `associate`: the loss and the solver cannot drift apart. ``L_fov`` is left
+is that module's `associate`: the loss and the solver cannot drift apart. Its residuals are
+weighted by the plane weight (below; 0: the loss as it is). ``L_fov`` is left
 out: it is zero while no point leaves the image by more than the gate, which holds near
 any plausible motion.
 
@@ -17,13 +18,12 @@ Each iteration is a Gauss-Newton step on SE(3) with Levenberg damping:
 4. update ``T``; stop when the step is below ``tolerance`` (0.3 mm, 0.017 deg), once the gate is at its
    final size.
 
-The plane weight: ``|n . v'|`` is the distance of a pair's tangent plane from the sensor, range
-times the cosine of incidence. Pairs on far planes seen head-on weigh more than near or grazing
-ones, whose pixel spans more of the surface along the ray and whose estimated normal turns the
-in-pixel offset into residual. ``plane_weight = 0`` is the loss's own unweighted mean; the
-default 0.5 (``sqrt(range cos)``) was chosen on generated drives of seeds 21 and 31 (their
-per-pair rotation error 0.0065 -> 0.0040 deg, drift 0.35 -> 0.18 %), and holds on real KITTI
-scans (README).
+The plane weight: ``|n . v'|`` is the distance of a pair's tangent plane from the sensor, the
+range times the cosine of incidence, so far planes seen head-on weigh more than near or grazing
+ones. It is an empirical weight, not the loss's: ``plane_weight = 0`` is the loss's own unweighted
+mean. 0.5 was chosen on generated drives of seeds 21 and 31 (per-pair rotation error 0.0065 ->
+0.0040 deg, drift 0.35 -> 0.18 %; the cosine alone gave 0.0048 deg and 0.28 %, the range alone
+0.0083 deg); the real KITTI scans' figures are in the README.
 
 The gate shrinks coarse to fine, halving from ``initial_distance`` to ``max_distance`` (the
 training loss's 1 m), so a start half a metre and a few degrees off still finds its pairs.
