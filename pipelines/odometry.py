@@ -150,11 +150,13 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz "
-               f"({method(checkpoint is not None, refine, local_map, kitti_correction and dataloader is None)})")
+               f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None)})")
 
 
-def method(network: bool, refine: int, local_map: int, corrected: bool) -> str:
-    """What the summary line says was run, e.g. ``network + 10 refinement iterations at most per scan (local map of 5)``."""
+def method(network: bool, refine: int, local_map: int, plane_weight: float, corrected: bool) -> str:
+    """What the summary line says was run, e.g. ``network + 10 refinement iterations at most per scan (local map of 5,
+    plane weight 0.5)``."""
     steps = (["network"] if network else []) + (
-        [f"{refine} refinement iterations at most per scan (local map of {local_map})"] if refine else [])
+        [f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight {plane_weight:g})"]
+        if refine else [])
     return " + ".join(steps) + ("; KITTI elevation correction" if corrected else "")

@@ -224,6 +224,19 @@ def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_tak
     np.testing.assert_allclose(evo.read_tum_trajectory_file(str(tmp_path / "00.tum")).timestamps, times)
 
 
+def test_cli_plane_weight_is_the_apis(real_kitti_root, tmp_path):
+    result = pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path, "--plane-weight", 0)
+    assert result.exit_code == 0 and "(local map of 5, plane weight 0)" in result.output, result.output
+    sequence = kitti.open_sequence(real_kitti_root, "00")
+    scans = [kitti.correct_elevation(kitti.read_scan(path).points) for path in sequence.scan_paths]
+    unweighted, weighted = Odometry(plane_weight=0.0), Odometry()
+    for scan in scans:
+        unweighted.register_frame(scan), weighted.register_frame(scan)
+    poses, _ = read_kitti_poses(tmp_path / "00.txt")
+    np.testing.assert_allclose(poses, kitti.velo_to_cam(unweighted.poses, sequence.velo_to_cam), atol=1e-12)
+    assert np.abs(weighted.poses - unweighted.poses).max() > 1e-4
+
+
 def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_its_output(generated_pair, tmp_path):
     torch.manual_seed(0)
     config = ModelConfig(width=8, blocks=(1, 1), feature=32, hidden=16, groups=4)
