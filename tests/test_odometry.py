@@ -153,33 +153,27 @@ def test_a_scan_rendered_from_its_own_pose_is_its_own_maps_and_the_map_is_neares
         LocalMap(0, ProjectionParams(), NormalParams())
 
 
+def rotation_errors_on_a_generated_drive(folder: Path, seed: int, **options) -> tuple[float, float]:
+    """Mean per-pair and end-point rotation error (deg) of `Odometry(**options)` on a generated 30-scan drive."""
+    truth = write_kitti_sequence(folder, "00", n_frames=30, seed=seed)
+    odometry = Odometry(**options)
+    for path in kitti.open_sequence(folder, "00").scan_paths:
+        odometry.register_frame(kitti.read_scan(path).points)
+    poses = odometry.poses
+    per_pair = [pose_error(t, p)[1] for t, p in zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:])]
+    return float(np.mean(per_pair)), pose_error(truth[-1], poses[-1])[1]
+
+
 def test_the_local_map_halves_the_heading_drift_of_scan_to_scan_on_a_generated_drive(tmp_path):
-    truth = write_kitti_sequence(tmp_path, "00", n_frames=30, seed=2)
-    scans = [kitti.read_scan(path).points for path in kitti.open_sequence(tmp_path, "00").scan_paths]
-    errors = {}
-    for frames in (1, DEFAULT_LOCAL_MAP):
-        odometry = Odometry(local_map=frames)
-        for scan in scans:
-            odometry.register_frame(scan)
-        poses = odometry.poses
-        per_pair = [pose_error(t, p)[1] for t, p in zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:])]
-        errors[frames] = np.mean(per_pair), pose_error(truth[-1], poses[-1])[1]
-    (pair_1, end_1), (pair_map, end_map) = errors[1], errors[DEFAULT_LOCAL_MAP]
-    assert pair_map < 0.7 * pair_1 and end_map < 0.6 * end_1, errors
+    (pair_1, end_1), (pair_map, end_map) = (rotation_errors_on_a_generated_drive(tmp_path / str(frames), 2, local_map=frames)
+                                            for frames in (1, DEFAULT_LOCAL_MAP))
+    assert pair_map < 0.7 * pair_1 and end_map < 0.6 * end_1, (pair_1, end_1, pair_map, end_map)  # 0.0047 / 0.0078 deg
 
 
 def test_the_plane_weight_halves_the_rotation_error_per_pair_of_the_unweighted_objective(tmp_path):
-    truth = write_kitti_sequence(tmp_path, "00", n_frames=30, seed=0)
-    scans = [kitti.read_scan(path).points for path in kitti.open_sequence(tmp_path, "00").scan_paths]
-    rotation = {}
-    for weight in (0.0, RefineParams.plane_weight):
-        odometry = Odometry(plane_weight=weight)
-        for scan in scans:
-            odometry.register_frame(scan)
-        poses = odometry.poses
-        rotation[weight] = np.mean([pose_error(t, p)[1] for t, p in
-                                    zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:])])
-    assert rotation[RefineParams.plane_weight] < 0.6 * rotation[0.0], rotation  # measured 0.0043 against 0.0095 deg
+    (unweighted, _), (weighted, _) = (rotation_errors_on_a_generated_drive(tmp_path / str(weight), 0, plane_weight=weight)
+                                      for weight in (0.0, RefineParams.plane_weight))
+    assert weighted < 0.6 * unweighted, (weighted, unweighted)  # measured 0.0043 against 0.0095 deg
     with pytest.raises(ValueError, match="plane_weight"):
         RefineParams(plane_weight=-1.0)
 
