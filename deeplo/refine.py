@@ -21,7 +21,7 @@ Each iteration is a Gauss-Newton step on SE(3) with Levenberg damping:
 The plane weight: ``|n . v'|`` is the distance of a pair's tangent plane from the sensor, the
 range times the cosine of incidence, so far planes seen head-on weigh more than near or grazing
 ones. It is an empirical weight, not the loss's: ``plane_weight = 0`` is the loss's own unweighted
-mean. 0.5 was chosen on generated drives of seeds 21 and 31 (per-pair rotation error 0.0065 ->
+mean. 0.5 was chosen on the four generated drives of seeds 21 and 31 (per-pair rotation error 0.0065 ->
 0.0040 deg, drift 0.35 -> 0.18 %; the cosine alone gave 0.0048 deg and 0.28 %, the range alone
 0.0083 deg); the real KITTI scans' figures are in the README.
 
