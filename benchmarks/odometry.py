@@ -13,9 +13,9 @@
 2. The held-out synthetic drive (``pipe make-sample --frames 300 --held-out-frames 100 --seed 11``,
    sequence 01; its simulated sensor has no elevation error, so ``--no-kitti-correction``):
    `pipe odometry --checkpoint` with ``--refine 0`` (the network alone) and the default refinement,
-   next to no checkpoint, scan to scan and against the local map, with and without the plane weight. The checkpoint is
-   ``--checkpoint``, else one trained here (``pipe train --mode sup --max-steps N --recipe quick``
-   on sequence 00, as benchmarks/learn.py).
+   next to no checkpoint, scan to scan and against the local map, with and without the plane
+   weight. The checkpoint is ``--checkpoint``, else one trained here (``pipe train --mode sup
+   --max-steps N --recipe quick`` on sequence 00, as benchmarks/learn.py).
 
 Per method: mean per-pair translation (m) and rotation (deg) error of ``inv(T_gt) @ T`` in the
 Velodyne frame, end-point drift (distance of the last position from the ground truth's, in % of the

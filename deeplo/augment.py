@@ -121,9 +121,7 @@ def mirror_frames(frames: Tensor) -> Tensor:
 
 def scale_frames(frames: Tensor, factor: Tensor) -> Tensor:
     """(B, 6, H, W) maps of the scene scaled by ``factor`` (B,) about the sensor: vertices scaled, normals kept."""
-    ones = torch.ones_like(factor)
-    gain = torch.stack([factor] * 3 + [ones] * 3, dim=1).to(frames.dtype)
-    return frames * gain[:, :, None, None]
+    return torch.cat([frames[:, :3] * factor.to(frames.dtype)[:, None, None, None], frames[:, 3:]], dim=1)
 
 
 def roll_columns(frames: Tensor, shift: Tensor) -> Tensor:
