@@ -32,7 +32,8 @@ from deeplo.data import FramePairs
 from deeplo.evaluate.plots import save_png
 from deeplo.geometry import euler_from_pose
 from deeplo.infer import predict_motions
-from deeplo.train import load_model, pair_metrics
+from deeplo.checkpoint import load_model
+from deeplo.validation import pair_metrics
 from deeplo.trajectories import group_poses
 from pipelines.cli import main
 

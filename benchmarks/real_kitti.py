@@ -29,7 +29,7 @@ import torch
 from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.infer import predict_motions
-from deeplo.train import load_model
+from deeplo.checkpoint import load_model
 from learn import baselines, errors, motion_gains, pipe  # benchmarks/learn.py, next to this file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"

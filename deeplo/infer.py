@@ -24,7 +24,7 @@ from deeplo import store
 from deeplo.data import FramePairs
 from deeplo.losses import pose_matrix
 from deeplo.refine import RefineParams, refine
-from deeplo.train import check_maps
+from deeplo.checkpoint import check_maps
 
 
 @dataclass(frozen=True)

@@ -66,7 +66,7 @@ class Odometry:
 
     ``projection`` and ``normals`` default to the checkpoint's training maps (KITTI's without a
     checkpoint); maps of other parameters than a checkpoint's are refused unless ``allow_other_maps``.
-    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained);
+    ``mirror_average``: see `deeplo.checkpoint.build_model` (None: as the checkpoint was trained);
     ``plane_weight``: see `deeplo.refine` (0: the training loss's unweighted objective).
     """
 
@@ -88,7 +88,7 @@ class Odometry:
             projection = projection or _trained_projection(trained, checkpoint)
             normals = normals or NormalParams(**trained["normals"])
             if not allow_other_maps:
-                from deeplo.train import check_maps
+                from deeplo.checkpoint import check_maps
 
                 check_maps(trained, Path(checkpoint), projection, normals, "Odometry(projection, normals)")
         self.projection = projection or ProjectionParams()
@@ -210,8 +210,8 @@ class Odometry:
 
 
 def _load(path: Path, device: str, mirror_average: bool | None):
-    """The network of a checkpoint (`deeplo.train.build_model`) and the checkpoint's record (torch is imported only here)."""
-    from deeplo.train import build_model, load_checkpoint
+    """The network of a checkpoint (`deeplo.checkpoint.build_model`) and the checkpoint's record (torch is imported only here)."""
+    from deeplo.checkpoint import build_model, load_checkpoint
 
     trained = load_checkpoint(path)
     return build_model(trained, mirror_average).to(device), trained

@@ -31,14 +31,9 @@ parameters of its training maps and each training group's fingerprint.
 
 from __future__ import annotations
 
-import json
 import math
-import os
-import pickle
-import shutil
 import time
 import warnings
-import zipfile
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -48,52 +43,20 @@ import torch
 import torch.distributed as dist
 from torch import Tensor
 from torch.nn.parallel import DistributedDataParallel
-from torch.utils.data import DataLoader, Sampler
+from torch.utils.data import Sampler
 from tqdm import tqdm
 
-import deeplo
-from deeplo.augment import MirrorAverage, augment
-from deeplo import atomic, store
-from deeplo.config import ModelConfig, TrainConfig
+from deeplo import checkpoint, distributed
+from deeplo.augment import augment
+from deeplo.config import TrainConfig
 from deeplo.data import Batches, FramePairs
 from deeplo.faults import stop_point
-from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
 from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
 from deeplo.model import DeepLO
-from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
-from deeplo.trajectories import chain
-
-RESUMABLE = ("epochs", "max_steps")  # the settings a resumed run may change (to train longer)
-
-
-def load_run_config(run_dir: Path) -> TrainConfig:
-    """The resolved config a run recorded in ``run_dir/config.json``."""
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        raise FileNotFoundError(f"{path}: no run to resume (no config.json there)")
-    try:
-        return TrainConfig.from_dict(json.loads(path.read_text()))
-    except (ValueError, TypeError, AttributeError) as error:
-        raise ValueError(f"{path}: not a deeplo run config ({error})") from None
-
-
-def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[Any, Any]]:
-    """``{setting: (config's value, recorded value)}`` where a resumed ``config`` departs from the run's.
-
-    Nested settings are named ``model.<name>``, ``augmentation.<name>``; ``out``, ``resume`` and `RESUMABLE` do not count.
-    """
-    new, old = _flat(config.as_dict()), _flat(recorded.as_dict())
-    ignored = {*RESUMABLE, "out", "resume"}
-    return {key: (new.get(key), old.get(key)) for key in sorted(new.keys() | old.keys())
-            if key not in ignored and new.get(key) != old.get(key)}
-
-
-def _flat(values: dict[str, Any]) -> dict[str, Any]:
-    """Nested settings (``model``, ``augmentation``) as ``model.<name>`` keys."""
-    nested = ("model", "augmentation")
-    return {**{k: v for k, v in values.items() if k not in nested},
-            **{f"{part}.{k}": v for part in nested for k, v in values.get(part, {}).items()}}
+from deeplo.run_config import check_checkpoint_run, check_same_run
+from deeplo.run_log import RunLog
+from deeplo.validation import evaluate
 
 
 class EpochSampler(Sampler[int]):
@@ -127,8 +90,8 @@ class EpochSampler(Sampler[int]):
 
 def train(config: TrainConfig) -> dict[str, Any]:
     """Run (or resume) training; returns the last validation metrics and the step count."""
-    rank, world, local_rank = _distributed_env()
-    device = _device(config.device, local_rank)
+    rank, world, local_rank = distributed.distributed_env()
+    device = distributed.device(config.device, local_rank)
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(config.seed)
@@ -139,9 +102,9 @@ def train(config: TrainConfig) -> dict[str, Any]:
     config = replace(config, model=replace(config.model, wrap=config.model.wrap and data.projection.wraps))
     run_dir = Path(config.out)
     if config.resume:
-        _check_same_run(run_dir, config)
+        check_same_run(run_dir, config)
     _check_supervision(data, config.mode, rank)
-    trained_on = _data_record(data)
+    trained_on = checkpoint.data_record(data)
 
     model = DeepLO(config.model).to(device)
     balance = LossBalance().to(device)
@@ -153,17 +116,17 @@ def train(config: TrainConfig) -> dict[str, Any]:
     position = {"step": 0, "epoch": 0, "batch": 0, "best": math.inf}
     generator = torch.Generator().manual_seed(config.seed + 1_000_003 * rank)  # augmentation draws
     if config.resume:
-        checkpoint = load_checkpoint(run_dir / "last.pt", config.model)
-        _check_checkpoint_run(checkpoint, run_dir)
-        model.load_state_dict(checkpoint["model"])
-        balance.load_state_dict(checkpoint["loss_weights"])
-        optimizer.load_state_dict(checkpoint["optimizer"])
-        position = {key: checkpoint[key] for key in position}
-        _set_rng_state(checkpoint["rng"], generator)
+        recorded = checkpoint.load_checkpoint(run_dir / "last.pt", config.model)
+        check_checkpoint_run(recorded, run_dir)
+        model.load_state_dict(recorded["model"])
+        balance.load_state_dict(recorded["loss_weights"])
+        optimizer.load_state_dict(recorded["optimizer"])
+        position = {key: recorded[key] for key in position}
+        checkpoint.restore_rng(recorded["rng"], generator)
     elif config.init_from:
-        start = load_checkpoint(Path(config.init_from), config.model, exact=False)
+        start = checkpoint.load_checkpoint(Path(config.init_from), config.model, exact=False)
         if not config.allow_other_maps:
-            check_maps(start, Path(config.init_from), data.projection, data.normals, _groups_text(data.groups), transfer=True)
+            checkpoint.check_maps(start, Path(config.init_from), data.projection, data.normals, _groups_text(data.groups), transfer=True)
         model.load_state_dict(start["model"])
     net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if world > 1 else model
 
@@ -171,7 +134,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
     loader_options = {"batch_size": config.batch_size, "workers": config.workers, "pin_memory": device.type == "cuda"}
     loader = Batches(data, sampler, **loader_options)
     val_loader = Batches(val, list(range(rank, len(val), world)), **loader_options) if val else None
-    log = _Log(run_dir, config, position["step"]) if rank == 0 else None
+    log = RunLog(run_dir, config, position["step"]) if rank == 0 else None
     amp = _use_amp(config.amp, device, rank)
     schedule = LearningRate(config, sampler.batches_per_epoch())
 
@@ -196,7 +159,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             if world > 1:
-                _average_gradients(balance)
+                distributed.average_gradients(balance)
             for group, scale in zip(optimizer.param_groups, lr_scales):
                 group["lr"] = schedule(step) * scale
             optimizer.step()
@@ -224,10 +187,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
         else:  # stopped by max_steps mid-epoch
             position, improved = {"step": step, "epoch": epoch, "batch": done, "best": position["best"]}, False
         if rank == 0:
-            state = _checkpoint(model, balance, optimizer, generator, position, config, trained_on)
-            _save(state, run_dir / "last.pt")
+            state = checkpoint.training_state(model, balance, optimizer, generator, position, config, trained_on)
+            checkpoint.save(state, run_dir / "last.pt")
             if improved:
-                _save(state, run_dir / "best.pt")
+                checkpoint.save(state, run_dir / "best.pt")
     if log is not None:
         log.close()
     if world > 1:
@@ -250,27 +213,6 @@ class LearningRate:
             return c.lr * ramp * 0.5 * (1 + math.cos(math.pi * min(step / self.total, 1.0)))
         return c.lr * ramp * c.lr_gamma ** (step // self.batches_per_epoch // c.lr_step_epochs)
 # --- checks: nothing fails silently ----------------------------------------------------------
-
-
-def _check_same_run(run_dir: Path, config: TrainConfig) -> None:
-    """A resumed run keeps the settings its ``config.json`` recorded (`RESUMABLE` aside)."""
-    changes = run_changes(load_run_config(run_dir), config)
-    if changes:
-        listed = ", ".join(f"{key} {new!r} (recorded {old!r})" for key, (new, old) in changes.items())
-        raise ValueError(f"{run_dir / 'config.json'}: resume must keep the run's settings, got {listed}")
-
-
-def _check_checkpoint_run(checkpoint: dict[str, Any], run_dir: Path) -> None:
-    """``last.pt`` is a checkpoint of the run ``config.json`` records (a new run cut short before its first save leaves
-    the old run's)."""
-    path, recorded = run_dir / "last.pt", load_run_config(run_dir)
-    if not isinstance(checkpoint.get("config"), dict):
-        raise ValueError(f"{path}: the checkpoint records no run config, so it cannot be matched with {run_dir / 'config.json'}")
-    changes = run_changes(TrainConfig.from_dict(checkpoint["config"]), recorded)
-    if changes:
-        listed = ", ".join(f"{key} {new!r} (checkpoint {old!r})" for key, (new, old) in changes.items())
-        raise ValueError(f"{path} is not of the run {run_dir / 'config.json'} records: {listed}; "
-                         "start a new run (--overwrite) instead")
 
 
 def _check_supervision(data: FramePairs, mode: str, rank: int) -> None:
@@ -352,297 +294,3 @@ def objective(
                                     truncate=config.icp_truncate, fov=config.fov_loss)
     terms = {name: value.mean() for name, value in terms.items()}
     return balance(terms), terms
-
-
-@torch.no_grad()
-def evaluate(model: DeepLO, loader: Batches | DataLoader, device: torch.device, amp: bool = False) -> dict[str, float]:
-    """Validation metrics (`pair_metrics`) of the model's poses for the loader's pairs, over all ranks."""
-    model.eval()
-    predicted: dict[int, np.ndarray] = {}
-    for batch in loader:
-        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
-            t, q = model(batch["frame_t"].to(device), batch["frame_t1"].to(device))
-        poses = pose_matrix(t.float(), q.float()).double().cpu().numpy()
-        predicted.update(zip(batch["index"].tolist(), poses))
-    model.train()
-    if dist.is_initialized():
-        shares: list[dict[int, np.ndarray]] = [{} for _ in range(dist.get_world_size())]
-        dist.all_gather_object(shares, predicted)
-        predicted = {index: pose for share in shares for index, pose in share.items()}
-    return pair_metrics(loader.dataset, predicted)
-
-
-def pair_metrics(data: FramePairs, predicted: dict[int, np.ndarray]) -> dict[str, float]:
-    """Mean translation (m) and rotation (deg) error per ground-truth pair of ``predicted`` (pair index -> T_t_t1).
-
-    Runs of consecutive frame pairs are also chained into trajectories for the KITTI
-    devkit metric, ``val_t_rel`` (%) and ``val_r_rel`` (deg/100 m), when they span 100 m.
-    """
-    indices = [i for i in sorted(predicted) if data.has_gt[i]]
-    if not indices:
-        return {}
-    prediction, truth = np.stack([predicted[i] for i in indices]), data.poses[indices].astype(np.float64)
-    metrics = {
-        "val_t_err": float(np.linalg.norm(prediction[:, :3, 3] - truth[:, :3, 3], axis=1).mean()),
-        "val_r_err": float(np.degrees(rotation_error(np.linalg.inv(prediction) @ truth)).mean()),
-        "val_pairs": len(indices),
-    }
-    pairs = data.pairs[indices]
-    consecutive = (pairs[1:, 0] == pairs[:-1, 0]) & (pairs[1:, 1] == pairs[:-1, 2]) & (pairs[1:, 2] - pairs[1:, 1] == 1)
-    runs = np.split(np.arange(len(indices)), np.flatnonzero(~consecutive) + 1)
-    segments = SegmentErrors.concatenate(segment_errors(chain(truth[run]), chain(prediction[run])) for run in runs)
-    if len(segments):
-        metrics |= {"val_t_rel": segments.t_rel, "val_r_rel": segments.r_rel}
-    return metrics
-
-
-# --- checkpoints ------------------------------------------------------------------------------
-
-
-def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: bool = True) -> dict[str, Any]:
-    """Load a checkpoint (``weights_only=True``) and check that its weights fit a DeepLO of ``architecture``.
-
-    ``exact`` (resume) also requires the same architecture settings; without it (transfer
-    learning) settings that hold no weights, such as ``wrap``, may differ. A file that is not
-    a deeplo checkpoint (empty, truncated, corrupt, foreign) is a one-line ValueError.
-    """
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: no checkpoint there")
-    checkpoint = _read_checkpoint(Path(path))
-    if not isinstance(checkpoint, dict):
-        raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
-    missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
-    if missing:
-        raise ValueError(f"{path}: not a deeplo checkpoint (missing {missing})")
-    try:
-        trained = ModelConfig.recorded(checkpoint["architecture"]).as_dict()
-    except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: not a deeplo checkpoint (architecture {checkpoint['architecture']!r}: {error})") from None
-    architecture = architecture or ModelConfig(**trained)
-    if exact and trained != architecture.as_dict():
-        raise ValueError(f"{path}: checkpoint architecture {trained} differs from this run's {architecture.as_dict()}")
-    expected, weights = DeepLO(architecture).state_dict(), checkpoint["model"]
-    absent = sorted(set(expected) - set(weights))
-    unexpected = sorted(set(weights) - set(expected))
-    wrong = sorted(k for k in set(expected) & set(weights) if expected[k].shape != weights[k].shape)
-    if absent or unexpected or wrong:
-        raise ValueError(
-            f"{path}: weights of architecture {trained} do not fit {architecture.as_dict()}: "
-            f"missing {absent[:5]}, unexpected {unexpected[:5]}, wrong shape {wrong[:5]}"
-        )
-    return checkpoint
-
-
-def _read_checkpoint(path: Path) -> Any:
-    """``torch.load(weights_only=True)``; whatever it cannot read is one line naming the file (never torch's advice)."""
-    unreadable = (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError,
-                  IndexError, TypeError, AttributeError, ImportError)
-    try:
-        with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4" for a foreign pickle
-            warnings.simplefilter("ignore")
-            return torch.load(path, map_location="cpu", weights_only=True)
-    except unreadable as error:
-        raise ValueError(
-            f"{path}: not a deeplo checkpoint (cannot be read: empty, truncated, corrupt or another kind of file; "
-            f"{type(error).__name__})"
-        ) from None
-
-
-def build_model(checkpoint: dict[str, Any], mirror_average: bool | None = None) -> DeepLO | MirrorAverage:
-    """The network of a loaded checkpoint (`load_checkpoint`), in eval mode on the CPU.
-
-    ``mirror_average`` wraps it in `MirrorAverage`; by default when it was trained with mirroring.
-    """
-    model = DeepLO(ModelConfig.recorded(checkpoint["architecture"]))
-    model.load_state_dict(checkpoint["model"])
-    if mirror_average is None:
-        mirror_average = trained_with_mirroring(checkpoint)
-    return (MirrorAverage(model) if mirror_average else model).eval()
-
-
-def trained_with_mirroring(checkpoint: dict[str, Any]) -> bool:
-    """Whether a checkpoint's run augmented with left-right mirroring."""
-    return bool(checkpoint.get("config", {}).get("augmentation", {}).get("mirror", False))
-
-
-def load_model(path: Path, device: str | torch.device = "cpu", mirror_average: bool | None = None) -> DeepLO | MirrorAverage:
-    """The trained network of a checkpoint, in eval mode (`build_model`)."""
-    return build_model(load_checkpoint(path), mirror_average).to(device)
-
-
-def check_maps(checkpoint: dict[str, Any], path: Path, projection: ProjectionParams, normals: NormalParams, where: str,
-               transfer: bool = False) -> None:
-    """Refuse maps (of ``where``) whose projection or normal parameters differ from those ``path`` was trained on.
-
-    ``transfer`` (``init_from``): maps that differ only in their projection are the transfer to another sensor
-    (KITTI -> RobotCar submaps); the change is stated and accepted, as the network is fully convolutional."""
-    if "projection" not in checkpoint or "normals" not in checkpoint:
-        raise ValueError(f"{path}: the checkpoint records no projection and normal parameters, so it cannot be checked "
-                         f"against {where} (--allow-other-maps uses it anyway)")
-    given = {"projection": projection.as_dict(), "normals": normals.as_dict()}
-    differ = [name for name in given if checkpoint[name] != given[name]]
-    if transfer and differ == ["projection"]:
-        print(f"init_from: {path} was trained on projection {checkpoint['projection']}; {where} has projection "
-              f"{given['projection']}: its weights start the training on the new projection")
-    elif differ:
-        theirs = " and ".join(f"{name} {given[name]}" for name in differ)
-        trained = " and ".join(f"{name} {checkpoint[name]}" for name in differ)
-        raise ValueError(f"{where} has {theirs}, but {path} was trained on {trained} (--allow-other-maps uses it anyway)")
-
-
-def _data_record(data: FramePairs) -> dict[str, Any]:
-    """What a checkpoint records of its training data: the map parameters and each group's fingerprint."""
-    groups = []
-    for url, name in data.groups:
-        layout = store.read_layout(store.open_group(url, name))
-        parameters = {key: getattr(layout, key).as_dict() for key in ("projection", "normals", "codec")}
-        groups.append({"url": url, "group": name, **parameters})
-    return {"projection": data.projection.as_dict(), "normals": data.normals.as_dict(), "fingerprint": groups}
-
-
-def _checkpoint(model, balance, optimizer, generator, position: dict, config: TrainConfig,
-                trained_on: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "model": model.state_dict(),
-        "loss_weights": balance.state_dict(),
-        "optimizer": optimizer.state_dict(),
-        **position,
-        "rng": {"torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-                "augment": generator.get_state()},
-        "config": config.as_dict(),
-        "architecture": config.model.as_dict(),
-        **trained_on,
-        "deeplo_version": deeplo.__version__,
-    }
-
-
-def _save(state: dict[str, Any], path: Path) -> None:
-    """Write the checkpoint under a temporary name, then rename it into place; one that does not fit is an `OSError`
-    giving the space it needs (the old checkpoint stays until the new one is whole)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    partial = path.with_suffix(".partial")
-    try:
-        torch.save(state, partial)
-    except (RuntimeError, OSError) as error:
-        partial.unlink(missing_ok=True)
-        needed, free = _tensor_bytes(state), shutil.disk_usage(path.parent).free
-        raise OSError(f"{path}: the checkpoint could not be written ({str(error).splitlines()[0][:80]}): it needs about "
-                      f"{needed / 1e6:.1f} MB free beside the last one until it replaces it, {free / 1e6:.1f} MB are free "
-                      f"in {path.parent}") from None
-    os.replace(partial, path)
-
-
-def _tensor_bytes(value: Any) -> int:
-    """Bytes of the tensors in a (nested) checkpoint dict: about its size on disk."""
-    if isinstance(value, Tensor):
-        return value.numel() * value.element_size()
-    if isinstance(value, dict):
-        return sum(_tensor_bytes(item) for item in value.values())
-    if isinstance(value, list | tuple):
-        return sum(_tensor_bytes(item) for item in value)
-    return 0
-
-
-def _set_rng_state(rng: dict[str, Any], generator: torch.Generator) -> None:
-    torch.set_rng_state(rng["torch"])
-    generator.set_state(rng["augment"])
-    if rng["cuda"] and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(rng["cuda"])
-
-
-# --- environment and logging ------------------------------------------------------------------
-
-
-def _distributed_env() -> tuple[int, int, int]:
-    """(rank, world size, local rank) as torchrun sets them; (0, 1, 0) for a plain process."""
-    return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
-
-
-def _device(name: str, local_rank: int) -> torch.device:
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise RuntimeError("device cuda requested but CUDA is not available")
-        torch.cuda.set_device(local_rank)
-        return torch.device("cuda", local_rank)
-    return torch.device(name)
-
-
-def _average_gradients(module: torch.nn.Module) -> None:
-    """All-reduce the gradients of the (unwrapped) loss weights; a term absent on a rank counts as zero."""
-    params = list(module.parameters())
-    grads = torch.stack([p.grad if p.grad is not None else torch.zeros_like(p) for p in params])
-    dist.all_reduce(grads)
-    for p, g in zip(params, grads / dist.get_world_size()):
-        p.grad = g
-
-
-def _tag(key: str) -> str:
-    """The TensorBoard tag of a metrics record key: ``val_t_err`` -> ``val/t_err``, ``s_icp`` -> ``loss_weights/s_icp``."""
-    if key.startswith("val_"):
-        return "val/" + key.removeprefix("val_")
-    return ("loss_weights/" if key.startswith("s_") else "train/") + key
-
-
-def _hparams(config: TrainConfig) -> dict[str, bool | int | float | str]:
-    """The config as TensorBoard hparams: ``model.width``, ...; lists and None as JSON text."""
-    return {key: value if isinstance(value, bool | int | float | str) else json.dumps(value)
-            for key, value in _flat(config.as_dict()).items()}
-
-
-def _record_config(path: Path, config: TrainConfig) -> None:
-    """Write the resolved config; a resumed run keeps its record and updates `RESUMABLE` only (the file is
-    rewritten only when they changed)."""
-    resolved = config.as_dict()
-    if config.resume:
-        resolved = json.loads(path.read_text()) | {key: resolved[key] for key in RESUMABLE}
-    text = json.dumps(resolved, indent=2) + "\n"
-    if not path.is_file() or path.read_text() != text:
-        atomic.write_text(path, text)
-
-
-def _logged_step(line: str) -> float:
-    """The step of a metrics.jsonl line (inf for a line cut short by a kill)."""
-    try:
-        return json.loads(line)["step"]
-    except (ValueError, KeyError, TypeError):
-        return math.inf
-
-
-class _Log:
-    """metrics.jsonl (one JSON object per record) and, when tensorboard is installed, TensorBoard scalars
-    grouped as ``train/...``, ``val/...`` and ``loss_weights/...`` with the run's config as hparams."""
-
-    def __init__(self, run_dir: Path, config: TrainConfig, resumed_step: int = 0) -> None:
-        """A resumed run drops the records after its checkpoint's step (a killed run logged steps it redoes)."""
-        run_dir.mkdir(parents=True, exist_ok=True)
-        _record_config(run_dir / "config.json", config)
-        path = run_dir / "metrics.jsonl"
-        if config.resume and path.is_file():
-            kept = [line for line in path.read_text().splitlines(keepends=True) if _logged_step(line) <= resumed_step]
-            path.with_suffix(".partial").write_text("".join(kept))
-            os.replace(path.with_suffix(".partial"), path)
-        self.file = open(path, "a" if config.resume else "w")
-        try:
-            from torch.utils.tensorboard import SummaryWriter
-            from torch.utils.tensorboard.summary import hparams
-        except ImportError:
-            self.board = None
-        else:
-            self.board = SummaryWriter(str(run_dir), purge_step=resumed_step + 1 if config.resume else None)
-            metrics = {tag: 0.0 for tag in ("train/loss", "val/t_err", "val/r_err", "val/t_rel", "val/r_rel")}
-            for summary in hparams(_hparams(config), metrics):  # in this run's own event file
-                self.board.file_writer.add_summary(summary)
-
-    def write(self, step: int, record: dict[str, float]) -> None:
-        self.file.write(json.dumps({"step": step, **record}) + "\n")
-        self.file.flush()
-        if self.board is not None:
-            for key, value in record.items():
-                self.board.add_scalar(_tag(key), value, step)
-
-    def close(self) -> None:
-        self.file.close()
-        if self.board is not None:
-            self.board.close()

@@ -74,7 +74,7 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
     from deeplo.figures import plot_landscape
     from deeplo.infer import predict_pair, resolve_device
     from deeplo.landscape import loss_landscape, perturbation_grid, perturbation_of
-    from deeplo.train import load_model
+    from deeplo.checkpoint import load_model
     from deeplo.trajectories import group_poses
 
     if around == "pred" and checkpoint is None:

@@ -29,7 +29,7 @@ def infer_groups(
     A group whose maps have other projection or normal parameters than the checkpoint's
     training data is refused (before anything is written) unless ``allow_other_maps``.
     A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
-    ``mirror_average``: see `deeplo.train.build_model` (None: as the checkpoint was trained).
+    ``mirror_average``: see `deeplo.checkpoint.build_model` (None: as the checkpoint was trained).
     ``refine`` > 0: each pair's motion (the network's or the baseline's) is refined by test-time refinement of at most
     that many Gauss-Newton iterations on the pair's own maps (`deeplo.infer.refine_motions`).
     Returns the network's frames/s per group (None for a baseline).
@@ -41,7 +41,7 @@ def infer_groups(
     from deeplo.geometry import relative
     from deeplo.infer import check_group, predict_motions, refine_motions, resolve_device
     from deeplo.refine import RefineParams
-    from deeplo.train import build_model, load_checkpoint
+    from deeplo.checkpoint import build_model, load_checkpoint
     from deeplo.trajectories import chain, group_poses, write_trajectory
 
     if (checkpoint is None) == (baseline is None):

@@ -159,7 +159,7 @@ def resumed_config(ctx: click.Context, options: dict[str, Any],
                    train_groups: Callable[[], list[tuple[str, str]]],
                    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
-    from deeplo.train import load_run_config, run_changes
+    from deeplo.run_config import load_run_config, run_changes
 
     recorded = load_run_config(Path(options["out"]))
     given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}

@@ -13,7 +13,8 @@ from click.testing import CliRunner
 from deeplo.baselines import constant_velocity
 from deeplo.data import FramePairs
 from deeplo.infer import predict_motions
-from deeplo.train import load_model, pair_metrics
+from deeplo.checkpoint import load_model
+from deeplo.validation import pair_metrics
 from deeplo.trajectories import group_poses
 from pipelines.cli import main
 

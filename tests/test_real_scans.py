@@ -17,7 +17,8 @@ from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.infer import predict_motions
 from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.train import load_checkpoint, load_model, pair_metrics
+from deeplo.checkpoint import load_checkpoint, load_model
+from deeplo.validation import pair_metrics
 from deeplo.weights import shipped_checkpoint
 from pipelines.cli import main
 

@@ -34,7 +34,9 @@ from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.losses import LossBalance
-from deeplo.train import EpochSampler, LearningRate, TrainConfig, evaluate, load_checkpoint, load_model, objective, pair_metrics, train, with_targets
+from deeplo.checkpoint import load_checkpoint, load_model
+from deeplo.train import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
+from deeplo.validation import evaluate, pair_metrics
 from pipelines.train import command, parse_data
 from conftest import REPO_CATALOG, changed_catalog
 

@@ -12,7 +12,13 @@ and one stamped (TUM) trajectory as the Oxford protocol scores it::
 
     result = evaluate_trajectory(*read_tum_poses("est.txt"), *read_tum_poses("gt.txt"), alignment="se3")
     result.ate, result.to_dict()  # ATE RMSE (m); absolute and relative error statistics
+
+The plots (`deeplo.evaluate.plots`) are imported on first use, so matplotlib loads only with them.
 """
+
+from __future__ import annotations
+
+from typing import Any
 
 from deeplo.evaluate.alignment import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
 from deeplo.evaluate.ate_rpe import RelativeErrors, ate, error_stats, position_errors, relative_errors, rotation_angle
@@ -26,7 +32,6 @@ from deeplo.evaluate.kitti_metric import (
     trajectory_distances,
     translation_error,
 )
-from deeplo.evaluate.plots import plot_errors_vs_length, plot_frame_errors, plot_relative_errors, plot_trajectories
 from deeplo.evaluate.report import (
     SequenceEvaluation,
     ate_table_csv,
@@ -95,3 +100,15 @@ __all__ = [
     "write_kitti_poses",
     "write_tum_poses",
 ]
+
+_PLOTS = ("plot_errors_vs_length", "plot_frame_errors", "plot_relative_errors", "plot_trajectories")
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _PLOTS:
+        raise AttributeError(f"module 'deeplo.evaluate' has no attribute {name!r}")
+    from deeplo.evaluate import plots
+
+    value = getattr(plots, name)
+    globals()[name] = value
+    return value
