@@ -306,13 +306,13 @@ def _spawned(target, arguments: list[tuple]) -> list:
 
 
 def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> None:
-    """`ingest_block` on the blocks at ``starts``, timed after one untimed block (imports, numba's cache)."""
-    from pipelines.ingest_kitti import ingest_block
+    """`kitti_block` on the blocks at ``starts``, timed after one untimed block (imports, numba's cache)."""
+    from deeplo.ingest.kitti import kitti_block
 
     block = layout.frames_per_block
 
     def write(start: int) -> None:
-        ingest_block("00", start, start + block, (url, paths[start:start + block], layout))
+        kitti_block("00", start, start + block, (url, paths[start:start + block], layout))
 
     write(starts[0])
     wall, cpu = time.perf_counter(), time.process_time()

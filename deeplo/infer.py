@@ -5,6 +5,7 @@ returns ``T_t_t+1`` (float64, built from the predicted translation and unit quat
 `deeplo.trajectories.chain` turns them into sensor-frame poses with the first one the identity.
 ``refine_motions`` refines each pair's motion by test-time refinement (`deeplo.refine`) from a guess.
 ``check_group`` refuses a group whose maps were made with other parameters than the model's training maps.
+``infer_groups`` writes the trajectories of store groups, from a checkpoint or a baseline, as `pipe infer` does.
 """
 
 from __future__ import annotations
@@ -107,3 +108,72 @@ def _motions(model: nn.Module, frame_t: torch.Tensor, frame_t1: torch.Tensor, de
     """The network's ``(t, q)`` of a batch as float64 4x4 motions."""
     t, q = model(frame_t.to(device, non_blocking=True), frame_t1.to(device, non_blocking=True))
     return pose_matrix(t.double(), q.double()).cpu().numpy()
+
+
+def infer_groups(
+    data: str,
+    groups: list[str],
+    out: Path,
+    checkpoint: Path | None = None,
+    baseline: str | None = None,
+    batch_size: int = 8,
+    device: str = "auto",
+    workers: int = 0,
+    allow_other_maps: bool = False,
+    raw_root: Path | None = None,
+    mirror_average: bool | None = None,
+    refine: int = 0,
+    notice: Callable[[str], object] = print,
+) -> dict[str, float | None]:
+    """Write ``out/<group>.{txt,frames.txt,tum,npy}`` for each group, from ``checkpoint`` or ``baseline``.
+
+    A group whose maps have other projection or normal parameters than the checkpoint's
+    training data is refused (before anything is written) unless ``allow_other_maps``.
+    A baseline that reads raw data reads ``raw_root/<group>/`` when given, else the source the store records.
+    ``mirror_average``: see `deeplo.checkpoint.build_model` (None: as the checkpoint was trained).
+    ``refine`` > 0: each pair's motion (the network's or the baseline's) is refined by test-time refinement of at most
+    that many Gauss-Newton iterations on the pair's own maps (`deeplo.infer.refine_motions`).
+    ``notice`` gets a line per group. Returns the network's frames/s per group (None for a baseline).
+    """
+    from tqdm import tqdm
+
+    from deeplo.baselines import run_baseline
+    from deeplo.checkpoint import build_model, load_checkpoint
+    from deeplo.geometry import relative
+    from deeplo.trajectories import chain, group_poses, write_trajectory
+
+    if (checkpoint is None) == (baseline is None):
+        raise ValueError("give exactly one of a checkpoint and a baseline")
+    if checkpoint is not None:
+        trained = load_checkpoint(checkpoint)
+        if not allow_other_maps:
+            for name in groups:
+                check_group(trained, checkpoint, data, name)
+        torch_device = resolve_device(device)
+        model = build_model(trained, mirror_average).to(torch_device)
+    speeds: dict[str, float | None] = {}
+    for name in groups:
+        group = group_poses(data, name)
+        slow = checkpoint is not None or baseline == "kiss-icp"  # the others take no time to show
+        with tqdm(total=len(group) - (checkpoint is not None), unit="frame", desc=f"infer {name}", leave=False,
+                  disable=not slow) as bar:
+            if checkpoint is not None:
+                prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
+                poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
+                how = f"{prediction.frames_per_second:.1f} frames/s on {torch_device}"
+            else:
+                source = None if raw_root is None else raw_root / name
+                poses, speeds[name], how = run_baseline(baseline, group, source, progress=bar.update), None, baseline
+                missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
+                how += f"; {missing} frames outside its data, left out" if missing else ""
+        if refine:
+            if not np.isfinite(poses).all():
+                raise ValueError(f"{data}:{name}: refining needs a pose of every frame ({how})")
+            with tqdm(total=len(poses) - 1, unit="pair", desc=f"refine {name}", leave=False) as bar:
+                motions = refine_motions(data, name, relative(poses[:-1], poses[1:]), RefineParams(iterations=refine),
+                                         progress=bar.update)
+            poses, how = poses[0] @ chain(motions), f"{how}; refined, at most {refine} iterations a pair"
+        paths = write_trajectory(out, group, poses)
+        others = ", ".join(path.name for kind, path in paths.items() if kind != "txt")
+        notice(f"infer: {name}: {len(group)} frames ({how}) -> {paths['txt']} (+ {others})")
+    return speeds

@@ -120,3 +120,15 @@ def locked(paths: list[Path], what: list[str], notice: Callable[[str], None] = p
     finally:
         for path in reversed(taken):
             release(path)
+
+
+@contextlib.contextmanager
+def group_locks(url: str, groups: list[str], notice: Callable[[str], None] = print) -> Iterator[None]:
+    """Hold ``STORE/<group>.lock`` of each group of a local store being written; object stores take no lock
+    (docs/robustness.md)."""
+    if not is_local(url):
+        yield
+        return
+    folder = Path(url.removeprefix("file://"))
+    with locked([folder / f"{group}.lock" for group in groups], [f"{url}/{group}" for group in groups], notice):
+        yield

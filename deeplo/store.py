@@ -207,6 +207,31 @@ def check_scheme(url: str) -> None:
         raise StoreError(f"{url}: {scheme}:// stores need a package that is not installed: {hint}") from None
 
 
+def check_writable(url: str) -> None:
+    """Refuse an output store path that cannot become a store: one line naming the path and why.
+
+    A `StoreError`. Local paths only (an object store answers for itself): not a file, not a non-empty folder
+    that is no zarr store, not under a file, and in a folder this user may write.
+    """
+    check_scheme(url)
+    if "://" in url.removeprefix("file://"):
+        return
+    path = Path(url.removeprefix("file://"))
+    if path.is_file():
+        raise StoreError(f"{path}: is a file, not a store folder")
+    if path.is_dir():
+        if not (path / "zarr.json").is_file() and any(p.suffix != ".lock" for p in path.iterdir()):  # a lock: a first run cut short
+            raise StoreError(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise StoreError(f"{path}: no permission to write there")
+        return
+    parent = next(p for p in path.parents if p.exists())
+    if not parent.is_dir():
+        raise StoreError(f"{path}: cannot be created, {parent} is a file")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise StoreError(f"{path}: cannot be created, no permission to write in {parent}")
+
+
 def use_storage_options(options: Mapping[str, Any], protocol: str = "s3") -> None:
     """Keyword arguments for the file system of ``protocol:// `` stores (s3fs: endpoint_url, key, secret, anon, ...),
     for this process and the processes it starts (Dask's local workers, DataLoader workers: through ``FSSPEC_S3``)."""

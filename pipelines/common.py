@@ -15,9 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-if TYPE_CHECKING:
-    from concurrent.futures import ProcessPoolExecutor
+from deeplo.errors import one_line
 
+if TYPE_CHECKING:
     from distributed import Client
 
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
@@ -197,11 +197,6 @@ def parse_names(text: str) -> list[str]:
     return names
 
 
-def slug(name: str) -> str:
-    """A method or group name as a file-name part."""
-    return re.sub(r"[^A-Za-z0-9_.-]+", "_", name).strip("_") or "method"
-
-
 def dask_options(function):
     """The ``--workers`` and ``--scheduler`` options of a Dask stage."""
     function = click.option(
@@ -246,7 +241,7 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
             yield client
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
-    # worker logs off: a failed task reaches the client as one line (`pipelines.blocks`), not as a task dump
+    # worker logs off: a failed task reaches the client as one line (`deeplo.ingest.blocks`), not as a task dump
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _workers_ignore_ctrl_c():
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD,
                                silence_logs=logging.CRITICAL)
@@ -270,15 +265,6 @@ def _workers_ignore_ctrl_c() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGINT, previous)
-
-
-def side_by_side(jobs: int) -> ProcessPoolExecutor:
-    """A pool of ``jobs`` spawned processes (fresh interpreters: no fork of this one's threads) for work that
-    runs side by side on the cores; each job must be a function its process can import."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
-
-    return ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context("spawn"))
 
 
 @contextlib.contextmanager
@@ -329,19 +315,6 @@ def storage_options(function):
     )(function)
 
 
-def one_line(error: BaseException) -> str:
-    """An error's message as one line: an OS error as ``file: reason``; for an error re-raised from a DataLoader
-    worker (torch puts the worker's traceback in the message), the original's last line without its type."""
-    if isinstance(error, OSError) and error.filename is not None and error.strerror:
-        kind = " (a file is in the way of the folder)" if isinstance(error, (FileExistsError, NotADirectoryError)) else ""
-        return f"{error.filename}: {error.strerror}{kind}"
-    text = str(error.args[0]) if isinstance(error, KeyError) and error.args else str(error)
-    lines = [line for line in text.strip().splitlines() if line.strip()]
-    if "Original Traceback" in text and lines:
-        return lines[-1].split(": ", 1)[-1]
-    return lines[0] if lines else type(error).__name__
-
-
 def one_line_errors(function: Callable) -> Callable:
     """Let a command's errors about its inputs (missing or damaged stores and groups, bad files) out as one line."""
 
@@ -353,51 +326,6 @@ def one_line_errors(function: Callable) -> Callable:
             raise click.ClickException(one_line(error)) from None
 
     return wrapper
-
-
-def writable_store(url: str) -> None:
-    """Refuse an output store path that cannot become a store: one line naming the path and why.
-
-    Local paths only (an object store answers for itself): not a file, not a non-empty folder
-    that is no zarr store, not under a file, and in a folder this user may write.
-    """
-    from deeplo.store import StoreError, check_scheme
-
-    try:
-        check_scheme(url)
-    except StoreError as error:
-        raise click.ClickException(str(error)) from None
-    if "://" in url.removeprefix("file://"):
-        return
-    path = Path(url.removeprefix("file://"))
-    if path.is_file():
-        raise click.ClickException(f"{path}: is a file, not a store folder")
-    if path.is_dir():
-        if not (path / "zarr.json").is_file() and any(p.suffix != ".lock" for p in path.iterdir()):  # a lock: a first run cut short
-            raise click.ClickException(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise click.ClickException(f"{path}: no permission to write there")
-        return
-    parent = next(p for p in path.parents if p.exists())
-    if not parent.is_dir():
-        raise click.ClickException(f"{path}: cannot be created, {parent} is a file")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise click.ClickException(f"{path}: cannot be created, no permission to write in {parent}")
-
-
-
-@contextlib.contextmanager
-def group_locks(url: str, groups: list[str]) -> Iterator[None]:
-    """Hold ``STORE/<group>.lock`` of each group of a local store being written; object stores take no lock
-    (docs/robustness.md)."""
-    from deeplo import lock
-
-    if not lock.is_local(url):
-        yield
-        return
-    folder = Path(url.removeprefix("file://"))
-    with locks([folder / f"{group}.lock" for group in groups], [f"{url}/{group}" for group in groups]):
-        yield
 
 
 @contextlib.contextmanager

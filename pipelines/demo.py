@@ -1,6 +1,6 @@
 """`pipe demo`: every stage once, on generated data, on CPU; ends with DIR/report.md.
 
-The steps (each a `pipe` command or its function, called in-process):
+The steps (each the function behind a `pipe` command, called in-process; `pipelines.report` writes the report):
 
 1. ``make-sample``: KITTI-format sequences 00 (train) and 01 (held out, another seed), RobotCar-format
    traversals 2014-05-14-13-50-20 (train) and 2014-06-25-16-22-15 (held out, another seed);
@@ -23,14 +23,19 @@ import contextlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import dataclass
 from pathlib import Path
 
 import click
 
-from deeplo.config import TrainConfig
-from pipelines import build_oxford_submaps, common, evaluate, figures, infer, ingest_kitti, make_sample
-from pipelines.make_sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE
+from deeplo.config import DEFAULT_RANGE, DEFAULT_STEP, TrainConfig
+from deeplo.names import slug
+from deeplo.processes import side_by_side
+from deeplo.synth.sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE, make_sample
+from pipelines import common, figures
+from pipelines.build_oxford_submaps import build_submaps
+from pipelines.ingest_kitti import ingest_kitti
+from pipelines.report import Report
 from pipelines.train import config_values, recipe_values
 
 RECIPE = "quick"
@@ -84,21 +89,24 @@ class Demo:
         self._step("infer", self.infer)
         self._step("evaluate", self.evaluate)
         self._step("figures", self.make_figures)
-        return self.write_report()
+        return Report(self, RECIPE, REFINE, BASELINES).write()
 
     # --- steps ---------------------------------------------------------------------------------
 
     def make_sample(self) -> None:
-        self.ctx.invoke(make_sample.command, out=self.sample, frames=self.size.train_frames,
-                        held_out_frames=self.size.held_out_frames, robotcar_length=self.size.robotcar_length_m, seed=0)
+        make_sample(self.sample, self.size.train_frames, self.size.held_out_frames, self.size.robotcar_length_m,
+                    self.size.robotcar_length_m, seed=0, notice=click.echo)
 
     def ingest_kitti(self) -> None:
-        self.ctx.invoke(ingest_kitti.command, root=self.sample / "kitti", sequences=f"{TRAIN_SEQUENCE},{HELD_OUT_SEQUENCE}",
-                        out=self.kitti, workers=2)
+        from deeplo.catalog import layout
+
+        section = common.catalog(self.ctx)["kitti"]
+        ingest_kitti(self.sample / "kitti", [TRAIN_SEQUENCE, HELD_OUT_SEQUENCE], self.kitti, layout(section), section["sensor"],
+                     workers=2)
 
     def build_oxford_submaps(self) -> None:
-        self.ctx.invoke(build_oxford_submaps.command, root=self.sample / "robotcar",
-                        traversals=f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", out=self.oxford, workers=2)
+        build_submaps(common.catalog(self.ctx)["oxford"], self.sample / "robotcar", [ROBOTCAR_TRAVERSAL, HELD_OUT_TRAVERSAL],
+                      self.oxford, workers=2)
 
     def config(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> TrainConfig:
         """`pipe train --recipe quick`'s settings for ``steps`` optimiser steps, without validation."""
@@ -112,7 +120,7 @@ class Demo:
         time than one after the other on two threads each); one progress bar over the steps they have logged."""
         from tqdm import tqdm
 
-        with common.side_by_side(len(runs)) as pool, \
+        with side_by_side(len(runs)) as pool, \
                 tqdm(total=sum(config.max_steps for config in runs.values()), unit="step", desc=" + ".join(runs)) as bar:
             futures = {name: pool.submit(train_alone, config) for name, config in runs.items()}
             while not all(future.done() for future in futures.values()):
@@ -129,6 +137,7 @@ class Demo:
 
     def infer(self) -> None:
         from deeplo.baselines import kiss_icp_available
+        from deeplo.infer import infer_groups
 
         kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
                  "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"}}
@@ -141,145 +150,32 @@ class Demo:
         for dataset, data, group, runs in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti | baselines),
                                            ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford | baselines)):
             for method, source in runs.items():
-                folder = self.predictions / dataset / evaluate.slug(method)
-                speeds = infer.infer_groups(data, [group], folder, batch_size=self.size.batch_size, **source)
+                folder = self.predictions / dataset / slug(method)
+                speeds = infer_groups(data, [group], folder, batch_size=self.size.batch_size, notice=click.echo, **source)
                 self.methods[dataset][method] = folder
                 self.speeds[dataset][method] = speeds[group]
 
     def evaluate(self) -> None:
-        from pipelines import evaluate_oxford
+        from deeplo.evaluate.methods import evaluate_methods
+        from deeplo.evaluate.traversals import evaluate_traversals
 
-        evaluate.evaluate_methods(self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3")
-        evaluate_oxford.evaluate_traversals(self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford",
-                                            alignment="se3")
+        evaluate_methods(self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3")
+        evaluate_traversals(self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford",
+                            alignment="se3")
 
     def make_figures(self) -> None:
-        self.ctx.invoke(figures.show_command, data=self.kitti, sequences=HELD_OUT_SEQUENCE, frame=self.size.held_out_frames // 2,
-                        out=self.figures / "kitti_maps.png")
-        self.ctx.invoke(figures.show_command, data=self.oxford, sequences=ROBOTCAR_TRAVERSAL, frame=0, out=self.figures / "oxford_submap.png")
-        self.ctx.invoke(figures.loss_landscape_command, data=self.kitti, sequences=HELD_OUT_SEQUENCE, pair=self.size.held_out_frames // 2,
-                        checkpoint=self.runs / "kitti-sup" / "last.pt", around="gt", extent=self.size.landscape_range,
-                        step=self.size.landscape_step, slice_points=self.size.slice_points, out=self.figures)
+        from deeplo.paper_figures import landscape_figure, maps_figure, point_map_figure
+
+        middle = self.size.held_out_frames // 2
+        click.echo(f"show: {maps_figure(self.kitti, HELD_OUT_SEQUENCE, middle, self.figures / 'kitti_maps.png')}")
+        click.echo(f"show: {maps_figure(self.oxford, ROBOTCAR_TRAVERSAL, 0, self.figures / 'oxford_submap.png')}")
+        summary, stem = landscape_figure(self.kitti, HELD_OUT_SEQUENCE, middle, self.figures, self.runs / "kitti-sup" / "last.pt",
+                                         extent=figures.per_axis(self.size.landscape_range, DEFAULT_RANGE, "--range"),
+                                         step=figures.per_axis(self.size.landscape_step, DEFAULT_STEP, "--step"),
+                                         slice_points=self.size.slice_points)
+        figures.say_landscape(summary, stem)
         prediction = self.methods["kitti"]["DeepLO (sup)"] / f"{HELD_OUT_SEQUENCE}.txt"
-        self.ctx.invoke(figures.map_command, pred=prediction, data=self.kitti, sequences=HELD_OUT_SEQUENCE, out=self.figures)
-
-    # --- report --------------------------------------------------------------------------------
-
-    def write_report(self) -> Path:
-        """``report.md``: the verdict, the tables, training, speeds, figures and step times, with links."""
-        lines = ["# deeplo demo report", "",
-                 f"Generated data (`pipe make-sample`), size `{self.size_name}` ({_fields(self.size)}); "
-                 f"total {sum(self.timings.values()):.0f} s on this machine. Training recipe `{RECIPE}` "
-                 f"(`data_catalog.yaml`), {self.size.steps} steps of batch {self.size.batch_size} per KITTI model, "
-                 f"{self.size.finetune_steps} to fine-tune on Oxford; no validation set, the models are their last weights.", ""]
-        lines += self._verdict_section() + self._oxford_verdict_section()
-        lines += self._evaluation_section("kitti", f"KITTI-format held-out sequence {HELD_OUT_SEQUENCE} (camera-0 frame)")
-        lines += self._oxford_section()
-        lines += self._training_section() + self._figures_section()
-        lines += ["## Steps", "", "| Step | Seconds |", "| --- | ---: |",
-                  *(f"| {name} | {seconds:.1f} |" for name, seconds in self.timings.items()), ""]
-        report = self.out / "report.md"
-        report.write_text("\n".join(lines))
-        return report
-
-    def _verdict_section(self) -> list[str]:
-        """Whether each DeepLO model beats the better baseline on 01, in t_rel and per-pair errors (measured here)."""
-        methods = json.loads((self.evaluations / "kitti" / "metrics.json").read_text())["methods"]
-        scores = {method: _scores(numbers["sequences"][HELD_OUT_SEQUENCE]) for method, numbers in methods.items()}
-        best = {key: min(scores[b][key] for b in BASELINES) for key in SCORES}
-        lines = ["## Does DeepLO beat the baselines on the held-out sequence?", "",
-                 f"Sequence {HELD_OUT_SEQUENCE}, another seed than the training drive; better of identity and constant velocity "
-                 "(the sequence's mean ground-truth motion) in each column.", "",
-                 "| Method | " + " | ".join(SCORES.values()) + " | Ahead of both baselines in all |",
-                 "| --- |" + " ---: |" * (len(SCORES) + 1)]
-        for method, score in scores.items():
-            ahead = "yes" if all(score[k] < best[k] for k in SCORES) else "no"
-            cells = [f"{score[k]:.3f}" for k in SCORES] + ([ahead] if method.startswith("DeepLO") else ["-"])
-            lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        lines.append("")
-        if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
-            lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
-                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 23 minutes on 2 cores), the "
-                      "budget of the held-out check in docs/results.md, where both modes are ahead of both baselines "
-                      "in both per-pair errors.", ""]
-        return lines
-
-    def _oxford_verdict_section(self) -> list[str]:
-        """Whether DeepLO-S and DeepLO-U beat the better of identity and constant velocity, and StereoVO, in ATE on the
-        held-out traversal; with the relative translation and heading errors (median per sub-trajectory length)."""
-        traversal = json.loads((self.evaluations / "oxford" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]
-        methods = traversal["methods"]
-        ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
-        best = min(ate[b] for b in BASELINES)
-        lengths = " / ".join(f"{float(length):.0f}" for length in next(iter(methods.values()))["subtraj_lengths_m"])
-        lines = [f"## Does DeepLO beat the baselines on the held-out traversal {HELD_OUT_TRAVERSAL}?", "",
-                 "ATE RMSE (m) after SE(3) alignment; relative errors: the median per sub-trajectory length "
-                 f"({lengths} m).", "",
-                 "| Method | ATE RMSE (m) | Translation error (%) | Heading error (deg) | Ahead of identity and constant "
-                 "velocity | Ahead of StereoVO |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
-        for method, numbers in methods.items():
-            medians = {metric: " / ".join(f"{errors[metric]['median']:.{digits}f}" for errors in numbers["relative_errors"].values())
-                       for metric, digits in (("trans_perc", 1), ("yaw", 2))}
-            verdict = ([("yes" if ate[method] < best else "no"), ("yes" if ate[method] < ate["StereoVO"] else "no")]
-                       if method.startswith("DeepLO") else ["-", "-"])
-            lines.append(f"| {method} | {ate[method]:.2f} | {medians['trans_perc']} | {medians['yaw']} | " + " | ".join(verdict) + " |")
-        return lines + [""]
-
-    def _evaluation_section(self, dataset: str, title: str) -> list[str]:
-        folder = self.evaluations / dataset
-        plots = sorted(folder.glob("*.png"))
-        return [
-            f"## {title}", "",
-            "KITTI devkit metric (Table I layout): t_rel in %, r_rel in deg/100 m; "
-            "nan where the sequence is shorter than the shortest segment (100 m).", "",
-            (folder / "table.md").read_text(), *([KISS_NOTE, ""] if "KISS-ICP" in self.methods[dataset] else []),
-            "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
-            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
-            f"Inference speed: {self._speeds(dataset)}.", "",
-            *(f"![{p.stem}]({self._link(p)})" for p in plots if not p.stem.startswith("frame_errors")), "",
-            "Per-frame errors: " + ", ".join(f"[{p.stem}]({self._link(p)})" for p in plots if p.stem.startswith("frame_errors")), "",
-        ]
-
-    def _oxford_section(self) -> list[str]:
-        folder = self.evaluations / "oxford"
-        return [
-            f"## RobotCar-format held-out traversal {HELD_OUT_TRAVERSAL}: Table II and Fig. 7", "",
-            f"80 m submaps; DeepLO-S and DeepLO-U are the KITTI models fine-tuned on traversal {ROBOTCAR_TRAVERSAL} "
-            "(supervised on its INS poses / unsupervised); \"+ refine\": each pair's predicted motion refined by test-time "
-            f"refinement on the pair's submaps (`pipe infer --refine {REFINE}`). StereoVO is the traversal's own `vo/vo.csv`. Metrics of the "
-            "trajectory-evaluation tutorial (Zhang & Scaramuzza), SE(3) alignment.", "",
-            (folder / "table.md").read_text(),
-            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}). Inference speed: {self._speeds('oxford')}.", "",
-            *(f"![{p.stem}]({self._link(p)})" for p in sorted(folder.glob("*.png"))), "",
-        ]
-
-    def _speeds(self, dataset: str) -> str:
-        return ", ".join(f"{m} {s:.1f} frames/s" for m, s in self.speeds[dataset].items() if s is not None)
-
-    def _training_section(self) -> list[str]:
-        lines = ["## Training", "", "| Run | Steps | Last loss (balanced) | Terms of the last logged batch |", "| --- | ---: | ---: | --- |"]
-        for run in sorted(self.runs.iterdir()):
-            records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
-            loss = next((r for r in reversed(records) if "loss" in r), {})
-            terms = ", ".join(f"{k} {loss[k]:.3f}" for k in ("t", "r", "icp", "fov") if k in loss)
-            lines.append(f"| [{run.name}]({self._link(run / 'config.json')}) | {loss.get('step', '-')} | "
-                         f"{_number(loss, 'loss', 3)} | {terms} |")
-        return lines + [""]
-
-    def _figures_section(self) -> list[str]:
-        landscape = json.loads(next(self.figures.glob("landscape_*.json")).read_text())
-        minimum = ", ".join(f"{axis} {value:+.3g}" for axis, value in landscape["minimum"].items())
-        return [
-            "## Figures", "", "Fig. 2, input maps (range-coloured vertex map, normal map as RGB):", "",
-            f"![KITTI maps]({self._link(self.figures / 'kitti_maps.png')})", "",
-            f"![Oxford submap]({self._link(self.figures / 'oxford_submap.png')})", "",
-            f"Fig. 5, unsupervised loss around the ground truth of pair {landscape['pair']}: minimum per axis at {minimum} "
-            "(m, deg) from the ground truth; the dashed marks are the identity and the supervised model's prediction.", "",
-            *(f"![loss landscape]({self._link(p)})" for p in sorted(self.figures.glob("landscape_*.png"))), "",
-            "Fig. 1, the map accumulated along the supervised model's trajectory, coloured by time "
-            f"([PLY]({self._link(next(self.figures.glob('map_*.ply')))})):", "",
-            *(f"![map]({self._link(p)})" for p in sorted(self.figures.glob("map_*.png"))), "",
-        ]
+        figures.say_point_map(point_map_figure(prediction, self.kitti, HELD_OUT_SEQUENCE, self.figures))
 
     # --- helpers -------------------------------------------------------------------------------
 
@@ -288,20 +184,6 @@ class Demo:
         started = time.perf_counter()
         function()
         self.timings[name] = time.perf_counter() - started
-
-    def _link(self, path: Path) -> str:
-        return str(Path(path).relative_to(self.out))
-
-
-KISS_NOTE = ("KISS-ICP runs as `kiss_icp_pipeline --dataloader kitti` does: its default configuration (max range "
-             "100 m, voxel 1 m, deskew on), its KITTI scan correction, and no per-point timestamps (so no deskewing).")
-SCORES = {"t_rel": "t_rel (%)", "t_pair": "per-pair t err (m)", "r_pair": "per-pair r err (deg)"}
-
-
-def _scores(numbers: dict) -> dict[str, float]:
-    """t_rel and the mean per-pair (RPE over one frame) errors of a method's numbers on one sequence."""
-    return {"t_rel": numbers["t_rel"], "t_pair": numbers["rpe"]["translation"]["mean"], "r_pair": numbers["rpe"]["rotation"]["mean"]}
-
 
 LOG = "train.log"
 
@@ -326,15 +208,6 @@ def _logged_step(run: Path) -> int:
         return 0
     steps = [json.loads(line).get("step", 0) for line in lines[-3:] if line.endswith("}")]
     return max(steps, default=0)
-
-
-def _number(record: dict, key: str, digits: int) -> str:
-    """A logged value for a table cell ("-" when it was not logged, e.g. no epoch completed)."""
-    return f"{record[key]:.{digits}f}" if key in record else "-"
-
-
-def _fields(size: DemoSize) -> str:
-    return ", ".join(f"{key} {value}" for key, value in asdict(size).items())
 
 
 @click.command("demo")

@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-import json
-import math
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -13,10 +13,10 @@ from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from pipelines import common
 
 if TYPE_CHECKING:
-    import numpy as np
+    from deeplo.paper_figures import PointMapFiles
 
 
-def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
+def per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
     """``a,b,c,d,e,f`` (one per axis) or ``t,r`` (translation m, rotation deg) -> six positive floats."""
     if text is None:
         return default
@@ -31,20 +31,12 @@ def _per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[
     return tuple(values)
 
 
-def _slices(text: str) -> list[tuple[str, str]]:
+def parse_slices(text: str) -> list[tuple[str, str]]:
+    """``dx:dy,dpitch:dyaw`` -> up to two pairs of axes."""
     pairs = [tuple(part.split(":")) for part in text.split(",") if part]
     if any(len(pair) != 2 or not set(pair) <= set(AXES) or pair[0] == pair[1] for pair in pairs) or len(pairs) > 2:
         raise click.BadParameter(f"up to two slices like dx:dy,dpitch:dyaw (axes {', '.join(AXES)})", param_hint="--slices")
     return pairs
-
-
-def _frame(data: str, group: str, row: int) -> np.ndarray:
-    """The (6, H, W) network input of a store row: vertex stacked on normal."""
-    import numpy as np
-
-    from deeplo import store
-
-    return np.concatenate(store.read_frame(data, group, row))
 
 
 @click.command("loss-landscape")
@@ -68,51 +60,16 @@ def _frame(data: str, group: str, row: int) -> np.ndarray:
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
-    import numpy as np
-
-    from deeplo import store
-    from deeplo.figures import plot_landscape
-    from deeplo.infer import predict_pair, resolve_device
-    from deeplo.landscape import loss_landscape, perturbation_grid, perturbation_of
-    from deeplo.checkpoint import load_model
-    from deeplo.trajectories import group_poses
+    from deeplo.paper_figures import landscape_figure
 
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
     data, (group,) = common.data_groups(data, sequences, single=True)
-    node = store.open_group(data, group)
-    poses = group_poses(data, group)
-    if pair + 1 >= len(poses):
-        raise click.BadParameter(f"group {group} has {len(poses)} frames; the last pair starts at {len(poses) - 2}", param_hint="--pair")
-    axis_pairs = _slices(slices)
-    candidates = {"identity": np.eye(4), "gt": poses.relative_ground_truth()[pair]}
-    if checkpoint is not None:
-        torch_device = resolve_device(device)
-        model = load_model(checkpoint, torch_device)
-        candidates["pred"] = predict_pair(model, _frame(data, group, pair), _frame(data, group, pair + 1), torch_device)
-    centre = candidates[around]
-    if not np.isfinite(centre).all():
-        raise click.ClickException(f"pair {pair} of {group} has no ground truth; use --around identity or pred")
-    perturbation, kind = perturbation_grid(_per_axis(extent, DEFAULT_RANGE, "--range"), _per_axis(step, DEFAULT_STEP, "--step"),
-                                           axis_pairs, slice_points)
-    (vertex, normal), (vertex_1,) = store.read_frame(data, group, pair), store.read_frame(data, group, pair + 1, ["vertex"])
-    landscape = loss_landscape(vertex, normal, vertex_1, centre,
-                               store.read_layout(node).projection, perturbation, kind, max_distance=max_distance)
-    marks = {name: perturbation_of(pose, centre) for name, pose in candidates.items()
-             if name != around and np.isfinite(pose).all()}
-    out.mkdir(parents=True, exist_ok=True)
-    stem = out / f"landscape_{group}_{pair:06d}"
-    landscape.write_csv(stem.with_suffix(".csv"))
-    plot_landscape(stem.with_suffix(".png"), landscape, axis_pairs, marks,
-                   title=f"Unsupervised loss around the {around} pose, {group} pair {pair}-{pair + 1}")
-    summary = {
-        "group": group, "pair": pair, "around": around, "centre": centre.tolist(),
-        "minimum": landscape.minima(), "marks": {name: dict(zip(AXES, mark.tolist())) for name, mark in marks.items()},
-        "evaluations": len(perturbation),
-    }
-    stem.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
-    minimum = ", ".join(f"{axis} {value:+.3g}" for axis, value in summary["minimum"].items())
-    click.echo(f"loss-landscape: {len(perturbation)} poses; minimum per axis (m, deg): {minimum}; {stem}.png/.csv/.json")
+    with figure_arguments():
+        summary, stem = landscape_figure(data, group, pair, out, checkpoint, around, per_axis(extent, DEFAULT_RANGE, "--range"),
+                                         per_axis(step, DEFAULT_STEP, "--step"), parse_slices(slices), slice_points,
+                                         max_distance, device)
+    say_landscape(summary, stem)
 
 
 @click.command("show")
@@ -122,16 +79,11 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
 @common.one_line_errors
 def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
-    data, (group,) = common.data_groups(data, sequences, single=True)
-    from deeplo import store
-    from deeplo.figures import plot_maps
+    from deeplo.paper_figures import maps_figure
 
-    node = store.open_group(data, group)
-    if frame >= node["vertex"].shape[0]:
-        raise click.BadParameter(f"group {group} has {node['vertex'].shape[0]} frames", param_hint="--frame")
-    out.parent.mkdir(parents=True, exist_ok=True)
-    plot_maps(out, *store.read_frame(data, group, frame), title=f"{group}, frame {frame}")
-    click.echo(f"show: {out}")
+    data, (group,) = common.data_groups(data, sequences, single=True)
+    with figure_arguments():
+        click.echo(f"show: {maps_figure(data, group, frame, out)}")
 
 
 @click.command("map")
@@ -147,26 +99,32 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
 def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
                 out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
-    import numpy as np
+    from deeplo.paper_figures import point_map_figure
 
     data, (group,) = common.data_groups(data, sequences, single=True)
-    from deeplo import store
-    from deeplo.figures import plot_point_map
-    from deeplo.pointmap import accumulate, time_colours, write_ply
-    from deeplo.trajectories import group_poses, read_trajectory
+    say_point_map(point_map_figure(pred, data, group, out, every, voxel, max_points))
 
-    pred = pred / f"{group}.txt" if pred.is_dir() else pred
-    poses, rows = read_trajectory(pred, group_poses(data, group))
-    every = every or max(1, math.ceil(len(rows) / 200))
-    world = np.full((int(rows.max()) + 1, 4, 4), np.nan)
-    world[rows] = np.linalg.inv(poses[0]) @ poses
-    scans = ((int(row), store.read_frame(data, group, int(row), ["vertex"])[0]) for row in rows[::every])
-    point_map = accumulate(scans, world, voxel, max_points)
-    colours = time_colours(point_map.time)
-    out.mkdir(parents=True, exist_ok=True)
-    ply = write_ply(out / f"map_{group}.ply", point_map.points, colours)
-    png = plot_point_map(out / f"map_{group}.png", point_map, colours, world[rows, :3, 3], title=f"{pred.parent.name}/{pred.name} on {group}")
-    click.echo(f"map: {len(point_map.points)} points from {len(rows[::every])} scans: {ply}, {png}")
+
+def say_landscape(summary: dict, stem: Path) -> None:
+    """The line of a loss landscape written (`deeplo.paper_figures.landscape_figure`)."""
+    minimum = ", ".join(f"{axis} {value:+.3g}" for axis, value in summary["minimum"].items())
+    click.echo(f"loss-landscape: {summary['evaluations']} poses; minimum per axis (m, deg): {minimum}; {stem}.png/.csv/.json")
+
+
+def say_point_map(files: PointMapFiles) -> None:
+    """The line of a point map written (`deeplo.paper_figures.point_map_figure`)."""
+    click.echo(f"map: {files.points} points from {files.scans} scans: {files.ply}, {files.png}")
+
+
+@contextlib.contextmanager
+def figure_arguments() -> Iterator[None]:
+    """A figure's argument out of its group's range as the usage error of its option."""
+    from deeplo.paper_figures import FigureArgumentError
+
+    try:
+        yield
+    except FigureArgumentError as error:
+        raise click.BadParameter(str(error), param_hint=error.param) from None
 
 
 commands = (loss_landscape_command, show_command, map_command)

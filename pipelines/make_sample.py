@@ -2,32 +2,12 @@
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import click
 
+from deeplo.synth.sample import HELD_OUT_TRAVERSAL, SENSOR_NAMES, make_sample
 from pipelines import common
-
-TRAIN_SEQUENCE, HELD_OUT_SEQUENCE = "00", "01"
-ROBOTCAR_TRAVERSAL = "2014-05-14-13-50-20"  # named as the paper's first test traversal (Alternate)
-HELD_OUT_TRAVERSAL = "2014-06-25-16-22-15"  # another seed, never trained on: named as the paper's Short test traversal
-SENSOR_NAMES = ("ideal", "kitti")  # deeplo.synth.kitti.SENSORS, named here so the CLI starts without importing it
-
-
-def _progress(description: str, total: int | None = None, position: int | None = None):
-    """A wrapper that shows a progress bar over an iterable of frames (on line ``position`` of several)."""
-    from tqdm import tqdm
-
-    return lambda frames: tqdm(frames, total=total, unit="scans", desc=description, position=position)
-
-
-def _write_kitti(root: Path, sequence: str, count: int, seed: int, position: int, sensor: str) -> None:
-    """One KITTI-format sequence, in a process of its own (a spawned one; a function it can import)."""
-    from deeplo.synth.kitti import SENSORS, write_kitti_sequence
-
-    write_kitti_sequence(root, sequence, n_frames=count, seed=seed, progress=_progress(f"kitti {sequence}", count, position),
-                         sensor=SENSORS[sensor])
 
 
 @click.command("make-sample")
@@ -48,30 +28,9 @@ def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_f
     """Write synthetic streets in KITTI format, DIR/kitti/{sequences,poses} (00 to train, 01 held out), and
     in RobotCar format, DIR/robotcar/<datetime>/ (lms_front scans, gps/ins.csv, vo/vo.csv): 2014-05-14-13-50-20
     and the held-out 2014-06-25-16-22-15."""
-    from deeplo.synth.robotcar import write_robotcar_traversal
-
     section = common.catalog(ctx)["sample"]
-    out = out or Path(section["out"])
     frames = frames or section["kitti_frames"]
-    seed = section["seed"] if seed is None else seed
-    held_out_frames = frames // 2 if held_out_frames is None else held_out_frames
     robotcar_length = section["robotcar_length_m"] if robotcar_length is None else robotcar_length
-    held_out_robotcar_length = robotcar_length if held_out_robotcar_length is None else held_out_robotcar_length
-    root = out / "kitti"
-    plan = [(sequence, count, sequence_seed) for sequence, count, sequence_seed in
-            ((TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1)) if count >= 2]
-    started = time.perf_counter()
-    with common.side_by_side(len(plan)) as pool:
-        for done in [pool.submit(_write_kitti, root, *sequence, position, sensor) for position, sequence in enumerate(plan)]:
-            done.result()
-    click.echo(f"make-sample: KITTI-format sequences {TRAIN_SEQUENCE} ({frames} scans) and {HELD_OUT_SEQUENCE} "
-               f"({held_out_frames} scans) in {root} ({time.perf_counter() - started:.1f} s)")
-    for name, length, traversal_seed in ((ROBOTCAR_TRAVERSAL, robotcar_length, seed),
-                                         (HELD_OUT_TRAVERSAL, held_out_robotcar_length, seed + 1)):
-        if length <= 0:
-            continue
-        started = time.perf_counter()
-        traversal = write_robotcar_traversal(out / "robotcar", name, seed=traversal_seed, length_m=length,
-                                             progress=_progress(f"robotcar {name}"))
-        click.echo(f"make-sample: RobotCar-format traversal ({length:g} m, {len(traversal.scan_times)} lms_front "
-                   f"scans, stereo VO) in {traversal.path} ({time.perf_counter() - started:.1f} s)")
+    make_sample(out or Path(section["out"]), frames, frames // 2 if held_out_frames is None else held_out_frames,
+                robotcar_length, robotcar_length if held_out_robotcar_length is None else held_out_robotcar_length,
+                section["seed"] if seed is None else seed, sensor, notice=click.echo)

@@ -26,7 +26,7 @@ from deeplo.store import FrameTable, open_group, open_store, read_layout
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 from pipelines.common import parse_sequences
-from pipelines.ingest_kitti import ingest_block
+from deeplo.ingest.kitti import kitti_block as ingest_block
 
 from conftest import REPO_CATALOG, changed_catalog
 

@@ -27,7 +27,7 @@ from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_
 from deeplo.synth import robotcar as synth
 from deeplo.synth.trajectory import SENSOR_HEIGHT
 from deeplo.trajectories import group_poses
-from pipelines.build_oxford_submaps import plan_traversal
+from deeplo.ingest.oxford import plan_traversal
 from pipelines.cli import main
 
 from conftest import REPO_CATALOG, changed_catalog

@@ -10,7 +10,7 @@ from pathlib import Path
 from click.testing import CliRunner
 
 from pipelines.cli import main
-from pipelines.make_sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
+from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 NAMES = {"TRAIN": "00", "LONG": ROBOTCAR_TRAVERSAL, "TESTS": HELD_OUT_TRAVERSAL}  # the generated sample's

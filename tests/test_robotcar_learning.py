@@ -14,7 +14,7 @@ import pytest
 from click.testing import CliRunner
 
 from pipelines.cli import main
-from pipelines.make_sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
+from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 
 def pipe(*args) -> None:

@@ -13,7 +13,7 @@ from deeplo.geometry import euler_from_pose
 from deeplo.synth import scene as sc
 from deeplo.synth.kitti import SENSORS, Sensor, simulate_hdl64, velo_to_cam0, write_kitti_sequence
 from deeplo.synth.trajectory import SENSOR_HEIGHT, vehicle_path
-from pipelines.make_sample import SENSOR_NAMES
+from deeplo.synth.sample import SENSOR_NAMES
 
 
 @pytest.fixture(scope="module")

@@ -18,10 +18,10 @@ from distributed import Client, as_completed
 from tqdm import tqdm
 
 from deeplo import store
+from deeplo.errors import one_line
 from deeplo.faults import stop_point
 from deeplo.scan_maps import maps_with_stats
 from deeplo.store import GroupLayout
-from pipelines.common import one_line
 
 
 @dataclass

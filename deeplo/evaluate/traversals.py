@@ -1,4 +1,4 @@
-"""`pipe evaluate --protocol oxford`: the paper's Oxford RobotCar evaluation, the tutorial's metrics
+"""The Oxford protocol (`pipe evaluate --protocol oxford`): the paper's Oxford RobotCar evaluation, the tutorial's metrics
 (`deeplo.evaluate.rpg`) of every method on every traversal: Table II, every statistic and Fig. 7's plots.
 
 Per traversal ``<name>``, the ground truth is a TUM file, a folder holding ``<name>.tum``, or a store:
@@ -34,7 +34,7 @@ from deeplo.evaluate import (
     read_tum_poses,
 )
 from deeplo.trajectories import group_poses
-from pipelines.common import slug
+from deeplo.names import slug
 
 
 @dataclass(frozen=True)

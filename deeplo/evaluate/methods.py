@@ -1,0 +1,193 @@
+"""The KITTI protocol: predicted trajectories against ground truth: Table I, numbers (JSON) and PNG plots.
+
+The Oxford protocol (Table II and Fig. 7) is `deeplo.evaluate.traversals`. Ground truth is a KITTI ``poses`` folder (``<seq>.txt``, camera 0) or a store, whose ``pose``
+arrays are converted to the frame the trajectories are written in (`deeplo.trajectories`):
+camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
+
+- ``table.md`` / ``table.csv``: the paper's Table I (method rows; per sequence and over all
+  sequences pooled, t_rel in % and r_rel in deg/100 m, the KITTI devkit metric);
+- ``ate_rpe.md``: ATE (RMSE) and RPE (consecutive frames and over ``--rpe-delta`` metres; mean and RMSE);
+- ``metrics.json``: every number, per method and sequence;
+- ``trajectories_<seq>.png``, ``errors_vs_length_<seq>.png``, ``errors_vs_length.png`` (pooled)
+  and ``frame_errors_<seq>_<method>.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from deeplo.names import slug
+
+if TYPE_CHECKING:
+    import numpy as np
+
+    from deeplo.evaluate import SequenceEvaluation
+
+OVERALL = "overall"
+
+
+def ground_truth(gt: str, sequence: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """Output-frame ground-truth poses of a sequence, their frame numbers, and the top-view plane."""
+    import numpy as np
+
+    from deeplo.evaluate import read_kitti_poses
+    from deeplo.trajectories import group_poses
+
+    path = Path(gt) / f"{sequence}.txt"
+    if path.is_file():
+        poses, frames = read_kitti_poses(path)
+        return poses, frames, "xz"
+    group = group_poses(gt, sequence)
+    missing = int((~np.isfinite(group.ground_truth).all(axis=(1, 2))).sum())
+    if missing:
+        raise ValueError(f"{gt}/{sequence}: {missing} frames have no ground truth")
+    return group.to_output(group.ground_truth), group.source_index, group.plane
+
+
+def evaluate_methods(
+    predictions: Mapping[str, Path],
+    gt: str,
+    sequences: Sequence[str],
+    out: Path,
+    alignment: str = "se3",
+    rpe_delta: float = 10.0,
+    allow_partial: bool = False,
+) -> dict:
+    """Evaluate each method's ``<folder>/<seq>.txt``, write tables, JSON and plots to ``out``; return the JSON dict.
+
+    A prediction must have a pose for every ground-truth frame and no other (ValueError naming both counts);
+    ``allow_partial`` scores the frames they share instead, and the tables say so.
+    """
+    from deeplo.evaluate import (SegmentErrors, evaluate_sequence, plot_errors_vs_length, read_kitti_poses, table_csv,
+                                 table_markdown, table_row)
+    from deeplo.trajectories import frame_rows
+
+    out.mkdir(parents=True, exist_ok=True)
+    evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}
+    partial: dict[str, dict[str, str]] = {method: {} for method in predictions}
+    for sequence in sequences:
+        reference, reference_frames, plane = ground_truth(gt, sequence)
+        for method, folder in predictions.items():
+            path = folder / f"{sequence}.txt"
+            prediction, frames = read_kitti_poses(path)
+            prediction, frames, note = _common_frames(path, prediction, frames, reference_frames, f"{gt}/{sequence}", allow_partial)
+            if note:
+                partial[method][sequence] = note
+            rows = frame_rows(reference_frames, frames, str(path))
+            try:
+                evaluations[method][sequence] = evaluate_sequence(reference, prediction, rows, alignment)
+            except ValueError as error:
+                raise ValueError(f"{path}: {error}") from None
+        _plot_sequence(out, sequence, plane, {m: e[sequence] for m, e in evaluations.items()})
+    plot_errors_vs_length(
+        out / "errors_vs_length.png",
+        {m: SegmentErrors.concatenate(e.segments for e in by_sequence.values()) for m, by_sequence in evaluations.items()},
+        title=f"Sequences {', '.join(sequences)}",
+    )
+    rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
+    columns = [*sequences, OVERALL]
+    notes = "".join(f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
+                    for method, by_sequence in partial.items() for sequence, note in by_sequence.items())
+    (out / "table.md").write_text(table_markdown(rows, columns) + notes)
+    (out / "table.csv").write_text(table_csv(rows, columns))
+    numbers = {
+        "ground_truth": str(gt),
+        "alignment": alignment,
+        "rpe_delta_m": rpe_delta,
+        "methods": {
+            method: {
+                "prediction": str(predictions[method]),
+                "sequences": {s: {**_numbers(e, rpe_delta), "partial": partial[method].get(s)} for s, e in by_sequence.items()},
+                OVERALL: _pooled(by_sequence.values()),
+            }
+            for method, by_sequence in evaluations.items()
+        },
+    }
+    (out / "ate_rpe.md").write_text(ate_rpe_markdown(numbers, sequences))
+    (out / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    return numbers
+
+
+def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, reference_frames: np.ndarray, reference: str,
+                   allow_partial: bool) -> tuple[np.ndarray, np.ndarray, str | None]:
+    """The prediction's poses and frames when they are the ground truth's; with ``allow_partial`` those they share,
+    and a note saying how many of how many. Else a ValueError naming both counts."""
+    import numpy as np
+
+    from deeplo.evaluate.trajectory_io import frames_path
+
+    shared = np.isin(frames, reference_frames)
+    if len(frames) == len(reference_frames) and shared.all():
+        return prediction, frames, None
+    if allow_partial and not frames_path(path).is_file() and np.array_equal(frames, np.arange(len(frames))):
+        raise ValueError(f"{path}: {len(frames)} poses for the {len(reference_frames)} frames of {reference}, and no "
+                         f"{frames_path(path).name} beside it saying which frames they are: refused (a trajectory "
+                         "without its frame list, or cut short)")
+    if not allow_partial:
+        raise ValueError(f"{path}: {len(frames)} poses, but the ground truth {reference} has {len(reference_frames)} frames "
+                         f"({int(shared.sum())} shared); --allow-partial scores the shared frames only")
+    if shared.sum() < 2:
+        raise ValueError(f"{path}: {int(shared.sum())} of its {len(frames)} frames are ground-truth frames of {reference}; "
+                         "scoring needs 2 or more")
+    return prediction[shared], frames[shared], f"{int(shared.sum())} of {len(reference_frames)} ground-truth frames scored"
+
+
+def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
+    """ATE RMSE and RPE (mean / RMSE) per method and sequence, as Markdown."""
+    delta = f"{numbers['rpe_delta_m']:g} m"
+    header = ["Method", "Seq", "ATE RMSE (m)", "RPE 1 frame t mean / RMSE (m)", "RPE 1 frame r mean / RMSE (deg)",
+              f"RPE {delta} t mean / RMSE (m)", f"RPE {delta} r mean / RMSE (deg)"]
+    lines = [header, ["---", "---"] + ["---:"] * (len(header) - 2)]
+    for method, entry in numbers["methods"].items():
+        for sequence in sequences:
+            n = entry["sequences"][sequence]
+            pairs = [n["rpe"]["translation"], n["rpe"]["rotation"], n["rpe_distance"]["translation"], n["rpe_distance"]["rotation"]]
+            lines.append([method, sequence, f"{n['ate']['rmse']:.4f}", *(f"{p['mean']:.4f} / {p['rmse']:.4f}" for p in pairs)])
+    return "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
+
+
+def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
+    """The evaluation's numbers plus the RPE over ``rpe_delta`` metres of path."""
+    from deeplo.evaluate import error_stats, relative_errors
+
+    over_distance = relative_errors(evaluation.ground_truth, evaluation.prediction, rpe_delta, unit="m")
+    return {
+        **evaluation.to_dict(),
+        "rpe_distance": {
+            "delta_m": rpe_delta,
+            "pairs": len(over_distance.first),
+            "translation": error_stats(over_distance.translation),
+            "rotation": error_stats(over_distance.rotation),
+        },
+    }
+
+
+def _pooled(evaluations) -> dict:
+    """The devkit's overall numbers: all segments of all sequences pooled."""
+    from deeplo.evaluate import SegmentErrors
+
+    pooled = SegmentErrors.concatenate(e.segments for e in evaluations)
+    return {"t_rel": pooled.t_rel, "r_rel": pooled.r_rel, "segments": len(pooled)}
+
+
+def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[str, SequenceEvaluation]) -> None:
+    """Top view, error vs length, and per-frame errors of one sequence."""
+    from deeplo.evaluate import plot_errors_vs_length, plot_frame_errors, plot_trajectories
+
+    reference = next(iter(evaluations.values())).ground_truth
+    plot_trajectories(out / f"trajectories_{sequence}.png", reference,
+                      {m: e.prediction for m, e in evaluations.items()}, plane=plane, title=f"Sequence {sequence}")
+    plot_errors_vs_length(out / f"errors_vs_length_{sequence}.png", {m: e.segments for m, e in evaluations.items()},
+                          title=f"Sequence {sequence}")
+    for method, e in evaluations.items():
+        starts = e.frames[e.rpe.first]
+        plot_frame_errors(
+            out / f"frame_errors_{sequence}_{slug(method)}.png",
+            {"Position error (m)": (e.frames, e.position_errors),
+             "RPE translation (m)": (starts, e.rpe.translation),
+             "RPE rotation (deg)": (starts, e.rpe.rotation)},
+            title=f"{method}, sequence {sequence}",
+        )
