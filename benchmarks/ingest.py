@@ -117,7 +117,7 @@ def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
     from deeplo.projection import project
     from deeplo.store import FrameTable
 
-    layout = catalog_layout(load_catalog(Path(store.__file__).parents[1] / "data_catalog.yaml")["kitti"])  # the code's own
+    layout = catalog_layout(load_catalog(Path(store.__file__).parents[2] / "data_catalog.yaml")["kitti"])  # the code's own
     sequence = kitti.open_sequence(root, "00")
     n = layout.frames_per_block * max(1, frames // layout.frames_per_block)
     url = str(work / f"stages-{os.getpid()}.zarr")

@@ -10,6 +10,7 @@ from click.testing import CliRunner
 from deeplo.baselines import kiss_icp_available
 from pipelines import demo
 from pipelines.cli import main
+from pipelines.report import KISS_NOTE
 
 if demo.command.name not in main.commands:  # until pipelines/cli.py registers it
     main.add_command(demo.command)
@@ -40,4 +41,4 @@ def test_small_demo_writes_the_report(tmp_path):
                    "evaluation/oxford/trajectories_2014-06-25-16-22-15.png", "evaluation/oxford/relative_errors_2014-06-25-16-22-15.png"):
         assert figure in links
     assert any(link.startswith("figures/landscape_01_") and link.endswith(".png") for link in links)
-    assert (demo.KISS_NOTE in report) == kiss_icp_available()  # how the KISS-ICP reference ran, where it ran
+    assert (KISS_NOTE in report) == kiss_icp_available()  # how the KISS-ICP reference ran, where it ran

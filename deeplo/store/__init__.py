@@ -1,0 +1,50 @@
+"""The Zarr (v3) store of vertex and normal maps: one group per sequence or traversal.
+
+Per group, along a first axis of N frames: ``vertex`` (N, 3, H, W) float32, ``normal``
+(N, 3, H, W) float16 (quantized codec) or float32 (lossless), ``pose`` (N, 4, 4) float64 ``T_world_sensor`` (NaN without ground truth),
+``timestamp`` (N,) float64 seconds, ``source_index`` (N,) int64 and ``done`` (N,)
+bool. Maps have one frame per chunk (the unit a reader fetches, in about a
+millisecond). Workers write blocks of ``frames_per_block`` frames; with
+``sharded`` a block is one shard file (fewer, larger objects for object stores).
+
+``done`` is written last for each block, which makes a stage resumable: a block
+is either fully written and marked, or rewritten on the next run. ``occupied`` (N,) int32
+counts each frame's filled pixels, so empty and near-empty frames are known.
+
+Integrity is checked, not assumed: map chunks end in a crc32c checksum (zarr v3's
+``crc32c`` codec), every map chunk of a done frame is written (zeros too), and
+`damaged_frames` finds done frames whose chunks are missing or do not decode. The group
+records a digest of the raw inputs it was built from (``inputs``), so a changed input is noticed.
+
+The parts: `layout` (arrays, codecs, errors), `access` (opening by path or fsspec URL), `lifecycle` (create or
+resume, write blocks, consolidate), `integrity` (damaged frames), `chunks` (the direct chunk path of local
+stores) and `fast` (the zarrs switch).
+"""
+
+from __future__ import annotations
+
+from deeplo.store.layout import (
+    DAMAGED, GROUP_ARRAYS, LOSSLESS_LIMIT, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, PARAMETER_KEYS,
+    SPARSE_SHARE, Damage, DamagedChunk, FrameTable, GroupLayout, MapCodec, StoreError, StoreMismatchError, jsonable,
+    read_layout, source_digest,
+)
+from deeplo.store.access import (
+    EXTRAS, check_group, check_scheme, check_writable, open_group, open_store, partial_group, stage_group,
+    stored_bytes, use_storage_options,
+)
+from deeplo.store.fast import FAST_PIPELINE, fast_codecs
+from deeplo.store.lifecycle import finalize, input_digest, pending_blocks, prepare_group, write_block
+from deeplo.store.integrity import (
+    chunk_error, damage_text, damaged_frames, decode_problem, missing_chunks, read_frame, sparse, sparse_frames,
+)
+from deeplo.store.chunks import SHUFFLES, FrameChunks
+
+__all__ = [
+    "DAMAGED", "Damage", "DamagedChunk", "EXTRAS", "FAST_PIPELINE", "FrameChunks", "FrameTable", "GROUP_ARRAYS",
+    "GroupLayout", "LOSSLESS_LIMIT", "MAP_ARRAYS", "MARKER_KEYS", "MAX_FRAMES", "MAX_PIXELS", "MapCodec",
+    "PARAMETER_KEYS", "SHUFFLES", "SPARSE_SHARE", "StoreError", "StoreMismatchError", "check_group", "check_scheme",
+    "check_writable", "chunk_error", "damage_text", "damaged_frames", "decode_problem", "fast_codecs", "finalize",
+    "input_digest", "jsonable", "missing_chunks", "open_group", "open_store", "partial_group", "pending_blocks",
+    "prepare_group", "read_frame", "read_layout", "source_digest", "sparse", "sparse_frames", "stage_group",
+    "stored_bytes", "use_storage_options", "write_block",
+]
