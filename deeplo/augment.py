@@ -29,6 +29,7 @@ from torch import Tensor, nn
 
 from deeplo.config import Augmentation
 from deeplo.projection import ProjectionParams
+from deeplo.rotations import invert, yaw_matrix
 
 
 def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Augmentation,
@@ -87,30 +88,12 @@ class MirrorAverage(nn.Module):
         return (t + t_mirrored) / 2, nn.functional.normalize(q + q_mirrored, dim=-1)
 
 
-def invert(pose: Tensor) -> Tensor:
-    """Inverse of (B, 4, 4) rigid poses."""
-    rotation = pose[:, :3, :3].transpose(1, 2)
-    inverse = torch.zeros_like(pose)
-    inverse[:, :3, :3] = rotation
-    inverse[:, :3, 3] = -(rotation @ pose[:, :3, 3:]).squeeze(-1)
-    inverse[:, 3, 3] = 1.0
-    return inverse
-
-
 def column_turns(limit_deg: float, params: ProjectionParams, n: int, generator: torch.Generator,
                  like: Tensor) -> tuple[Tensor, Tensor]:
     """``n`` column shifts uniform in +-``limit_deg`` (whole pixels) and their (n, 4, 4) turns about z, as ``like``."""
     limit = int(limit_deg / params.res_h)
     shift = torch.randint(-limit, limit + 1, (n,), generator=generator).to(like.device)
     return shift, yaw_matrix(-shift.to(like.dtype) * math.radians(params.res_h))  # +k columns = -k pixels of azimuth
-
-
-def yaw_matrix(angle: Tensor) -> Tensor:
-    """(B, 4, 4) rotations about z by ``angle`` (B,) radians."""
-    c, s = torch.cos(angle), torch.sin(angle)
-    turn = torch.eye(4, dtype=angle.dtype, device=angle.device).repeat(len(angle), 1, 1)
-    turn[:, 0, 0], turn[:, 0, 1], turn[:, 1, 0], turn[:, 1, 1] = c, -s, s, c
-    return turn
 
 
 def mirror_frames(frames: Tensor) -> Tensor:

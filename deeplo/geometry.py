@@ -59,3 +59,18 @@ def relative(pose_t: np.ndarray, pose_t1: np.ndarray) -> np.ndarray:
 def transform_points(pose: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Apply a 4x4 pose to an (N, 3) point array."""
     return points @ pose[:3, :3].T + pose[:3, 3]
+
+
+def twist_exp(xi: np.ndarray) -> np.ndarray:
+    """The 4x4 ``exp(xi)`` of a twist ``xi = (rho, phi)`` (Rodrigues; SE(3)'s left Jacobian on ``rho``)."""
+    rho, phi = xi[:3], xi[3:]
+    angle = float(np.linalg.norm(phi))
+    skew = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
+    if angle < 1e-9:
+        a, b, c = 1.0, 0.5, 1.0 / 6.0
+    else:
+        a, b, c = np.sin(angle) / angle, (1 - np.cos(angle)) / angle**2, (angle - np.sin(angle)) / angle**3
+    pose = np.eye(4)
+    pose[:3, :3] = np.eye(3) + a * skew + b * skew @ skew
+    pose[:3, 3] = (np.eye(3) + b * skew + c * skew @ skew) @ rho
+    return pose

@@ -23,9 +23,9 @@ from torch.utils.data import DataLoader
 
 from deeplo import store
 from deeplo.data import FramePairs
-from deeplo.losses import pose_matrix
-from deeplo.refine import RefineParams, refine
 from deeplo.checkpoint import check_maps
+from deeplo.refine import RefineParams, refine
+from deeplo.rotations import pose_matrix
 
 
 @dataclass(frozen=True)

@@ -48,7 +48,8 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from deeplo.augment import roll_columns, rotate_frames, yaw_matrix
+from deeplo.augment import roll_columns, rotate_frames
+from deeplo.rotations import then_turn, yaw_matrix
 from deeplo.config import ModelConfig
 
 
@@ -226,13 +227,6 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
             matches = matches * ((range_t > far) * azimuth.cos().square())[:, None]
         score = matches.sum(dim=(2, 3))
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
-
-
-def then_turn(q: Tensor, angle: Tensor) -> Tensor:
-    """Unit quaternions (B, 4, wxyz) of ``R(q) Rz(angle)``: the turn about z applied first."""
-    cos, sin = torch.cos(angle / 2), torch.sin(angle / 2)
-    w, x, y, z = q.unbind(-1)
-    return torch.stack([w * cos - z * sin, x * cos + y * sin, y * cos - x * sin, z * cos + w * sin], dim=-1)
 
 
 def _range(frame: Tensor) -> Tensor:

@@ -40,6 +40,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from deeplo.geometry import twist_exp
 from deeplo.projection import ProjectionParams, _constants, _pixel
 
 
@@ -96,7 +97,7 @@ def refine(
             iteration += 1
             if step is None:
                 break
-            pose = _exp(step) @ pose
+            pose = twist_exp(step) @ pose
             if gate <= params.max_distance and np.abs(step).max() < params.tolerance:
                 break
     return pose, iteration
@@ -171,18 +172,3 @@ def _accumulate(points, rotation, translation, vertex, normal, half_fov_h, fov_u
             sums[21 + a] += weight * jacobian[a] * residual
         sums[27] += 1.0
     return sums
-
-
-def _exp(xi: np.ndarray) -> np.ndarray:
-    """The 4x4 ``exp(xi)`` of a twist ``xi = (rho, phi)`` (Rodrigues; SE(3)'s left Jacobian on ``rho``)."""
-    rho, phi = xi[:3], xi[3:]
-    angle = float(np.linalg.norm(phi))
-    skew = np.array([[0.0, -phi[2], phi[1]], [phi[2], 0.0, -phi[0]], [-phi[1], phi[0], 0.0]])
-    if angle < 1e-9:
-        a, b, c = 1.0, 0.5, 1.0 / 6.0
-    else:
-        a, b, c = np.sin(angle) / angle, (1 - np.cos(angle)) / angle**2, (angle - np.sin(angle)) / angle**3
-    pose = np.eye(4)
-    pose[:3, :3] = np.eye(3) + a * skew + b * skew @ skew
-    pose[:3, 3] = (np.eye(3) + b * skew + c * skew @ skew) @ rho
-    return pose

@@ -51,9 +51,10 @@ from deeplo.augment import augment
 from deeplo.config import TrainConfig
 from deeplo.data import Batches, FramePairs
 from deeplo.faults import stop_point
-from deeplo.losses import LossBalance, pose_matrix, supervised_terms, unsupervised_terms
+from deeplo.losses import LossBalance, supervised_terms, unsupervised_terms
 from deeplo.model import DeepLO
 from deeplo.projection import ProjectionParams
+from deeplo.rotations import pose_matrix
 from deeplo.run_config import check_checkpoint_run, check_same_run
 from deeplo.run_log import RunLog
 from deeplo.validation import evaluate

@@ -9,8 +9,8 @@ from torch.utils.data import DataLoader
 
 from deeplo.data import Batches, FramePairs
 from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
-from deeplo.losses import pose_matrix
 from deeplo.model import DeepLO
+from deeplo.rotations import pose_matrix
 from deeplo.trajectories import chain
 
 

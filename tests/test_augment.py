@@ -6,16 +6,16 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.augment import (Augmentation, MirrorAverage, augment, invert, mirror_frames, roll_columns, rotate_frames, scale_frames,
-                            yaw_matrix)
+from deeplo.augment import Augmentation, MirrorAverage, augment, mirror_frames, roll_columns, rotate_frames, scale_frames
 from deeplo.config import ModelConfig
 from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.formats.kitti import read_scan
 from deeplo.geometry import pose_from_euler
-from deeplo.losses import pose_matrix, unsupervised_terms
+from deeplo.losses import unsupervised_terms
 from deeplo.model import DeepLO
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
+from deeplo.rotations import invert, pose_matrix, yaw_matrix
 
 KITTI = ProjectionParams()
 

@@ -10,20 +10,11 @@ from scipy.spatial.transform import Rotation
 
 from deeplo.formats.kitti import read_scan
 from deeplo.geometry import make_pose, pose_from_euler
-from deeplo.losses import (
-    LossBalance,
-    euler_to_matrix,
-    matrix_to_euler,
-    matrix_to_quaternion,
-    pixel_coordinates,
-    pose_matrix,
-    quaternion_to_matrix,
-    supervised_terms,
-    unsupervised_terms,
-)
+from deeplo.losses import LossBalance, pixel_coordinates, supervised_terms, unsupervised_terms
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
 from deeplo.projection import pixel_coordinates as numpy_pixel_coordinates
+from deeplo.rotations import euler_to_matrix, matrix_to_euler, matrix_to_quaternion, pose_matrix, quaternion_to_matrix
 
 KITTI = ProjectionParams()
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")

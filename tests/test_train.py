@@ -25,11 +25,12 @@ from deeplo.data import FramePairs
 from deeplo.augment import MirrorAverage
 from deeplo.config import Augmentation
 from deeplo.geometry import pose_from_euler, relative
-from deeplo.losses import pose_matrix, unsupervised_terms
+from deeplo.losses import unsupervised_terms
 from deeplo.scan_maps import maps
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
+from deeplo.rotations import pose_matrix
 from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
