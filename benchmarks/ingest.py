@@ -208,7 +208,7 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
 
 IDLE_CLUSTER = """
 import sys, time, psutil
-from pipelines.common import dask_client
+from pipelines.cluster import dask_client
 
 def tree_cpu():
     return sum(sum(p.cpu_times()[:2]) for p in [psutil.Process(), *psutil.Process().children(recursive=True)])
@@ -223,7 +223,7 @@ with dask_client(2, None) as client:
 
 
 def idle_cluster_cpu(code: Path, seconds: float = 15) -> float:
-    """CPU milliseconds a second that ``code``'s local cluster of 2 workers (`pipelines.common.dask_client`) takes
+    """CPU milliseconds a second that ``code``'s local cluster of 2 workers (`pipelines.cluster.dask_client`) takes
     while it waits for tasks: the periodic work that a slower run pays more of per scan."""
     result = subprocess.run([sys.executable, "-c", IDLE_CLUSTER, str(seconds)], cwd=code, capture_output=True, text=True,
                             env={**os.environ, "PYTHONPATH": str(code)}, check=True)

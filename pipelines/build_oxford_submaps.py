@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from pipelines import common
+from pipelines import cluster, options
 
 if TYPE_CHECKING:
     from deeplo.ingest import GroupRun
@@ -25,18 +25,18 @@ if TYPE_CHECKING:
 @click.option("--sensor", help="Push-broom laser whose scans are accumulated. Default: catalog oxford.sensor.")
 @click.option("--extrinsics", type=click.Path(file_okay=False, path_type=Path),
               help="Folder of SDK extrinsics (<sensor>.txt, ins.txt). Default: catalog oxford.extrinsics, else the shipped copies.")
-@common.dask_options
-@common.storage_options
+@cluster.dask_options
+@options.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, traversals: str | None, out: str | None, sensor: str | None,
             extrinsics: Path | None, workers: int, scheduler: str | None, overwrite: bool) -> None:
     """Accumulate push-broom scans into submaps, project them and write them to STORE/<traversal>."""
-    section = common.catalog(ctx).get("oxford")
+    section = options.catalog(ctx).get("oxford")
     if section is None:
         raise click.ClickException("the data catalog has no oxford section")
     build_submaps(section, root or Path(section["raw_root"]),
-                  common.parse_names(traversals) if traversals else section["traversals"], out or section["store"]["url"],
+                  options.parse_names(traversals) if traversals else section["traversals"], out or section["store"]["url"],
                   sensor, extrinsics, workers, scheduler, overwrite)
 
 

@@ -48,7 +48,7 @@ def _terminate(signum: int, frame: object) -> None:
 class LazyGroup(click.Group):
     """A group whose sub-commands are imported from `COMMANDS` on first use (added commands win).
 
-    Ctrl-C and SIGTERM end a command with one line (what is kept, how to resume: `pipelines.common.on_interrupt`)
+    Ctrl-C and SIGTERM end a command with one line (what is kept, how to resume: `pipelines.errors.on_interrupt`)
     and exit 130 / 143, never with a traceback.
     """
 
@@ -62,7 +62,7 @@ class LazyGroup(click.Group):
             signal.signal(signal.SIGTERM, previous)
 
     def invoke(self, ctx: click.Context):
-        from pipelines.common import interrupt_note, on_interrupt
+        from pipelines.errors import interrupt_note, on_interrupt
 
         on_interrupt()
         try:

@@ -32,7 +32,7 @@ from deeplo.config import DEFAULT_RANGE, DEFAULT_STEP, TrainConfig
 from deeplo.names import slug
 from deeplo.processes import side_by_side
 from deeplo.synth.sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE, make_sample
-from pipelines import common, figures
+from pipelines import figures, options
 from pipelines.build_oxford_submaps import build_submaps
 from pipelines.ingest_kitti import ingest_kitti
 from pipelines.report import Report
@@ -100,12 +100,12 @@ class Demo:
     def ingest_kitti(self) -> None:
         from deeplo.catalog import layout
 
-        section = common.catalog(self.ctx)["kitti"]
+        section = options.catalog(self.ctx)["kitti"]
         ingest_kitti(self.sample / "kitti", [TRAIN_SEQUENCE, HELD_OUT_SEQUENCE], self.kitti, layout(section), section["sensor"],
                      workers=2)
 
     def build_oxford_submaps(self) -> None:
-        build_submaps(common.catalog(self.ctx)["oxford"], self.sample / "robotcar", [ROBOTCAR_TRAVERSAL, HELD_OUT_TRAVERSAL],
+        build_submaps(options.catalog(self.ctx)["oxford"], self.sample / "robotcar", [ROBOTCAR_TRAVERSAL, HELD_OUT_TRAVERSAL],
                       self.oxford, workers=2)
 
     def config(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> TrainConfig:

@@ -8,7 +8,8 @@ from pathlib import Path
 import click
 
 from deeplo.config import ALIGNMENTS
-from pipelines import common
+from deeplo.errors import one_line
+from pipelines import options
 
 
 @click.command("evaluate")
@@ -40,7 +41,7 @@ from pipelines import common
               help="kitti: score a prediction on the frames it shares with the ground truth (the tables say so); "
                    "default: a prediction with other frames than the ground truth is refused.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: <first --pred>/evaluation.")
-@common.storage_options
+@options.storage_options
 @click.pass_context
 def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods: tuple[str, ...], gt: str,
             sequences: str | None, alignment: str, rpe_delta: float, align_frames: int, max_time_diff: float,
@@ -58,10 +59,10 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
         if alignment == "posyaw" or any(p.is_file() for p in preds):
             raise click.UsageError("the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
                                    "TUM files and posyaw go with --protocol oxford")
-        gt, groups = common.data_groups(gt, sequences, stores_only=False)
+        gt, groups = options.data_groups(gt, sequences, stores_only=False)
     else:
-        named = sequences is not None or common.split_data(gt)[1] is not None
-        gt, groups = (gt, [Path(gt).stem]) if not named and Path(gt).is_file() else common.data_groups(gt, sequences, stores_only=False)
+        named = sequences is not None or options.split_data(gt)[1] is not None
+        gt, groups = (gt, [Path(gt).stem]) if not named and Path(gt).is_file() else options.data_groups(gt, sequences, stores_only=False)
         if len(groups) > 1 and any(p.is_file() for p in preds):
             raise click.UsageError("give one sequence (--sequences) when a --pred is a file")
         lengths = _distances(distances)
@@ -82,7 +83,7 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
         tables = ("table.md", "ate_rpe.md") if protocol == "kitti" else ("table.md",)
         click.echo("\n".join((out / name).read_text() for name in tables))
     except (OSError, KeyError, ValueError) as error:
-        raise click.ClickException(common.one_line(error)) from None
+        raise click.ClickException(one_line(error)) from None
     click.echo(f"evaluate: tables, metrics.json and plots in {out}")
 
 
@@ -91,7 +92,7 @@ def _distances(text: str | None) -> list[float] | None:
     if text is None:
         return None
     try:
-        lengths = [float(part) for part in common.parse_names(text)]
+        lengths = [float(part) for part in options.parse_names(text)]
     except ValueError:
         raise click.BadParameter(f"{text!r} is not a comma-separated list of metres", param_hint="--distances") from None
     if not all(length > 0 for length in lengths):
@@ -102,6 +103,6 @@ def _distances(text: str | None) -> list[float] | None:
 def _traversal_types(ctx: click.Context) -> dict[str, str]:
     """The catalog's Oxford traversal types, where a catalog is found (stores record their own)."""
     try:
-        return common.catalog(ctx).get("oxford", {}).get("types", {})
+        return options.catalog(ctx).get("oxford", {}).get("types", {})
     except click.ClickException:
         return {}

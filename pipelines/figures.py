@@ -10,7 +10,7 @@ from typing import TYPE_CHECKING
 import click
 
 from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
-from pipelines import common
+from pipelines import errors, options
 
 if TYPE_CHECKING:
     from deeplo.paper_figures import PointMapFiles
@@ -40,7 +40,7 @@ def parse_slices(text: str) -> list[tuple[str, str]]:
 
 
 @click.command("loss-landscape")
-@common.data_options(single=True)
+@options.data_options(single=True)
 @click.option("--pair", type=click.IntRange(min=0), required=True, help="Store row t of the pair (t, t+1).")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Trained model: marks its prediction; needed for --around pred.")
@@ -56,7 +56,7 @@ def parse_slices(text: str) -> list[tuple[str, str]]:
               help="ICP association gate (m).")
 @click.option("--device", default="auto", show_default=True, help="Device of the model: auto, cpu, cuda.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
-@common.one_line_errors
+@errors.one_line_errors
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
                            step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
@@ -64,7 +64,7 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
 
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
-    data, (group,) = common.data_groups(data, sequences, single=True)
+    data, (group,) = options.data_groups(data, sequences, single=True)
     with figure_arguments():
         summary, stem = landscape_figure(data, group, pair, out, checkpoint, around, per_axis(extent, DEFAULT_RANGE, "--range"),
                                          per_axis(step, DEFAULT_STEP, "--step"), parse_slices(slices), slice_points,
@@ -73,15 +73,15 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
 
 
 @click.command("show")
-@common.data_options(single=True)
+@options.data_options(single=True)
 @click.option("--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Store row.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
-@common.one_line_errors
+@errors.one_line_errors
 def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
     from deeplo.paper_figures import maps_figure
 
-    data, (group,) = common.data_groups(data, sequences, single=True)
+    data, (group,) = options.data_groups(data, sequences, single=True)
     with figure_arguments():
         click.echo(f"show: {maps_figure(data, group, frame, out)}")
 
@@ -89,19 +89,19 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
 @click.command("map")
 @click.option("--pred", type=click.Path(exists=True, path_type=Path), required=True,
               help="Trajectory, KITTI format: DIR/<seq>.txt as infer writes it, or DIR (its <seq>.txt).")
-@common.data_options(single=True)
+@options.data_options(single=True)
 @click.option("--every", type=click.IntRange(min=1), help="Use every k-th scan. Default: at most 200 scans.")
 @click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=0.2, show_default=True,
               help="Voxel size (m) of the subsampling.")
 @click.option("--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
-@common.one_line_errors
+@errors.one_line_errors
 def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
                 out: Path) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
     from deeplo.paper_figures import point_map_figure
 
-    data, (group,) = common.data_groups(data, sequences, single=True)
+    data, (group,) = options.data_groups(data, sequences, single=True)
     say_point_map(point_map_figure(pred, data, group, out, every, voxel, max_points))
 
 

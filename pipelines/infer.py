@@ -7,7 +7,8 @@ from pathlib import Path
 import click
 
 from deeplo.config import BASELINES
-from pipelines import common
+from deeplo.errors import one_line
+from pipelines import options
 
 
 @click.command("infer")
@@ -15,12 +16,12 @@ from pipelines import common
               help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
 @click.option("--baseline", type=click.Choice(BASELINES),
               help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
-@common.data_options
+@options.data_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
 @click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader worker processes.")
-@common.mirror_average_option
+@options.mirror_average_option
 @click.option("--allow-other-maps", is_flag=True,
               help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
 @click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
@@ -29,7 +30,7 @@ from pipelines import common
 @click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True,
               help="Test-time refinement: at most this many Gauss-Newton iterations per pair on its own maps, starting "
                    "from the network's (or the baseline's) motion (0: none).")
-@common.storage_options
+@options.storage_options
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
             device: str, workers: int, mirror_average: bool | None, allow_other_maps: bool, raw_root: Path | None,
             refine: int) -> None:
@@ -44,9 +45,9 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
     from deeplo.infer import infer_groups
 
-    url, groups = common.data_groups(data, sequences)
+    url, groups = options.data_groups(data, sequences)
     try:
         infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root,
                      mirror_average, refine, notice=click.echo)
     except (KeyError, ValueError, RuntimeError, OSError) as error:
-        raise click.ClickException(common.one_line(error)) from None
+        raise click.ClickException(one_line(error)) from None

@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING
 
 import click
 
-from pipelines import common
+from deeplo.errors import one_line
+from pipelines import cluster, errors, options
 
 if TYPE_CHECKING:
     from deeplo.ingest import GroupRun, IngestGroup
@@ -21,8 +22,8 @@ if TYPE_CHECKING:
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. Default: catalog kitti.sequences.")
 @click.option("--out", help="Store path or fsspec URL. Default: catalog kitti.store.url.")
 @click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
-@common.dask_options
-@common.storage_options
+@cluster.dask_options
+@options.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,
@@ -30,9 +31,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
     """Project KITTI scans to vertex/normal maps and write them to STORE/<sequence>."""
     from deeplo.catalog import layout as catalog_layout
 
-    section = common.catalog(ctx)["kitti"]
+    section = options.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
-    names = common.parse_sequences(sequences, common.kitti_sequences(root)) if sequences else section["sequences"]
+    names = options.parse_sequences(sequences, options.kitti_sequences(root)) if sequences else section["sequences"]
     layout = catalog_layout(section)
     if codec:
         layout = replace(layout, codec=replace(layout.codec, name=codec))
@@ -50,7 +51,7 @@ def ingest_kitti(root: Path, names: list[str], url: str, layout: GroupLayout, se
     try:  # validate every input before the store is touched
         groups = kitti_groups(root, names, sensor)
     except (kitti.KittiFormatError, OSError) as error:
-        raise click.ClickException(common.one_line(error)) from None
+        raise click.ClickException(one_line(error)) from None
     ingest_scans("ingest-kitti", url, layout, groups, kitti_block, workers, scheduler, overwrite)
 
 
@@ -63,7 +64,7 @@ def ingest_scans(stage: str, url: str, layout: GroupLayout, groups: list[IngestG
 
     def announce(to_do: int) -> None:
         click.echo(f"{stage}: {total} scans in {len(groups)} sequence(s), {to_do} to do, into {url}")
-        common.on_interrupt(lambda: f"{frames_done(url, groups)} of {total} frames are written and kept (marked done); "
+        errors.on_interrupt(lambda: f"{frames_done(url, groups)} of {total} frames are written and kept (marked done); "
                                     "rerun the same command to resume")
 
     runs = run_ingest(url, layout, groups, block, workers, scheduler, overwrite, announce)
@@ -78,7 +79,7 @@ def run_ingest(url: str, layout: GroupLayout, groups: list[IngestGroup], block: 
     from deeplo.ingest import IngestError, ingest
 
     try:
-        return ingest(url, layout, groups, block, lambda: common.dask_client(workers, scheduler), overwrite,
+        return ingest(url, layout, groups, block, lambda: cluster.dask_client(workers, scheduler), overwrite,
                       notice=click.echo, announce=announce, unit=unit)
     except (IngestError, lock.Locked) as error:
         raise click.ClickException(str(error)) from None

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from pipelines import common
+from pipelines import cluster, options
 
 
 @click.command("ingest-scans")
@@ -22,8 +22,8 @@ from pipelines import common
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording.")
 @click.option("--out", required=True, help="Store path or fsspec URL.")
 @click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
-@common.dask_options
-@common.storage_options
+@cluster.dask_options
+@options.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
 def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | None, topic: str | None, out: str,
@@ -34,12 +34,12 @@ def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | No
     from deeplo.ingest.scans import scan_groups, scans_block
     from pipelines.ingest_kitti import ingest_scans
 
-    section = common.catalog(ctx)["kitti"]
+    section = options.catalog(ctx)["kitti"]
     layout = catalog_layout(section)
     if codec:
         layout = replace(layout, codec=replace(layout.codec, name=codec))
     try:
-        groups = scan_groups(dataloader, root, common.parse_names(sequences) if sequences else None, topic)
+        groups = scan_groups(dataloader, root, options.parse_names(sequences) if sequences else None, topic)
         ingest_scans("ingest-scans", out, layout, groups, scans_block, workers, scheduler, overwrite)
     except (ScanReadError, RuntimeError, ValueError) as error:
         raise click.ClickException(str(error)) from None

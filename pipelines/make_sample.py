@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, SENSOR_NAMES, make_sample
-from pipelines import common
+from pipelines import errors, options
 
 
 @click.command("make-sample")
@@ -22,13 +22,13 @@ from pipelines import common
               help="KITTI-format scans: ideal (an instantaneous sweep) or kitti (KITTI's beam elevation offset, the "
                    "sweep spread over 0.1 s without deskew, few returns at grazing incidence).")
 @click.pass_context
-@common.one_line_errors
+@errors.one_line_errors
 def command(ctx: click.Context, out: Path | None, frames: int | None, held_out_frames: int | None,
             robotcar_length: float | None, held_out_robotcar_length: float | None, seed: int | None, sensor: str) -> None:
     """Write synthetic streets in KITTI format, DIR/kitti/{sequences,poses} (00 to train, 01 held out), and
     in RobotCar format, DIR/robotcar/<datetime>/ (lms_front scans, gps/ins.csv, vo/vo.csv): 2014-05-14-13-50-20
     and the held-out 2014-06-25-16-22-15."""
-    section = common.catalog(ctx)["sample"]
+    section = options.catalog(ctx)["sample"]
     frames = frames or section["kitti_frames"]
     robotcar_length = section["robotcar_length_m"] if robotcar_length is None else robotcar_length
     make_sample(out or Path(section["out"]), frames, frames // 2 if held_out_frames is None else held_out_frames,

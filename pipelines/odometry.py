@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 
 import click
 
-from pipelines import common
+from pipelines import options
 
 if TYPE_CHECKING:
     import numpy as np
@@ -108,7 +108,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "
                                   "with --dataloader only for multi-sequence datasets.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=common.checkpoint_option,
+@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
               help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
                    "package (trained on generated drives only). Default: none (the previous motion does).")
 @click.option("--refine", type=click.IntRange(min=0),
@@ -127,7 +127,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
               help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
                    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
                    "scans as they are, and a network sees the maps it was trained on).")
-@common.mirror_average_option
+@options.mirror_average_option
 @click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="CPU threads of the refinement and the local map's normals (and of torch). Reading and maps of "
@@ -159,7 +159,7 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
         torch.set_num_threads(threads)
     numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
-    section = common.catalog(ctx)["kitti"]
+    section = options.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine
     local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
     plane_weight = RefineParams.plane_weight if plane_weight is None else plane_weight
@@ -170,9 +170,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
     if dataloader is None:
         root = root or Path(section["raw_root"])
-        names = common.parse_sequences(sequences) if sequences else section["sequences"]
+        names = options.parse_sequences(sequences) if sequences else section["sequences"]
     else:
-        names = common.parse_names(sequences) if sequences else None
+        names = options.parse_names(sequences) if sequences else None
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,

@@ -32,7 +32,8 @@ from click.core import ParameterSource
 
 from deeplo import settings
 from deeplo.config import DEFAULT_RECIPE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
-from pipelines import common
+from deeplo.errors import one_line
+from pipelines import errors, options
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(f.name for f in settings.specified(Augmentation))  # reverse, mirror, yaw_deg, turn_deg, scale
@@ -84,13 +85,13 @@ def setting_options(command: Callable) -> Callable:
 
 def parse_data(spec: str, sequences: str | None = None) -> list[tuple[str, str]]:
     """``STORE[:group,...]`` (or ``STORE`` and ``--sequences``) -> ``[(STORE, group), ...]``; without groups, all the store's."""
-    url, groups = common.data_groups(spec, sequences)
+    url, groups = options.data_groups(spec, sequences)
     return [(url, group) for group in groups]
 
 
 def catalog_section(ctx: click.Context, dataset: str) -> dict[str, Any]:
     """The catalog's section of ``dataset`` (its store and splits)."""
-    catalog = common.catalog(ctx)
+    catalog = options.catalog(ctx)
     if dataset not in catalog or "splits" not in catalog[dataset]:
         raise click.ClickException(f"the catalog has no dataset {dataset!r} with splits")
     return catalog[dataset]
@@ -111,7 +112,7 @@ def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: 
         return []
     training = {(_store_key(url), group) for url, group in train_groups}
     datasets = {_store_key(section["store"]["url"]): (name, section["splits"]["test"])
-                for name, section in common.catalog(ctx).items() if isinstance(section, dict) and "splits" in section}
+                for name, section in options.catalog(ctx).items() if isinstance(section, dict) and "splits" in section}
     for url, group in groups:
         if (_store_key(url), group) in training:
             raise click.ClickException(f"--val {url}:{group} is also a training group: validate on groups you do not train on")
@@ -123,7 +124,7 @@ def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: 
 
 def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
     """The settings of catalog recipe ``name`` for ``mode`` (its ``sup``/``uns``/``auto`` values over the common ones)."""
-    recipes = common.catalog(ctx).get("recipes", {})
+    recipes = options.catalog(ctx).get("recipes", {})
     if name not in recipes:
         if name == DEFAULT_RECIPE:
             return {}
@@ -133,19 +134,19 @@ def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
     return {**{k: v for k, v in recipe.items() if k not in MODES}, **recipe.get(mode, {})}
 
 
-def with_recipe(ctx: click.Context, options: dict[str, Any]) -> dict[str, Any]:
-    """``options`` with the recipe's values wherever the command line left the default."""
-    recipe = recipe_values(ctx, options["recipe"], options["mode"])
-    return {**options, **{k: v for k, v in recipe.items() if ctx.get_parameter_source(k) in _DEFAULTS}}
+def with_recipe(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
+    """``params`` with the recipe's values wherever the command line left the default."""
+    recipe = recipe_values(ctx, params["recipe"], params["mode"])
+    return {**params, **{k: v for k, v in recipe.items() if ctx.get_parameter_source(k) in _DEFAULTS}}
 
 
-def config_values(options: dict[str, Any], model: ModelConfig = ModelConfig()) -> dict[str, Any]:
+def config_values(params: dict[str, Any], model: ModelConfig = ModelConfig()) -> dict[str, Any]:
     """Flat command options as `TrainConfig` fields (the augmentation and model options nested)."""
-    values = {k: v for k, v in options.items() if k not in (*AUGMENTATION_OPTIONS, *MODEL_OPTIONS)}
-    if any(k in options for k in AUGMENTATION_OPTIONS):
-        values["augmentation"] = Augmentation(**{k: options[k] for k in AUGMENTATION_OPTIONS if k in options})
-    if any(k in options for k in MODEL_OPTIONS):
-        values["model"] = replace(model, **{k: options[k] for k in MODEL_OPTIONS if k in options})
+    values = {k: v for k, v in params.items() if k not in (*AUGMENTATION_OPTIONS, *MODEL_OPTIONS)}
+    if any(k in params for k in AUGMENTATION_OPTIONS):
+        values["augmentation"] = Augmentation(**{k: params[k] for k in AUGMENTATION_OPTIONS if k in params})
+    if any(k in params for k in MODEL_OPTIONS):
+        values["model"] = replace(model, **{k: params[k] for k in MODEL_OPTIONS if k in params})
     return values
 
 
@@ -155,15 +156,15 @@ def _store_key(url: str) -> str:
     return local.rstrip("/") if "://" in local else str(Path(local).resolve())
 
 
-def resumed_config(ctx: click.Context, options: dict[str, Any],
+def resumed_config(ctx: click.Context, params: dict[str, Any],
                    train_groups: Callable[[], list[tuple[str, str]]],
                    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
     from deeplo.run_config import load_run_config, run_changes
 
-    recorded = load_run_config(Path(options["out"]))
+    recorded = load_run_config(Path(params["out"]))
     given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}
-    chosen = {name: options[name] for name in given & set(options) - {"out", "resume"}}
+    chosen = {name: params[name] for name in given & set(params) - {"out", "resume"}}
     if given & set(AUGMENTATION_OPTIONS):  # the recorded values of the augmentation options not given
         chosen = {**asdict(recorded.augmentation), **chosen}
     wanted = config_values(chosen, recorded.model)
@@ -171,7 +172,7 @@ def resumed_config(ctx: click.Context, options: dict[str, Any],
         wanted["train"] = train_groups()
     if "val" in given:
         wanted["val"] = val_groups(wanted.get("train", recorded.train))
-    config = replace(recorded, **wanted, out=options["out"], resume=True)
+    config = replace(recorded, **wanted, out=params["out"], resume=True)
     changes = run_changes(recorded, config)
     if changes:
         differences = "; ".join(f"{_option(key, given)} {_show(new)} differs from the run's {_show(old)}" for key, (new, old) in changes.items())
@@ -246,19 +247,19 @@ def _show(value: Any) -> str:
 @click.option("--init-from", type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Start from this checkpoint's weights (transfer learning).")
 @click.option("--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit.")
 @setting_options
-@common.storage_options
+@options.storage_options
 @click.pass_context
 def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
-            **options) -> None:
+            **params) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
-    print_config = options.pop("print_config")
-    overwrite = options.pop("overwrite")
-    if options["out"] is None and not print_config:
+    print_config = params.pop("print_config")
+    overwrite = params.pop("overwrite")
+    if params["out"] is None and not print_config:
         raise click.UsageError("Missing option '--out'.")
-    if overwrite and options["resume"]:
+    if overwrite and params["resume"]:
         raise click.UsageError("--resume continues the run in --out and --overwrite replaces it: give one")
-    options["out"] = str(options["out"] or TrainConfig.out)
-    options["init_from"] = str(options["init_from"]) if options["init_from"] else None
+    params["out"] = str(params["out"] or TrainConfig.out)
+    params["init_from"] = str(params["init_from"]) if params["init_from"] else None
 
     def train_groups() -> list[tuple[str, str]]:
         if data:
@@ -268,11 +269,11 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
         return catalog_groups(ctx, dataset, split)
 
     try:
-        if options["resume"]:
-            config = resumed_config(ctx, options, train_groups, lambda groups: validation_groups(ctx, val, groups))
+        if params["resume"]:
+            config = resumed_config(ctx, params, train_groups, lambda groups: validation_groups(ctx, val, groups))
         else:
             groups = train_groups()
-            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, options)))
+            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, params)))
         if print_config:
             click.echo(json.dumps(config.as_dict(), indent=2))
             return
@@ -281,13 +282,13 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
         check_finished([*config.train, *config.val])
         rank0 = int(os.environ.get("RANK", "0")) == 0  # under torchrun, rank 0 holds the run folder
         out = Path(config.out)
-        with common.locks([out / LOCK], [str(out)]) if rank0 else contextlib.nullcontext():
+        with errors.locks([out / LOCK], [str(out)]) if rank0 else contextlib.nullcontext():
             if rank0 and not config.resume:
                 clear_run_folder(out, overwrite)
-            common.on_interrupt(lambda: _saved_note(out))
+            errors.on_interrupt(lambda: _saved_note(out))
             result = train(config)
     except (ValueError, KeyError, OSError) as error:
-        raise click.ClickException(common.one_line(error)) from None
+        raise click.ClickException(one_line(error)) from None
     if int(os.environ.get("RANK", "0")) == 0:  # under torchrun, rank 0 speaks for all
         metrics = "".join(f", {k} {v:.4g}" for k, v in result.items() if k != "step")
         click.echo(f"train: {result['step']} steps in {config.out}{metrics}")

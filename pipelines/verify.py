@@ -4,14 +4,14 @@ from __future__ import annotations
 
 import click
 
-from pipelines import common
+from pipelines import errors, options
 
 
 @click.command("verify")
 @click.argument("url", metavar="STORE")
 @click.option("--sequences", "groups", help="Groups to check, e.g. 00,02-04 (or STORE:00,02). Default: every group.")
-@common.storage_options
-@common.one_line_errors
+@options.storage_options
+@errors.one_line_errors
 def command(url: str, groups: str | None) -> None:
     """Check that every done frame of STORE (or of --sequences) has its vertex and normal chunks and that they decode.
 
@@ -19,7 +19,7 @@ def command(url: str, groups: str | None) -> None:
     """
     from deeplo import store
 
-    url, names = common.data_groups(url, groups)
+    url, names = options.data_groups(url, groups)
     root = store.open_store(url, consolidated=False)
     damaged = 0
     for name in names:

@@ -339,7 +339,7 @@ def test_store_metadata_out_of_what_deeplo_writes_are_one_line_in_every_stage(ki
 
 
 def test_sequence_ranges_are_checked_against_what_exists_and_repeats_are_used_once(kitti_root, catalog, done_store):
-    from pipelines.common import parse_sequences
+    from pipelines.options import parse_sequences
 
     started = time.perf_counter()
     result = pipe("verify", done_store, "--sequences", "00-99999999")

@@ -28,7 +28,7 @@ from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.synth.kitti import velo_to_cam0
 from deeplo.synth.trajectory import vehicle_path
 from deeplo.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
-from pipelines import common, evaluate, infer
+from pipelines import evaluate, infer, options
 from pipelines.cli import main
 from conftest import reference_data, shared_dataset
 
@@ -149,8 +149,8 @@ def test_writer_sensor_frame_and_frame_numbers(tmp_path):
 
 
 def test_parse_groups():
-    assert common.parse_groups("09,10") == ["09", "10"]
-    assert common.parse_groups("00-02, 2014-05-14-13-50-20") == ["00", "01", "02", "2014-05-14-13-50-20"]
+    assert options.parse_groups("09,10") == ["09", "10"]
+    assert options.parse_groups("00-02, 2014-05-14-13-50-20") == ["00", "01", "02", "2014-05-14-13-50-20"]
 
 
 def test_perfect_predictor_scores_zero(tmp_path):

@@ -25,7 +25,7 @@ from deeplo.scan_maps import maps
 from deeplo.store import FrameTable, open_group, open_store, read_layout
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
-from pipelines.common import parse_sequences
+from pipelines.options import parse_sequences
 from deeplo.ingest.kitti import kitti_block as ingest_block
 
 from conftest import REPO_CATALOG, changed_catalog
