@@ -50,7 +50,7 @@ def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -
     pipe("make-sample", "--out", work / "sample", "--frames", train_frames, "--held-out-frames", held_out_frames,
          "--robotcar-length", 0, "--held-out-robotcar-length", 0, "--seed", seed)
     url = str(work / "kitti.zarr")
-    pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url, "--workers", 2)
+    pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url, "--dask-workers", 2)
     return url
 
 

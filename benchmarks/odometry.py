@@ -175,9 +175,9 @@ def make_sample(work: Path) -> Path:
 def train(root: Path, work: Path, steps: int) -> Path:
     """A checkpoint trained supervised on sequence 00 of ``root`` for ``steps`` steps."""
     url = str(work / "kitti.zarr")
-    pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--workers", 1)
+    pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1)
     pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", steps, "--batch-size", 8, "--device", "cpu",
-         "--seed", 1, "--recipe", "quick", "--workers", 0, "--out", work / "run")
+         "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", work / "run")
     return work / "run" / "last.pt"
 
 

@@ -42,14 +42,14 @@ def real_store(work: Path, name: str, frames: range, sources: tuple[Path, ...] =
     """Frames ``frames`` of the real KITTI 00 scans ingested into ``work/name.zarr`` (group 00)."""
     root = link_frames(sources, "00", frames, work / name)
     url = str(work / f"{name}.zarr")
-    pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--workers", 1)
+    pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1)
     return url
 
 
 def adapt(checkpoint: Path, url: str, run: Path, steps: int, recipe: str) -> Path:
     """``checkpoint`` after ``steps`` unsupervised steps on ``url:00`` (no ground truth); the last checkpoint."""
     pipe("train", "--data", f"{url}:00", "--mode", "uns", "--init-from", checkpoint, "--out", run, "--max-steps", steps,
-         "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", recipe, "--workers", 0)
+         "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", recipe, "--loader-workers", 0)
     return run / "last.pt"
 
 

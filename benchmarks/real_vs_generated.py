@@ -130,7 +130,7 @@ def benchmark(seeds: str, sample_args: tuple[str, ...], checkpoint: Path | None,
                 pipe("make-sample", "--out", folder, "--frames", 90, "--held-out-frames", 0, "--robotcar-length", 0,
                      "--held-out-robotcar-length", 0, "--seed", seed, *shlex.split(extra))
                 url = str(folder / "kitti.zarr")
-                pipe("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--workers", 1)
+                pipe("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--dask-workers", 1)
                 urls[name] = (url, slice(30, 90))
         sets = {name: map_statistics(url, frames) for name, (url, frames) in urls.items()}
         table = {name: summary(stats) for name, stats in sets.items()}

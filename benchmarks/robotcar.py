@@ -51,8 +51,8 @@ def make_traversals(work: Path, seed: int, length: float, held_out_length: float
     pipe("make-sample", "--out", work / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", length,
          "--held-out-robotcar-length", held_out_length, "--seed", seed)
     url = str(work / "oxford.zarr")
-    pipe("build-oxford-submaps", "--root", work / "sample" / "robotcar", "--traversals",
-         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--workers", 2)
+    pipe("build-oxford-submaps", "--root", work / "sample" / "robotcar", "--sequences",
+         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--dask-workers", 2)
     return url
 
 

@@ -51,7 +51,7 @@ def build(root: Path, store: Path, workers: int) -> dict[str, float]:
             Client(cluster) as client:
         worker_cpu = -sum(client.run(cpu_seconds).values())
         command = [sys.executable, "-m", "pipelines.cli", "--catalog", str(REPO / "data_catalog.yaml"),
-                   "build-oxford-submaps", "--root", str(root), "--traversals", NAME, "--out", str(store),
+                   "build-oxford-submaps", "--root", str(root), "--sequences", NAME, "--out", str(store),
                    "--scheduler", cluster.scheduler_address, "--overwrite"]
         started = time.perf_counter()
         process = subprocess.Popen(command, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)

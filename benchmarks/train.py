@@ -52,7 +52,7 @@ def generated_store(folder: Path, frames: int) -> str:
         repeated_sequence(SHARED, root, frames)
     else:
         write_kitti_sequence(root, "00", n_frames=frames, seed=0)
-    pipe(["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--workers", "2"], standalone_mode=False)
+    pipe(["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "2"], standalone_mode=False)
     return url
 
 

@@ -122,12 +122,12 @@ def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
         raise ValueError(f"unknown baseline {name!r}; use one of {', '.join(BASELINES)}")
     source = group.source if source is None else source
     if source is None:
-        raise ValueError(f"group {group.name}: the store records no raw folder for {name}; give it (--raw-root)")
+        raise ValueError(f"group {group.name}: the store records no raw folder for {name}; give it (--root)")
     source = Path(source)
     if name == "stereo-vo":
         path = source / "vo" / "vo.csv"
         if not path.is_file():
-            raise ValueError(f"{path}: not found (group {group.name}'s stereo VO; --raw-root points to another copy)")
+            raise ValueError(f"{path}: not found (group {group.name}'s stereo VO; --root points to another copy)")
         return stereo_vo(group, robotcar.read_vo(path), robotcar.load_extrinsics("stereo"))
     if not kiss_icp_available():
         raise RuntimeError("KISS-ICP is not installed: pip install 'deeplo[kiss]'")

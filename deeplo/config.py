@@ -16,6 +16,7 @@ import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from deeplo.devices import check_device
 from deeplo.settings import check, setting, specified
 
 MODES = ("sup", "uns", "auto")
@@ -130,7 +131,8 @@ class TrainConfig:
     geometry: bool = setting(False, "sup/auto: the supervised pairs also train on the unsupervised loss (ICP and field of view), balanced with it.")
     skip: int = setting(1, "Frame skipping: pairs (t, t+k) for k = 1..SKIP.", low=1, high=1000)
     workers: int = setting(2, "Threads reading batches ahead (0: each batch is read when the step needs it).", low=0, high=256, recipe=False)
-    device: str = setting("auto", "Where to train.", choices=("auto", "cpu", "cuda"), recipe=False)
+    device: str = setting("auto", "Where to train: auto (CUDA when present), cpu, cuda (torchrun: each rank's GPU) or cuda:N.",
+                          recipe=False)
     amp: bool = setting(False, "bfloat16 autocast, CUDA only (ignored with a warning elsewhere). Off: fp32, as the paper.")
     seed: int = setting(0, "Seed of the weights, the batch order and the augmentation.", recipe=False)
     resume: bool = setting(False, "Continue the run in --out from its last.pt, with its recorded settings (only --epochs and --max-steps "
@@ -145,6 +147,7 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         check(self)
+        check_device(self.device)
 
     def as_dict(self) -> dict[str, Any]:
         return json.loads(json.dumps({**asdict(self), "model": self.model.as_dict()}))

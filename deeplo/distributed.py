@@ -1,4 +1,4 @@
-"""One process or many (``torchrun``): this process's rank and device, and the all-reduce of loss weights."""
+"""One process or many (``torchrun``): this process's rank, and the all-reduce of loss weights."""
 
 from __future__ import annotations
 
@@ -11,18 +11,6 @@ import torch.distributed as dist
 def distributed_env() -> tuple[int, int, int]:
     """(rank, world size, local rank) as torchrun sets them; (0, 1, 0) for a plain process."""
     return int(os.environ.get("RANK", 0)), int(os.environ.get("WORLD_SIZE", 1)), int(os.environ.get("LOCAL_RANK", 0))
-
-
-def device(name: str, local_rank: int) -> torch.device:
-    """The device this rank trains on: ``auto`` is CUDA when present; CUDA is this process's ``local_rank`` GPU."""
-    if name == "auto":
-        name = "cuda" if torch.cuda.is_available() else "cpu"
-    if name == "cuda":
-        if not torch.cuda.is_available():
-            raise RuntimeError("device cuda requested but CUDA is not available")
-        torch.cuda.set_device(local_rank)
-        return torch.device("cuda", local_rank)
-    return torch.device(name)
 
 
 def average_gradients(module: torch.nn.Module) -> None:

@@ -23,6 +23,7 @@ from torch.utils.data import DataLoader
 
 from deeplo import store
 from deeplo.data import FramePairs
+from deeplo.devices import resolve_device
 from deeplo.checkpoint import check_maps
 from deeplo.refine import RefineParams, refine
 from deeplo.rotations import pose_matrix
@@ -44,11 +45,6 @@ def check_group(checkpoint: dict[str, Any], path: Path, url: str, group: str) ->
     """Refuse ``url/group`` when its maps have other projection or normal parameters than ``path`` was trained on."""
     layout = store.read_layout(store.open_group(url, group))
     check_maps(checkpoint, path, layout.projection, layout.normals, f"{url}:{group}")
-
-
-def resolve_device(device: str = "auto") -> torch.device:
-    """``auto``: CUDA when present, else CPU."""
-    return torch.device("cuda" if torch.cuda.is_available() else "cpu") if device == "auto" else torch.device(device)
 
 
 @torch.no_grad()

@@ -32,6 +32,7 @@ import math
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -39,6 +40,9 @@ from deeplo.local_map import LocalMap
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
 from deeplo.refine import RefineParams, refine
+
+if TYPE_CHECKING:
+    import torch
 
 DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 7 from the previous motion
 DEFAULT_LOCAL_MAP = 5  # scans; on a generated training drive (make-sample --seed 11, 100 scans) the drift fell from
@@ -84,6 +88,9 @@ class Odometry:
     ) -> None:
         self.model = None
         if checkpoint is not None:
+            from deeplo.devices import resolve_device
+
+            device = resolve_device(device)
             self.model, trained = _load(Path(checkpoint), device, mirror_average)
             projection = projection or _trained_projection(trained, checkpoint)
             normals = normals or NormalParams(**trained["normals"])
@@ -209,7 +216,7 @@ class Odometry:
         return steps >= 1 and last > MOVING and np.linalg.norm(motion[:3, 3]) < STILL * last * steps
 
 
-def _load(path: Path, device: str, mirror_average: bool | None):
+def _load(path: Path, device: torch.device, mirror_average: bool | None):
     """The network of a checkpoint (`deeplo.checkpoint.build_model`) and the checkpoint's record (torch is imported only here)."""
     from deeplo.checkpoint import build_model, load_checkpoint
 

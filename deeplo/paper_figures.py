@@ -50,8 +50,9 @@ def landscape_figure(data: str, group: str, pair: int, out: Path, checkpoint: Pa
     ``around``: the centre pose, ``gt``, ``identity`` or ``pred`` (the ``checkpoint``'s prediction, marked otherwise).
     """
     from deeplo.checkpoint import load_model
+    from deeplo.devices import resolve_device
     from deeplo.figures import plot_landscape
-    from deeplo.infer import predict_pair, resolve_device
+    from deeplo.infer import predict_pair
     from deeplo.landscape import loss_landscape, perturbation_grid, perturbation_of
     from deeplo.trajectories import group_poses
 

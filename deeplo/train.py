@@ -50,6 +50,7 @@ from deeplo import checkpoint, distributed
 from deeplo.augment import augment
 from deeplo.config import TrainConfig
 from deeplo.data import Batches, FramePairs
+from deeplo.devices import resolve_device
 from deeplo.faults import stop_point
 from deeplo.losses import LossBalance, supervised_terms, unsupervised_terms
 from deeplo.model import DeepLO
@@ -92,7 +93,7 @@ class EpochSampler(Sampler[int]):
 def train(config: TrainConfig) -> dict[str, Any]:
     """Run (or resume) training; returns the last validation metrics and the step count."""
     rank, world, local_rank = distributed.distributed_env()
-    device = distributed.device(config.device, local_rank)
+    device = resolve_device(config.device, local_rank)
     if world > 1 and not dist.is_initialized():
         dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
     torch.manual_seed(config.seed)

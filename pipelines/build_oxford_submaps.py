@@ -11,16 +11,17 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from pipelines import cluster, options
+from pipelines import aliases, cluster, options
 
 if TYPE_CHECKING:
     from deeplo.ingest import GroupRun
     from deeplo.ingest.oxford import PlannedTraversal
 
 
+@aliases.old_spelling("--traversals", "--sequences")
 @click.command("build-oxford-submaps")
 @click.option("--root", type=click.Path(path_type=Path), help="Folder of traversal folders ROOT/<datetime>/. Default: catalog oxford.raw_root.")
-@click.option("--traversals", help="Traversals, e.g. 2014-05-14-13-50-20,2014-06-25-16-22-15. Default: catalog oxford.traversals.")
+@click.option("--sequences", "traversals", help="Traversals, e.g. 2014-05-14-13-50-20,2014-06-25-16-22-15. Default: catalog oxford.traversals.")
 @click.option("--out", help="Store path or fsspec URL. Default: catalog oxford.store.url.")
 @click.option("--sensor", help="Push-broom laser whose scans are accumulated. Default: catalog oxford.sensor.")
 @click.option("--extrinsics", type=click.Path(file_okay=False, path_type=Path),

@@ -9,7 +9,9 @@ functions that need them, so every ``--help`` answers at once.
 from __future__ import annotations
 
 import importlib
+import inspect
 import os
+import re
 import signal
 import sys
 import threading
@@ -19,20 +21,20 @@ import click
 
 CATALOG_ENV = "DEEPLO_CATALOG"
 
-COMMANDS = {  # name -> "module:attribute" of its click command; adding a stage is one line
+COMMANDS = {  # name -> "module:attribute" of its click command, in workflow order (`pipe --help`); a stage is one line
     "make-sample": "pipelines.make_sample:command",
     "ingest-kitti": "pipelines.ingest_kitti:command",
+    "ingest-scans": "pipelines.ingest_scans:command",
     "build-oxford-submaps": "pipelines.build_oxford_submaps:command",
     "train": "pipelines.train:command",
     "infer": "pipelines.infer:command",
+    "odometry": "pipelines.odometry:command",
     "evaluate": "pipelines.evaluate:command",
     "loss-landscape": "pipelines.figures:loss_landscape_command",
     "show": "pipelines.figures:show_command",
     "map": "pipelines.figures:map_command",
-    "demo": "pipelines.demo:command",
-    "odometry": "pipelines.odometry:command",
-    "ingest-scans": "pipelines.ingest_scans:command",
     "verify": "pipelines.verify:command",
+    "demo": "pipelines.demo:command",
 }
 
 
@@ -82,6 +84,21 @@ class LazyGroup(click.Group):
             return super().get_command(ctx, name)
         module, _, attribute = COMMANDS[name].partition(":")
         return getattr(importlib.import_module(module), attribute)
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        """The commands, each with the whole first sentence of its help (click's short help cuts it)."""
+        rows = [(name, first_sentence(command.help or "")) for name in self.list_commands(ctx)
+                if (command := self.get_command(ctx, name)) is not None and not command.hidden]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+def first_sentence(text: str) -> str:
+    """The first sentence of a help text (of its first paragraph, on one line)."""
+    paragraph = " ".join(inspect.cleandoc(text).split("\n\n")[0].split())
+    match = re.match(r".*?[.!?](?=\s+[A-Z]|$)", paragraph)
+    return match.group(0) if match else paragraph
 
 
 def _close_progress_bars() -> None:

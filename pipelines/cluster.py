@@ -11,6 +11,8 @@ from typing import TYPE_CHECKING
 
 import click
 
+from pipelines.aliases import old_spelling
+
 if TYPE_CHECKING:
     from distributed import Client
 
@@ -18,16 +20,17 @@ SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 
 
 def dask_options(function):
-    """The ``--workers`` and ``--scheduler`` options of a Dask stage."""
+    """The ``--dask-workers`` (old spelling ``--workers``) and ``--scheduler`` options of a Dask stage."""
     function = click.option(
         "--scheduler",
         envvar=SCHEDULER_ENV,
         help=f"Address of an existing Dask scheduler (tcp://host:8786; also ${SCHEDULER_ENV}). Default: a local cluster.",
     )(function)
-    return click.option(
-        "--workers", type=click.IntRange(min=1), default=lambda: os.cpu_count() or 1, show_default="one per CPU core",
-        help="Worker processes of the local cluster (one thread each).",
+    function = click.option(
+        "--dask-workers", "workers", type=click.IntRange(min=1), default=lambda: os.cpu_count() or 1,
+        show_default="one per CPU core", help="Dask worker processes of the local cluster (one thread each).",
     )(function)
+    return old_spelling("--workers", "--dask-workers")(function)
 
 
 DASHBOARD = ":8787"  # Dask's own default; a busy port gets another one (Dask says which)

@@ -54,7 +54,7 @@ def parse_slices(text: str) -> list[tuple[str, str]]:
 @click.option("--slice-points", type=click.IntRange(min=3), default=41, show_default=True, help="Points per axis of each slice.")
 @click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
               help="ICP association gate (m).")
-@click.option("--device", default="auto", show_default=True, help="Device of the model: auto, cpu, cuda.")
+@options.device_option("the model")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @errors.one_line_errors
 def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,

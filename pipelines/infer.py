@@ -8,9 +8,11 @@ import click
 
 from deeplo.config import BASELINES
 from deeplo.errors import one_line
-from pipelines import options
+from pipelines import aliases, options
 
 
+@aliases.old_spelling("--raw-root", "--root")
+@aliases.old_spelling("--workers", "--loader-workers")
 @click.command("infer")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
               help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
@@ -19,12 +21,13 @@ from pipelines import options
 @options.data_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
-@click.option("--device", default="auto", show_default=True, help="auto (CUDA when present), cpu, cuda, cuda:1, ...")
-@click.option("--workers", type=click.IntRange(min=0), default=0, show_default=True, help="DataLoader worker processes.")
+@options.device_option("the network")
+@click.option("--loader-workers", "workers", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Data-loader worker processes (0: the pairs are read in this process).")
 @options.mirror_average_option
 @click.option("--allow-other-maps", is_flag=True,
               help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
-@click.option("--raw-root", type=click.Path(file_okay=False, exists=True, path_type=Path),
+@click.option("--root", "raw_root", type=click.Path(file_okay=False, exists=True, path_type=Path),
               help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
                    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
 @click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True,

@@ -128,7 +128,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
                    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
                    "scans as they are, and a network sees the maps it was trained on).")
 @options.mirror_average_option
-@click.option("--device", default="cpu", show_default=True, help="Device of the network (cpu, cuda, ...).")
+@options.device_option("the network")
 @click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
               help="CPU threads of the refinement and the local map's normals (and of torch). Reading and maps of "
                    "the next scan run on a thread of their own besides; with fewer free cores than "

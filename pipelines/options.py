@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 import re
-from collections.abc import Collection
+from collections.abc import Callable, Collection
 from pathlib import Path
 from typing import Any
 
@@ -192,3 +192,29 @@ def storage_options(function):
         help=f"s3:// stores: s3fs keyword arguments as JSON, e.g. '{{\"endpoint_url\": \"http://127.0.0.1:9000\"}}' "
              f"(also ${STORAGE_ENV}; AWS_* variables work as usual).",
     )(function)
+
+
+class Device(click.ParamType):
+    """Where a network runs: auto (CUDA when present), cpu, cuda or cuda:N (`deeplo.devices`)."""
+
+    name = "auto|cpu|cuda|cuda:N"
+
+    def get_metavar(self, param, ctx=None) -> str:
+        return f"[{self.name}]"
+
+    def convert(self, value, param, ctx):
+        from deeplo.devices import check_device
+
+        try:
+            return check_device(str(value))
+        except ValueError as error:
+            self.fail(str(error), param, ctx)
+
+
+DEVICE = Device()
+
+
+def device_option(what: str) -> Callable:
+    """The ``--device`` of a command that runs ``what`` on torch."""
+    return click.option("--device", type=DEVICE, default="auto", show_default=True,
+                        help=f"Where {what} runs: auto (CUDA when present), cpu, cuda or cuda:N.")

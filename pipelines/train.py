@@ -33,11 +33,13 @@ from click.core import ParameterSource
 from deeplo import settings
 from deeplo.config import DEFAULT_RECIPE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
 from deeplo.errors import one_line
-from pipelines import errors, options
+from pipelines import aliases, errors, options
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(f.name for f in settings.specified(Augmentation))  # reverse, mirror, yaw_deg, turn_deg, scale
 MODEL_OPTIONS = tuple(f.name for f in settings.specified(ModelConfig))  # the network's settings
+FLAGS = {"workers": "--loader-workers"}  # settings whose option is not spelled as the field
+TYPES = {"device": options.DEVICE}  # settings whose option has a type of its own
 
 
 class Values(click.ParamType):
@@ -61,10 +63,12 @@ def setting_option(cls: type, name: str) -> Callable:
     """The click option of setting ``name`` of ``cls``: its type, range or choices, default and help from the field."""
     rule, default = settings.spec(cls, name), cls.__dataclass_fields__[name].default
     kind, _ = settings.optional_inner(settings.field_type(cls, name))
-    flag = "--" + name.replace("_", "-")
+    flag = FLAGS.get(name, "--" + name.replace("_", "-"))
     if kind is bool:
         return click.option(f"{flag}/--no-{flag[2:]}", name, default=default, show_default=True, help=rule.help)
-    if typing.get_origin(kind) is tuple:
+    if name in TYPES:
+        kind_type = TYPES[name]
+    elif typing.get_origin(kind) is tuple:
         kind_type = Values(typing.get_args(kind)[0])
     elif rule.choices:
         kind_type = click.Choice(rule.choices)
@@ -231,6 +235,7 @@ def _show(value: Any) -> str:
     return str(value)
 
 
+@aliases.old_spelling("--workers", "--loader-workers")
 @click.command("train")
 @click.option("--data", "data", multiple=True, metavar="STORE[:SEQ,...]",
               help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.")

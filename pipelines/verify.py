@@ -4,22 +4,22 @@ from __future__ import annotations
 
 import click
 
-from pipelines import errors, options
+from pipelines import aliases, errors, options
 
 
+@aliases.old_spelling("STORE", "--data")
 @click.command("verify")
-@click.argument("url", metavar="STORE")
-@click.option("--sequences", "groups", help="Groups to check, e.g. 00,02-04 (or STORE:00,02). Default: every group.")
+@options.data_options
 @options.storage_options
 @errors.one_line_errors
-def command(url: str, groups: str | None) -> None:
-    """Check that every done frame of STORE (or of --sequences) has its vertex and normal chunks and that they decode.
+def command(data: str, sequences: str | None) -> None:
+    """Check that every done frame of the store (or of --sequences) has its vertex and normal chunks and that they decode.
 
     Exit 1 with the list of damaged frames; rerunning the stage that built the store rewrites their blocks.
     """
     from deeplo import store
 
-    url, names = options.data_groups(url, groups)
+    url, names = options.data_groups(data, sequences)
     root = store.open_store(url, consolidated=False)
     damaged = 0
     for name in names:

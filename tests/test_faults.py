@@ -158,7 +158,7 @@ def test_a_group_whose_creation_was_cut_short_is_created_afresh(kitti_root, cata
 
 
 def train(*args):
-    return pipe("train", "--workers", 0, "--device", "cpu", "--width", 8, "--batch-size", 4, *args)
+    return pipe("train", "--loader-workers", 0, "--device", "cpu", "--width", 8, "--batch-size", 4, *args)
 
 
 def test_a_new_run_in_a_run_folder_needs_overwrite_and_resume_checks_the_checkpoint(done_store, tmp_path):
@@ -324,7 +324,7 @@ def test_store_metadata_out_of_what_deeplo_writes_are_one_line_in_every_stage(ki
     store = tmp_path / "damaged.zarr"
     subprocess.run(["cp", "-r", str(done_store), str(store)], check=True)
     damage_metadata(store, array, **changes)
-    results = {"verify": pipe("verify", store),
+    results = {"verify": pipe("verify", "--data", store),
                "train": train("--data", f"{store}:00", "--out", tmp_path / "run", "--max-steps", 1),
                "infer": pipe("infer", "--baseline", "identity", "--data", f"{store}:00", "--out", tmp_path / "p")}
     if rebuild:
@@ -335,14 +335,14 @@ def test_store_metadata_out_of_what_deeplo_writes_are_one_line_in_every_stage(ki
         assert last_line(result).endswith("the store's metadata are damaged: rebuild the group (--overwrite)")
     if rebuild:  # the ingest refused to resume such a group; --overwrite rebuilds it
         assert ingest(catalog, kitti_root, store, scheduler, "--overwrite").exit_code == 0
-        assert pipe("verify", store).exit_code == 0
+        assert pipe("verify", "--data", store).exit_code == 0
 
 
 def test_sequence_ranges_are_checked_against_what_exists_and_repeats_are_used_once(kitti_root, catalog, done_store):
     from pipelines.options import parse_sequences
 
     started = time.perf_counter()
-    result = pipe("verify", done_store, "--sequences", "00-99999999")
+    result = pipe("verify", "--data", done_store, "--sequences", "00-99999999")
     assert result.exit_code == 2 and "01 of '00-99999999' is not there (there are 1: 00)" in result.output
     result = pipe("--catalog", catalog, "ingest-kitti", "--root", kitti_root, "--sequences", "00-99999999", "--out",
                   done_store.parent / "never.zarr")
@@ -351,7 +351,7 @@ def test_sequence_ranges_are_checked_against_what_exists_and_repeats_are_used_on
     with pytest.raises(click.BadParameter, match="names 100000000 sequences, more than 10000"):
         parse_sequences("00-99999999")
     assert parse_sequences("00,00,00-01,01") == ["00", "01"]
-    verified = pipe("verify", done_store, "--sequences", "00,00")
+    verified = pipe("verify", "--data", done_store, "--sequences", "00,00")
     assert verified.exit_code == 0 and len(verified.output.strip().splitlines()) == 1
 
 
@@ -369,7 +369,7 @@ def interrupted(*args, stop: str, **options) -> subprocess.CompletedProcess:
 def test_ctrl_c_ends_an_ingest_with_one_line_and_the_rerun_finishes_it(kitti_root, catalog, scheduler, done_store, tmp_path):
     store = tmp_path / "cut.zarr"
     result = interrupted("--catalog", catalog, "ingest-kitti", "--root", kitti_root, "--sequences", "00", "--out", store,
-                         "--workers", 1, stop="blocks:1")
+                         "--dask-workers", 1, stop="blocks:1")
     assert result.returncode == 130, result.stderr
     assert "Traceback" not in result.stderr and "KeyboardInterrupt" not in result.stderr, result.stderr
     line = result.stderr.strip().splitlines()[-1]
@@ -383,7 +383,7 @@ def test_ctrl_c_ends_an_ingest_with_one_line_and_the_rerun_finishes_it(kitti_roo
 
 def test_sigterm_ends_training_with_one_line_naming_the_checkpoint(done_store, tmp_path):
     out = tmp_path / "run"
-    result = interrupted("train", "--data", f"{done_store}:00", "--out", out, "--workers", 0, "--device", "cpu",
+    result = interrupted("train", "--data", f"{done_store}:00", "--out", out, "--loader-workers", 0, "--device", "cpu",
                          "--width", 8, "--batch-size", 4, stop="steps:4:TERM")  # 3 steps an epoch: last.pt at step 3
     assert result.returncode == 143, result.stderr
     assert "Traceback" not in result.stderr

@@ -35,7 +35,7 @@ def sample_store(tmp_path_factory) -> str:
     folder = tmp_path_factory.mktemp("sample")
     run("make-sample", "--out", folder, "--frames", 30, "--held-out-frames", 0)
     url = str(folder / "kitti.zarr")
-    run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--workers", 1)
+    run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--dask-workers", 1)
     return url
 
 

@@ -195,7 +195,7 @@ def test_stereo_vo_is_the_vo_in_the_robot_frame_and_never_extrapolated(tmp_path)
     robotcar.write_vo(tmp_path / "raw" / name / "vo" / "vo.csv",
                       robotcar.VoData(times[1:], times[:-1], motion[:, :3, 3], euler_from_pose(motion)))
     result = run("infer", "--baseline", "stereo-vo", "--data", url, "--sequences", name, "--out", tmp_path / "vo",
-                 "--raw-root", tmp_path / "raw")
+                 "--root", tmp_path / "raw")
     assert "49 frames outside its data, left out" in result.output
     poses = np.load(tmp_path / "vo" / f"{name}.npy")
     assert np.isnan(poses[:20]).all() and np.isnan(poses[71:]).all()
@@ -234,7 +234,7 @@ def sample_store(tmp_path_factory) -> str:
     folder = tmp_path_factory.mktemp("sample")
     run("make-sample", "--out", folder, "--frames", 12, "--held-out-frames", 6, "--robotcar-length", 0)
     url = str(folder / "kitti.zarr")
-    run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00,01", "--out", url, "--workers", 1)
+    run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00,01", "--out", url, "--dask-workers", 1)
     return url
 
 

@@ -60,7 +60,7 @@ def small_shards(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def one_worker_store(generated_root, small_shards, tmp_path_factory) -> Path:
     store = tmp_path_factory.mktemp("store") / "kitti.zarr"
-    result = ingest(small_shards, generated_root, store, "--workers", "1")
+    result = ingest(small_shards, generated_root, store, "--dask-workers", "1")
     assert result.exit_code == 0, result.output
     return store
 
@@ -72,7 +72,7 @@ def read_group(store: Path, group: str = "00") -> dict[str, np.ndarray]:
 
 def test_real_frames_are_stored_with_poses_times_and_indices(real_kitti_root, tmp_path):
     store = tmp_path / "real.zarr"
-    result = ingest(REPO_CATALOG, real_kitti_root, store, "--workers", "1", "--codec", "lossless")
+    result = ingest(REPO_CATALOG, real_kitti_root, store, "--dask-workers", "1", "--codec", "lossless")
     assert result.exit_code == 0, result.output
     assert "6 frames" in result.output and "outside the vertical FOV" in result.output
     stored = read_group(store)
@@ -98,7 +98,7 @@ def test_real_frames_are_stored_with_poses_times_and_indices(real_kitti_root, tm
 
 def test_quantized_codec_keeps_vertices_within_2mm_and_normals_within_0_1_deg(real_kitti_root, tmp_path):
     store = tmp_path / "quantized.zarr"
-    assert ingest(REPO_CATALOG, real_kitti_root, store, "--workers", "1").exit_code == 0
+    assert ingest(REPO_CATALOG, real_kitti_root, store, "--dask-workers", "1").exit_code == 0
     stored = read_group(store)
     sequence = kitti.open_sequence(real_kitti_root, "00")
     layout = read_layout(open_group(str(store), "00"))
@@ -120,7 +120,7 @@ def test_generated_poses_read_back_in_the_velodyne_frame(generated_root, one_wor
 
 def test_two_workers_write_the_same_store_as_one(generated_root, small_shards, one_worker_store, tmp_path):
     store = tmp_path / "two.zarr"
-    assert ingest(small_shards, generated_root, store, "--workers", "2").exit_code == 0
+    assert ingest(small_shards, generated_root, store, "--dask-workers", "2").exit_code == 0
     one, two = read_group(one_worker_store), read_group(store)
     for name in one:
         np.testing.assert_array_equal(one[name], two[name], err_msg=name)
@@ -128,7 +128,7 @@ def test_two_workers_write_the_same_store_as_one(generated_root, small_shards, o
 
 def test_store_urls_are_accepted(generated_root, small_shards, one_worker_store, tmp_path):
     url = f"file://{tmp_path / 'url.zarr'}"
-    assert ingest(small_shards, generated_root, url, "--workers", "1").exit_code == 0
+    assert ingest(small_shards, generated_root, url, "--dask-workers", "1").exit_code == 0
     np.testing.assert_array_equal(open_group(url, "00")["normal"][:], read_group(one_worker_store)["normal"])
 
 
@@ -148,14 +148,14 @@ def test_interrupted_ingest_resumes_and_a_finished_one_rewrites_nothing(generate
     target["done"][8:] = False
     target["vertex"][8:12] = 0.0
     target["normal"][12:20] = 0.0
-    result = ingest(small_shards, generated_root, store, "--workers", "1")
+    result = ingest(small_shards, generated_root, store, "--dask-workers", "1")
     assert result.exit_code == 0, result.output
     assert "12 to do" in result.output
     expected, resumed = read_group(one_worker_store), read_group(store)
     for name in expected:
         np.testing.assert_array_equal(resumed[name], expected[name], err_msg=name)
     before = {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file() and "c" in p.parts}
-    result = ingest(small_shards, generated_root, store, "--workers", "1")
+    result = ingest(small_shards, generated_root, store, "--dask-workers", "1")
     assert "already done, nothing rewritten" in result.output
     assert before == {p: p.stat().st_mtime_ns for p in before}
 
@@ -163,9 +163,9 @@ def test_interrupted_ingest_resumes_and_a_finished_one_rewrites_nothing(generate
 def test_other_parameters_are_refused_unless_overwrite(generated_root, one_worker_store, tmp_path):
     store = tmp_path / "mismatch.zarr"
     shutil.copytree(one_worker_store, store)
-    result = ingest(REPO_CATALOG, generated_root, store, "--workers", "1")  # 32 frames a block, not 4
+    result = ingest(REPO_CATALOG, generated_root, store, "--dask-workers", "1")  # 32 frames a block, not 4
     assert result.exit_code != 0 and "frames_per_block" in result.output and "--overwrite" in result.output
-    assert ingest(REPO_CATALOG, generated_root, store, "--workers", "1", "--overwrite").exit_code == 0
+    assert ingest(REPO_CATALOG, generated_root, store, "--dask-workers", "1", "--overwrite").exit_code == 0
     assert open_group(str(store), "00").attrs["frames_per_block"] == 32
 
 
@@ -230,7 +230,7 @@ def test_bad_input_is_one_clear_error_and_the_store_is_untouched(corrupt, proble
     store = tmp_path / "kept.zarr"
     shutil.copytree(one_worker_store, store)
     before = tree_digest(store)
-    result = ingest(small_shards, root, store, "--workers", "1", "--overwrite")
+    result = ingest(small_shards, root, store, "--dask-workers", "1", "--overwrite")
     assert result.exit_code != 0
     message = result.output.strip().splitlines()[-1]
     assert str(culprit) in message and problem in message
@@ -246,7 +246,7 @@ def test_non_finite_points_are_dropped_and_counted(generated_root, tmp_path):
     points.tofile(path)
     scan = kitti.read_scan(path)
     assert scan.dropped_nonfinite == 7 and np.isfinite(scan.points).all()
-    result = ingest(REPO_CATALOG, root, tmp_path / "s.zarr", "--workers", "1")
+    result = ingest(REPO_CATALOG, root, tmp_path / "s.zarr", "--dask-workers", "1")
     assert result.exit_code == 0 and "7 non-finite points dropped" in result.output
 
 
@@ -282,22 +282,22 @@ def test_catalog_is_validated_on_load(change, message, tmp_path):
 def test_changed_inputs_are_refused_naming_them_unless_overwrite(generated_root, small_shards, one_worker_store, tmp_path):
     root = copy_dataset(generated_root, tmp_path)
     store = tmp_path / "built.zarr"
-    assert ingest(small_shards, root, store, "--workers", "1").exit_code == 0
+    assert ingest(small_shards, root, store, "--dask-workers", "1").exit_code == 0
     poses = root / "poses/00.txt"
     lines = poses.read_text().splitlines()
     lines[3] = " ".join(f"{float(v) + 0.5:.6e}" if i == 3 else v for i, v in enumerate(lines[3].split()))
     poses.write_text("\n".join(lines) + "\n")
     scan = root / "sequences/00/velodyne/000004.bin"
     scan.write_bytes(scan.read_bytes()[:-160])
-    result = ingest(small_shards, root, store, "--workers", "1")
+    result = ingest(small_shards, root, store, "--dask-workers", "1")
     assert result.exit_code == 1
     assert result.output.strip().splitlines()[-1] == (
         f"Error: {store}/00: inputs changed since the group was built: poses/00.txt, "
         "sequences/00/velodyne (scan sizes or modification times); rerun with --overwrite to rebuild it")
-    result = ingest(small_shards, root, store, "--workers", "1", "--overwrite")
+    result = ingest(small_shards, root, store, "--dask-workers", "1", "--overwrite")
     assert result.exit_code == 0, result.output
     np.testing.assert_allclose(read_group(store)["pose"][3], kitti.open_sequence(root, "00").poses_velo[3], atol=1e-12)
-    assert "already done, nothing rewritten" in ingest(small_shards, root, store, "--workers", "1").output
+    assert "already done, nothing rewritten" in ingest(small_shards, root, store, "--dask-workers", "1").output
 
 
 def test_empty_and_near_empty_scans_are_counted_and_flagged(generated_root, small_shards, tmp_path):
@@ -305,13 +305,13 @@ def test_empty_and_near_empty_scans_are_counted_and_flagged(generated_root, smal
     (root / "sequences/00/velodyne/000003.bin").write_bytes(b"")
     np.array([[5.0, 1.0, -1.0, 0.5]], np.float32).tofile(root / "sequences/00/velodyne/000007.bin")
     store = tmp_path / "empty.zarr"
-    result = ingest(small_shards, root, store, "--workers", "1")
+    result = ingest(small_shards, root, store, "--dask-workers", "1")
     assert result.exit_code == 0, result.output
     assert "2 empty or near-empty frames (under 1% of pixels filled: 000003, 000007)" in result.output
     group = open_group(str(store), "00")
     np.testing.assert_array_equal(store_module.sparse_frames(group), [3, 7])
     assert group["occupied"][3] == 0 and group["occupied"][7] == 1 and group["occupied"][0] > 10_000
-    assert "2 empty or near-empty frames" in ingest(small_shards, root, store, "--workers", "1").output
+    assert "2 empty or near-empty frames" in ingest(small_shards, root, store, "--dask-workers", "1").output
 
 
 def test_points_beyond_the_codec_and_huge_coordinates_are_dropped_and_counted_without_warnings(generated_root, tmp_path):
@@ -331,7 +331,7 @@ def test_points_beyond_the_codec_and_huge_coordinates_are_dropped_and_counted_wi
     assert counts["beyond_range"] == 3 and counts["frames"] == 20
     vertex = open_store(url, consolidated=False)["00"]["vertex"][2]
     assert np.abs(vertex).max() < 128
-    result = ingest(REPO_CATALOG, root, tmp_path / "cli.zarr", "--workers", "1")
+    result = ingest(REPO_CATALOG, root, tmp_path / "cli.zarr", "--dask-workers", "1")
     assert result.exit_code == 0 and "3 points beyond the codec's +-128 m dropped" in result.output
 
 
@@ -340,7 +340,7 @@ def test_an_error_inside_a_dask_task_is_one_line_naming_the_scan(generated_root,
     scan = root / "sequences/00/velodyne/000009.bin"
     scan.unlink()
     scan.mkdir()  # passes the size check (a folder's size is a multiple of 16) and fails on the worker
-    result = ingest(small_shards, root, tmp_path / "s.zarr", "--workers", "1")
+    result = ingest(small_shards, root, tmp_path / "s.zarr", "--dask-workers", "1")
     assert result.exit_code == 1 and "Traceback" not in result.output and "Compute Failed" not in result.output
     assert result.output.strip().splitlines()[-1] == f"Error: {tmp_path / 's.zarr'}/00 frames 8-11: {scan}: Is a directory"
 
@@ -355,7 +355,7 @@ def test_unusable_outputs_are_one_line(generated_root, small_shards, tmp_path):
              afile / "kitti.zarr": f"{afile / 'kitti.zarr'}: cannot be created, {afile} is a file",
              mine: f"{mine}: a non-empty folder that is not a zarr store; give a new or empty folder"}
     for out, message in cases.items():
-        result = ingest(small_shards, generated_root, out, "--workers", "1")
+        result = ingest(small_shards, generated_root, out, "--dask-workers", "1")
         assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == f"Error: {message}"
     assert sorted(p.name for p in mine.iterdir()) == ["thesis.tex"]
 
@@ -366,7 +366,7 @@ def test_a_read_only_folder_is_one_line(generated_root, small_shards, tmp_path):
     locked.mkdir()
     locked.chmod(0o555)
     try:
-        result = ingest(small_shards, generated_root, locked / "kitti.zarr", "--workers", "1")
+        result = ingest(small_shards, generated_root, locked / "kitti.zarr", "--dask-workers", "1")
     finally:
         locked.chmod(0o755)
     assert result.exit_code == 1
@@ -394,12 +394,12 @@ def wait_for(condition, process: subprocess.Popen, seconds: float = 120) -> None
 
 def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(generated_root, small_shards, one_worker_store, tmp_path):
     store = tmp_path / "killed.zarr"
-    process = ingest_process(small_shards, generated_root, store, "--workers", "1")
+    process = ingest_process(small_shards, generated_root, store, "--dask-workers", "1")
     wait_for(lambda: (store / "00/done/c/1").is_file(), process)  # two of five blocks marked done
     os.killpg(process.pid, signal.SIGKILL)
     process.wait(timeout=30)
     assert not open_store(str(store), consolidated=False)["00"]["done"][:].all()
-    result = ingest(small_shards, generated_root, store, "--workers", "1")
+    result = ingest(small_shards, generated_root, store, "--dask-workers", "1")
     assert result.exit_code == 0 and "to do" in result.output, result.output
     assert tree_digest(store) == tree_digest(one_worker_store)
 

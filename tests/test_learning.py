@@ -29,9 +29,9 @@ def test_supervised_training_beats_the_baselines_on_a_held_out_drive(tmp_path):
     pipe("make-sample", "--out", tmp_path / "sample", "--frames", 200, "--held-out-frames", 220, "--robotcar-length", 0,
          "--held-out-robotcar-length", 0, "--seed", 0)
     url = str(tmp_path / "kitti.zarr")
-    pipe("ingest-kitti", "--root", tmp_path / "sample" / "kitti", "--sequences", "00,01", "--out", url, "--workers", 1)
+    pipe("ingest-kitti", "--root", tmp_path / "sample" / "kitti", "--sequences", "00,01", "--out", url, "--dask-workers", 1)
     pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", 150, "--batch-size", 8, "--device", "cpu",
-         "--seed", 1, "--recipe", "quick", "--workers", 0, "--out", tmp_path / "run")
+         "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", tmp_path / "run")
 
     held_out = FramePairs([(url, "01")])
     n = len(held_out)

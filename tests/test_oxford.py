@@ -47,7 +47,7 @@ def make_catalog(folder: Path, seed: int = 0) -> Path:
 
 
 def build(catalog: Path, root: Path, store: Path, *extra: str):
-    args = ["--catalog", str(catalog), "build-oxford-submaps", "--root", str(root), "--traversals", NAME,
+    args = ["--catalog", str(catalog), "build-oxford-submaps", "--root", str(root), "--sequences", NAME,
             "--out", str(store), *extra]
     return CliRunner().invoke(main, args, catch_exceptions=False)
 
@@ -85,7 +85,7 @@ def catalog(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def one_worker(root, catalog, tmp_path_factory) -> tuple[Path, str]:
     store = tmp_path_factory.mktemp("store") / "oxford.zarr"
-    result = build(catalog, root, store, "--workers", "1")
+    result = build(catalog, root, store, "--dask-workers", "1")
     assert result.exit_code == 0, result.output
     return store, result.output
 
@@ -216,7 +216,7 @@ def test_stage_writes_submaps_times_indices_and_attributes(root, catalog, one_wo
 
 def test_two_workers_write_the_same_store_as_one(root, catalog, one_worker, tmp_path):
     store = tmp_path / "two.zarr"
-    assert build(catalog, root, store, "--workers", "2").exit_code == 0
+    assert build(catalog, root, store, "--dask-workers", "2").exit_code == 0
     one, two = read_group(one_worker[0]), read_group(store)
     for name in ARRAYS:
         np.testing.assert_array_equal(one[name], two[name], err_msg=name)
@@ -231,14 +231,14 @@ def test_interrupted_run_resumes_and_a_finished_one_rewrites_nothing(root, catal
     target["done"][16:] = False
     target["vertex"][16:24] = 0.0
     target["normal"][24:] = 0.0
-    result = build(catalog, root, store, "--workers", "1")
+    result = build(catalog, root, store, "--dask-workers", "1")
     assert result.exit_code == 0, result.output
     assert f"{n - 16} to do" in result.output
     expected, resumed = read_group(one_worker[0]), read_group(store)
     for name in ARRAYS:
         np.testing.assert_array_equal(resumed[name], expected[name], err_msg=name)
     before = {p: p.stat().st_mtime_ns for p in store.rglob("*") if p.is_file() and "c" in p.parts}
-    result = build(catalog, root, store, "--workers", "1")
+    result = build(catalog, root, store, "--dask-workers", "1")
     assert "already done, nothing rewritten" in result.output
     assert before == {p: p.stat().st_mtime_ns for p in before}
 
@@ -251,13 +251,13 @@ def test_other_submap_parameters_are_refused_unless_overwrite(root, catalog, one
     shutil.copytree(SHIPPED_EXTRINSICS, extrinsics)
     values = (extrinsics / "lms_front.txt").read_text().split()
     (extrinsics / "lms_front.txt").write_text(" ".join([values[0], values[1], str(float(values[2]) + 0.01), *values[3:]]))
-    result = build(catalog, root, store, "--workers", "1", "--extrinsics", str(extrinsics))  # same submaps, moved laser
+    result = build(catalog, root, store, "--dask-workers", "1", "--extrinsics", str(extrinsics))  # same submaps, moved laser
     assert result.exit_code != 0 and "different extrinsics" in result.output and "--overwrite" in result.output
     reseeded = make_catalog(tmp_path, seed=1)  # other submap centres
-    result = build(reseeded, root, store, "--workers", "1")
+    result = build(reseeded, root, store, "--dask-workers", "1")
     assert result.exit_code != 0 and "--overwrite" in result.output
     assert tree_digest(store) == before
-    assert build(reseeded, root, store, "--workers", "1", "--overwrite").exit_code == 0
+    assert build(reseeded, root, store, "--dask-workers", "1", "--overwrite").exit_code == 0
     assert open_group(str(store), NAME).attrs["submaps"]["seed"] == 1
 
 
@@ -269,14 +269,14 @@ def test_changed_inputs_are_refused_and_a_damaged_chunk_is_rewritten(root, catal
     stat = scan.stat()
     os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns + 10**9))  # the scan replaced (same size)
     try:
-        result = build(catalog, root, store, "--workers", "1")
+        result = build(catalog, root, store, "--dask-workers", "1")
     finally:
         os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == (
         f"Error: {store}/{NAME}: inputs changed since the group was built: lms_front (scan sizes or modification times); "
         "rerun with --overwrite to rebuild it")
     (store / NAME / "normal" / "c" / "3" / "0" / "0" / "0").unlink()
-    result = build(catalog, root, store, "--workers", "1")
+    result = build(catalog, root, store, "--dask-workers", "1")
     assert result.exit_code == 0 and "frame 3 normal: chunk missing; rewriting their blocks" in result.output
     assert tree_digest(store) == before
 
@@ -351,7 +351,7 @@ def test_bad_input_is_one_clear_error_and_the_store_is_untouched(corrupt, proble
     store = tmp_path / "kept.zarr"
     shutil.copytree(one_worker[0], store)
     before = tree_digest(store)
-    result = build(catalog, copy, store, "--workers", "1", "--overwrite")
+    result = build(catalog, copy, store, "--dask-workers", "1", "--overwrite")
     assert result.exit_code != 0
     message = result.output.strip().splitlines()[-1]
     assert str(culprit) in message and problem in message, message
@@ -446,5 +446,5 @@ def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path)
     lines[4] = lines[4].replace(",", ",,", 1)
     (copy / "vo.csv").write_text("\n".join(lines) + "\n")
     result = CliRunner().invoke(main, ["infer", "--baseline", "stereo-vo", "--data", str(store), "--sequences", NAME,
-                                       "--out", str(tmp_path / "x"), "--raw-root", str(tmp_path / "raw")])
+                                       "--out", str(tmp_path / "x"), "--root", str(tmp_path / "raw")])
     assert result.exit_code == 1 and result.output == f"Error: {copy / 'vo.csv'}:5: expected 8 fields, got 9\n"

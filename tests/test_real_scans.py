@@ -58,10 +58,10 @@ def test_label_free_adaptation_on_real_frames_lowers_the_error_on_other_real_fra
     for name, frames in (("adapt", range(11, 26)), ("scored", range(41, 61))):
         root = link_frames(sources, "00", frames, tmp_path / name)
         urls[name] = str(tmp_path / f"{name}.zarr")
-        assert pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", urls[name], "--workers", 1).exit_code == 0
+        assert pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", urls[name], "--dask-workers", 1).exit_code == 0
     result = pipe("train", "--data", f"{urls['adapt']}:00", "--mode", "uns", "--init-from", shipped_checkpoint("default"),
                   "--out", tmp_path / "run", "--max-steps", 30, "--batch-size", 8, "--device", "cpu", "--seed", 1,
-                  "--recipe", "quick", "--workers", 0)
+                  "--recipe", "quick", "--loader-workers", 0)
     assert result.exit_code == 0, result.output[-2000:]
     before, after = _error(urls["scored"], shipped_checkpoint("default")), _error(urls["scored"], tmp_path / "run" / "last.pt")
     assert after[0] < before[0] and after[1] < before[1], (before, after)

@@ -27,10 +27,10 @@ def test_short_training_on_submaps_refined_beats_constant_velocity_on_another_se
     pipe("make-sample", "--out", tmp_path / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", 300,
          "--held-out-robotcar-length", 150, "--seed", 3)
     url = str(tmp_path / "oxford.zarr")
-    pipe("build-oxford-submaps", "--root", tmp_path / "sample" / "robotcar", "--traversals",
-         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--workers", 1)
+    pipe("build-oxford-submaps", "--root", tmp_path / "sample" / "robotcar", "--sequences",
+         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--dask-workers", 1)
     pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "sup", "--max-steps", 150, "--batch-size", 8,
-         "--device", "cpu", "--seed", 1, "--recipe", "quick", "--workers", 0, "--out", tmp_path / "run")
+         "--device", "cpu", "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", tmp_path / "run")
     data = f"{url}:{HELD_OUT_TRAVERSAL}"
     sources = {"DeepLO": ["--checkpoint", tmp_path / "run" / "last.pt"],
                "DeepLO + refine": ["--checkpoint", tmp_path / "run" / "last.pt", "--refine", 10],

@@ -81,15 +81,15 @@ def test_ingest_train_infer_on_s3_match_a_local_run(s3_server, tmp_path, monkeyp
     weights = {}
     for kind, url in stores.items():
         options = storage if kind == "s3" else None
-        invoke("--catalog", catalog, "ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--workers", 1,
+        invoke("--catalog", catalog, "ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1,
                storage=options)
-        assert "intact" in invoke("verify", url, storage=options).output
+        assert "intact" in invoke("verify", "--data", url, storage=options).output
         run = tmp_path / f"run_{kind}"
         invoke("train", "--data", f"{url}:00", "--out", run, "--mode", "sup", "--max-steps", 2, "--batch-size", 2,
-               "--workers", 1, "--device", "cpu", "--width", 8, "--seed", 3, storage=options)
+               "--loader-workers", 1, "--device", "cpu", "--width", 8, "--seed", 3, storage=options)
         weights[kind] = torch.load(run / "last.pt", weights_only=True)["model"]
         invoke("infer", "--checkpoint", run / "last.pt", "--data", url, "--sequences", "00", "--out", tmp_path / f"pred_{kind}",
-               "--device", "cpu", "--workers", 1, storage=options)
+               "--device", "cpu", "--loader-workers", 1, storage=options)
 
     fs = s3fs.S3FileSystem(endpoint_url=s3_server, key="testing", secret="testing")
     local = Path(stores["local"])

@@ -251,7 +251,7 @@ def test_resume_continues_exactly(pairs_store, tmp_path, capsys):
 
 def train_cli(*args: str):
     """`pipe train` on the command line, small: CPU, no loader workers, a width-8 network."""
-    return CliRunner().invoke(command, [*map(str, args), "--workers", "0", "--device", "cpu"])
+    return CliRunner().invoke(command, [*map(str, args), "--loader-workers", "0", "--device", "cpu"])
 
 
 def error_line(result) -> str:
@@ -401,7 +401,7 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
 def test_pipe_train_writes_the_run_folder(pairs_store, tmp_path):
     out = tmp_path / "run"
     args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--mode", "sup",
-            "--epochs", "2", "--batch-size", "8", "--workers", "0", "--device", "cpu", "--width", "8", "--seed", "3"]  # fmt: skip
+            "--epochs", "2", "--batch-size", "8", "--loader-workers", "0", "--device", "cpu", "--width", "8", "--seed", "3"]  # fmt: skip
     result = CliRunner().invoke(command, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert {"config.json", "metrics.jsonl", "last.pt", "best.pt"} <= {p.name for p in out.iterdir()}
@@ -428,7 +428,7 @@ def test_data_specs_name_groups_or_the_whole_store(pairs_store):
 def test_torchrun_with_two_cpu_processes(pairs_store, tmp_path):
     out = tmp_path / "ddp"
     args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--device", "cpu",
-            "--workers", "0", "--batch-size", "2", "--max-steps", "3", "--width", "8", "--log-every", "1"]  # fmt: skip
+            "--loader-workers", "0", "--batch-size", "2", "--max-steps", "3", "--width", "8", "--log-every", "1"]  # fmt: skip
     run = subprocess.run(
         [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "pipelines.train", *args],
         capture_output=True, text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"},
@@ -463,7 +463,7 @@ def test_pipe_train_takes_the_catalog_splits_and_never_validates_on_test_or_trai
     path = changed_catalog(point_at_the_store, tmp_path, "catalog.yaml")
     monkeypatch.setitem(main.commands, "train", command)
     out = tmp_path / "run"
-    args = ["--catalog", str(path), "train", "--out", str(out), "--max-steps", "1", "--workers", "0", "--width", "8"]
+    args = ["--catalog", str(path), "train", "--out", str(out), "--max-steps", "1", "--loader-workers", "0", "--width", "8"]
     result = CliRunner().invoke(main, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     resolved = json.loads((out / "config.json").read_text())
@@ -518,7 +518,7 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
                                      "loss_weight_lr": 1e-2, "uns": {"skip": 1}}
 
     path = changed_catalog(change, tmp_path)
-    common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--workers", "0",
+    common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--loader-workers", "0",
               "--width", "8", "--device", "cpu"]  # fmt: skip
     runs = {"sup": ["--recipe", "fast", "--lr", "5e-4"], "uns": ["--recipe", "fast", "--mode", "uns", "--no-align"], "plain": []}
     for name, extra in runs.items():
@@ -646,7 +646,7 @@ def test_the_loss_weights_learn_at_their_own_rate(pairs_store, tmp_path):
 
 def train_process(url: str, out: Path, *extra: str) -> subprocess.Popen:
     args = [sys.executable, "-m", "pipelines.cli", "train", "--data", f"{url}:00", "--out", str(out), "--mode", "sup",
-            "--epochs", "12", "--batch-size", "4", "--workers", "0", "--device", "cpu", "--width", "8", "--log-every", "1",
+            "--epochs", "12", "--batch-size", "4", "--loader-workers", "0", "--device", "cpu", "--width", "8", "--log-every", "1",
             "--seed", "5", *extra]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
