@@ -109,3 +109,62 @@ def test_stored_bytes_of_a_local_store_are_what_zarr_counts(tmp_path):
     store.write_block(url, "00", 0, maps)
     group = zarr.open_group(url, mode="r")["00"]
     assert store.stored_bytes(url, "00") == sum(group[name].nbytes_stored() for name in store.MAP_ARRAYS) > 4 * 0.2e6
+
+
+def needs(holds: bool, internal: str) -> None:
+    """Fail loudly, naming the zarr internal the direct chunk path (`deeplo.store.chunks`) relies on."""
+    if not holds:
+        pytest.fail(f"zarr {zarr.__version__} moved or changed {internal}, which deeplo/store/chunks.py (and integrity.py) "
+                    "rely on: adapt them, or read every layout through zarr")
+
+
+def test_the_zarr_internals_of_the_direct_chunk_path_are_there(tmp_path):
+    layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=2)
+    url = str(tmp_path / "s.zarr")
+    store.prepare_group(url, "00", layout, FrameTable(np.tile(np.eye(4), (2, 1, 1)), np.arange(2.0), np.arange(2)), {})
+    try:
+        from zarr.core.sync import sync
+    except ImportError:
+        sync = None
+    needs(callable(sync), "zarr.core.sync.sync")
+    needs(hasattr(zarr.storage, "LocalStore"), "zarr.storage.LocalStore")
+    for name in store.MAP_ARRAYS:
+        array = zarr.open_group(url, mode="r")["00"][name]
+        needs(callable(getattr(array.metadata, "encode_chunk_key", None)), "ArrayV3Metadata.encode_chunk_key")
+        needs(array.metadata.encode_chunk_key((1, 0, 0, 0)) == "c/1/0/0/0", "encode_chunk_key's key layout (c/1/0/0/0)")
+        store_path = getattr(array, "store_path", None)
+        needs(isinstance(getattr(store_path, "store", None), zarr.storage.LocalStore), "Array.store_path.store")
+        needs(isinstance(getattr(store_path, "path", None), str), "Array.store_path.path")
+        needs(str(getattr(store_path.store, "root", "")) == url, "LocalStore.root")
+        needs(array.shards is None and array.chunks == (1, *array.shape[1:]), "Array.shards and Array.chunks")
+        codecs = array.metadata.to_dict().get("codecs", [])
+        needs([codec.get("name") for codec in codecs][-3:] == ["bytes", "blosc", "crc32c"],
+              "the codec dict layout of ArrayV3Metadata.to_dict() (names)")
+        needs(codecs[-3].get("configuration", {}).get("endian") == "little", "the bytes codec's configuration (endian)")
+        needs({"cname", "clevel", "blocksize", "shuffle", "typesize"} <= set(codecs[-2].get("configuration", {})),
+              "the blosc codec's configuration (cname, clevel, blocksize, shuffle, typesize)")
+        if name == "vertex":
+            needs({"scale", "offset", "astype"} <= set(codecs[0].get("configuration", {})),
+                  "the fixedscaleoffset codec's configuration (scale, offset, astype)")
+        needs(store.FrameChunks(array).direct, "the layout FrameChunks reads itself")
+
+
+@pytest.mark.parametrize("sharded", [False, True], ids=["chunked", "sharded"])
+@pytest.mark.parametrize("codec", [MapCodec(), MapCodec(name="lossless"), MapCodec(compressor="zstd", level=3)],
+                         ids=["quantized", "lossless", "zstd"])
+def test_frame_chunks_read_the_values_zarr_reads(real_maps, tmp_path, codec, sharded):
+    layout, frames, maps = real_maps
+    layout = GroupLayout(layout.projection, layout.normals, codec, frames_per_block=layout.frames_per_block, sharded=sharded)
+    url = str(tmp_path / "s.zarr")
+    store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
+    store.write_block(url, "00", 0, maps)
+    group = zarr.open_group(url, mode="r", use_consolidated=False)["00"]
+    rows = [4, 0, 5, 2]
+    for name in store.MAP_ARRAYS:
+        chunks = store.FrameChunks(group[name])
+        assert chunks.direct is not sharded, name
+        stored = np.empty((len(rows), *chunks.shape), chunks.dtype)
+        chunks.read(rows, stored)
+        values = (stored.astype(np.float32) * np.float32(chunks.step)).astype(group[name].dtype) if chunks.step != 1 else stored
+        expected = group[name].oindex[rows]
+        assert values.dtype == expected.dtype and values.tobytes() == expected.tobytes(), name
