@@ -153,3 +153,5 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss
+    finetune:                         # runs from a checkpoint (--init-from)
+      lr_warmup_steps: 0              # no ramp: 16 steps from a KITTI model onto submaps, ATE 11.9 -> 1.7 m (docs/robotcar.md)

@@ -19,7 +19,7 @@ from typing import Any
 import yaml
 
 from deeplo import settings
-from deeplo.config import MODES, RECIPE_KEYS, SETTINGS
+from deeplo.config import FINETUNE, MODES, RECIPE_KEYS, SETTINGS
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.store import GroupLayout, MapCodec
@@ -67,7 +67,7 @@ class Some(dict):
 
 
 TRAINING = {name: Setting(SETTINGS[name], name) for name in RECIPE_KEYS}  # every setting of a run a recipe may set
-RECIPE = Some({**TRAINING, **{mode: Some(TRAINING) for mode in MODES}})  # per-mode values win
+RECIPE = Some({**TRAINING, **{section: Some(TRAINING) for section in (*MODES, FINETUNE)}})  # per-mode, then fine-tune values win
 TYPES = {str: str}  # a mapping with free keys: traversal -> the paper's traversal type (Long, Alternate, Short)
 SCHEMA: dict[str, Any] = {
     "kitti": {**DATASET, "sequences": [str]},

@@ -19,6 +19,7 @@ from typing import Any
 from deeplo.settings import check, setting, specified
 
 MODES = ("sup", "uns", "auto")
+FINETUNE = "finetune"  # a recipe's section for runs that start from a checkpoint (--init-from)
 SCHEDULES = ("step", "cosine")
 DEFAULT_RECIPE = "deeplo"  # `pipe train`'s recipe: deeplo's network and losses (these defaults), the paper's optimiser
 ALIGNMENTS = ("none", "se3", "sim3", "posyaw")

@@ -102,7 +102,7 @@ class Demo:
 
     def config(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> TrainConfig:
         """`pipe train --recipe quick`'s settings for ``steps`` optimiser steps, without validation."""
-        recipe = config_values({**recipe_values(self.ctx, RECIPE, mode), "width": self.size.width})
+        recipe = config_values({**recipe_values(self.ctx, RECIPE, mode, "init_from" in options), "width": self.size.width})
         return TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
                            max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 20),
                            **recipe, **options)

@@ -31,7 +31,7 @@ import click
 from click.core import ParameterSource
 
 from deeplo import settings
-from deeplo.config import DEFAULT_RECIPE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
+from deeplo.config import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
 from pipelines import common
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
@@ -121,8 +121,9 @@ def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: 
     return groups
 
 
-def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
-    """The settings of catalog recipe ``name`` for ``mode`` (its ``sup``/``uns``/``auto`` values over the common ones)."""
+def recipe_values(ctx: click.Context, name: str, mode: str, finetune: bool = False) -> dict[str, Any]:
+    """The settings of catalog recipe ``name`` for ``mode``: its ``sup``/``uns``/``auto`` values over the common ones,
+    and with ``finetune`` (a run from a checkpoint) its ``finetune`` values over those."""
     recipes = common.catalog(ctx).get("recipes", {})
     if name not in recipes:
         if name == DEFAULT_RECIPE:
@@ -130,12 +131,13 @@ def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
         raise click.ClickException(f"the catalog has no training recipe {name!r} (has {sorted(recipes) or 'none'})"
                                    f"{settings.closest(name, recipes)}")
     recipe = recipes[name]
-    return {**{k: v for k, v in recipe.items() if k not in MODES}, **recipe.get(mode, {})}
+    return {**{k: v for k, v in recipe.items() if k not in (*MODES, FINETUNE)}, **recipe.get(mode, {}),
+            **(recipe.get(FINETUNE, {}) if finetune else {})}
 
 
 def with_recipe(ctx: click.Context, options: dict[str, Any]) -> dict[str, Any]:
     """``options`` with the recipe's values wherever the command line left the default."""
-    recipe = recipe_values(ctx, options["recipe"], options["mode"])
+    recipe = recipe_values(ctx, options["recipe"], options["mode"], options["init_from"] is not None)
     return {**options, **{k: v for k, v in recipe.items() if ctx.get_parameter_source(k) in _DEFAULTS}}
 
 
