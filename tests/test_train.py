@@ -583,6 +583,19 @@ def test_print_config_shows_the_resolved_settings_and_trains_nothing(tmp_path):
     assert TrainConfig.from_dict(resolved).as_dict() == resolved
 
 
+def test_a_recipes_finetune_values_apply_to_runs_from_a_checkpoint(tmp_path):
+    """``quick`` ramps the learning rate up from scratch, not from a checkpoint (--init-from); a flag still wins, and
+    the ``finetune`` section is checked as the others are."""
+    checkpoint = tmp_path / "start.pt"
+    checkpoint.write_bytes(b"")  # --print-config reads no weights
+    assert print_config("--recipe", "quick")["lr_warmup_steps"] == 50
+    assert print_config("--recipe", "quick", "--init-from", str(checkpoint))["lr_warmup_steps"] == 0
+    assert print_config("--recipe", "quick", "--init-from", str(checkpoint), "--lr-warmup-steps", "7")["lr_warmup_steps"] == 7
+    broken = changed_catalog(lambda d: d["recipes"].update(mine={"finetune": {"lr_warmup_step": 0}}), tmp_path, "recipe.yaml")
+    with pytest.raises(CatalogError, match="recipes.mine.finetune.lr_warmup_step"):
+        load_catalog(broken)
+
+
 def test_the_paper_recipe_is_the_papers_method():
     """``--recipe paper``: FeatNets on the vertex and normal maps alone, the summed features into PoseNet's two heads, the
     paper's losses (untruncated ICP mean, Heaviside field-of-view count, Euler L1, 20-step warm-up) and optimiser."""
