@@ -82,8 +82,9 @@ def infer_groups(
 
 
 @click.command("infer")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
+@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=common.checkpoint_option,
+              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
+                   "shipped with the package.")
 @click.option("--baseline", type=click.Choice(BASELINES),
               help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
 @common.data_options

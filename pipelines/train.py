@@ -245,7 +245,8 @@ def _show(value: Any) -> str:
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               help="Run folder (config, metrics, checkpoints); one that holds a run needs --resume or --overwrite. Required unless --print-config.")
 @click.option("--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first.")
-@click.option("--init-from", type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Start from this checkpoint's weights (transfer learning).")
+@click.option("--init-from", type=click.Path(dir_okay=False, path_type=Path), callback=common.checkpoint_option,
+              help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.")
 @click.option("--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit.")
 @setting_options
 @common.storage_options
