@@ -14,8 +14,9 @@ from pipelines import aliases, options
 @aliases.old_spelling("--raw-root", "--root")
 @aliases.old_spelling("--workers", "--loader-workers")
 @click.command("infer")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups).")
+@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
+              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
+                   "shipped with the package.")
 @click.option("--baseline", type=click.Choice(BASELINES),
               help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
 @options.data_options

@@ -31,7 +31,7 @@ import click
 from click.core import ParameterSource
 
 from deeplo import settings
-from deeplo.config import DEFAULT_RECIPE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
+from deeplo.config import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
 from deeplo.errors import one_line
 from pipelines import aliases, errors, options
 
@@ -126,8 +126,9 @@ def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: 
     return groups
 
 
-def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
-    """The settings of catalog recipe ``name`` for ``mode`` (its ``sup``/``uns``/``auto`` values over the common ones)."""
+def recipe_values(ctx: click.Context, name: str, mode: str, finetune: bool = False) -> dict[str, Any]:
+    """The settings of catalog recipe ``name`` for ``mode``: its ``sup``/``uns``/``auto`` values over the common ones,
+    and with ``finetune`` (a run from a checkpoint) its ``finetune`` values over those."""
     recipes = options.catalog(ctx).get("recipes", {})
     if name not in recipes:
         if name == DEFAULT_RECIPE:
@@ -135,12 +136,13 @@ def recipe_values(ctx: click.Context, name: str, mode: str) -> dict[str, Any]:
         raise click.ClickException(f"the catalog has no training recipe {name!r} (has {sorted(recipes) or 'none'})"
                                    f"{settings.closest(name, recipes)}")
     recipe = recipes[name]
-    return {**{k: v for k, v in recipe.items() if k not in MODES}, **recipe.get(mode, {})}
+    return {**{k: v for k, v in recipe.items() if k not in (*MODES, FINETUNE)}, **recipe.get(mode, {}),
+            **(recipe.get(FINETUNE, {}) if finetune else {})}
 
 
 def with_recipe(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
     """``params`` with the recipe's values wherever the command line left the default."""
-    recipe = recipe_values(ctx, params["recipe"], params["mode"])
+    recipe = recipe_values(ctx, params["recipe"], params["mode"], params["init_from"] is not None)
     return {**params, **{k: v for k, v in recipe.items() if ctx.get_parameter_source(k) in _DEFAULTS}}
 
 
@@ -249,7 +251,8 @@ def _show(value: Any) -> str:
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path),
               help="Run folder (config, metrics, checkpoints); one that holds a run needs --resume or --overwrite. Required unless --print-config.")
 @click.option("--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first.")
-@click.option("--init-from", type=click.Path(dir_okay=False, exists=True, path_type=Path), help="Start from this checkpoint's weights (transfer learning).")
+@click.option("--init-from", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
+              help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.")
 @click.option("--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit.")
 @setting_options
 @options.storage_options
