@@ -6,7 +6,7 @@ Registers the scored real frames (`real_kitti.SCORED`, KITTI 00 41-60 by default
 ``pipe odometry`` (default refinement and local map; the KITTI elevation correction off, as for a network), once
 starting each pair from the previous motion and once per checkpoint from the network, and prints the mean
 per-pair translation and rotation error against the ground truth and the mean number of Gauss-Newton
-iterations per scan (counted by wrapping `deeplo.refine`'s step).
+iterations per refined scan (`Odometry.mean_iterations`).
 """
 
 from __future__ import annotations
@@ -18,7 +18,6 @@ import click
 import numpy as np
 import torch
 
-import deeplo.refine
 from deeplo import Odometry
 from deeplo.formats import kitti
 from deeplo.formats.kitti_subset import link_frames
@@ -28,31 +27,15 @@ from deeplo.weights import resolve_checkpoint
 from real_kitti import SCORED, SOURCES
 
 
-class StepCounter:
-    """Wraps `deeplo.refine._gauss_newton_step` and counts its calls."""
-
-    def __init__(self) -> None:
-        self.calls, self._step = 0, deeplo.refine._gauss_newton_step
-
-    def __call__(self, *args, **kwargs):
-        self.calls += 1
-        return self._step(*args, **kwargs)
-
-
 def register(folder: Path, checkpoint: Path | None) -> tuple[float, float, float]:
     """t err (m), r err (deg) per pair and mean iterations per scan of `Odometry` on the scans in ``folder``."""
     sequence = kitti.open_sequence(folder, "00")
     odometry = Odometry(checkpoint=checkpoint)
-    counter = StepCounter()
-    deeplo.refine._gauss_newton_step = counter
-    try:
-        poses = np.array([odometry.register_frame(kitti.read_scan(path).points[:, :3]) for path in sequence.scan_paths])
-    finally:
-        deeplo.refine._gauss_newton_step = counter._step
+    poses = np.array([odometry.register_frame(kitti.read_scan(path).points[:, :3]) for path in sequence.scan_paths])
     estimate, truth = relative(poses[:-1], poses[1:]), relative(sequence.poses_velo[:-1], sequence.poses_velo[1:])
     t = np.linalg.norm(estimate[:, :3, 3] - truth[:, :3, 3], axis=1).mean()
     r = np.degrees(rotation_error(np.linalg.inv(estimate) @ truth)).mean()
-    return float(t), float(r), counter.calls / (len(poses) - 1)
+    return float(t), float(r), odometry.mean_iterations
 
 
 @click.command()

@@ -82,6 +82,12 @@ class Report:
             verdict = ([("yes" if ate[method] < best else "no"), ("yes" if ate[method] < ate["StereoVO"] else "no")]
                        if method.startswith("DeepLO") else ["-", "-"])
             lines.append(f"| {method} | {ate[method]:.2f} | {medians['trans_perc']} | {medians['yaw']} | " + " | ".join(verdict) + " |")
+        behind = [m for m in ate if m.startswith("DeepLO") and ate[m] >= best]
+        if behind:
+            lines += ["", f"At this size ({self.size.finetune_steps} fine-tune steps on a {self.size.robotcar_length_m:.0f} m "
+                      f"traversal) {', '.join(behind)} {'is' if len(behind) == 1 else 'are'} not ahead of constant velocity "
+                      f"({best:.2f} m). docs/robotcar.md gives the transfer protocol's budget (1000-step KITTI models, 500 "
+                      "fine-tune steps on a 1000 m traversal, `python benchmarks/robotcar.py`) and what it measured."]
         return lines + [""]
 
     def _evaluation_section(self, dataset: str, title: str) -> list[str]:
