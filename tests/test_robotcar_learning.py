@@ -1,6 +1,7 @@
-"""DeepLO learns on RobotCar-format submaps, CI-sized: a short supervised `quick` training on one generated traversal,
-scored on another seed's traversal with the paper's RobotCar protocol (`pipe evaluate --protocol oxford`); refined at
-test time (`pipe infer --refine`) it beats constant velocity.
+"""DeepLO transfers to RobotCar-format submaps, CI-sized: the shipped KITTI-format weights (trained on generated drives
+only) fine-tuned for a few label-free steps on one generated traversal, scored on another seed's traversal with the
+paper's RobotCar protocol (`pipe evaluate --protocol oxford`); refined at test time (`pipe infer --refine`) it is
+ahead of constant velocity and StereoVO.
 
 The full KITTI -> RobotCar protocol (KITTI models of 1000 steps, 500 fine-tune steps on a 1000 m traversal, a 400 m
 held-out one, several seeds) is `benchmarks/robotcar.py`.
@@ -13,8 +14,10 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from pipelines.cli import main
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
+from pipelines.cli import main
+
+STEPS = 16
 
 
 def pipe(*args) -> None:
@@ -23,25 +26,25 @@ def pipe(*args) -> None:
 
 
 @pytest.mark.slow
-def test_short_training_on_submaps_refined_beats_constant_velocity_on_another_seeds_traversal(tmp_path):
+def test_a_short_label_free_fine_tune_of_the_shipped_weights_refined_beats_the_baselines_on_another_seeds_traversal(tmp_path):
     pipe("make-sample", "--out", tmp_path / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", 300,
          "--held-out-robotcar-length", 150, "--seed", 3)
     url = str(tmp_path / "oxford.zarr")
     pipe("build-oxford-submaps", "--root", tmp_path / "sample" / "robotcar", "--sequences",
          f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--dask-workers", 1)
-    pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "sup", "--max-steps", 150, "--batch-size", 8,
-         "--device", "cpu", "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", tmp_path / "run")
+    pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "uns", "--init-from", "default", "--max-steps", STEPS,
+         "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", tmp_path / "run")
     data = f"{url}:{HELD_OUT_TRAVERSAL}"
-    sources = {"DeepLO": ["--checkpoint", tmp_path / "run" / "last.pt"],
-               "DeepLO + refine": ["--checkpoint", tmp_path / "run" / "last.pt", "--refine", 10],
-               "Identity": ["--baseline", "identity"], "Constant velocity": ["--baseline", "constant-velocity"]}
+    sources = {"DeepLO-U": ["--checkpoint", tmp_path / "run" / "last.pt"],
+               "DeepLO-U + refine": ["--checkpoint", tmp_path / "run" / "last.pt", "--refine", 10],
+               "StereoVO": ["--baseline", "stereo-vo"], "Identity": ["--baseline", "identity"],
+               "Constant velocity": ["--baseline", "constant-velocity"]}
     for method, source in sources.items():
         pipe("infer", "--data", data, "--out", tmp_path / method.replace(" ", ""), "--device", "cpu", *source)
     pipe("evaluate", "--protocol", "oxford", "--data", data, "--out", tmp_path / "eval",
          *[arg for method in sources for arg in ("--pred", tmp_path / method.replace(" ", ""), "--method", method)])
     methods = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]["methods"]
     ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
-    # measured (seed 3): DeepLO 2.46, + refine 0.005, identity 20.1, constant velocity 1.60 m: the network alone learns
-    # the motion's scale but not constant velocity's level in 150 steps; refined from its guess it is far ahead
-    assert ate["DeepLO"] < 0.25 * ate["Identity"], ate
-    assert ate["DeepLO + refine"] < 0.5 * min(ate["Constant velocity"], ate["DeepLO"]), ate
+    # measured (seed 3, development data): see docs/robotcar.md
+    assert ate["DeepLO-U"] < 0.25 * ate["Identity"], ate
+    assert ate["DeepLO-U + refine"] < 0.5 * min(ate["Constant velocity"], ate["StereoVO"], ate["DeepLO-U"]), ate
