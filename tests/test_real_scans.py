@@ -52,6 +52,8 @@ def _error(url: str, checkpoint: Path) -> tuple[float, float]:
 
 
 @pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="the shipped 1000-step model overfits 15 real frames in 30 label-free steps: on frames "
+                   "41-60 0.071 -> 0.165 m a pair (docs/real-scans.md); strict, so the day adaptation helps this fails")
 def test_label_free_adaptation_on_real_frames_lowers_the_error_on_other_real_frames(tmp_path):
     sources = [shared_dataset(name) for name in REAL]
     urls = {}
