@@ -42,11 +42,8 @@ Conventions:
 from __future__ import annotations
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import replace
 
-import numba
-import numpy as np
 import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
@@ -200,29 +197,7 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
     ``exp(-|rho_t1 - rho_t| / (tolerance rho_t))`` where both hold a point, else 0; columns wrap. A turn
     of the sensor by ``a`` degrees about the vertical moves the scene by ``a / res_h`` columns, so the
     best-matching shift tells the turn, which a convolution alone would have to learn to find.
-    The scores are inputs, not trained through: on the CPU one compiled pass (`_column_matches`, bands of
-    rows on torch's threads) computes them, elsewhere torch's operations (`_column_matches_torch`); a test
-    holds the two equal.
     """
-    if range_t.device.type != "cpu" or range_t.requires_grad or range_t1.requires_grad:
-        return _column_matches_torch(range_t, range_t1, shifts, tolerance)
-    range_t, range_t1 = (r.detach().contiguous().float().numpy() for r in (range_t, range_t1))
-    batch, height, width = range_t.shape
-    matches = np.empty((batch, len(shifts), height, width), np.float32)
-    rows, shift = batch * height, np.asarray(shifts, np.int64)
-    threads = max(1, min(torch.get_num_threads(), rows // 8))
-    edges = np.linspace(0, rows, threads + 1).astype(np.int64)
-    args = (range_t, range_t1, shift, np.float32(tolerance), matches)
-    if threads == 1:
-        _column_matches(*args, 0, rows)
-    else:
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(lambda k: _column_matches(*args, edges[k], edges[k + 1]), range(threads)))
-    return torch.from_numpy(matches)
-
-
-def _column_matches_torch(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:
-    """`column_matches` in torch's operations (any device, differentiable)."""
     reach, width = max(abs(shift) for shift in shifts), range_t.shape[-1]
     wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
     empty_t, empty_t1 = range_t <= 0, wrapped <= 0
@@ -233,27 +208,6 @@ def _column_matches_torch(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, 
         torch.mul((wrapped[..., columns] - range_t).abs_(), scale, out=matches[:, i]).exp_()
         matches[:, i].masked_fill_(empty_t | empty_t1[..., columns], 0.0)
     return matches
-
-
-@numba.njit(cache=True, nogil=True, error_model="numpy")
-def _column_matches(range_t, range_t1, shifts, tolerance, matches, first, last):  # pragma: no cover - compiled
-    """`column_matches` of the image rows ``first:last`` of the flattened (B H) rows, in float32."""
-    height, width = range_t.shape[1], range_t.shape[2]
-    reach = np.abs(shifts).max()
-    scale = np.empty(width, np.float32)
-    wrapped = np.empty(width + 2 * reach, np.float32)  # row of t+1, wrapped: wrapped[reach + c] = range_t1[c]
-    for row in range(first, last):
-        b, r = row // height, row % height
-        for c in range(width):
-            rho = range_t[b, r, c]
-            scale[c] = np.float32(-1.0) / max(tolerance * rho, np.float32(1e-6)) if rho > 0 else -np.inf
-        for c in range(width + 2 * reach):
-            rho1 = range_t1[b, r, (c - reach) % width]
-            wrapped[c] = rho1 if rho1 > 0 else np.inf
-        for i in range(shifts.shape[0]):
-            offset = reach + shifts[i]
-            for c in range(width):  # an empty pixel of either frame: exp(-inf) = 0
-                matches[b, i, r, c] = np.exp(abs(wrapped[offset + c] - range_t[b, r, c]) * scale[c])
 
 
 def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float = 0.0) -> Tensor:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, _column_matches_torch, best_shifts, column_matches, count_parameters
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_shifts, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -113,27 +113,6 @@ def test_column_matches_peak_at_the_turn_of_the_sensor():
     assert matches.shape == (1, len(shifts), 13, 180)
     assert shifts[int(matches.mean(dim=(0, 2, 3)).argmax())] == 4
     assert (matches[:, :, :, :10] == 0).all() and matches.max() <= 1.0
-
-
-@pytest.mark.parametrize("threads", [1, 2])
-def test_the_compiled_column_matches_equal_torchs(threads):
-    """The CPU pass and the torch operations give the same scores (float32 rounding), empty pixels of either frame 0."""
-    generator = torch.Generator().manual_seed(1)
-    range_t, range_t1 = (torch.rand(3, 11, 90, generator=generator) * 60 for _ in range(2))
-    range_t[range_t < 12] = 0.0
-    range_t1[range_t1 < 9] = 0.0
-    range_t1[..., 3:] = torch.where(range_t1[..., 3:] > 0, range_t[..., :-3] * 1.01, 0.0)  # a match at shift -3
-    shifts = tuple(range(-7, 8, 2)) + (0,)
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        compiled = column_matches(range_t, range_t1, shifts, tolerance=0.02)
-    finally:
-        torch.set_num_threads(previous)
-    reference = _column_matches_torch(range_t, range_t1, shifts, tolerance=0.02)
-    assert compiled.dtype == torch.float32 and compiled.shape == reference.shape
-    torch.testing.assert_close(compiled, reference, rtol=1e-6, atol=1e-7)
-    assert (compiled[range_t[:, None].expand_as(compiled) == 0] == 0).all() and compiled.max() > 0.9
 
 
 def test_far_alignment_reads_the_turn_where_near_walls_slide():
