@@ -19,6 +19,8 @@ from pathlib import Path
 
 import click
 
+from pipelines.options import STAGE_SETTINGS
+
 CATALOG_ENV = "DEEPLO_CATALOG"
 
 COMMANDS = {  # name -> "module:attribute" of its click command, in workflow order (`pipe --help`); a stage is one line
@@ -107,7 +109,7 @@ def _close_progress_bars() -> None:
         bar.close()
 
 
-@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.group(cls=LazyGroup, context_settings={**STAGE_SETTINGS, "max_content_width": 100})
 @click.option(
     "--catalog",
     type=click.Path(dir_okay=False, path_type=Path),

@@ -10,6 +10,9 @@ from typing import Any
 
 import click
 
+STAGE_SETTINGS = {"help_option_names": ["-h", "--help"]}  # each stage's, as `pipe`'s: the same also when invoked alone
+
+
 def catalog(ctx: click.Context) -> dict[str, Any]:
     """The catalog of ``--catalog`` / ``$DEEPLO_CATALOG``, else ./data_catalog.yaml, else the built-in one."""
     from deeplo.catalog import CatalogError, load_built_in_catalog, load_catalog
@@ -20,6 +23,7 @@ def catalog(ctx: click.Context) -> dict[str, Any]:
         return load_catalog(path) if path else load_built_in_catalog()
     except CatalogError as error:
         raise click.ClickException(str(error)) from None
+
 
 
 MAX_RANGE = 10_000  # sequences one range may name (KITTI has 22): a longer one is a typo, refused before it is listed
