@@ -7,8 +7,9 @@ zarr-python with zarrs' codec pipeline (the ``fast`` extra) and plain zarr-pytho
 The store is the catalog's KITTI layout (quantized codec: int16 vertices, float16 normals, one frame a chunk),
 written from the real scans under ``ROOT`` (a KITTI ``dataset`` folder). Each batch is ``--batch-size`` random
 frames, sorted, both map arrays, into float32 as the training loader wants them. Printed: ms a batch (median
-of ``--repeats`` passes over the same batches), wall and CPU, per reader, and the ratio of each to the direct
-path. zarrs is used where it is installed (run it in an environment with the fast extra).
+of ``--repeats`` passes over the same batches), wall and CPU, per reader and per count of reading threads
+(``--threads``: 0 is one batch after another, 2 the trainer's default loader), and the ratio of each to the
+direct path at the same count. zarrs is used where it is installed (run it in an environment with the fast extra).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import statistics
 import sys
 import tempfile
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import click
@@ -74,23 +76,25 @@ def zarr_reader(url: str, pipeline: str | None):
         arrays = [store.open_group(url, "00")[name] for name in store.MAP_ARRAYS]
 
     def read(rows: list[int]) -> list[np.ndarray]:
-        with zarr.config.set({"codec_pipeline.path": pipeline} if pipeline else {}):
-            return [array.oindex[rows].astype(np.float32, copy=False) for array in arrays]
+        return [array.oindex[rows].astype(np.float32, copy=False) for array in arrays]
 
     return read
 
 
-def timed(read, batches: list[list[int]], repeats: int) -> tuple[float, float]:
-    """Median wall and CPU ms a batch over ``repeats`` passes (after one untimed pass)."""
-    for rows in batches:
-        read(rows)
+def timed(read, batches: list[list[int]], repeats: int, threads: int) -> tuple[float, float]:
+    """Median wall and CPU ms a batch over ``repeats`` passes (after one untimed pass); ``threads`` > 0: the batches
+    of a pass read by that many threads at once, as the trainer's loader (`deeplo.data.Batches`) reads ahead."""
+    pool = ThreadPoolExecutor(threads) if threads else None
+    passes = (lambda: list(pool.map(read, batches))) if pool else (lambda: [read(rows) for rows in batches])
+    passes()
     walls, cpus = [], []
     for _ in range(repeats):
         wall, cpu = time.perf_counter(), time.process_time()
-        for rows in batches:
-            read(rows)
+        passes()
         walls.append((time.perf_counter() - wall) / len(batches) * 1e3)
         cpus.append((time.process_time() - cpu) / len(batches) * 1e3)
+    if pool:
+        pool.shutdown()
     return statistics.median(walls), statistics.median(cpus)
 
 
@@ -100,25 +104,31 @@ def timed(read, batches: list[list[int]], repeats: int) -> tuple[float, float]:
 @click.option("--batches", type=click.IntRange(min=1), default=100, show_default=True, help="Batches a pass.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True, help="Frames a batch.")
 @click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True, help="Timed passes.")
-def main(root: Path, batches: int, batch_size: int, repeats: int) -> None:
+@click.option("--threads", default="0,2", show_default=True,
+              help="Reading threads to time each reader with (0: one batch after another in the calling thread).")
+def main(root: Path, batches: int, batch_size: int, repeats: int, threads: str) -> None:
     """Time batched frame reads per reader, in one run."""
     with tempfile.TemporaryDirectory() as folder:
         url = f"{folder}/bench.zarr"
         n = write_store(root, url)
         generator = np.random.default_rng(0)
         rows = [sorted(generator.choice(n, min(batch_size, n), replace=False).tolist()) for _ in range(batches)]
-        readers = {"FrameChunks (direct)": direct_reader(url), "zarr-python": zarr_reader(url, None)}
+        readers = {"FrameChunks (direct)": (direct_reader(url), None), "zarr-python": (zarr_reader(url, None), None)}
         if importlib.util.find_spec("zarrs") is not None:
-            readers["zarr-python + zarrs"] = zarr_reader(url, store.FAST_PIPELINE)
-        reference = readers["FrameChunks (direct)"](rows[0])
-        for name, read in readers.items():  # every reader gets the same values
-            assert all(np.array_equal(a, b) for a, b in zip(read(rows[0]), reference)), name
-        results = {name: timed(read, rows, repeats) for name, read in readers.items()}
-    base_wall, base_cpu = results["FrameChunks (direct)"]
+            readers["zarr-python + zarrs"] = (zarr_reader(url, store.FAST_PIPELINE), store.FAST_PIPELINE)
+        reference = readers["FrameChunks (direct)"][0](rows[0])
+        results = {}
+        for name, (read, pipeline) in readers.items():
+            with zarr.config.set({"codec_pipeline.path": pipeline} if pipeline else {}):  # for reading threads too
+                assert all(np.array_equal(a, b) for a, b in zip(read(rows[0]), reference)), name  # the same values
+                for count in map(int, threads.split(",")):
+                    results[count, name] = timed(read, rows, repeats, count)
     print(f"zarr {zarr.__version__}; {n} frames; {batches} batches of {batch_size} frames (vertex + normal) a pass, "
           f"median of {repeats} passes")
-    for name, (wall, cpu) in results.items():
-        print(f"{name:24s} {wall:7.2f} ms wall {cpu:7.2f} ms CPU a batch  ({wall / base_wall:.2f}x / {cpu / base_cpu:.2f}x the direct path)")
+    for (count, name), (wall, cpu) in results.items():
+        base_wall, base_cpu = results[count, "FrameChunks (direct)"]
+        print(f"{count} threads  {name:24s} {wall:7.2f} ms wall {cpu:7.2f} ms CPU a batch  "
+              f"({wall / base_wall:.2f}x / {cpu / base_cpu:.2f}x the direct path)")
 
 
 if __name__ == "__main__":

@@ -19,11 +19,11 @@ from typing import Any
 import numpy as np
 import torch
 from torch import nn
-from torch.utils.data import DataLoader
 
 from deeplo import store
-from deeplo.data import FramePairs
+from deeplo.data import Batches, FramePairs
 from deeplo.devices import resolve_device
+from deeplo.fusion import fold_batch_norms
 from deeplo.checkpoint import check_maps
 from deeplo.refine import RefineParams, refine
 from deeplo.rotations import pose_matrix
@@ -49,21 +49,22 @@ def check_group(checkpoint: dict[str, Any], path: Path, url: str, group: str) ->
 
 @torch.no_grad()
 def predict_motions(
-    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 0,
+    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 1,
     progress: Callable[[int], object] | None = None,
 ) -> Prediction:
     """``T_t_t+1`` of every consecutive pair of ``url/group`` (all frames must be done).
 
-    ``progress`` is called with the number of pairs of each batch done (e.g. a tqdm bar's ``update``).
+    ``workers`` threads read batches ahead (`deeplo.data.Batches`; 0: each when it is needed). ``progress`` is called
+    with the number of pairs of each batch done (e.g. a tqdm bar's ``update``). The network
+    runs with its BatchNorms folded into its convolutions (`deeplo.fusion`; ``model`` itself is left as it is).
     """
     done = store.open_group(url, group)["done"][:]
     if len(done) < 2 or not done.all():
         raise ValueError(f"{url}/{group}: inference needs two or more frames, all written (finish the ingest stage)")
     pairs = FramePairs([(url, group)], skips=(1,))  # (t, t+1) in order of t
     device = torch.device(device)
-    model = model.to(device).eval()
-    loader = DataLoader(pairs, batch_size=batch_size, shuffle=False, num_workers=workers,
-                        pin_memory=device.type == "cuda")
+    model = fold_batch_norms(model.to(device).eval())
+    loader = Batches(pairs, range(len(pairs)), batch_size, workers, pin_memory=device.type == "cuda")
     motions = []
     started = time.perf_counter()
     for batch in loader:
@@ -114,7 +115,7 @@ def infer_groups(
     baseline: str | None = None,
     batch_size: int = 8,
     device: str = "auto",
-    workers: int = 0,
+    workers: int = 1,
     allow_other_maps: bool = False,
     raw_root: Path | None = None,
     mirror_average: bool | None = None,

@@ -217,11 +217,13 @@ class Odometry:
 
 
 def _load(path: Path, device: torch.device, mirror_average: bool | None):
-    """The network of a checkpoint (`deeplo.checkpoint.build_model`) and the checkpoint's record (torch is imported only here)."""
+    """The network of a checkpoint (`deeplo.checkpoint.build_model`, its BatchNorms folded: `deeplo.fusion`) and the
+    checkpoint's record (torch is imported only here)."""
     from deeplo.checkpoint import build_model, load_checkpoint
+    from deeplo.fusion import fold_batch_norms
 
     trained = load_checkpoint(path)
-    return build_model(trained, mirror_average).to(device), trained
+    return fold_batch_norms(build_model(trained, mirror_average)).to(device), trained
 
 
 def _trained_projection(trained: dict, path: str | Path) -> ProjectionParams:

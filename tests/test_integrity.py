@@ -106,7 +106,7 @@ def test_a_truncated_chunk_is_found_by_verify_readers_and_the_rerun(built, damag
     with pytest.raises(store.StoreError, match="00: frame 2 normal: chunk does not decode"):
         next(iter(DataLoader(pairs, batch_size=8, num_workers=0)))
     line = error_line(invoke("infer", "--checkpoint", built["checkpoint"], "--data", damaged_copy, "--sequences", "00",
-                             "--out", tmp_path / "pred", "--device", "cpu", "--loader-workers", 1))  # read in a loader worker
+                             "--out", tmp_path / "pred", "--device", "cpu", "--loader-workers", 1))  # read on a loader thread
     assert line == (f"Error: {damaged_copy}/00: frame 2 normal: chunk does not decode (crc32c checksum mismatch); "
                     "rerun the stage that built the store to rewrite it")
     result = reingest(built, damaged_copy)
