@@ -9,10 +9,11 @@ import click
 
 from deeplo.config import ALIGNMENTS
 from deeplo.errors import one_line
-from pipelines import options
+from pipelines import aliases, options
 from pipelines.options import STAGE_SETTINGS
 
 
+@aliases.old_spelling("--gt", "--data")
 @click.command("evaluate", context_settings=STAGE_SETTINGS)
 @click.option("--protocol", type=click.Choice(["kitti", "oxford"]), default="kitti", show_default=True,
               help="kitti: the KITTI devkit metric, ATE and RPE (Table I); oxford: the trajectory-evaluation "
@@ -21,9 +22,9 @@ from pipelines.options import STAGE_SETTINGS
               help="Predictions: a folder of <seq>.txt (kitti) / <seq>.tum (oxford), or (oxford) one TUM file; "
                    "repeat for several methods.")
 @click.option("--method", "methods", multiple=True, help="Name of each --pred, in order. Default: the folder or file name.")
-@click.option("--data", "--gt", "gt", required=True, metavar="GT[:SEQ,...]",
+@click.option("--data", "gt", required=True, metavar="GT[:SEQ,...]",
               help="Ground truth: a store (path / fsspec URL) or a KITTI poses folder (<seq>.txt); oxford: also a TUM file "
-                   "or a folder of <seq>.tum. GT:09,10 is short for --sequences 09,10. (--gt: the same option.)")
+                   "or a folder of <seq>.tum. GT:09,10 is short for --sequences 09,10.")
 @click.option("--sequences", metavar="SEQ[,SEQ...]",
               help="Sequences (store groups), e.g. 09,10. Default: every group of a --data store; oxford with a TUM file: its name.")
 @click.option("--align", "alignment", type=click.Choice(ALIGNMENTS), default="se3", show_default=True,

@@ -335,7 +335,7 @@ def evaluate_cli(tmp_path: Path, prediction: np.ndarray, *extra: str, lines: lis
     write_kitti_poses(tmp_path / "pred" / "00.txt", prediction, frames)
     if lines is not None:
         (tmp_path / "pred" / "00.txt").write_text("\n".join(lines) + "\n")
-    args = ["evaluate", "--pred", tmp_path / "pred", "--gt", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "e", *extra]
+    args = ["evaluate", "--pred", tmp_path / "pred", "--data", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "e", *extra]
     return CliRunner().invoke(main, [str(a) for a in args])
 
 

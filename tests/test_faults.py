@@ -241,7 +241,7 @@ def evaluate(tmp_path: Path, prediction: np.ndarray, frames: np.ndarray | None =
         exist_ok=True) is None else None
     (tmp_path / "pred").mkdir(exist_ok=True)
     write_kitti_poses(tmp_path / "pred" / "00.txt", prediction, frames)
-    return pipe("evaluate", "--pred", tmp_path / "pred", "--gt", tmp_path / "gt", "--sequences", "00", "--out",
+    return pipe("evaluate", "--pred", tmp_path / "pred", "--data", tmp_path / "gt", "--sequences", "00", "--out",
                 tmp_path / "e", "--allow-partial")
 
 
@@ -264,7 +264,7 @@ def test_an_evaluation_folder_is_replaced_whole_and_kept_when_one_fails(tmp_path
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "thesis.tex").write_text("keep me")
-    refused = pipe("evaluate", "--pred", tmp_path / "pred", "--gt", tmp_path / "gt", "--sequences", "00", "--out", mine)
+    refused = pipe("evaluate", "--pred", tmp_path / "pred", "--data", tmp_path / "gt", "--sequences", "00", "--out", mine)
     assert refused.exit_code == 1 and last_line(refused).startswith(f"Error: {mine}: a non-empty folder that is no evaluation")
 
 

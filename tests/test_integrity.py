@@ -176,7 +176,7 @@ def test_outputs_under_a_file_are_one_line_in_every_command(built, tmp_path):
         "infer": ("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", afile / "p"),
         "train": ("train", "--data", f"{url}:00", "--out", afile / "run", "--max-steps", 1, "--batch-size", 2,
                   "--loader-workers", 0, "--device", "cpu", "--width", 8),
-        "evaluate": ("evaluate", "--pred", tmp_path / "p", "--gt", url, "--sequences", "00", "--out", afile / "e"),
+        "evaluate": ("evaluate", "--pred", tmp_path / "p", "--data", url, "--sequences", "00", "--out", afile / "e"),
         "show": ("show", "--data", url, "--sequences", "00", "--out", afile / "s.png"),
     }
     for name, args in commands.items():

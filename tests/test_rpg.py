@@ -73,7 +73,7 @@ def test_reproduces_the_reference_sub_trajectories(euroc):
 def test_cli_reads_tum_files_and_writes_table_ii(euroc, tmp_path):
     folder, expected = euroc["folder"], euroc["expected"]["cases"][1]
     result = CliRunner().invoke(main, ["evaluate", "--protocol", "oxford", "--pred", str(folder / "stamped_traj_estimate.txt"),
-                                       "--method", "VIO", "--gt", str(folder / "stamped_groundtruth.txt"),
+                                       "--method", "VIO", "--data", str(folder / "stamped_groundtruth.txt"),
                                        "--sequences", "V1_02", "--out", str(tmp_path)], catch_exceptions=False)
     assert result.exit_code == 0, result.output
     numbers = json.loads((tmp_path / "metrics.json").read_text())["traversals"]["V1_02"]["methods"]["VIO"]
@@ -211,6 +211,6 @@ def test_tum_round_trip_and_bad_lines(tmp_path):
     lines[3] = lines[3].rsplit(" ", 1)[0]  # 7 numbers on line 4
     (tmp_path / "bad.tum").write_text("\n".join(lines) + "\n")
     result = CliRunner().invoke(main, ["evaluate", "--protocol", "oxford", "--pred", str(tmp_path / "bad.tum"),
-                                       "--gt", str(tmp_path / "a.tum"), "--out", str(tmp_path / "eval")])
+                                       "--data", str(tmp_path / "a.tum"), "--out", str(tmp_path / "eval")])
     assert result.exit_code == 1 and result.output.startswith(f"Error: {tmp_path / 'bad.tum'}:4: expected 8 numbers")
     assert len(result.output.strip().splitlines()) == 1
