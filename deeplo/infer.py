@@ -21,6 +21,7 @@ import torch
 from torch import nn
 
 from deeplo import store
+from deeplo.allocator import keep_freed_memory
 from deeplo.data import Batches, FramePairs
 from deeplo.devices import resolve_device
 from deeplo.fusion import fold_batch_norms
@@ -49,7 +50,7 @@ def check_group(checkpoint: dict[str, Any], path: Path, url: str, group: str) ->
 
 @torch.no_grad()
 def predict_motions(
-    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 1,
+    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 0,
     progress: Callable[[int], object] | None = None,
 ) -> Prediction:
     """``T_t_t+1`` of every consecutive pair of ``url/group`` (all frames must be done).
@@ -62,6 +63,7 @@ def predict_motions(
     if len(done) < 2 or not done.all():
         raise ValueError(f"{url}/{group}: inference needs two or more frames, all written (finish the ingest stage)")
     pairs = FramePairs([(url, group)], skips=(1,))  # (t, t+1) in order of t
+    keep_freed_memory()
     device = torch.device(device)
     model = fold_batch_norms(model.to(device).eval())
     loader = Batches(pairs, range(len(pairs)), batch_size, workers, pin_memory=device.type == "cuda")
@@ -115,7 +117,7 @@ def infer_groups(
     baseline: str | None = None,
     batch_size: int = 8,
     device: str = "auto",
-    workers: int = 1,
+    workers: int = 0,
     allow_other_maps: bool = False,
     raw_root: Path | None = None,
     mirror_average: bool | None = None,

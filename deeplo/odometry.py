@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from deeplo.allocator import keep_freed_memory
 from deeplo.local_map import LocalMap
 from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, project
@@ -86,6 +87,7 @@ class Odometry:
         mirror_average: bool | None = None,
         plane_weight: float = RefineParams.plane_weight,
     ) -> None:
+        keep_freed_memory()
         self.model = None
         if checkpoint is not None:
             from deeplo.devices import resolve_device

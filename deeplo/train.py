@@ -47,6 +47,7 @@ from torch.utils.data import Sampler
 from tqdm import tqdm
 
 from deeplo import checkpoint, distributed
+from deeplo.allocator import keep_freed_memory
 from deeplo.augment import augment
 from deeplo.config import TrainConfig
 from deeplo.data import Batches, FramePairs
@@ -92,6 +93,7 @@ class EpochSampler(Sampler[int]):
 
 def train(config: TrainConfig) -> dict[str, Any]:
     """Run (or resume) training; returns the last validation metrics and the step count."""
+    keep_freed_memory()
     rank, world, local_rank = distributed.distributed_env()
     device = resolve_device(config.device, local_rank)
     if world > 1 and not dist.is_initialized():

@@ -24,8 +24,9 @@ from pipelines.options import STAGE_SETTINGS
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @options.device_option("the network")
-@click.option("--loader-workers", "workers", type=click.IntRange(min=0), default=1, show_default=True,
-              help="Threads reading the pairs ahead of the network (0: each batch is read when it is needed).")
+@click.option("--loader-workers", "workers", type=click.IntRange(min=0), default=0, show_default=True,
+              help="Threads reading the pairs ahead of the network (0: each batch is read when it is needed; on two "
+                   "cores a reading thread slows torch's own).")
 @options.mirror_average_option
 @click.option("--allow-other-maps", is_flag=True,
               help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
