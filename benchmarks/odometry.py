@@ -6,7 +6,7 @@
 1. Real scans (default ``../shared/data/kitti-odometry-seq00-frames000011-000060``, KITTI 00 scans
    11-60): `pipe odometry` without a checkpoint (the previous motion starts the refinement) as it
    runs by default (a local map of 5 scans, KITTI's elevation correction, the plane weight 0.5),
-   with two refinement threads, and (``--variants``, the default) with the training loss's
+   with one refinement thread, and (``--variants``, the default) with the training loss's
    unweighted objective (``--plane-weight 0``), without the correction, and scan to scan
    (``--local-map 1``) with and without it, next to KISS-ICP's own ``OdometryPipeline`` with its
    default configuration and its KITTI dataloader (which applies the same correction, and has no
@@ -34,7 +34,7 @@ less than wall time (`pipe odometry`: the whole command, reading and writing inc
 its loop, reading included). A second table gives `pipe odometry`'s milliseconds a scan per stage
 (read and maps run on a thread of their own, beside the rest), the mean refinement iterations and
 KISS-ICP's Hz of the same round. ``--threads 0`` leaves both at their defaults (`pipe odometry`:
-one refinement thread; KISS-ICP: all cores); N gives both N.
+a refinement thread per core; KISS-ICP: all cores); N gives both N.
 """
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ from pipelines.cli import main
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry-seq00-frames000011-000060"
 DEFAULT_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction, plane weight)": (),
-                "deeplo, no checkpoint, 2 refinement threads (--threads 2)": ("--threads", 2)}
+                "deeplo, no checkpoint, 1 refinement thread (--threads 1)": ("--threads", 1)}
 VARIANT_RUNS = {"deeplo, no checkpoint, --plane-weight 0 (the loss's unweighted mean)": ("--plane-weight", 0),
                 "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
                 "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),

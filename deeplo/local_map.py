@@ -6,15 +6,14 @@ is partly corrected by the next registration (KISS-ICP's local map; KinectFusion
 DeepLO's association is projective into a vertex and normal map (eq. 1), so the map is
 kept as the scans' valid vertices with their poses and rendered from the pose a scan is
 registered at: every stored point moved into that frame and projected, the nearest point
-winning a pixel, the normals estimated on the rendered vertex map (`deeplo.scan_maps.maps`; on
-`numba.get_num_threads` threads, bands of rows each, the same normals).
+winning a pixel, the normals estimated on the rendered vertex map (`deeplo.normals`; in one thread: bands of
+rows on two threads took longer, 3.7-5.6 ms against 3.3-3.4 for a map of five real KITTI scans).
 A single scan rendered from its own pose gives its own maps back.
 """
 
 from __future__ import annotations
 
 from collections import deque
-from concurrent.futures import ThreadPoolExecutor
 
 import numba
 import numpy as np
@@ -52,24 +51,7 @@ class LocalMap:
             _move(points, view @ at, moved[begin:begin + len(points)])
             begin += len(points)
         vertex, _ = project(moved, self.projection)
-        return vertex, self._normals(vertex)
-
-    def _normals(self, vertex: np.ndarray) -> np.ndarray:
-        """`compute_normals` of a vertex map, in bands of rows on threads (each with the rows its windows reach)."""
-        threads, height = numba.get_num_threads(), vertex.shape[1]
-        if threads == 1 or height < 2 * threads:
-            return compute_normals(vertex, self.normals, self.projection.wraps)
-        reach, edges = self.normals.window_rows // 2, np.linspace(0, height, threads + 1).astype(int)
-        normal = np.empty_like(vertex)
-
-        def band(k: int) -> None:
-            low, high = max(edges[k] - reach, 0), min(edges[k + 1] + reach, height)
-            part = compute_normals(np.ascontiguousarray(vertex[:, low:high]), self.normals, self.projection.wraps)
-            normal[:, edges[k]:edges[k + 1]] = part[:, edges[k] - low:edges[k + 1] - low]
-
-        with ThreadPoolExecutor(threads) as pool:
-            list(pool.map(band, range(threads)))
-        return normal
+        return vertex, compute_normals(vertex, self.normals, self.projection.wraps)
 
 
 @numba.njit(cache=True, nogil=True)

@@ -6,6 +6,7 @@ come with `deeplo.odometry` and the trajectory writers when the command runs.
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -130,10 +131,10 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
                    "scans as they are, and a network sees the maps it was trained on).")
 @options.mirror_average_option
 @options.device_option("the network")
-@click.option("--threads", type=click.IntRange(min=1), default=1, show_default=True,
-              help="CPU threads of the refinement and the local map's normals (and of torch). Reading and maps of "
-                   "the next scan run on a thread of their own besides; with fewer free cores than "
-                   "threads, a second refinement thread ran slower.")
+@click.option("--threads", type=click.IntRange(min=1), default=lambda: os.cpu_count() or 1, show_default="one per CPU core",
+              help="CPU threads of the refinement and the local map's normals (and of torch), as KISS-ICP uses every "
+                   "core. Reading and maps of the next scan run on a thread of their own besides; on cores that other "
+                   "work keeps busy, one thread can be the faster.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
             refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, plane_weight: float | None,

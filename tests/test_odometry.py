@@ -186,24 +186,13 @@ def test_a_scan_rendered_from_its_own_pose_is_its_own_maps_and_the_map_is_neares
         LocalMap(0, ProjectionParams(), NormalParams())
 
 
-def test_the_local_map_renders_the_same_maps_on_two_threads(generated_pair):
-    import numba
-
+def test_the_local_maps_normals_are_those_of_its_rendered_vertex_map(generated_pair):
     local_map = LocalMap(2, ProjectionParams(), NormalParams())
     local_map.add(generated_pair["vertex_t"], np.eye(4))
     local_map.add(generated_pair["vertex_t1"], generated_pair["truth"])
-    view = pose_from_euler([0.4, 0.1, 0.0], [0.0, 0.0, 0.7], degrees=True)
-    threads = numba.get_num_threads()
-    try:
-        rendered = []
-        for count in (1, min(2, numba.config.NUMBA_NUM_THREADS)):
-            numba.set_num_threads(count)
-            rendered.append(local_map.render(view))
-    finally:
-        numba.set_num_threads(threads)
-    for one, two in zip(*rendered):
-        np.testing.assert_array_equal(one, two)
-    np.testing.assert_array_equal(rendered[0][1], compute_normals(rendered[0][0], NormalParams()))
+    vertex, normal = local_map.render(pose_from_euler([0.4, 0.1, 0.0], [0.0, 0.0, 0.7], degrees=True))
+    assert (np.abs(vertex).sum(0) > 0).mean() > 0.3
+    np.testing.assert_array_equal(normal, compute_normals(vertex, NormalParams()))
 
 
 def rotation_errors_on_a_generated_drive(folder: Path, seed: int, **options) -> tuple[float, float]:
