@@ -7,6 +7,7 @@
 The loader figures are shuffled epochs of `FramePairs` (batch 8, the store on local disk) for each worker
 count, read by the trainer's `Batches` (threads) and by a `DataLoader` of worker processes. Targets: >= 1000 pairs/s with 2 workers, and a forward
 pass faster than KISS-ICP on the same CPU (~64 Hz). The load average is printed with each loader figure.
+Then the arithmetic of `pipe infer`'s forward pass (GFLOP a batch, and the GFLOP/s this CPU reaches on it).
 Last, `pipe infer` frames/s at its defaults (batch 8, mirror averaging, torch's default threads) with a
 checkpoint of the default architecture recorded as trained with mirroring, alternating with ``--compare``'s.
 """
@@ -26,6 +27,7 @@ import click
 import psutil
 import torch
 from torch.utils.data import DataLoader
+from torch.utils.flop_counter import FlopCounterMode
 
 from deeplo import data as loaders
 from deeplo.data import FramePairs
@@ -116,6 +118,27 @@ def step_seconds(model: DeepLO, batch: dict, mode: str, device: torch.device, st
     return statistics.median(times[1:])
 
 
+def forward_flops(model: DeepLO, batch: dict, device: torch.device) -> tuple[float, float]:
+    """GFLOP (a multiply-add is 2) of `pipe infer`'s forward of one batch (mirror averaging: the pair and its mirror
+    image in one pass) and its median seconds: the arithmetic the frames/s below are bound by."""
+    from deeplo.augment import MirrorAverage
+    from deeplo.fusion import fold_batch_norms
+
+    averaged = MirrorAverage(fold_batch_norms(model.eval()))
+    frame_t, frame_t1 = batch["frame_t"].to(device), batch["frame_t1"].to(device)
+    with torch.inference_mode():
+        with FlopCounterMode(display=False) as counter:
+            averaged(frame_t, frame_t1)
+        times = []
+        for _ in range(4):
+            started = time.perf_counter()
+            averaged(frame_t, frame_t1)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - started)
+    return counter.get_total_flops() / 1e9, statistics.median(times[1:])
+
+
 def forward_seconds(model: DeepLO, batch: dict, device: torch.device, repeats: int) -> float:
     """Median seconds of one inference forward pass at batch size 1 (eval, channels-last)."""
     model = model.eval().to(memory_format=torch.channels_last)
@@ -162,11 +185,15 @@ def infer_rates(spec: str, model: DeepLO, data: FramePairs, folder: Path, checko
 def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, steps: int, device: str, threads: int,
               worker_counts: str, compare: Path | None, loader_only: bool) -> None:
     """Print loader, training-step and inference figures of the default DeepLO configuration."""
+    torch_threads = torch.get_num_threads()  # torch's default, as `pipe infer` runs
     torch.set_num_threads(threads)
     workers = [int(w) for w in worker_counts.split(",")]
     if loader_only:  # one checkout's loader figures (run with its PYTHONPATH)
         loader_rates(parse_data(spec), workers, batch_size, seconds)
         return
+    from deeplo.allocator import keep_freed_memory
+
+    keep_freed_memory()  # as the trainer and `pipe infer` run
     with tempfile.TemporaryDirectory() as folder:
         spec = spec or f"{generated_store(Path(folder), frames)}:00"
         groups = parse_data(spec)
@@ -188,6 +215,10 @@ def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, st
             print(f"training step, {mode}, batch {batch_size}: {seconds_per_step * 1e3:8.1f} ms ({batch_size / seconds_per_step:.1f} pairs/s)")
         forward = forward_seconds(model, batch, dev, repeats=30)
         print(f"inference, batch 1: {forward * 1e3:8.2f} ms per pair ({1 / forward:.0f} Hz)")
+        torch.set_num_threads(torch_threads)
+        gflop, seconds = forward_flops(model, batch, dev)
+        print(f"inference, batch {batch_size} with mirror averaging, {torch_threads} torch threads: {gflop:.1f} GFLOP in "
+              f"{seconds * 1e3:.0f} ms ({gflop / seconds:.0f} GFLOP/s, {batch_size / seconds:.1f} pairs/s)")
         infer_rates(spec, model, data, Path(folder), {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})})
 
 
