@@ -116,6 +116,14 @@ class Odometry:
         self._anchor: tuple[int, np.ndarray, float] | None = None  # index, pose, timestamp of the last registered scan
         self._last_motion, self._period = np.eye(4), math.nan  # per scan, and its seconds
         self._latest = -math.inf  # the latest timestamp seen
+        self._load_kernels()
+
+    def _load_kernels(self) -> None:
+        """Run the compiled steps once on an empty scan, so that numba loads them (about 0.3 s, once a process)
+        now rather than at the first scans, which would otherwise wait for them."""
+        empty, _ = project(np.zeros((1, 3), np.float32), self.projection)
+        refine(empty, compute_normals(empty, self.normals, self.projection.wraps), empty, np.eye(4), self.projection,
+               self.refine_params)
 
     @property
     def poses(self) -> np.ndarray:
