@@ -118,6 +118,20 @@ def step_seconds(model: DeepLO, batch: dict, mode: str, device: torch.device, st
     return statistics.median(times[1:])
 
 
+def inference_seconds(model: torch.nn.Module, frame_t: torch.Tensor, frame_t1: torch.Tensor, device: torch.device,
+                      repeats: int, warmup: int) -> float:
+    """Median seconds of ``model``'s forward of the pair after ``warmup`` untimed ones (inference mode)."""
+    times = []
+    with torch.inference_mode():
+        for _ in range(warmup + repeats):
+            started = time.perf_counter()
+            model(frame_t, frame_t1)
+            if device.type == "cuda":
+                torch.cuda.synchronize()
+            times.append(time.perf_counter() - started)
+    return statistics.median(times[warmup:])
+
+
 def forward_flops(model: DeepLO, batch: dict, device: torch.device) -> tuple[float, float]:
     """GFLOP (a multiply-add is 2) of `pipe infer`'s forward of one batch (mirror averaging: the pair and its mirror
     image in one pass) and its median seconds: the arithmetic the frames/s below are bound by."""
@@ -126,32 +140,16 @@ def forward_flops(model: DeepLO, batch: dict, device: torch.device) -> tuple[flo
 
     averaged = MirrorAverage(fold_batch_norms(model.eval()))
     frame_t, frame_t1 = batch["frame_t"].to(device), batch["frame_t1"].to(device)
-    with torch.inference_mode():
-        with FlopCounterMode(display=False) as counter:
-            averaged(frame_t, frame_t1)
-        times = []
-        for _ in range(4):
-            started = time.perf_counter()
-            averaged(frame_t, frame_t1)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            times.append(time.perf_counter() - started)
-    return counter.get_total_flops() / 1e9, statistics.median(times[1:])
+    with torch.inference_mode(), FlopCounterMode(display=False) as counter:
+        averaged(frame_t, frame_t1)
+    return counter.get_total_flops() / 1e9, inference_seconds(averaged, frame_t, frame_t1, device, repeats=3, warmup=1)
 
 
 def forward_seconds(model: DeepLO, batch: dict, device: torch.device, repeats: int) -> float:
     """Median seconds of one inference forward pass at batch size 1 (eval, channels-last)."""
     model = model.eval().to(memory_format=torch.channels_last)
     frame_t, frame_t1 = batch["frame_t"][:1].to(device), batch["frame_t1"][:1].to(device)
-    times = []
-    with torch.inference_mode():
-        for _ in range(repeats + 3):
-            started = time.perf_counter()
-            model(frame_t, frame_t1)
-            if device.type == "cuda":
-                torch.cuda.synchronize()
-            times.append(time.perf_counter() - started)
-    return statistics.median(times[3:])
+    return inference_seconds(model, frame_t, frame_t1, device, repeats, warmup=3)
 
 
 def infer_rates(spec: str, model: DeepLO, data: FramePairs, folder: Path, checkouts: dict[str, Path], rounds: int = 2) -> None:

@@ -12,7 +12,6 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from pipelines import aliases, cluster, options
-from pipelines.options import STAGE_SETTINGS
 
 if TYPE_CHECKING:
     from deeplo.ingest import GroupRun
@@ -20,7 +19,7 @@ if TYPE_CHECKING:
 
 
 @aliases.old_spelling("--traversals", "--sequences")
-@click.command("build-oxford-submaps", context_settings=STAGE_SETTINGS)
+@click.command("build-oxford-submaps", context_settings=options.STAGE_SETTINGS)
 @click.option("--root", type=click.Path(path_type=Path), help="Folder of traversal folders ROOT/<datetime>/. Default: catalog oxford.raw_root.")
 @click.option("--sequences", "traversals", help="Traversals, e.g. 2014-05-14-13-50-20,2014-06-25-16-22-15. Default: catalog oxford.traversals.")
 @click.option("--out", help="Store path or fsspec URL. Default: catalog oxford.store.url.")

@@ -37,7 +37,6 @@ from pipelines.build_oxford_submaps import build_submaps
 from pipelines.ingest_kitti import ingest_kitti
 from pipelines.report import Report
 from pipelines.train import config_values, recipe_values
-from pipelines.options import STAGE_SETTINGS
 
 RECIPE = "quick"
 REFINE = 10  # test-time refinement of the Oxford models' motions: Gauss-Newton iterations a pair, at most
@@ -211,7 +210,7 @@ def _logged_step(run: Path) -> int:
     return max(steps, default=0)
 
 
-@click.command("demo", context_settings=STAGE_SETTINGS)
+@click.command("demo", context_settings=options.STAGE_SETTINGS)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo"), show_default=True, help="Output folder.")
 @click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
               help="default: about 5 minutes on 2 cores; large: enough training to learn (about 23 minutes); small: a smoke test of about a minute.")

@@ -10,11 +10,10 @@ import click
 from deeplo.config import ALIGNMENTS
 from deeplo.errors import one_line
 from pipelines import aliases, options
-from pipelines.options import STAGE_SETTINGS
 
 
 @aliases.old_spelling("--gt", "--data")
-@click.command("evaluate", context_settings=STAGE_SETTINGS)
+@click.command("evaluate", context_settings=options.STAGE_SETTINGS)
 @click.option("--protocol", type=click.Choice(["kitti", "oxford"]), default="kitti", show_default=True,
               help="kitti: the KITTI devkit metric, ATE and RPE (Table I); oxford: the trajectory-evaluation "
                    "tutorial's ATE and relative errors over distance, as the paper scores RobotCar (Table II, Fig. 7).")

@@ -11,7 +11,6 @@ import click
 
 from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from pipelines import errors, options
-from pipelines.options import STAGE_SETTINGS
 
 if TYPE_CHECKING:
     from deeplo.paper_figures import PointMapFiles
@@ -40,7 +39,7 @@ def parse_slices(text: str) -> list[tuple[str, str]]:
     return pairs
 
 
-@click.command("loss-landscape", context_settings=STAGE_SETTINGS)
+@click.command("loss-landscape", context_settings=options.STAGE_SETTINGS)
 @options.data_options(single=True)
 @click.option("--pair", type=click.IntRange(min=0), required=True, help="Store row t of the pair (t, t+1).")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
@@ -73,7 +72,7 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
     say_landscape(summary, stem)
 
 
-@click.command("show", context_settings=STAGE_SETTINGS)
+@click.command("show", context_settings=options.STAGE_SETTINGS)
 @options.data_options(single=True)
 @click.option("--frame", type=click.IntRange(min=0), default=0, show_default=True, help="Store row.")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True, help="PNG file.")
@@ -87,7 +86,7 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
         click.echo(f"show: {maps_figure(data, group, frame, out)}")
 
 
-@click.command("map", context_settings=STAGE_SETTINGS)
+@click.command("map", context_settings=options.STAGE_SETTINGS)
 @click.option("--pred", type=click.Path(exists=True, path_type=Path), required=True,
               help="Trajectory, KITTI format: DIR/<seq>.txt as infer writes it, or DIR (its <seq>.txt).")
 @options.data_options(single=True)

@@ -9,12 +9,11 @@ import click
 from deeplo.config import BASELINES
 from deeplo.errors import one_line
 from pipelines import aliases, options
-from pipelines.options import STAGE_SETTINGS
 
 
 @aliases.old_spelling("--raw-root", "--root")
 @aliases.old_spelling("--workers", "--loader-workers")
-@click.command("infer", context_settings=STAGE_SETTINGS)
+@click.command("infer", context_settings=options.STAGE_SETTINGS)
 @click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
               help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
                    "shipped with the package.")

@@ -11,14 +11,13 @@ import click
 
 from deeplo.errors import one_line
 from pipelines import cluster, errors, options
-from pipelines.options import STAGE_SETTINGS
 
 if TYPE_CHECKING:
     from deeplo.ingest import GroupRun, IngestGroup
     from deeplo.store import GroupLayout
 
 
-@click.command("ingest-kitti", context_settings=STAGE_SETTINGS)
+@click.command("ingest-kitti", context_settings=options.STAGE_SETTINGS)
 @click.option("--root", type=click.Path(path_type=Path), help="KITTI `dataset` folder (sequences/, poses/). Default: catalog kitti.raw_root.")
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. Default: catalog kitti.sequences.")
 @click.option("--out", help="Store path or fsspec URL. Default: catalog kitti.store.url.")

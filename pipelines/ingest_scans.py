@@ -12,10 +12,9 @@ from pathlib import Path
 import click
 
 from pipelines import cluster, options
-from pipelines.options import STAGE_SETTINGS
 
 
-@click.command("ingest-scans", context_settings=STAGE_SETTINGS)
+@click.command("ingest-scans", context_settings=options.STAGE_SETTINGS)
 @click.option("--dataloader", required=True, help="KISS-ICP dataloader: kitti, kitti_raw, mulran, nclt, ncd, nuscenes, "
                                                   "ouster, rosbag, mcap, generic, ... (needs the kiss extra).")
 @click.option("--root", type=click.Path(exists=True, path_type=Path), required=True, help="What the dataloader reads.")

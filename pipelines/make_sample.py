@@ -8,10 +8,9 @@ import click
 
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, SENSOR_NAMES, make_sample
 from pipelines import errors, options
-from pipelines.options import STAGE_SETTINGS
 
 
-@click.command("make-sample", context_settings=STAGE_SETTINGS)
+@click.command("make-sample", context_settings=options.STAGE_SETTINGS)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: catalog sample.out.")
 @click.option("--frames", type=click.IntRange(min=2), help="Scans in the training sequence. Default: catalog sample.kitti_frames.")
 @click.option("--held-out-frames", type=click.IntRange(min=0), help="Scans in the held-out sequence 01 (0: none). Default: half of --frames.")

@@ -14,7 +14,6 @@ from typing import TYPE_CHECKING
 import click
 
 from pipelines import options
-from pipelines.options import STAGE_SETTINGS
 
 if TYPE_CHECKING:
     import numpy as np
@@ -104,7 +103,7 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
     return [open_dataloader(dataloader, root, name, topic) for name in (names or [None])]
 
 
-@click.command("odometry", context_settings=STAGE_SETTINGS)
+@click.command("odometry", context_settings=options.STAGE_SETTINGS)
 @click.option("--root", type=click.Path(path_type=Path),
               help="KITTI `dataset` folder (as for ingest-kitti), or what --dataloader reads. Default: catalog kitti.raw_root.")
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "

@@ -25,7 +25,6 @@ def catalog(ctx: click.Context) -> dict[str, Any]:
         raise click.ClickException(str(error)) from None
 
 
-
 MAX_RANGE = 10_000  # sequences one range may name (KITTI has 22): a longer one is a typo, refused before it is listed
 
 

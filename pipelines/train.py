@@ -34,7 +34,6 @@ from deeplo import settings
 from deeplo.config import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
 from deeplo.errors import one_line
 from pipelines import aliases, errors, options
-from pipelines.options import STAGE_SETTINGS
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(f.name for f in settings.specified(Augmentation))  # reverse, mirror, yaw_deg, turn_deg, scale
@@ -239,7 +238,7 @@ def _show(value: Any) -> str:
 
 
 @aliases.old_spelling("--workers", "--loader-workers")
-@click.command("train", context_settings=STAGE_SETTINGS)
+@click.command("train", context_settings=options.STAGE_SETTINGS)
 @click.option("--data", "data", multiple=True, metavar="STORE[:SEQ,...]",
               help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.")
 @click.option("--sequences", metavar="SEQ[,SEQ...]",

@@ -5,11 +5,10 @@ from __future__ import annotations
 import click
 
 from pipelines import aliases, errors, options
-from pipelines.options import STAGE_SETTINGS
 
 
 @aliases.old_spelling("STORE", "--data")
-@click.command("verify", context_settings=STAGE_SETTINGS)
+@click.command("verify", context_settings=options.STAGE_SETTINGS)
 @options.data_options
 @options.storage_options
 @errors.one_line_errors
