@@ -53,6 +53,9 @@ class ModelConfig:
                                  "predicts the rest (360 deg images, needs --match-columns).")
     align_far: float = setting(0.0, "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth: those "
                                     "whose bearing the sensor's own forward motion changes least (0: every pixel alike).", low=0, high=1e4)
+    align_motion: float = setting(0.0, "--align with --align-far: the far points are first moved by each forward step up to +-this many "
+                                       "metres (every 0.25 m) and the best step's match chooses the turn (0: no move).", low=0, high=100)
+    align_columns: int = setting(0, "--align: the turns tried, in columns either way (0: those of --match-columns).", low=0, high=360)
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting("", "NormalNet's normalisation where it differs from --norm (empty: --norm).", choices=("", "batch", "group"))
     groups: int = setting(8, "GroupNorm groups (--norm group); must divide --width.", low=1, high=1024)

@@ -30,7 +30,10 @@ Conventions:
   which the two range images match best over the whole image (`best_shifts`), so that the network sees
   the pair with most of the turn taken out and predicts the rest; the pose is the network's composed
   with that turn. ``align_far``: only frame t's far pixels choose the shift, weighted towards ahead and
-  behind, where the sensor's own forward motion moves a point's bearing least (`best_shifts`).
+  behind, where the sensor's own forward motion moves a point's bearing least (`best_shifts`). ``align_motion``: those
+  far points are first moved by each forward step up to +-that many metres, so that a long step between the frames
+  (submaps 1-2 m apart) does not hide the turn (`best_moved_shifts`); ``align_columns`` widens the turns tried
+  beyond the matches' +-``match_columns``.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``). The paper names no padding; its recipe pads with zeros.
 - BatchNorm by default (``norm="group"``: GroupNorm; ``normal_norm`` gives NormalNet its own). The paper
@@ -51,6 +54,8 @@ from torch import Tensor, nn
 from deeplo.augment import roll_columns, rotate_frames
 from deeplo.rotations import then_turn, yaw_matrix
 from deeplo.config import ModelConfig
+
+MOTION_STEP = 0.25  # metres between two forward steps of `best_moved_shifts`
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -155,7 +160,11 @@ class DeepLO(nn.Module):
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         if not (self.config.align and self.config.wrap and self.shifts):
             return self.predict(frame_t, frame_t1)
-        shift = best_shifts(_range(frame_t), _range(frame_t1), self.shifts, self.config.match_tolerance, self.config.align_far)
+        c = self.config
+        if c.align_motion:
+            shift = best_moved_shifts(frame_t[:, :3], _range(frame_t1), self.turns, c.match_tolerance, c.align_far, self.steps)
+        else:
+            shift = best_shifts(_range(frame_t), _range(frame_t1), self.turns, c.match_tolerance, c.align_far)
         angle = shift.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
         t, q = self.predict(frame_t, rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3]))
         return t, then_turn(q, angle)
@@ -189,6 +198,18 @@ class DeepLO(nn.Module):
         """The column shifts of `column_matches` (none without ``match_columns``)."""
         reach = self.config.match_columns
         return tuple(range(-reach, reach + 1, self.config.match_step)) if reach else ()
+
+    @property
+    def turns(self) -> tuple[int, ...]:
+        """The column shifts ``align`` tries: every one up to +-``align_columns``, else those of `column_matches`."""
+        reach = self.config.align_columns
+        return tuple(range(-reach, reach + 1)) if reach else self.shifts
+
+    @property
+    def steps(self) -> tuple[float, ...]:
+        """The forward steps (m) `best_moved_shifts` tries: +-``align_motion`` every `MOTION_STEP` metres."""
+        count = round(self.config.align_motion / MOTION_STEP)
+        return tuple(MOTION_STEP * k for k in range(-count, count + 1))
 
 
 def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:
@@ -227,6 +248,38 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
             matches = matches * ((range_t > far) * azimuth.cos().square())[:, None]
         score = matches.sum(dim=(2, 3))
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
+
+
+def best_moved_shifts(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
+                      steps: tuple[float, ...]) -> Tensor:
+    """(B,) the shift of ``shifts`` at which frame t's far points, moved by the best of the forward ``steps``, match frame t+1.
+
+    As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``points_t``, (B, 3, H, W))
+    is first seen from x = d for every step d: its range |p - d x| is compared with frame t+1's range at the column of
+    its new bearing plus the shift (the same row). The best (step, shift) over the image wins. A step of 1.5 m changes
+    the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move the points
+    beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+    """
+    by_size = sorted(shifts, key=abs)
+    reach, width = max(abs(shift) for shift in shifts), range_t1.shape[-1]
+    with torch.no_grad():
+        x, y, z = points_t.unbind(dim=1)
+        azimuth = math.pi - (torch.arange(width, device=x.device) + 0.5) * (2 * math.pi / width)
+        weight = ((x.square() + y.square() + z.square()).sqrt() > far) * azimuth.cos().square()
+        b, r, c = weight.nonzero(as_tuple=True)
+        weight, x, y, z = weight[b, r, c, None], x[b, r, c], y[b, r, c], z[b, r, c]
+        wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
+        windows = wrapped.unfold(-1, 2 * reach + 1, 1)  # (B, H, W, 2 reach + 1): t+1's ranges at columns c - reach .. c + reach
+        order = torch.tensor([shift + reach for shift in by_size], device=x.device)
+        score = range_t1.new_zeros((len(steps), range_t1.shape[0], len(by_size)))
+        for i, step in enumerate(steps):
+            moved = ((x - step).square() + y.square() + z.square()).sqrt()[:, None]
+            column = ((math.pi - torch.atan2(y, x - step)) * (width / (2 * math.pi))).long().remainder_(width)
+            target = windows[b, r, column][:, order]
+            match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight)
+            score[i].index_add_(0, b, match)
+        best = score.amax(dim=0).argmax(dim=1)
+    return torch.tensor(by_size, device=x.device)[best]
 
 
 def _range(frame: Tensor) -> Tensor:

@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 import torch
+from scipy.spatial.transform import Rotation
 
 from deeplo.fusion import fold_batch_norms
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_shifts, column_matches, count_parameters
+from deeplo.projection import ProjectionParams, project
+from deeplo.synth.kitti import simulate_hdl64
+from deeplo.synth.scene import build_street
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_moved_shifts, best_shifts, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -130,6 +135,32 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
     shifts = tuple(range(-12, 13))
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02)) == slide
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02, far=20.0)) == turn
+
+
+def test_moved_alignment_reads_the_turn_on_a_curve():
+    """On a street curving at a 30 m radius, the sensor 1.5 m further along turns by 2.9 deg (5.7 columns). The far
+    scene ahead lies off the axis and comes 1.5 m nearer, beyond the match tolerance, so the plain far match misses
+    the turn; with frame t's far points first moved by the best forward step it finds it."""
+    radius, step = 30.0, 1.5
+    along = np.linspace(-1.2, 1.2, 241)
+    scene = build_street(np.column_stack([radius * np.sin(along), radius - radius * np.cos(along)]), seed=0)
+
+    def on_the_curve(s: float) -> np.ndarray:
+        pose = np.eye(4)
+        pose[:3, :3] = Rotation.from_euler("z", s / radius).as_matrix()
+        pose[:3, 3] = radius * np.sin(s / radius), radius - radius * np.cos(s / radius), 1.73
+        return pose
+
+    rng = np.random.default_rng(1)
+    frame_t, frame_t1 = (torch.from_numpy(project(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3].astype(np.float64),
+                                                  ProjectionParams())[0])[None].float() for s in (0.0, step))
+    shifts, turn = tuple(range(-12, 13)), np.degrees(step / radius) / 0.5
+    steps = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0)).steps
+    assert steps[0] == -3.0 and steps[-1] == 3.0 and len(steps) == 25
+    range_t, range_t1 = frame_t.norm(dim=1), frame_t1.norm(dim=1)
+    moved = int(best_moved_shifts(frame_t, range_t1, shifts, 0.02, 20.0, steps))
+    plain = int(best_shifts(range_t, range_t1, shifts, 0.02, 20.0))
+    assert moved == round(turn) == 6 and plain <= 1
 
 
 def test_input_channels_follow_the_configuration():
