@@ -6,11 +6,13 @@ Registers the scored real frames (`real_kitti.SCORED`, KITTI 00 41-60 by default
 ``pipe odometry`` (default refinement and local map; the KITTI elevation correction off, as for a network), once
 starting each pair from the previous motion and once per checkpoint from the network, and prints the mean
 per-pair translation and rotation error against the ground truth and the mean number of Gauss-Newton
-iterations per refined scan (`Odometry.mean_iterations`).
+iterations per refined scan (`Odometry.mean_iterations`); with the ``kiss`` extra also KISS-ICP's pipeline on the
+same scans, the registration the networks' per-pair errors compare with.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import tempfile
 from pathlib import Path
 
@@ -24,6 +26,7 @@ from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import relative
 from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.weights import resolve_checkpoint
+from odometry import kiss_run
 from real_kitti import SCORED, SOURCES
 
 
@@ -32,10 +35,15 @@ def register(folder: Path, checkpoint: Path | None) -> tuple[float, float, float
     sequence = kitti.open_sequence(folder, "00")
     odometry = Odometry(checkpoint=checkpoint)
     poses = np.array([odometry.register_frame(kitti.read_scan(path).points[:, :3]) for path in sequence.scan_paths])
-    estimate, truth = relative(poses[:-1], poses[1:]), relative(sequence.poses_velo[:-1], sequence.poses_velo[1:])
-    t = np.linalg.norm(estimate[:, :3, 3] - truth[:, :3, 3], axis=1).mean()
-    r = np.degrees(rotation_error(np.linalg.inv(estimate) @ truth)).mean()
-    return float(t), float(r), odometry.mean_iterations
+    return *pair_errors(poses, sequence.poses_velo), odometry.mean_iterations
+
+
+def pair_errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Mean per-pair translation (m) and rotation (deg) error of consecutive ``poses`` against ``truth``'s."""
+    estimate, true = relative(poses[:-1], poses[1:]), relative(truth[:-1], truth[1:])
+    t = np.linalg.norm(estimate[:, :3, 3] - true[:, :3, 3], axis=1).mean()
+    r = np.degrees(rotation_error(np.linalg.inv(estimate) @ true)).mean()
+    return float(t), float(r)
 
 
 @click.command()
@@ -48,6 +56,9 @@ def benchmark(checkpoints: tuple[str, ...], frames: str) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         folder = link_frames(SOURCES, "00", SCORED[frames], Path(tmp))
         rows = {name: register(folder, path) for name, path in starts.items()}
+        if importlib.util.find_spec("kiss_icp"):  # the `kiss` extra: the reference registration on the same scans
+            rows["KISS-ICP (its pipeline)"] = (*pair_errors(np.asarray(kiss_run(folder, "00", Path(tmp), 0).poses),
+                                                            kitti.open_sequence(folder, "00").poses_velo), float("nan"))
     click.echo(f"Odometry on real KITTI 00 frames {frames}: mean per-pair error, mean refinement iterations per scan")
     click.echo(f"{'start':28s} {'t (m)':>8s} {'r (deg)':>8s} {'iterations':>11s}")
     for name, (t, r, iterations) in rows.items():
