@@ -243,9 +243,7 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
     with torch.no_grad():
         matches = column_matches(range_t, range_t1, tuple(by_size), tolerance)
         if far > 0:
-            width = range_t.shape[-1]
-            azimuth = math.pi - (torch.arange(width, device=range_t.device) + 0.5) * (2 * math.pi / width)
-            matches = matches * ((range_t > far) * azimuth.cos().square())[:, None]
+            matches = matches * far_weights(range_t, far)[:, None]
         score = matches.sum(dim=(2, 3))
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
@@ -264,8 +262,7 @@ def best_moved_shifts(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...
     reach, width = max(abs(shift) for shift in shifts), range_t1.shape[-1]
     with torch.no_grad():
         x, y, z = points_t.unbind(dim=1)
-        azimuth = math.pi - (torch.arange(width, device=x.device) + 0.5) * (2 * math.pi / width)
-        weight = ((x.square() + y.square() + z.square()).sqrt() > far) * azimuth.cos().square()
+        weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far)
         b, r, c = weight.nonzero(as_tuple=True)
         weight, x, y, z = weight[b, r, c, None], x[b, r, c], y[b, r, c], z[b, r, c]
         wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
@@ -280,6 +277,13 @@ def best_moved_shifts(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...
             score[i].index_add_(0, b, match)
         best = score.amax(dim=0).argmax(dim=1)
     return torch.tensor(by_size, device=x.device)[best]
+
+
+def far_weights(range_t: Tensor, far: float) -> Tensor:
+    """(B, H, W) the weight of each of frame t's pixels in the far match: cos^2 of its azimuth beyond ``far`` metres, else 0."""
+    width = range_t.shape[-1]
+    azimuth = math.pi - (torch.arange(width, device=range_t.device) + 0.5) * (2 * math.pi / width)
+    return (range_t > far) * azimuth.cos().square()
 
 
 def _range(frame: Tensor) -> Tensor:
