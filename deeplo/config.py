@@ -56,6 +56,8 @@ class ModelConfig:
     align_motion: float = setting(0.0, "--align with --align-far: the far points are first moved by each forward step up to +-this many "
                                        "metres (every 0.25 m) and the best step's match chooses the turn (0: no move).", low=0, high=100)
     align_columns: int = setting(0, "--align: the turns tried, in columns either way (0: those of --match-columns).", low=0, high=360)
+    align_forward: bool = setting(False, "--align with --align-motion: the network sees frame t from the best forward step ahead and "
+                                         "predicts the rest of the translation (the pose's is the step's plus the network's).")
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting("", "NormalNet's normalisation where it differs from --norm (empty: --norm).", choices=("", "batch", "group"))
     groups: int = setting(8, "GroupNorm groups (--norm group); must divide --width.", low=1, high=1024)
@@ -66,6 +68,8 @@ class ModelConfig:
         check(self)
         if self.width % self.groups:
             raise ValueError(f"model width {self.width} must be divisible by groups {self.groups}")
+        if self.align_forward and not self.align_motion:
+            raise ValueError("--align-forward needs --align-motion (the forward steps to try)")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "blocks": list(self.blocks)}

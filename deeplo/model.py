@@ -32,8 +32,9 @@ Conventions:
   with that turn. ``align_far``: only frame t's far pixels choose the shift, weighted towards ahead and
   behind, where the sensor's own forward motion moves a point's bearing least (`best_shifts`). ``align_motion``: those
   far points are first moved by each forward step up to +-that many metres, so that a long step between the frames
-  (submaps 1-2 m apart) does not hide the turn (`best_moved_shifts`); ``align_columns`` widens the turns tried
-  beyond the matches' +-``match_columns``.
+  (submaps 1-2 m apart) does not hide the turn (`best_motion`); ``align_columns`` widens the turns tried
+  beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead and
+  predicts the rest of the translation; the pose's translation is the step's plus the network's.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``). The paper names no padding; its recipe pads with zeros.
 - BatchNorm by default (``norm="group"``: GroupNorm; ``normal_norm`` gives NormalNet its own). The paper
@@ -55,7 +56,7 @@ from deeplo.augment import roll_columns, rotate_frames
 from deeplo.rotations import then_turn, yaw_matrix
 from deeplo.config import ModelConfig
 
-MOTION_STEP = 0.25  # metres between two forward steps of `best_moved_shifts`
+MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -161,12 +162,18 @@ class DeepLO(nn.Module):
         if not (self.config.align and self.config.wrap and self.shifts):
             return self.predict(frame_t, frame_t1)
         c = self.config
+        step = None
         if c.align_motion:
-            shift = best_moved_shifts(frame_t[:, :3], _range(frame_t1), self.turns, c.match_tolerance, c.align_far, self.steps)
+            shift, step = best_motion(frame_t[:, :3], _range(frame_t1), self.turns, c.match_tolerance, c.align_far, self.steps)
         else:
             shift = best_shifts(_range(frame_t), _range(frame_t1), self.turns, c.match_tolerance, c.align_far)
         angle = shift.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
-        t, q = self.predict(frame_t, rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3]))
+        frame_t1 = rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3])
+        if c.align_forward:  # T_t_t1 = (step along x) T_t'_t1, frame t' the sensor of frame t moved ahead by the step
+            t, q = self.predict(moved_forward(frame_t, step), frame_t1)
+            t = t + step[:, None] * t.new_tensor([1.0, 0.0, 0.0])
+        else:
+            t, q = self.predict(frame_t, frame_t1)
         return t, then_turn(q, angle)
 
     def predict(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
@@ -207,7 +214,7 @@ class DeepLO(nn.Module):
 
     @property
     def steps(self) -> tuple[float, ...]:
-        """The forward steps (m) `best_moved_shifts` tries: +-``align_motion`` every `MOTION_STEP` metres."""
+        """The forward steps (m) `best_motion` tries first: +-``align_motion`` every `MOTION_STEP` metres."""
         count = round(self.config.align_motion / MOTION_STEP)
         return tuple(MOTION_STEP * k for k in range(-count, count + 1))
 
@@ -248,35 +255,73 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
 
-def best_moved_shifts(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
-                      steps: tuple[float, ...]) -> Tensor:
-    """(B,) the shift of ``shifts`` at which frame t's far points, moved by the best of the forward ``steps``, match frame t+1.
+def best_motion(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
+                steps: tuple[float, ...]) -> tuple[Tensor, Tensor]:
+    """(B,) the shift of ``shifts`` and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
 
     As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``points_t``, (B, 3, H, W))
-    is first seen from x = d for every step d: its range |p - d x| is compared with frame t+1's range at the column of
-    its new bearing plus the shift (the same row). The best (step, shift) over the image wins. A step of 1.5 m changes
-    the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move the points
-    beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+    is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame t+1's range at its new
+    bearing plus the shift (`moved_matches`). The best (step, shift) over the image wins; the step is then refined at that
+    shift, every `MOTION_STEP` / 5 within +-`MOTION_STEP`, and between those by the parabola through the best three. A step
+    of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move
+    the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
     """
-    by_size = sorted(shifts, key=abs)
-    reach, width = max(abs(shift) for shift in shifts), range_t1.shape[-1]
+    by_size = torch.tensor(sorted(shifts, key=abs), device=points_t.device)
+    batch = points_t.shape[0]
     with torch.no_grad():
         x, y, z = points_t.unbind(dim=1)
         weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far)
         b, r, c = weight.nonzero(as_tuple=True)
-        weight, x, y, z = weight[b, r, c, None], x[b, r, c], y[b, r, c], z[b, r, c]
-        wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
-        windows = wrapped.unfold(-1, 2 * reach + 1, 1)  # (B, H, W, 2 reach + 1): t+1's ranges at columns c - reach .. c + reach
-        order = torch.tensor([shift + reach for shift in by_size], device=x.device)
-        score = range_t1.new_zeros((len(steps), range_t1.shape[0], len(by_size)))
-        for i, step in enumerate(steps):
-            moved = ((x - step).square() + y.square() + z.square()).sqrt()[:, None]
-            column = ((math.pi - torch.atan2(y, x - step)) * (width / (2 * math.pi))).long().remainder_(width)
-            target = windows[b, r, column][:, order]
-            match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight)
-            score[i].index_add_(0, b, match)
-        best = score.amax(dim=0).argmax(dim=1)
-    return torch.tensor(by_size, device=x.device)[best]
+        far_points = torch.stack([x[b, r, c], y[b, r, c], z[b, r, c], weight[b, r, c]]), b, r
+        coarse = torch.tensor(steps, dtype=points_t.dtype, device=points_t.device).expand(batch, -1)
+        score = moved_matches(far_points, range_t1, coarse, by_size.expand(batch, -1), tolerance)  # (B, S, K)
+        shift = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
+        step = coarse[0, score[torch.arange(batch), :, shift].argmax(dim=1)]
+        fine = step[:, None] + MOTION_STEP / 5 * torch.arange(-5, 6, dtype=step.dtype, device=step.device)
+        fine_score = moved_matches(far_points, range_t1, fine, by_size[shift, None], tolerance)[..., 0]  # (B, F)
+        best = fine_score.argmax(dim=1).clamp(1, fine.shape[1] - 2)
+        below, at, above = (fine_score.gather(1, (best + k)[:, None])[:, 0] for k in (-1, 0, 1))
+        curvature = below - 2 * at + above
+        offset = torch.where(curvature < 0, 0.5 * (below - above) / curvature.clamp(max=-1e-12), 0.0).clamp(-0.5, 0.5)
+        step = fine.gather(1, best[:, None])[:, 0] + offset * (MOTION_STEP / 5)
+    return by_size[shift], step
+
+
+def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, steps: Tensor, shifts: Tensor,
+                  tolerance: float) -> Tensor:
+    """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
+
+    ``far_points``: ((4, N) x, y, z and weight of each point, (N,) its pair, (N,) its row). Frame t+1's range at a point's
+    new bearing is interpolated between the two nearest columns where both hold a point (else the nearer column's):
+    reading the nearest column alone favours the step 0, at which a wall along the road or the ground matches itself pixel
+    for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
+    """
+    (x, y, z, weight), pair, row = far_points
+    batch, height, width = range_t1.shape
+    pad = int(shifts.abs().max()) + 1
+    padded = torch.cat([range_t1[..., width - pad:], range_t1, range_t1[..., :pad]], dim=-1).flatten()
+    offset = ((pair * height + row) * (width + 2 * pad) + pad)[:, None] + shifts[pair]  # (N, K) where a column starts
+    score = range_t1.new_zeros((batch, steps.shape[1], shifts.shape[1]))
+    for i in range(steps.shape[1]):
+        ahead = x - steps[pair, i]
+        moved = (ahead.square() + y.square() + z.square()).sqrt()[:, None]
+        column = (math.pi - torch.atan2(y, ahead)) * (width / (2 * math.pi)) - 0.5  # in pixel centres, -0.5 .. width - 0.5
+        left = column.floor()
+        between = (column - left)[:, None]
+        index = offset + left.long()[:, None]
+        range_left, range_right = padded.take(index), padded.take(index + 1)
+        target = torch.where((range_left > 0) & (range_right > 0), torch.lerp(range_left, range_right, between),
+                             torch.where(between < 0.5, range_left, range_right))
+        match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight[:, None])
+        score[:, i].index_add_(0, pair, match)
+    return score
+
+
+def moved_forward(frame: Tensor, step: Tensor) -> Tensor:
+    """(B, 6, H, W) ``frame``'s points seen from ``step`` (B,) metres ahead along x; empty pixels stay empty."""
+    moved = frame.clone()
+    moved[:, 0] -= step[:, None, None] * (frame[:, :3].abs().sum(dim=1) > 0)
+    return moved
 
 
 def far_weights(range_t: Tensor, far: float) -> Tensor:

@@ -156,9 +156,9 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
     np.testing.assert_allclose(rotation_error(np.swapaxes(first, 1, 2) @ average), between / 2, rtol=1e-6)  # halfway
 
 
-@pytest.mark.parametrize("far, motion", [(0.0, 0.0), (20.0, 0.0), (20.0, 3.0)],
-                         ids=["every pixel", "far ahead and behind", "far, moved by the best step"])
-def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root, far, motion):
+@pytest.mark.parametrize("far, motion, forward", [(0.0, 0.0, False), (20.0, 0.0, False), (20.0, 3.0, False), (20.0, 3.0, True)],
+                         ids=["every pixel", "far ahead and behind", "far, moved by the best step", "and frame t moved by it"])
+def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root, far, motion, forward):
     """With ``align`` the network sees the pair with the best whole-column turn taken out: turning frame t+1
     by k more columns turns the predicted pose by exactly that, whatever the weights; a scan and itself turned
     come out at the turn before any training."""
@@ -166,7 +166,8 @@ def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root
     frame_t, frame_t1 = (frame_of(points.astype(np.float64)).float() for points in scans)
     small = dict(width=8, feature=32, hidden=16)
     torch.manual_seed(0)
-    aligning, plain = DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion)).eval(), DeepLO(ModelConfig(**small)).eval()
+    aligning = DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward)).eval()
+    plain = DeepLO(ModelConfig(**small)).eval()
     shift = torch.tensor([-7])
     turn = yaw_matrix(-shift.float() * np.radians(KITTI.res_h))  # 3.5 deg
 

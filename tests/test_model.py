@@ -11,7 +11,7 @@ from deeplo.fusion import fold_batch_norms
 from deeplo.projection import ProjectionParams, project
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_moved_shifts, best_shifts, column_matches, count_parameters
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_motion, best_shifts, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -158,9 +158,17 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
     steps = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0)).steps
     assert steps[0] == -3.0 and steps[-1] == 3.0 and len(steps) == 25
     range_t, range_t1 = frame_t.norm(dim=1), frame_t1.norm(dim=1)
-    moved = int(best_moved_shifts(frame_t, range_t1, shifts, 0.02, 20.0, steps))
+    moved, forward = best_motion(frame_t, range_t1, shifts, 0.02, 20.0, steps)
     plain = int(best_shifts(range_t, range_t1, shifts, 0.02, 20.0))
-    assert moved == round(turn) == 6 and plain <= 1
+    assert int(moved) == round(turn) == 6 and plain <= 1
+    truth = radius * np.sin(step / radius)  # the step along frame t's x (1.4997 m)
+    assert abs(float(forward) - truth) < 0.08, float(forward)  # 1.556 m: the street curves, the step is straight
+    forward_aligned = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0,
+                                         align_columns=12, align_forward=True)).eval()
+    torch.nn.init.zeros_(forward_aligned.pose_net.translation.weight)  # the network's own translation: none
+    with torch.no_grad():
+        t, _ = forward_aligned(*(torch.cat([frame, torch.zeros_like(frame)], dim=1) for frame in (frame_t, frame_t1)))
+    torch.testing.assert_close(t[0], torch.tensor([float(forward), 0.0, 0.0]))  # the pose's translation is the step's
 
 
 def test_input_channels_follow_the_configuration():
