@@ -1,7 +1,7 @@
 """DeepLO transfers to RobotCar-format submaps, CI-sized: the shipped KITTI-format weights (trained on generated drives
 only) fine-tuned for a few label-free steps on one generated traversal, scored on another seed's traversal with the
-paper's RobotCar protocol (`pipe evaluate --protocol oxford`); refined at test time (`pipe infer --refine`) it is
-ahead of constant velocity and StereoVO.
+paper's RobotCar protocol (`pipe evaluate --protocol oxford`): the network alone is ahead of constant velocity, and
+refined at test time (`pipe infer --refine`) ahead of constant velocity and StereoVO.
 
 The full KITTI -> RobotCar protocol (KITTI models of 1000 steps, 500 fine-tune steps on a 1000 m traversal, a 400 m
 held-out one, several seeds) is `benchmarks/robotcar.py`.
@@ -26,7 +26,7 @@ def pipe(*args) -> None:
 
 
 @pytest.mark.slow
-def test_a_short_label_free_fine_tune_of_the_shipped_weights_refined_beats_the_baselines_on_another_seeds_traversal(tmp_path):
+def test_a_short_label_free_fine_tune_of_the_shipped_weights_beats_constant_velocity_on_another_seeds_traversal(tmp_path):
     pipe("make-sample", "--out", tmp_path / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", 300,
          "--held-out-robotcar-length", 150, "--seed", 3)
     url = str(tmp_path / "oxford.zarr")
@@ -46,5 +46,5 @@ def test_a_short_label_free_fine_tune_of_the_shipped_weights_refined_beats_the_b
     methods = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]["methods"]
     ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
     # measured (seed 3, development data): see docs/robotcar.md
-    assert ate["DeepLO-U"] < 0.25 * ate["Identity"], ate
+    assert ate["DeepLO-U"] < ate["Constant velocity"], ate
     assert ate["DeepLO-U + refine"] < 0.5 * min(ate["Constant velocity"], ate["StereoVO"], ate["DeepLO-U"]), ate
