@@ -213,7 +213,7 @@ def _logged_step(run: Path) -> int:
 @click.command("demo", context_settings=options.STAGE_SETTINGS)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo"), show_default=True, help="Output folder.")
 @click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
-              help="default: about 5 minutes on 2 cores; large: enough training to learn (about 23 minutes); small: a smoke test of about a minute.")
+              help="default: about 6 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a smoke test of about a minute.")
 @click.option("--small", is_flag=True, help="Same as --size small.")
 @click.pass_context
 def command(ctx: click.Context, out: Path, size: str, small: bool) -> None:

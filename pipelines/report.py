@@ -58,7 +58,7 @@ class Report:
         lines.append("")
         if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
             lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
-                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive (about 23 minutes on 2 cores), the "
+                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive, the "
                       "budget of the held-out check in docs/results.md, where both modes are ahead of both baselines "
                       "in both per-pair errors.", ""]
         return lines
