@@ -320,7 +320,7 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
 def moved_forward(frame: Tensor, step: Tensor) -> Tensor:
     """(B, 6, H, W) ``frame``'s points seen from ``step`` (B,) metres ahead along x; empty pixels stay empty."""
     moved = frame.clone()
-    moved[:, 0] -= step[:, None, None] * (frame[:, :3].abs().sum(dim=1) > 0)
+    moved[:, 0] -= step[:, None, None] * _valid(frame)[:, 0]
     return moved
 
 
