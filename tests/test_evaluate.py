@@ -390,8 +390,6 @@ def test_sim3_on_a_prediction_that_does_not_move_is_one_line_naming_the_file(tmp
 
 def test_relative_error_legend_lies_outside_the_panels():
     """Fig. 7: the legend must not hide a method's boxes (it sat on the last method's before)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
     from deeplo.evaluate.plots import relative_errors_figure
     from deeplo.evaluate.rpg import SubtrajectoryErrors
 
@@ -399,9 +397,25 @@ def test_relative_error_legend_lies_outside_the_panels():
     errors = {method: {length: SubtrajectoryErrors(length, np.arange(20), np.arange(20) + 5,
                                                    {"trans_perc": rng.uniform(0, 60, 20), "yaw": rng.uniform(0, 30, 20)})
                        for length in (8.0, 16.0, 24.0)} for method in ("StereoVO", "DeepLO-S", "Constant velocity")}
-    figure = relative_errors_figure(errors)
+    assert_legend_beside_the_axes(relative_errors_figure(errors), list(errors))
+
+
+def test_trajectory_legend_lies_beside_the_axes():
+    """The top view's legend must not hide a path (with ten methods it covered a third of the traversal)."""
+    from deeplo.evaluate.plots import trajectories_figure
+
+    truth = np.tile(np.eye(4), (50, 1, 1))
+    truth[:, 0, 3] = np.linspace(0.0, 250.0, 50)
+    truth[:, 1, 3] = -np.linspace(0.0, 100.0, 50) ** 2 / 100.0
+    methods = {f"method {k}": truth for k in range(10)}
+    assert_legend_beside_the_axes(trajectories_figure(truth, methods, "xy"), ["Ground truth", *methods, "Start"])
+
+
+def assert_legend_beside_the_axes(figure, labels: list[str]) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
     renderer = FigureCanvasAgg(figure).get_renderer()
     figure.draw(renderer)
     legend = figure.legends[0].get_window_extent(renderer)
-    assert [text.get_text() for text in figure.legends[0].get_texts()] == list(errors)
+    assert [text.get_text() for text in figure.legends[0].get_texts()] == labels
     assert all(not legend.overlaps(axes.get_window_extent(renderer)) for axes in figure.axes)

@@ -31,22 +31,30 @@ def plot_trajectories(
     plane: str = "xz",
     title: str = "",
 ) -> Path:
-    """Top view of the ground truth and predicted poses (N, 4, 4) on ``plane``.
+    """`trajectories_figure` as a PNG."""
+    return save_png(trajectories_figure(ground_truth, predictions, plane, title), path)
+
+
+def trajectories_figure(ground_truth: np.ndarray, predictions: Mapping[str, np.ndarray], plane: str = "xz",
+                        title: str = "") -> Figure:
+    """Top view of the ground truth and predicted poses (N, 4, 4) on ``plane``; the ground truth black, the legend beside
+    the axes, covering no path.
 
     ``"xz"`` for KITTI camera-frame poses, ``"xy"`` for sensor (Velodyne / RobotCar) frames.
     """
     if len(plane) != 2 or not set(plane) <= set(_AXES):
         raise ValueError(f"plane must be two of x, y, z (e.g. 'xz'), got {plane!r}")
     horizontal, vertical = _AXES[plane[0]], _AXES[plane[1]]
-    figure = Figure(figsize=(7, 7))
+    figure = Figure(figsize=(9, 7), layout="constrained")
     axes = figure.add_subplot()
-    for label, poses in {"Ground truth": ground_truth, **predictions}.items():
+    axes.plot(ground_truth[:, horizontal, 3], ground_truth[:, vertical, 3], "k", label="Ground truth", linewidth=1.6)
+    for label, poses in predictions.items():  # ten methods, ten colours
         axes.plot(poses[:, horizontal, 3], poses[:, vertical, 3], label=label, linewidth=1.2)
     axes.plot(ground_truth[0, horizontal, 3], ground_truth[0, vertical, 3], "ks", label="Start")
     axes.set(xlabel=f"{plane[0]} (m)", ylabel=f"{plane[1]} (m)", title=title, aspect="equal")
     axes.grid(alpha=0.3)
-    axes.legend()
-    return save_png(figure, path)
+    figure.legend(*axes.get_legend_handles_labels(), loc="outside right upper")
+    return figure
 
 
 def plot_errors_vs_length(path: str | Path, segments: Mapping[str, SegmentErrors], title: str = "") -> Path:
