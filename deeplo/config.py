@@ -54,10 +54,12 @@ class ModelConfig:
     align_far: float = setting(0.0, "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth: those "
                                     "whose bearing the sensor's own forward motion changes least (0: every pixel alike).", low=0, high=1e4)
     align_motion: float = setting(0.0, "--align with --align-far: the far points are first moved by each forward step up to +-this many "
-                                       "metres (every 0.25 m) and the best step's match chooses the turn (0: no move).", low=0, high=100)
+                                       "metres (every 0.25 m) and the best step's match chooses the turn, both then refined to a fraction of "
+                                       "a column and centimetres (0: no move).", low=0, high=100)
     align_columns: int = setting(0, "--align: the turns tried, in columns either way (0: those of --match-columns).", low=0, high=360)
-    align_forward: bool = setting(False, "--align with --align-motion: the network sees frame t from the best forward step ahead and "
-                                         "predicts the rest of the translation (the pose's is the step's plus the network's).")
+    align_forward: bool = setting(False, "--align with --align-motion: the network sees frame t from the best forward step ahead (along "
+                                         "the chord of the turn) and predicts the rest of the translation (the pose's is the chord's plus "
+                                         "the network's).")
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting("", "NormalNet's normalisation where it differs from --norm (empty: --norm).", choices=("", "batch", "group"))
     groups: int = setting(8, "GroupNorm groups (--norm group); must divide --width.", low=1, high=1024)

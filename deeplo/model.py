@@ -33,8 +33,10 @@ Conventions:
   behind, where the sensor's own forward motion moves a point's bearing least (`best_shifts`). ``align_motion``: those
   far points are first moved by each forward step up to +-that many metres, so that a long step between the frames
   (submaps 1-2 m apart) does not hide the turn (`best_motion`); ``align_columns`` widens the turns tried
-  beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead and
-  predicts the rest of the translation; the pose's translation is the step's plus the network's.
+  beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead, along the
+  chord of the turn, and predicts the rest of the translation; the pose's translation is the chord's plus the
+  network's. With ``align_motion`` the turn is a fraction of a column (`best_motion`): frame t+1's pixels move by whole
+  columns, its points turn by the angle itself.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``). The paper names no padding; its recipe pads with zeros.
 - BatchNorm by default (``norm="group"``: GroupNorm; ``normal_norm`` gives NormalNet its own). The paper
@@ -46,6 +48,7 @@ Conventions:
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import replace
 
 import torch
@@ -57,6 +60,7 @@ from deeplo.rotations import then_turn, yaw_matrix
 from deeplo.config import ModelConfig
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
+REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -162,16 +166,17 @@ class DeepLO(nn.Module):
         if not (self.config.align and self.config.wrap and self.shifts):
             return self.predict(frame_t, frame_t1)
         c = self.config
-        step = None
         if c.align_motion:
-            shift, step = best_motion(frame_t[:, :3], _range(frame_t1), self.turns, c.match_tolerance, c.align_far, self.steps)
+            turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], self.turns, c.match_tolerance, c.align_far, self.steps)
         else:
-            shift = best_shifts(_range(frame_t), _range(frame_t1), self.turns, c.match_tolerance, c.align_far)
-        angle = shift.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
+            turn = best_shifts(_range(frame_t), _range(frame_t1), self.turns, c.match_tolerance, c.align_far)
+        angle = turn.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
+        shift = turn.round().long()  # the pixels move by whole columns, the points turn by the angle itself
         frame_t1 = rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3])
-        if c.align_forward:  # T_t_t1 = (step along x) T_t'_t1, frame t' the sensor of frame t moved ahead by the step
-            t, q = self.predict(moved_forward(frame_t, step), frame_t1)
-            t = t + step[:, None] * t.new_tensor([1.0, 0.0, 0.0])
+        if c.align_forward:  # T_t_t1 = (the chord) T_t'_t1, frame t' the sensor of frame t moved along the chord
+            motion = chord(step, angle)
+            t, q = self.predict(moved_by(frame_t, motion), frame_t1)
+            t = t + motion
         else:
             t, q = self.predict(frame_t, frame_t1)
         return t, then_turn(q, angle)
@@ -255,73 +260,115 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
 
-def best_motion(points_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
+def best_motion(points_t: Tensor, points_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
                 steps: tuple[float, ...]) -> tuple[Tensor, Tensor]:
-    """(B,) the shift of ``shifts`` and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
+    """(B,) the turn (columns, fractional) and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
 
     As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``points_t``, (B, 3, H, W))
     is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame t+1's range at its new
-    bearing plus the shift (`moved_matches`). The best (step, shift) over the image wins; the step is then refined at that
-    shift, every `MOTION_STEP` / 5 within +-`MOTION_STEP`, and between those by the parabola through the best three. A step
-    of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move
-    the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+    bearing plus the shift (`moved_matches`). The best (step, whole-column shift) over the image wins. A step of 1.5 m changes
+    the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move the points beside
+    the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+
+    Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last best,
+    the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These matches move the
+    sensor along the chord of the turn (`chord`) and read frame t+1 (``points_t1``) between its points' own bearings, not its
+    pixels' centres: the point nearest the sensor wins a pixel wherever in the pixel it lies, so a pixel centre's bearing is
+    off by up to half a column, and a step or turn read from it biased. Refining the step and the turn one at a time
+    converges slowly on a curve, where the two trade off.
     """
-    by_size = torch.tensor(sorted(shifts, key=abs), device=points_t.device)
-    batch = points_t.shape[0]
+    by_size = torch.tensor(sorted(shifts, key=abs), device=points_t.device, dtype=points_t.dtype)
+    batch, width = points_t.shape[0], points_t.shape[-1]
     with torch.no_grad():
         x, y, z = points_t.unbind(dim=1)
         weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far)
         b, r, c = weight.nonzero(as_tuple=True)
         far_points = torch.stack([x[b, r, c], y[b, r, c], z[b, r, c], weight[b, r, c]]), b, r
+        range_t1 = _range(points_t1)
         coarse = torch.tensor(steps, dtype=points_t.dtype, device=points_t.device).expand(batch, -1)
         score = moved_matches(far_points, range_t1, coarse, by_size.expand(batch, -1), tolerance)  # (B, S, K)
-        shift = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
-        step = coarse[0, score[torch.arange(batch), :, shift].argmax(dim=1)]
-        fine = step[:, None] + MOTION_STEP / 5 * torch.arange(-5, 6, dtype=step.dtype, device=step.device)
-        fine_score = moved_matches(far_points, range_t1, fine, by_size[shift, None], tolerance)[..., 0]  # (B, F)
-        best = fine_score.argmax(dim=1).clamp(1, fine.shape[1] - 2)
-        below, at, above = (fine_score.gather(1, (best + k)[:, None])[:, 0] for k in (-1, 0, 1))
-        curvature = below - 2 * at + above
-        offset = torch.where(curvature < 0, 0.5 * (below - above) / curvature.clamp(max=-1e-12), 0.0).clamp(-0.5, 0.5)
-        step = fine.gather(1, best[:, None])[:, 0] + offset * (MOTION_STEP / 5)
-    return by_size[shift], step
+        best = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
+        turn, step = by_size[best], coarse[0, score[torch.arange(batch), :, best].argmax(dim=1)]
+        bearings = _columns(points_t1)
+        fifths = torch.arange(-5, 6, dtype=step.dtype, device=step.device) / 5
+        for scale in REFINEMENTS:  # each a grid of 11 x 11 (step, turn) about the last best, 1/5 of its spacing apart
+            side = (turn * (math.pi / width)).tan()  # the chord's sideways metres a metre forward
+            step, turn = _peak(step[:, None] + MOTION_STEP * scale * fifths, turn[:, None] + scale * fifths,
+                               lambda steps, turns: moved_matches(far_points, range_t1, steps, turns, tolerance, side, bearings))
+    return turn, step
+
+
+def _peak(steps: Tensor, turns: Tensor, score: Callable[[Tensor, Tensor], Tensor]) -> tuple[Tensor, Tensor]:
+    """(B,) step and (B,) turn: the best of each pair's grid of evenly spaced ``steps`` (B, S) x ``turns`` (B, K) by ``score``
+    (B, S, K), moved along each axis to the peak of the parabola through it and its two neighbours."""
+    scores = score(steps, turns)
+    batch, count = scores.shape[0], scores.shape[2]
+    flat = scores.flatten(1).argmax(dim=1)
+    best_step, best_turn = (flat // count).clamp(1, steps.shape[1] - 2), (flat % count).clamp(1, count - 2)
+    pairs = torch.arange(batch, device=scores.device)
+    step = _vertex(steps, best_step, scores[pairs[:, None], best_step[:, None] + torch.arange(-1, 2, device=scores.device), best_turn[:, None]])
+    turn = _vertex(turns, best_turn, scores[pairs[:, None], best_step[:, None], best_turn[:, None] + torch.arange(-1, 2, device=scores.device)])
+    return step, turn
+
+
+def _vertex(values: Tensor, best: Tensor, three: Tensor) -> Tensor:
+    """(B,) ``values`` (B, F, evenly spaced) at ``best`` (B,), moved to the peak of the parabola through ``three`` (B, 3):
+    the scores at ``best`` - 1, ``best`` and ``best`` + 1 (at most half a spacing)."""
+    below, at, above = three.unbind(dim=1)
+    curvature = below - 2 * at + above
+    offset = torch.where(curvature < 0, 0.5 * (below - above) / curvature.clamp(max=-1e-12), 0.0).clamp(-0.5, 0.5)
+    return values.gather(1, best[:, None])[:, 0] + offset * (values[:, 1] - values[:, 0])
 
 
 def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, steps: Tensor, shifts: Tensor,
-                  tolerance: float) -> Tensor:
+                  tolerance: float, side: Tensor | None = None, bearings_t1: Tensor | None = None) -> Tensor:
     """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
 
-    ``far_points``: ((4, N) x, y, z and weight of each point, (N,) its pair, (N,) its row). Frame t+1's range at a point's
-    new bearing is interpolated between the two nearest columns where both hold a point (else the nearer column's):
-    reading the nearest column alone favours the step 0, at which a wall along the road or the ground matches itself pixel
-    for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
+    ``far_points``: ((4, N) x, y, z and weight of each point, (N,) its pair, (N,) its row). ``shifts`` are in columns and may
+    be fractional. ``side`` (B,): the sensor also moves that many metres sideways (+y) a metre of step. Frame t+1's range at
+    a point's new bearing plus the shift is interpolated between the two nearest columns where both hold a point (else the
+    nearer column's), at their pixels' centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own
+    bearings. Reading the nearest column alone favours the step 0, at which a wall along the road or the ground matches
+    itself pixel for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
     """
     (x, y, z, weight), pair, row = far_points
     batch, height, width = range_t1.shape
-    pad = int(shifts.abs().max()) + 1
-    padded = torch.cat([range_t1[..., width - pad:], range_t1, range_t1[..., :pad]], dim=-1).flatten()
-    offset = ((pair * height + row) * (width + 2 * pad) + pad)[:, None] + shifts[pair]  # (N, K) where a column starts
+    pad = int(shifts.abs().max().ceil()) + 1
+    padded = _wrapped(range_t1, pad).flatten()
+    if bearings_t1 is not None:
+        padded_bearings = _wrapped(bearings_t1, pad, width).flatten()
+    start = ((pair * height + row) * (width + 2 * pad) + pad)[:, None]  # (N, 1): where each point's row starts
+    point_shifts = shifts[pair]  # (N, K)
     score = range_t1.new_zeros((batch, steps.shape[1], shifts.shape[1]))
     for i in range(steps.shape[1]):
         ahead = x - steps[pair, i]
-        moved = (ahead.square() + y.square() + z.square()).sqrt()[:, None]
-        column = (math.pi - torch.atan2(y, ahead)) * (width / (2 * math.pi)) - 0.5  # in pixel centres, -0.5 .. width - 0.5
+        beside = y if side is None else y - steps[pair, i] * side[pair]
+        moved = (ahead.square() + beside.square() + z.square()).sqrt()[:, None]
+        column = (math.pi - torch.atan2(beside, ahead)) * (width / (2 * math.pi)) - 0.5  # in pixel centres, -0.5 .. width - 0.5
+        column = column[:, None] + point_shifts
         left = column.floor()
-        between = (column - left)[:, None]
-        index = offset + left.long()[:, None]
+        index = start + left.long()
         range_left, range_right = padded.take(index), padded.take(index + 1)
-        target = torch.where((range_left > 0) & (range_right > 0), torch.lerp(range_left, range_right, between),
-                             torch.where(between < 0.5, range_left, range_right))
+        both = (range_left > 0) & (range_right > 0)
+        between = column - left
+        if bearings_t1 is not None:
+            at_left, at_right = padded_bearings.take(index), padded_bearings.take(index + 1)
+            between = torch.where(both, ((column - at_left) / (at_right - at_left).clamp_min(1e-3)).clamp(0.0, 1.0), between)
+        target = torch.where(both, torch.lerp(range_left, range_right, between), torch.where(between < 0.5, range_left, range_right))
         match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight[:, None])
         score[:, i].index_add_(0, pair, match)
     return score
 
 
-def moved_forward(frame: Tensor, step: Tensor) -> Tensor:
-    """(B, 6, H, W) ``frame``'s points seen from ``step`` (B,) metres ahead along x; empty pixels stay empty."""
-    moved = frame.clone()
-    moved[:, 0] -= step[:, None, None] * _valid(frame)[:, 0]
-    return moved
+def chord(step: Tensor, angle: Tensor) -> Tensor:
+    """(B, 3) the translation ``step`` (B,) metres forward along the chord of an arc turning by ``angle`` (B, rad): its
+    direction is half the turn, so it goes ``step tan(angle / 2)`` sideways."""
+    return torch.stack([step, step * (angle / 2).tan(), torch.zeros_like(step)], dim=1)
+
+
+def moved_by(frame: Tensor, translation: Tensor) -> Tensor:
+    """(B, 6, H, W) ``frame``'s points seen from ``translation`` (B, 3); empty pixels stay empty."""
+    return frame - torch.cat([translation, torch.zeros_like(translation)], dim=1)[..., None, None] * _valid(frame)
 
 
 def far_weights(range_t: Tensor, far: float) -> Tensor:
@@ -329,6 +376,18 @@ def far_weights(range_t: Tensor, far: float) -> Tensor:
     width = range_t.shape[-1]
     azimuth = math.pi - (torch.arange(width, device=range_t.device) + 0.5) * (2 * math.pi / width)
     return (range_t > far) * azimuth.cos().square()
+
+
+def _wrapped(image: Tensor, pad: int, period: float = 0.0) -> Tensor:
+    """(B, H, W + 2 pad) ``image`` with ``pad`` columns of its other end on either side (minus / plus ``period``)."""
+    width = image.shape[-1]
+    return torch.cat([image[..., width - pad:] - period, image, image[..., :pad] + period], dim=-1)
+
+
+def _columns(points: Tensor) -> Tensor:
+    """(B, H, W) the column (in pixel centres, as `moved_matches` counts them) of each pixel's own point's bearing."""
+    width = points.shape[-1]
+    return (math.pi - torch.atan2(points[:, 1], points[:, 0])) * (width / (2 * math.pi)) - 0.5
 
 
 def _range(frame: Tensor) -> Tensor:

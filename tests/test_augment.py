@@ -159,25 +159,29 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
 @pytest.mark.parametrize("far, motion, forward", [(0.0, 0.0, False), (20.0, 0.0, False), (20.0, 3.0, False), (20.0, 3.0, True)],
                          ids=["every pixel", "far ahead and behind", "far, moved by the best step", "and frame t moved by it"])
 def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root, far, motion, forward):
-    """With ``align`` the network sees the pair with the best whole-column turn taken out: turning frame t+1
-    by k more columns turns the predicted pose by exactly that, whatever the weights; a scan and itself turned
-    come out at the turn before any training."""
+    """With ``align`` the network sees the pair with the best turn taken out: turning frame t+1 by k more columns
+    turns the predicted pose by exactly that, whatever the weights; a scan and itself turned come out at the turn
+    before any training. With ``align_motion`` the match moves the sensor along the chord of the turn, half its angle
+    sideways, which frame t+1 turned alone is not: its rotation still turns with it to 2e-4 (0.01 deg)."""
     scans = [read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / f"{i:06d}.bin").points[:, :3] for i in (0, 2)]
-    frame_t, frame_t1 = (frame_of(points.astype(np.float64)).float() for points in scans)
+    frame_t, frame_t1 = (frame_of(points.astype(np.float64)).double() for points in scans)  # the turn: a fraction of a column
     small = dict(width=8, feature=32, hidden=16)
     torch.manual_seed(0)
-    aligning = DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward)).eval()
-    plain = DeepLO(ModelConfig(**small)).eval()
+    aligning = DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward)).double().eval()
+    plain = DeepLO(ModelConfig(**small)).double().eval()
     shift = torch.tensor([-7])
-    turn = yaw_matrix(-shift.float() * np.radians(KITTI.res_h))  # 3.5 deg
+    turn = yaw_matrix(-shift.double() * np.radians(KITTI.res_h))  # 3.5 deg
 
     def turned(frame: torch.Tensor) -> torch.Tensor:
         return rotate_frames(roll_columns(frame, shift), turn[:, :3, :3])
 
     with torch.no_grad():
         pose, pose_turned = (pose_matrix(*aligning(frame_t, f)) for f in (frame_t1, turned(frame_t1)))
-        itself = [pose_matrix(*network(frame_t, turned(frame_t)))[0].double().numpy() for network in (aligning, plain)]
-    torch.testing.assert_close(pose_turned, pose @ turn.transpose(1, 2), atol=1e-5, rtol=0)
-    expected = turn[0].transpose(0, 1).double().numpy()
+        itself = [pose_matrix(*network(frame_t, turned(frame_t)))[0].numpy() for network in (aligning, plain)]
+    if motion:  # an arc: the sensor moves along the chord of the turn, which frame t+1 turned alone is not
+        torch.testing.assert_close(pose_turned[:, :3, :3], (pose @ turn.transpose(1, 2))[:, :3, :3], atol=2e-4, rtol=0)
+    else:
+        torch.testing.assert_close(pose_turned, pose @ turn.transpose(1, 2), atol=1e-9, rtol=0)
+    expected = turn[0].transpose(0, 1).numpy()
     assert np.degrees(rotation_error(itself[0] @ np.linalg.inv(expected))) < 0.1
     assert np.degrees(rotation_error(itself[1] @ np.linalg.inv(expected))) > 3.4

@@ -140,7 +140,8 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
 def test_moved_alignment_reads_the_turn_on_a_curve():
     """On a street curving at a 30 m radius, the sensor 1.5 m further along turns by 2.9 deg (5.7 columns). The far
     scene ahead lies off the axis and comes 1.5 m nearer, beyond the match tolerance, so the plain far match misses
-    the turn; with frame t's far points first moved by the best forward step it finds it."""
+    the turn; with frame t's far points first moved by the best forward step it finds it, to a tenth of a column, and
+    the step to a centimetre."""
     radius, step = 30.0, 1.5
     along = np.linspace(-1.2, 1.2, 241)
     scene = build_street(np.column_stack([radius * np.sin(along), radius - radius * np.cos(along)]), seed=0)
@@ -157,18 +158,19 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
     shifts, turn = tuple(range(-12, 13)), np.degrees(step / radius) / 0.5
     steps = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0)).steps
     assert steps[0] == -3.0 and steps[-1] == 3.0 and len(steps) == 25
-    range_t, range_t1 = frame_t.norm(dim=1), frame_t1.norm(dim=1)
-    moved, forward = best_motion(frame_t, range_t1, shifts, 0.02, 20.0, steps)
-    plain = int(best_shifts(range_t, range_t1, shifts, 0.02, 20.0))
-    assert int(moved) == round(turn) == 6 and plain <= 1
+    moved, forward = best_motion(frame_t, frame_t1, shifts, 0.02, 20.0, steps)
+    plain = int(best_shifts(frame_t.norm(dim=1), frame_t1.norm(dim=1), shifts, 0.02, 20.0))
+    assert abs(float(moved) - turn) < 0.1 and plain <= 1, float(moved)  # 5.73 columns
     truth = radius * np.sin(step / radius)  # the step along frame t's x (1.4997 m)
-    assert abs(float(forward) - truth) < 0.08, float(forward)  # 1.556 m: the street curves, the step is straight
+    assert abs(float(forward) - truth) < 0.01, float(forward)
     forward_aligned = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0,
                                          align_columns=12, align_forward=True)).eval()
     torch.nn.init.zeros_(forward_aligned.pose_net.translation.weight)  # the network's own translation: none
     with torch.no_grad():
         t, _ = forward_aligned(*(torch.cat([frame, torch.zeros_like(frame)], dim=1) for frame in (frame_t, frame_t1)))
-    torch.testing.assert_close(t[0], torch.tensor([float(forward), 0.0, 0.0]))  # the pose's translation is the step's
+    sideways = float(forward) * np.tan(np.radians(float(moved) * 0.5) / 2)  # the chord of the turn: half its angle
+    torch.testing.assert_close(t[0], torch.tensor([float(forward), sideways, 0.0], dtype=t.dtype))  # the pose's translation is the chord's
+    assert abs(sideways - radius * (1 - np.cos(step / radius))) < 0.005  # 0.0375 m
 
 
 def test_input_channels_follow_the_configuration():
