@@ -13,9 +13,9 @@ Per seed S, as a user would:
    --batch-size 8 --device cpu --seed 1 --recipe R`` (DeepLO-S, DeepLO-U; nothing is chosen on the held-out
    traversal, and the unsupervised run sees no INS pose);
 4. ``pipe infer`` on 2014-06-25-16-22-15: DeepLO-S, DeepLO-U, the KITTI models as they are (no fine-tuning),
-   StereoVO, identity and constant velocity (the traversal's mean ground-truth motion); DeepLO-S, DeepLO-U and
-   constant velocity also with ``--refine 10`` (test-time refinement of each pair on its submaps), then
-   ``pipe evaluate --protocol oxford``.
+   StereoVO, the alignment alone (``--baseline alignment``: the turn and step the networks start from), identity and
+   constant velocity (the traversal's mean ground-truth motion); DeepLO-S, DeepLO-U and constant velocity also with
+   ``--refine 10`` (test-time refinement of each pair on its submaps), then ``pipe evaluate --protocol oxford``.
 
 Prints per seed and method the ATE RMSE (m, SE(3) alignment), its ratio to the better of identity and constant
 velocity and to StereoVO, the relative translation (%) and heading (deg) errors (median per sub-trajectory
@@ -41,7 +41,7 @@ from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 KITTI_STEPS = 1000  # the learning check's budget and recipe
 KITTI_RECIPE = "quick"
-BASELINES = {"StereoVO": "stereo-vo", "Identity": "identity", "Constant velocity": "constant-velocity"}
+BASELINES = {"StereoVO": "stereo-vo", "Alignment alone": "alignment", "Identity": "identity", "Constant velocity": "constant-velocity"}
 MODES = {"DeepLO-S": "sup", "DeepLO-U": "uns"}
 REFINE = 10  # Gauss-Newton iterations a pair of the refined rows
 

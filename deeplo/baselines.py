@@ -22,6 +22,9 @@ like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows
   and its KITTI dataloader's conventions: each scan through the package's KITTI scan correction
   (the vertical-angle calibration fix, ``_correct_kitti_scan``) and with no per-point timestamps,
   so the deskew step leaves KITTI scans as they are (KITTI odometry scans are motion-compensated).
+- ``alignment``: the motion the ``quick`` recipe's alignment reads from each pair's maps before any network
+  (`deeplo.model.MotionAlignment`: the turn and the forward step of the far points' best match, the step along the
+  chord of the turn), so DeepLO's rows show what its network adds; `deeplo.infer.infer_groups` runs it on the store.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from torch import nn
 
 from deeplo.config import BASELINES  # noqa: F401 (re-exported)
 from deeplo.formats import kitti, robotcar
@@ -107,6 +111,19 @@ def kitti_frames(source: str | Path, group: GroupPoses) -> Iterable[tuple[np.nda
         yield np.asarray(kiss_icp_pybind._correct_kitti_scan(kiss_icp_pybind._Vector3dVector(points))), np.zeros(0)
 
 
+ALIGNMENT_RECIPE = "quick"  # the recipe whose alignment the ``alignment`` baseline is
+
+
+def motion_alignment() -> nn.Module:
+    """The ``alignment`` baseline's network-free model: `MotionAlignment` with the `ALIGNMENT_RECIPE`'s settings."""
+    from deeplo.catalog import load_built_in_catalog
+    from deeplo.config import ModelConfig
+    from deeplo.model import MotionAlignment
+
+    values = load_built_in_catalog()["recipes"][ALIGNMENT_RECIPE]
+    return MotionAlignment(ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__}))
+
+
 def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
                  progress: Callable[[int], object] | None = None) -> np.ndarray:
     """Trajectory of baseline ``name`` (one of `BASELINES`); ``progress`` is called with each scan KISS-ICP registers.
@@ -120,6 +137,8 @@ def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
         return constant_velocity(group)
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; use one of {', '.join(BASELINES)}")
+    if name == "alignment":
+        raise ValueError("the alignment baseline reads the store's maps: run it with deeplo.infer.infer_groups (pipe infer)")
     source = group.source if source is None else source
     if source is None:
         raise ValueError(f"group {group.name}: the store records no raw folder for {name}; give it (--root)")

@@ -132,34 +132,40 @@ def infer_groups(
     ``mirror_average``: see `deeplo.checkpoint.build_model` (None: as the checkpoint was trained).
     ``refine`` > 0: each pair's motion (the network's or the baseline's) is refined by test-time refinement of at most
     that many Gauss-Newton iterations on the pair's own maps (`deeplo.infer.refine_motions`).
-    ``notice`` gets a line per group. Returns the network's frames/s per group (None for a baseline).
+    ``notice`` gets a line per group. Returns the network's (or the alignment's) frames/s per group (None for
+    another baseline).
     """
     from tqdm import tqdm
 
-    from deeplo.baselines import run_baseline
+    from deeplo.baselines import motion_alignment, run_baseline
     from deeplo.checkpoint import build_model, load_checkpoint
     from deeplo.geometry import relative
     from deeplo.trajectories import chain, group_poses, write_trajectory
 
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of a checkpoint and a baseline")
+    model = None
     if checkpoint is not None:
         trained = load_checkpoint(checkpoint)
         if not allow_other_maps:
             for name in groups:
                 check_group(trained, checkpoint, data, name)
+        model = build_model(trained, mirror_average)
+    elif baseline == "alignment":  # no network, but it reads the maps as one does
+        model = motion_alignment()
+    if model is not None:
         torch_device = resolve_device(device)
-        model = build_model(trained, mirror_average).to(torch_device)
+        model = model.to(torch_device)
     speeds: dict[str, float | None] = {}
     for name in groups:
         group = group_poses(data, name)
-        slow = checkpoint is not None or baseline == "kiss-icp"  # the others take no time to show
-        with tqdm(total=len(group) - (checkpoint is not None), unit="frame", desc=f"infer {name}", leave=False,
+        slow = model is not None or baseline == "kiss-icp"  # the others take no time to show
+        with tqdm(total=len(group) - (model is not None), unit="frame", desc=f"infer {name}", leave=False,
                   disable=not slow) as bar:
-            if checkpoint is not None:
+            if model is not None:
                 prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
                 poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
-                how = f"{prediction.frames_per_second:.1f} frames/s on {torch_device}"
+                how = f"{baseline + ', ' if baseline else ''}{prediction.frames_per_second:.1f} frames/s on {torch_device}"
             else:
                 source = None if raw_root is None else raw_root / name
                 poses, speeds[name], how = run_baseline(baseline, group, source, progress=bar.update), None, baseline

@@ -208,20 +208,53 @@ class DeepLO(nn.Module):
     @property
     def shifts(self) -> tuple[int, ...]:
         """The column shifts of `column_matches` (none without ``match_columns``)."""
-        reach = self.config.match_columns
-        return tuple(range(-reach, reach + 1, self.config.match_step)) if reach else ()
+        return match_shifts(self.config)
 
     @property
     def turns(self) -> tuple[int, ...]:
-        """The column shifts ``align`` tries: every one up to +-``align_columns``, else those of `column_matches`."""
-        reach = self.config.align_columns
-        return tuple(range(-reach, reach + 1)) if reach else self.shifts
+        """The column shifts ``align`` tries (`turns_tried`)."""
+        return turns_tried(self.config)
 
     @property
     def steps(self) -> tuple[float, ...]:
-        """The forward steps (m) `best_motion` tries first: +-``align_motion`` every `MOTION_STEP` metres."""
-        count = round(self.config.align_motion / MOTION_STEP)
-        return tuple(MOTION_STEP * k for k in range(-count, count + 1))
+        """The forward steps (m) `best_motion` tries first (`steps_tried`)."""
+        return steps_tried(self.config)
+
+
+class MotionAlignment(nn.Module):
+    """``(frame_t, frame_t1) -> (t, q)``: the motion ``align_motion``'s alignment reads alone, no network: the turn of
+    `best_motion` and the translation along its chord (`chord`). A model-based baseline that shows what the network adds."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        super().__init__()
+        if not (config.align and config.align_motion and config.align_far):
+            raise ValueError("the motion alignment needs align, align_far and align_motion")
+        self.config = config
+
+    def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
+        c = self.config
+        turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
+        angle = turn * (2 * math.pi / frame_t.shape[-1])
+        none = angle.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(len(angle), 4)
+        return chord(step, angle), then_turn(none, angle)
+
+
+def match_shifts(config: ModelConfig) -> tuple[int, ...]:
+    """The column shifts of `column_matches`: +-``match_columns`` every ``match_step`` (none without ``match_columns``)."""
+    reach = config.match_columns
+    return tuple(range(-reach, reach + 1, config.match_step)) if reach else ()
+
+
+def turns_tried(config: ModelConfig) -> tuple[int, ...]:
+    """The column shifts ``align`` tries: every one up to +-``align_columns``, else those of `column_matches`."""
+    reach = config.align_columns
+    return tuple(range(-reach, reach + 1)) if reach else match_shifts(config)
+
+
+def steps_tried(config: ModelConfig) -> tuple[float, ...]:
+    """The forward steps (m) `best_motion` tries first: +-``align_motion`` every `MOTION_STEP` metres."""
+    count = round(config.align_motion / MOTION_STEP)
+    return tuple(MOTION_STEP * k for k in range(-count, count + 1))
 
 
 def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float) -> Tensor:

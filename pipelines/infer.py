@@ -18,7 +18,8 @@ from pipelines import aliases, options
               help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
                    "shipped with the package.")
 @click.option("--baseline", type=click.Choice(BASELINES),
-              help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra).")
+              help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
+                   "alignment: the motion the quick recipe's alignment reads from the maps, no network).")
 @options.data_options
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")

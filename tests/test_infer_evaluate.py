@@ -14,9 +14,10 @@ import numpy as np
 import pytest
 import torch
 from click.testing import CliRunner
+from scipy.spatial.transform import Rotation
 
 from deeplo import store
-from deeplo.baselines import constant_velocity, identity, kiss_icp_available, run_baseline
+from deeplo.baselines import constant_velocity, identity, kiss_icp_available, motion_alignment, run_baseline
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
 from deeplo.formats import kitti, robotcar
 from deeplo.geometry import euler_from_pose, pose_from_euler, relative
@@ -284,6 +285,24 @@ def test_infer_refine_takes_a_guess_to_the_true_motion(sample_store, tmp_path):
     assert np.median(errors) < 0.02, errors
     result = run("infer", "--baseline", "identity", "--refine", 2, "--data", sample_store, "--sequences", "01", "--out", tmp_path / "refined")
     assert "(identity; refined, at most 2 iterations a pair)" in result.output
+
+
+def test_alignment_baseline_chains_the_alignments_motions(sample_store, tmp_path):
+    """`pipe infer --baseline alignment`: each pair's motion is the quick recipe's alignment alone on the pair's maps
+    (its accuracy: tests/test_model.py)."""
+    result = run("infer", "--baseline", "alignment", "--data", sample_store, "--sequences", "01", "--out", tmp_path / "pred",
+                 "--device", "cpu")
+    assert "(alignment, " in result.output and "frames/s on cpu" in result.output
+    poses = np.load(tmp_path / "pred" / "01.npy")
+    node = store.open_group(sample_store, "01")
+    frames = [torch.from_numpy(np.concatenate([node["vertex"][i], node["normal"][i]])[None]) for i in (4, 5)]
+    with torch.no_grad():
+        t, q = motion_alignment()(*frames)
+    motion = relative(poses[-2], poses[-1])
+    np.testing.assert_allclose(motion[:3, 3], t[0].double().numpy(), atol=1e-6)
+    np.testing.assert_allclose(motion[:3, :3], Rotation.from_quat(q[0].double().numpy(), scalar_first=True).as_matrix(), atol=1e-6)
+    with pytest.raises(ValueError, match="reads the store's maps"):
+        run_baseline("alignment", group_poses(sample_store, "01"))
 
 
 def test_infer_refuses_maps_of_other_parameters_and_foreign_checkpoints(sample_store, tmp_path):

@@ -11,7 +11,7 @@ from deeplo.fusion import fold_batch_norms
 from deeplo.projection import ProjectionParams, project
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, best_motion, best_shifts, column_matches, count_parameters
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, MotionAlignment, best_motion, best_shifts, column_matches, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -171,6 +171,14 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
     sideways = float(forward) * np.tan(np.radians(float(moved) * 0.5) / 2)  # the chord of the turn: half its angle
     torch.testing.assert_close(t[0], torch.tensor([float(forward), sideways, 0.0], dtype=t.dtype))  # the pose's translation is the chord's
     assert abs(sideways - radius * (1 - np.cos(step / radius))) < 0.005  # 0.0375 m
+    alone = MotionAlignment(forward_aligned.config)  # the same, no network: the alignment baseline
+    with torch.no_grad():
+        t_alone, q_alone = alone(frame_t, frame_t1)
+    torch.testing.assert_close(t_alone[0], t[0])
+    motion = np.linalg.inv(on_the_curve(0.0)) @ on_the_curve(step)
+    assert np.linalg.norm(t_alone[0].double().numpy() - motion[:3, 3]) < 0.01  # 0.8 mm
+    yaw = Rotation.from_quat(q_alone[0].double().numpy(), scalar_first=True).as_euler("xyz", degrees=True)
+    assert abs(yaw[2] - np.degrees(step / radius)) < 0.05 and np.abs(yaw[:2]).max() < 1e-9, yaw
 
 
 def test_input_channels_follow_the_configuration():
