@@ -141,7 +141,7 @@ class Demo:
 
         kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
                  "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"}}
-        oxford = {"StereoVO": {"baseline": "stereo-vo"},
+        oxford = {"StereoVO": {"baseline": "stereo-vo"}, "Alignment alone": {"baseline": "alignment"},
                   **{f"DeepLO-{m}{suffix}": {"checkpoint": self.runs / f"oxford-{mode}" / "last.pt", "refine": refine}
                      for m, mode in (("S", "sup"), ("U", "uns")) for suffix, refine in (("", 0), (" + refine", REFINE))}}
         baselines = {method: {"baseline": baseline} for method, baseline in BASELINES.items()}

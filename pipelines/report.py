@@ -73,7 +73,8 @@ class Report:
         lengths = " / ".join(f"{float(length):.0f}" for length in next(iter(methods.values()))["subtraj_lengths_m"])
         lines = [f"## Does DeepLO beat the baselines on the held-out traversal {HELD_OUT_TRAVERSAL}?", "",
                  "ATE RMSE (m) after SE(3) alignment; relative errors: the median per sub-trajectory length "
-                 f"({lengths} m).", "",
+                 f"({lengths} m). Alignment alone: the turn and forward step the networks start from "
+                 "(`pipe infer --baseline alignment`), no network.", "",
                  "| Method | ATE RMSE (m) | Translation error (%) | Heading error (deg) | Ahead of identity and constant "
                  "velocity | Ahead of StereoVO |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
         for method, numbers in methods.items():

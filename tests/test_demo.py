@@ -29,10 +29,11 @@ def test_small_demo_writes_the_report(tmp_path):
     assert [method for method, _ in verdict] == ["DeepLO (sup)", "DeepLO (uns)"]
     oxford = re.findall(r"^\| (DeepLO-[SU](?: \+ refine)?) \| [\d.]+ \| [\d./ ]+ \| [\d./ ]+ \| (yes|no) \| (yes|no) \|$", report, re.MULTILINE)
     assert [method for method, *_ in oxford] == ["DeepLO-S", "DeepLO-S + refine", "DeepLO-U", "DeepLO-U + refine"]
-    assert re.search(r"^\| StereoVO \| [\d.]+ \| [\d./ ]+ \| [\d./ ]+ \| - \| - \|$", report, re.MULTILINE)
-    assert ("| Traversal | Type | StereoVO | DeepLO-S | DeepLO-S + refine | DeepLO-U | DeepLO-U + refine | Identity | "
-            "Constant velocity |") in report  # Table II
-    assert re.search(r"^\| 2014-06-25-16-22-15 \| Short \|( [\d.]+ \|){7}$", report, re.MULTILINE)
+    for reference in ("StereoVO", "Alignment alone"):
+        assert re.search(rf"^\| {reference} \| [\d.]+ \| [\d./ ]+ \| [\d./ ]+ \| - \| - \|$", report, re.MULTILINE), reference
+    assert ("| Traversal | Type | StereoVO | Alignment alone | DeepLO-S | DeepLO-S + refine | DeepLO-U | DeepLO-U + refine | "
+            "Identity | Constant velocity |") in report  # Table II
+    assert re.search(r"^\| 2014-06-25-16-22-15 \| Short \|( [\d.]+ \|){8}$", report, re.MULTILINE)
     links = re.findall(r"\]\(([^)]+)\)", report)
     assert sum(link.endswith(".png") for link in links) >= 10
     for link in links:
