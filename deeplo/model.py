@@ -338,9 +338,9 @@ def _peak(steps: Tensor, turns: Tensor, score: Callable[[Tensor, Tensor], Tensor
     batch, count = scores.shape[0], scores.shape[2]
     flat = scores.flatten(1).argmax(dim=1)
     best_step, best_turn = (flat // count).clamp(1, steps.shape[1] - 2), (flat % count).clamp(1, count - 2)
-    pairs = torch.arange(batch, device=scores.device)
-    step = _vertex(steps, best_step, scores[pairs[:, None], best_step[:, None] + torch.arange(-1, 2, device=scores.device), best_turn[:, None]])
-    turn = _vertex(turns, best_turn, scores[pairs[:, None], best_step[:, None], best_turn[:, None] + torch.arange(-1, 2, device=scores.device)])
+    pairs, around = torch.arange(batch, device=scores.device)[:, None], torch.arange(-1, 2, device=scores.device)
+    step = _vertex(steps, best_step, scores[pairs, best_step[:, None] + around, best_turn[:, None]])
+    turn = _vertex(turns, best_turn, scores[pairs, best_step[:, None], best_turn[:, None] + around])
     return step, turn
 
 
@@ -377,8 +377,7 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
         ahead = x - steps[pair, i]
         beside = y if side is None else y - steps[pair, i] * side[pair]
         moved = (ahead.square() + beside.square() + z.square()).sqrt()[:, None]
-        column = (math.pi - torch.atan2(beside, ahead)) * (width / (2 * math.pi)) - 0.5  # in pixel centres, -0.5 .. width - 0.5
-        column = column[:, None] + point_shifts
+        column = _column(beside, ahead, width)[:, None] + point_shifts
         left = column.floor()
         index = start + left.long()
         range_left, range_right = padded.take(index), padded.take(index + 1)
@@ -387,7 +386,8 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
         if bearings_t1 is not None:
             at_left, at_right = padded_bearings.take(index), padded_bearings.take(index + 1)
             between = torch.where(both, ((column - at_left) / (at_right - at_left).clamp_min(1e-3)).clamp(0.0, 1.0), between)
-        target = torch.where(both, torch.lerp(range_left, range_right, between), torch.where(between < 0.5, range_left, range_right))
+        nearer = torch.where(between < 0.5, range_left, range_right)
+        target = torch.where(both, torch.lerp(range_left, range_right, between), nearer)
         match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight[:, None])
         score[:, i].index_add_(0, pair, match)
     return score
@@ -418,9 +418,13 @@ def _wrapped(image: Tensor, pad: int, period: float = 0.0) -> Tensor:
 
 
 def _columns(points: Tensor) -> Tensor:
-    """(B, H, W) the column (in pixel centres, as `moved_matches` counts them) of each pixel's own point's bearing."""
-    width = points.shape[-1]
-    return (math.pi - torch.atan2(points[:, 1], points[:, 0])) * (width / (2 * math.pi)) - 0.5
+    """(B, H, W) the column (`_column`) of each pixel's own point's bearing."""
+    return _column(points[:, 1], points[:, 0], points.shape[-1])
+
+
+def _column(y: Tensor, x: Tensor, width: int) -> Tensor:
+    """The image column of bearing ``atan2(y, x)`` in pixel centres: -0.5 .. width - 0.5, column 0 at azimuth 180 deg."""
+    return (math.pi - torch.atan2(y, x)) * (width / (2 * math.pi)) - 0.5
 
 
 def _range(frame: Tensor) -> Tensor:
