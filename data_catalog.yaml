@@ -117,6 +117,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     wrap: false                       # the paper names no padding: zero padding, the convolutions' default
     align: false
     align_far: 0.0
+    align_level: false
     width: 32
     blocks: [1, 1, 1, 1]
     feature: 1024
@@ -153,6 +154,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     align_motion: 3.0                 # those pixels first moved by the best forward step up to +-3 m (docs/robotcar.md)
     align_columns: 24                 # turns of up to 12 deg tried (sharp corners between submaps)
     align_forward: true               # and the network sees frame t from the best step ahead, predicting the rest (docs/robotcar.md)
+    align_level: true                 # frame t+1 tilted onto frame t's ground, frame t moved by its height (docs/robotcar.md)
     skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss

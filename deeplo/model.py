@@ -56,8 +56,9 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from deeplo.augment import roll_columns, rotate_frames
-from deeplo.rotations import then_turn, yaw_matrix
 from deeplo.config import ModelConfig
+from deeplo.ground import ground_planes, height, levelling
+from deeplo.rotations import matrix_to_quaternion, then_rotate, yaw_matrix
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
@@ -165,21 +166,14 @@ class DeepLO(nn.Module):
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         if not (self.config.align and self.config.wrap and self.shifts):
             return self.predict(frame_t, frame_t1)
-        c = self.config
-        if c.align_motion:
-            turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], self.turns, c.match_tolerance, c.align_far, self.steps)
-        else:
-            turn = best_shifts(_range(frame_t), _range(frame_t1), self.turns, c.match_tolerance, c.align_far)
-        angle = turn.to(frame_t.dtype) * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
-        shift = turn.round().long()  # the pixels move by whole columns, the points turn by the angle itself
-        frame_t1 = rotate_frames(roll_columns(frame_t1, -shift), yaw_matrix(angle)[:, :3, :3])
-        if c.align_forward:  # T_t_t1 = (the chord) T_t'_t1, frame t' the sensor of frame t moved along the chord
-            motion = chord(step, angle)
-            t, q = self.predict(moved_by(frame_t, motion), frame_t1)
-            t = t + motion
+        shift, rotation, translation = alignment(frame_t, frame_t1, self.config)
+        frame_t1 = rotate_frames(roll_columns(frame_t1, -shift), rotation)
+        if self.config.align_forward:  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
+            t, q = self.predict(moved_by(frame_t, translation), frame_t1)
+            t = t + translation
         else:
             t, q = self.predict(frame_t, frame_t1)
-        return t, then_turn(q, angle)
+        return t, then_rotate(q, rotation)
 
     def predict(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         """The network's own ``(t, q)`` of the pair as given."""
@@ -232,11 +226,33 @@ class MotionAlignment(nn.Module):
         self.config = config
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
-        c = self.config
-        turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
-        angle = turn * (2 * math.pi / frame_t.shape[-1])
-        none = angle.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(len(angle), 4)
-        return chord(step, angle), then_turn(none, angle)
+        _, rotation, translation = alignment(frame_t, frame_t1, self.config)
+        return translation, matrix_to_quaternion(rotation)
+
+
+def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[Tensor, Tensor, Tensor]:
+    """What ``align`` reads of ``T_t_t1`` before the network: (B,) the turn in whole columns (frame t+1's pixels roll
+    by it), (B, 3, 3) the rotation and (B, 3) the translation (zero without ``align_motion``).
+
+    The turn of `best_shifts`, or with ``align_motion`` the turn and step of `best_motion` (the translation along the
+    turn's chord, `chord`). ``align_level``: frame t+1 also tilted onto frame t's ground (`deeplo.ground`), the
+    translation's z moved to put its ground on frame t's."""
+    c = config
+    with torch.no_grad():
+        if c.align_motion:
+            turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
+        else:
+            turn = best_shifts(_range(frame_t), _range(frame_t1), turns_tried(c), c.match_tolerance, c.align_far).to(frame_t.dtype)
+            step = torch.zeros_like(turn)
+        angle = turn * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
+        rotation, translation = yaw_matrix(angle)[:, :3, :3], chord(step, angle)
+        if c.align_level:
+            normal_t, offset_t, found_t = ground_planes(frame_t)
+            normal_t1, offset_t1, found_t1 = ground_planes(frame_t1)
+            found = found_t & found_t1
+            rotation = levelling(normal_t, normal_t1, rotation, found) @ rotation
+            translation[:, 2] = height(normal_t, offset_t, offset_t1, translation, found)
+    return turn.round().long(), rotation, translation
 
 
 def match_shifts(config: ModelConfig) -> tuple[int, ...]:

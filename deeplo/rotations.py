@@ -90,8 +90,9 @@ def yaw_matrix(angle: Tensor) -> Tensor:
     return turn
 
 
-def then_turn(q: Tensor, angle: Tensor) -> Tensor:
-    """Unit quaternions (B, 4, wxyz) of ``R(q) Rz(angle)``: the turn about z applied first."""
-    cos, sin = torch.cos(angle / 2), torch.sin(angle / 2)
+def then_rotate(q: Tensor, rotation: Tensor) -> Tensor:
+    """Unit quaternions (B, 4, wxyz) of ``R(q) rotation``: ``rotation`` (B, 3, 3) applied first."""
     w, x, y, z = q.unbind(-1)
-    return torch.stack([w * cos - z * sin, x * cos + y * sin, y * cos - x * sin, z * cos + w * sin], dim=-1)
+    a, b, c, d = matrix_to_quaternion(rotation.to(q.dtype)).unbind(-1)
+    return torch.stack([w * a - x * b - y * c - z * d, w * b + x * a + y * d - z * c,
+                        w * c - x * d + y * a + z * b, w * d + x * c - y * b + z * a], dim=-1)
