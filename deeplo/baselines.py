@@ -36,7 +36,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from deeplo.config import BASELINES  # noqa: F401 (re-exported)
+from deeplo.config import BASELINES, ModelConfig  # noqa: F401 (BASELINES re-exported)
 from deeplo.formats import kitti, robotcar
 from deeplo.geometry import invert, make_pose
 from deeplo.submaps import T_VEHICLE_ROBOT
@@ -116,12 +116,17 @@ ALIGNMENT_RECIPE = "quick"  # the recipe whose alignment the ``alignment`` basel
 
 def motion_alignment() -> nn.Module:
     """The ``alignment`` baseline's network-free model: `MotionAlignment` with the `ALIGNMENT_RECIPE`'s settings."""
-    from deeplo.catalog import load_built_in_catalog
-    from deeplo.config import ModelConfig
     from deeplo.model import MotionAlignment
 
-    values = load_built_in_catalog()["recipes"][ALIGNMENT_RECIPE]
-    return MotionAlignment(ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__}))
+    return MotionAlignment(recipe_model_config(ALIGNMENT_RECIPE))
+
+
+def recipe_model_config(recipe: str) -> ModelConfig:
+    """The network settings of the built-in catalog's ``recipe``."""
+    from deeplo.catalog import load_built_in_catalog
+
+    values = load_built_in_catalog()["recipes"][recipe]
+    return ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__})
 
 
 def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
