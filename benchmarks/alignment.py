@@ -1,5 +1,5 @@
-"""The alignment's turn against the true yaw, its forward step against the true one, its roll, pitch and height against
-the true ones, and its time: the plain far match, the one moved by the forward step, and the levelling.
+"""The alignment's turn against the true yaw, its forward step against the true one, its roll and pitch against the true
+ones, and its time: the plain far match, the one moved by the forward step, and the levelling.
 
     python benchmarks/alignment.py --data out/oxford.zarr:2014-05-14-13-50-20 [--data out/kitti.zarr:00 --skip 2]
 
@@ -10,8 +10,8 @@ forward step up to +-``align_motion``, turns up to +-``align_columns``: `best_mo
 the true yaw (1: unbiased), the mean absolute difference (deg), the rounding floor (the true yaw rounded to whole
 columns) and the milliseconds a batch of 8 pairs takes on this machine's torch threads; for the moved match also
 the ratio of its steps' sum to the true forward motion's and their RMS error (m). With ``align_level`` (the ground
-planes of `deeplo.ground`): the RMS of the true roll and pitch (deg) and of the levelled alignment's error in them, the
-same for the motion's z (m), and the milliseconds the whole alignment takes a batch.
+planes of `deeplo.ground`): the RMS of the true roll and pitch (deg) and of the levelled alignment's error in them, and
+the milliseconds the whole alignment takes a batch.
 """
 
 from __future__ import annotations
@@ -65,15 +65,14 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
         return best_motion(frame_t[:, :3], frame_t1[:, :3], network.turns, config.match_tolerance,
                            config.align_far, network.steps)
 
-    def levelled(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        _, rotation, translation = alignment(frame_t, frame_t1, config)
-        return matrix_to_euler(rotation.double())[:, :2], translation[:, 2]
+    def levelled(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor]:
+        return (matrix_to_euler(alignment(frame_t, frame_t1, config)[1].double())[:, :2],)
 
     click.echo(f"recipe {recipe}: align_far {config.align_far} m, align_motion +-{config.align_motion} m, "
                f"turns +-{len(network.turns) // 2} columns (far match +-{len(plain) // 2}); {threads} threads")
     click.echo(f"{'group':44s} {'pairs':>5s} {'mean|yaw|':>9s} {'rounding':>8s}   {'far match: gain / err / ms':>27s}   "
                f"{'moved: gain / err / ms':>23s}   {'step: sum ratio / rms':>21s}"
-               + (f"   {'roll, pitch rms: true / err':>27s}   {'z rms: true / err':>17s}   {'all ms':>6s}" if config.align_level else ""))
+               + (f"   {'roll, pitch rms: true / err':>27s}   {'all ms':>6s}" if config.align_level else ""))
     for spec in groups:
         url, group = spec.rsplit(":", 1)
         data = FramePairs([(url, group)], skips=(skip,))
@@ -87,13 +86,12 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
             cells.append(f"{np.polyfit(yaw, turn * column, 1)[0]:.3f} / {np.abs(turn * column - yaw).mean():.3f} / {ms:4.0f}")
         cells.append(f"{step.sum() / forward.sum():.4f} / {rms(step - forward):.3f}")
         if config.align_level:
-            (tilt, z), ms = motions(data, levelled)
+            (tilt,), ms = motions(data, levelled)
             true, error = rms(roll_pitch), rms(np.degrees(tilt) - roll_pitch)
-            cells += [f"{true[0]:.3f}, {true[1]:.3f} / {error[0]:.3f}, {error[1]:.3f}", f"{rms(poses[:, 2, 3]):.4f} / {rms(z - poses[:, 2, 3]):.4f}",
-                      f"{ms:4.0f}"]
+            cells += [f"{true[0]:.3f}, {true[1]:.3f} / {error[0]:.3f}, {error[1]:.3f}", f"{ms:4.0f}"]
         rounding = np.abs(np.round(yaw / column) * column - yaw).mean()
         click.echo(f"{spec[-44:]:44s} {len(yaw):5d} {np.abs(yaw).mean():9.3f} {rounding:8.3f}   {cells[0]:>27s}   {cells[1]:>23s}   {cells[2]:>21s}"
-                   + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 17, 6))))
+                   + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 6))))
 
 
 if __name__ == "__main__":

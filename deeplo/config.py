@@ -60,8 +60,8 @@ class ModelConfig:
     align_forward: bool = setting(False, "--align with --align-motion: the network sees frame t from the best forward step ahead (along "
                                          "the chord of the turn) and predicts the rest of the translation (the pose's is the chord's plus "
                                          "the network's).")
-    align_level: bool = setting(False, "--align: frame t+1 is also tilted onto frame t by their ground planes (roll and pitch) and, "
-                                       "with --align-forward, frame t moved by the height between them (docs/robotcar.md).")
+    align_level: bool = setting(False, "--align: frame t+1 is also tilted onto frame t by their ground planes: the roll and pitch "
+                                       "of the motion (docs/robotcar.md).")
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting("", "NormalNet's normalisation where it differs from --norm (empty: --norm).", choices=("", "batch", "group"))
     groups: int = setting(8, "GroupNorm groups (--norm group); must divide --width.", low=1, high=1024)

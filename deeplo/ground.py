@@ -1,12 +1,13 @@
-"""The ground under each frame, and the tilt and height between two frames it gives.
+"""The ground under each frame, and the tilt between two frames it gives.
 
 A vehicle's roll and pitch between two scans are a tenth of a degree, a tenth of a pixel of a 0.5-1 deg vertex map,
 and the network does not read them. The ground reads them directly, as in LeGO-LOAM's two-step registration (the
-ground gives z, roll and pitch; the rest of the scene x, y and yaw): the same patch of road seen from either
-frame is one plane, so its normal turns by the motion's rotation and its offset moves by the motion's translation
-along it. `ground_planes` fits each frame's plane to its near, level pixels below the sensor (z up), trimming what
-stands on the road in a few rounds; `levelling` and `height` turn two frames' planes into the tilt and the
-height change of the motion.
+ground gives roll and pitch, the rest of the scene yaw): the road seen from either frame is one plane, so its
+normal turns by the motion's rotation. `ground_planes` fits each frame's plane to its near, level pixels below
+the sensor (z up), trimming what stands on the road in a few rounds; `levelling` turns two frames' normals into
+the tilt of the motion. The plane's height would give the motion's z too, but a real road is not one plane
+40 m across (camber, kerbs, changes of grade): on real KITTI pairs it was biased by 4-6 mm a pair, where the
+network's own z was not, so the height is left to the network (docs/robotcar.md).
 """
 
 from __future__ import annotations
@@ -24,9 +25,9 @@ MIN_POINTS = 200  # fewer ground pixels than this: no plane
 MAX_TILT = math.radians(3.0)  # planes further from level, or from each other, are not the same road
 
 
-def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor, Tensor]:
-    """Each frame's ground ``n . p = d`` from (B, 6, H, W) vertex and normal maps: (B, 3) unit normals (z > 0), (B,)
-    offsets d (m, negative below the sensor) and (B,) whether enough ground was found."""
+def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor]:
+    """Each frame's ground from (B, 6, H, W) vertex and normal maps: (B, 3) its unit normal (z > 0) and (B,) whether
+    enough ground was found."""
     dtype, frames = frames.dtype, frames.double()  # sums of squares over 10^4 pixels 40 m away
     x, y, z = frames[:, :3].flatten(2).unbind(dim=1)
     radius = torch.hypot(x, y)
@@ -42,7 +43,7 @@ def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor, Tensor]:
     normal = torch.stack([-plane[:, 0], -plane[:, 1], torch.ones_like(height)], dim=1)
     length = normal.norm(dim=1)
     found = (kept.sum(dim=1) >= MIN_POINTS) & (length < 1 / math.cos(MAX_TILT))
-    return (normal / length[:, None]).to(dtype), (plane[:, 2] / length).to(dtype), found
+    return (normal / length[:, None]).to(dtype), found
 
 
 def levelling(normal_t: Tensor, normal_t1: Tensor, rotation: Tensor, found: Tensor) -> Tensor:
@@ -59,11 +60,3 @@ def levelling(normal_t: Tensor, normal_t1: Tensor, rotation: Tensor, found: Tens
     k = k - k.transpose(1, 2)
     eye = torch.eye(3, dtype=rotation.dtype, device=rotation.device).expand_as(rotation)
     return eye + sin[:, None, None] * k + (1 - cos)[:, None, None] * (k @ k)
-
-
-def height(normal_t: Tensor, offset_t: Tensor, offset_t1: Tensor, translation: Tensor, found: Tensor) -> Tensor:
-    """(B,) the motion's z that puts frame t+1's ground on frame t's, given its x and y (``translation``, (B, 3)):
-    ``n_t . t = d_t - d_t1``; ``translation``'s own z where either frame has no ground (``found``)."""
-    nx, ny, nz = normal_t.unbind(dim=1)
-    z = (offset_t - offset_t1 - nx * translation[:, 0] - ny * translation[:, 1]) / nz
-    return torch.where(found, z, translation[:, 2])

@@ -57,7 +57,7 @@ from torch import Tensor, nn
 
 from deeplo.augment import roll_columns, rotate_frames
 from deeplo.config import ModelConfig
-from deeplo.ground import ground_planes, height, levelling
+from deeplo.ground import ground_planes, levelling
 from deeplo.rotations import matrix_to_quaternion, then_rotate, yaw_matrix
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
@@ -235,8 +235,7 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
     by it), (B, 3, 3) the rotation and (B, 3) the translation (zero without ``align_motion``).
 
     The turn of `best_shifts`, or with ``align_motion`` the turn and step of `best_motion` (the translation along the
-    turn's chord, `chord`). ``align_level``: frame t+1 also tilted onto frame t's ground (`deeplo.ground`), the
-    translation's z moved to put its ground on frame t's."""
+    turn's chord, `chord`). ``align_level``: the rotation also tilts frame t+1 onto frame t's ground (`deeplo.ground`)."""
     c = config
     with torch.no_grad():
         if c.align_motion:
@@ -247,11 +246,8 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
         angle = turn * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
         rotation, translation = yaw_matrix(angle)[:, :3, :3], chord(step, angle)
         if c.align_level:
-            normal_t, offset_t, found_t = ground_planes(frame_t)
-            normal_t1, offset_t1, found_t1 = ground_planes(frame_t1)
-            found = found_t & found_t1
-            rotation = levelling(normal_t, normal_t1, rotation, found) @ rotation
-            translation[:, 2] = height(normal_t, offset_t, offset_t1, translation, found)
+            (normal_t, found_t), (normal_t1, found_t1) = ground_planes(frame_t), ground_planes(frame_t1)
+            rotation = levelling(normal_t, normal_t1, rotation, found_t & found_t1) @ rotation
     return turn.round().long(), rotation, translation
 
 

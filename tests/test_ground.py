@@ -1,4 +1,4 @@
-"""The ground under each frame (`deeplo.ground`) and the tilt and height it gives the alignment."""
+"""The ground under each frame (`deeplo.ground`) and the tilt it gives the alignment."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from deeplo.geometry import euler_from_pose
-from deeplo.ground import ground_planes, height, levelling
+from deeplo.ground import ground_planes, levelling
 from deeplo.model import ModelConfig, MotionAlignment
 from deeplo.rotations import matrix_to_euler, yaw_matrix
 from deeplo.scan_maps import maps
@@ -24,35 +24,28 @@ def street_frames(street_scans) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]
 
 def test_ground_planes_find_the_road_under_the_sensor(street_frames):
     frame_t, _, _ = street_frames
-    normal, offset, found = ground_planes(frame_t)
+    normal, found = ground_planes(frame_t)
     assert bool(found[0])
     assert float(normal[0, 2]) > np.cos(np.radians(0.01))  # level to a hundredth of a degree
-    assert abs(float(offset[0]) + 1.73) < 0.005  # 1.73 m below the sensor
 
 
-def test_levelling_and_height_read_the_roll_pitch_and_z_of_the_motion(street_frames):
+def test_levelling_reads_the_roll_and_pitch_of_the_motion(street_frames):
     frame_t, frame_t1, truth = street_frames
-    (normal_t, offset_t, found_t), (normal_t1, offset_t1, found_t1) = ground_planes(frame_t), ground_planes(frame_t1)
+    (normal_t, found_t), (normal_t1, found_t1) = ground_planes(frame_t), ground_planes(frame_t1)
     found = found_t & found_t1
     turn = yaw_matrix(torch.tensor([np.radians(1.5)], dtype=normal_t.dtype))[:, :3, :3]
     rotation = levelling(normal_t, normal_t1, turn, found) @ turn
     roll_pitch = np.degrees(matrix_to_euler(rotation.double())[0, :2].numpy())
     np.testing.assert_allclose(roll_pitch, np.degrees(euler_from_pose(truth)[:2]), atol=0.01)  # 0.3, -0.2 deg
-    translation = torch.tensor([[0.8, 0.05, 0.0]], dtype=normal_t.dtype)
-    assert abs(float(height(normal_t, offset_t, offset_t1, translation, found)[0]) - truth[2, 3]) < 0.003  # 0.01 m
 
 
 def test_without_ground_nothing_is_levelled(street_frames):
     frame_t, frame_t1, _ = street_frames
     upside_down = frame_t * torch.tensor([1.0, 1.0, -1.0, 1.0, 1.0, -1.0])[None, :, None, None]  # the road now overhead
-    normal_t, offset_t, found_t = ground_planes(upside_down)
-    normal_t1, offset_t1, found_t1 = ground_planes(frame_t1)
+    (normal_t, found_t), (normal_t1, found_t1) = ground_planes(upside_down), ground_planes(frame_t1)
     assert not bool(found_t[0]) and bool(found_t1[0])
     turn = yaw_matrix(torch.tensor([0.02]))[:, :3, :3]
-    found = found_t & found_t1
-    torch.testing.assert_close(levelling(normal_t, normal_t1, turn, found), torch.eye(3)[None])
-    translation = torch.tensor([[1.0, 0.0, 0.25]])
-    assert float(height(normal_t, offset_t, offset_t1, translation, found)[0]) == 0.25
+    torch.testing.assert_close(levelling(normal_t, normal_t1, turn, found_t & found_t1), torch.eye(3)[None])
 
 
 def test_grounds_tilted_further_apart_than_a_vehicle_tilts_are_not_levelled():
@@ -65,9 +58,9 @@ def test_grounds_tilted_further_apart_than_a_vehicle_tilts_are_not_levelled():
     torch.testing.assert_close(tilt[0] @ small[0], normal_t[0], atol=1e-6, rtol=0)  # the 1 deg tilt is taken out
 
 
-def test_the_levelled_alignment_reads_the_rotation_and_the_height_of_the_motion(street_frames):
-    """With ``align_level`` the alignment alone reads roll, pitch and z from the road and yaw and x from the far scene
-    (y is the chord's, the rest the network's); without it roll, pitch and z stay zero."""
+def test_the_levelled_alignment_reads_the_whole_rotation_of_the_motion(street_frames):
+    """With ``align_level`` the alignment alone reads roll and pitch from the road and yaw and x from the far scene
+    (y is the chord's, the rest the network's); without it roll and pitch stay zero."""
     frame_t, frame_t1, truth = street_frames
     config = ModelConfig(align=True, align_far=20.0, align_motion=3.0, align_columns=12, align_forward=True, align_level=True)
     for level in (True, False):
@@ -77,6 +70,6 @@ def test_the_levelled_alignment_reads_the_rotation_and_the_height_of_the_motion(
         expected = np.degrees(euler_from_pose(truth))
         if level:
             np.testing.assert_allclose(angles, expected, atol=0.03)
-            np.testing.assert_allclose(t[0, [0, 2]].double().numpy(), truth[[0, 2], 3], atol=0.02)  # 1.3 cm, 0.1 mm
+            assert abs(float(t[0, 0]) - truth[0, 3]) < 0.02  # 1.3 cm
         else:
-            assert np.abs(angles[:2]).max() < 1e-6 and abs(float(t[0, 2])) == 0.0
+            assert np.abs(angles[:2]).max() < 1e-6
