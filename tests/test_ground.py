@@ -5,13 +5,18 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
+from conftest import shared_dataset
+from deeplo.data import FramePairs
+from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import euler_from_pose
 from deeplo.ground import ground_planes, levelling
 from deeplo.model import ModelConfig, MotionAlignment
 from deeplo.rotations import matrix_to_euler, yaw_matrix
 from deeplo.scan_maps import maps
+from pipelines.cli import main
 
 
 @pytest.fixture(scope="module")
@@ -73,3 +78,22 @@ def test_the_levelled_alignment_reads_the_whole_rotation_of_the_motion(street_fr
             assert abs(float(t[0, 0]) - truth[0, 3]) < 0.02  # 1.3 cm
         else:
             assert np.abs(angles[:2]).max() < 1e-6
+
+
+def test_levelling_takes_out_most_of_the_tilt_between_real_kitti_scans(tmp_path):
+    """Real frames 41-60 of KITTI 00 (the real-scan tests' scored frames; the ground's settings were chosen on
+    11-40): a real road is not one plane, but levelling still takes out most of the roll and pitch (measured: RMS
+    0.123 / 0.131 deg of the true motion -> 0.049 / 0.025 deg of error)."""
+    root = link_frames([shared_dataset("kitti-odometry-seq00-frames000011-000060")], "00", range(41, 61), tmp_path / "scored")
+    url = str(tmp_path / "scored.zarr")
+    result = CliRunner().invoke(main, ["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "1"])
+    assert result.exit_code == 0, result.output
+    pairs = FramePairs([(url, "00")])
+    batch, truth = pairs.batch(list(range(len(pairs)))), torch.from_numpy(pairs.poses.astype(np.float64))
+    (normal_t, found_t), (normal_t1, found_t1) = ground_planes(batch["frame_t"]), ground_planes(batch["frame_t1"])
+    assert bool((found_t & found_t1).all())
+    true = matrix_to_euler(truth[:, :3, :3])
+    turn = yaw_matrix(true[:, 2])[:, :3, :3]  # the true yaw: the tilt alone is measured
+    levelled = matrix_to_euler(levelling(normal_t.double(), normal_t1.double(), turn, found_t & found_t1) @ turn)
+    error, motion = (levelled - true)[:, :2].square().mean(0).sqrt(), true[:, :2].square().mean(0).sqrt()
+    assert (error < 0.5 * motion).all(), (np.degrees(error.numpy()), np.degrees(motion.numpy()))
