@@ -28,8 +28,7 @@ MAX_TILT = math.radians(3.0)  # planes further from level, or from each other, a
 def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor]:
     """Each frame's ground from (B, 6, H, W) vertex and normal maps: (B, 3) its unit normal (z > 0) and (B,) whether
     enough ground was found."""
-    dtype, frames = frames.dtype, frames.double()  # sums of squares over 10^4 pixels 40 m away
-    x, y, z = frames[:, :3].flatten(2).unbind(dim=1)
+    x, y, z = frames[:, :3].flatten(2).double().unbind(dim=1)  # sums of squares over 10^4 pixels 40 m away
     radius = torch.hypot(x, y)
     candidate = (radius > NEAR) & (radius < FAR) & (z < -BELOW) & (frames[:, 5].flatten(1).abs() > LEVEL)
     height = torch.where(candidate, z, torch.nan).nanmedian(dim=1).values.nan_to_num(0.0)
@@ -37,13 +36,13 @@ def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor]:
     design = torch.stack([x, y, torch.ones_like(x)], dim=2)  # (B, N, 3)
     for band in BANDS:
         residual = z - (design @ plane[:, :, None])[..., 0]
-        kept = (candidate & (residual.abs() < band)).to(frames.dtype)
-        normal_matrix = torch.einsum("bni,bn,bnj->bij", design, kept, design) + 1e-6 * torch.eye(3, dtype=frames.dtype, device=frames.device)
+        kept = (candidate & (residual.abs() < band)).to(z.dtype)
+        normal_matrix = torch.einsum("bni,bn,bnj->bij", design, kept, design) + 1e-6 * torch.eye(3, dtype=z.dtype, device=z.device)
         plane = torch.linalg.solve(normal_matrix, torch.einsum("bni,bn->bi", design, kept * z))
     normal = torch.stack([-plane[:, 0], -plane[:, 1], torch.ones_like(height)], dim=1)
     length = normal.norm(dim=1)
     found = (kept.sum(dim=1) >= MIN_POINTS) & (length < 1 / math.cos(MAX_TILT))
-    return (normal / length[:, None]).to(dtype), found
+    return (normal / length[:, None]).to(frames.dtype), found
 
 
 def levelling(normal_t: Tensor, normal_t1: Tensor, rotation: Tensor, found: Tensor) -> Tensor:
