@@ -36,8 +36,8 @@ Conventions:
   beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead, along the
   chord of the turn, and predicts the rest of the translation; the pose's translation is the chord's plus the
   network's. With ``align_motion`` the turn is a fraction of a column (`best_motion`): frame t+1's pixels move by whole
-  columns, its points turn by the angle itself.  ``align_level``: frame t+1 is also tilted so that its ground lies on frame t's (`deeplo.ground`): the roll and
-  pitch of the motion, a tenth of a pixel, which the network does not read.
+  columns, its points turn by the angle itself. ``align_level``: frame t+1 is also tilted so that its ground lies on
+  frame t's (`deeplo.ground`): the roll and pitch of the motion, a tenth of a pixel, which the network does not read.
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``). The paper names no padding; its recipe pads with zeros.
 - BatchNorm by default (``norm="group"``: GroupNorm; ``normal_norm`` gives NormalNet its own). The paper
