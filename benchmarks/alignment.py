@@ -62,7 +62,7 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
         return shift, torch.full(shift.shape, float("nan"))
 
     def moved(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return best_motion(frame_t[:, :3], frame_t1[:, :3], network.turns, config.match_tolerance,
+        return best_motion(frame_t, frame_t1, network.turns, config.match_tolerance,
                            config.align_far, network.steps)
 
     def levelled(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor]:

@@ -63,6 +63,7 @@ from deeplo.rotations import matrix_to_quaternion, then_rotate, yaw_matrix
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
+LEVEL_NORMAL = 0.7  # |z| of the normal beyond which a far point lies on a level surface (the road): no vote in `best_motion`
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -241,7 +242,7 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
     c = config
     with torch.no_grad():
         if c.align_motion:
-            turn, step = best_motion(frame_t[:, :3], frame_t1[:, :3], turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
+            turn, step = best_motion(frame_t, frame_t1, turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
         else:
             turn = best_shifts(_range(frame_t), _range(frame_t1), turns_tried(c), c.match_tolerance, c.align_far).to(frame_t.dtype)
             step = torch.zeros_like(turn)
@@ -307,36 +308,40 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
 
-def best_motion(points_t: Tensor, points_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
+def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
                 steps: tuple[float, ...]) -> tuple[Tensor, Tensor]:
     """(B,) the turn (columns, fractional) and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
 
-    As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``points_t``, (B, 3, H, W))
-    is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame t+1's range at its new
-    bearing plus the shift (`moved_matches`). The best (step, whole-column shift) over the image wins. A step of 1.5 m changes
-    the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without the move the points beside
-    the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+    As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H, W):
+    vertices, normals) is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame
+    t+1's range at its new bearing plus the shift (`moved_matches`). The best (step, whole-column shift) over the image wins.
+    A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without
+    the move the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+
+    Far points on level surfaces (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote. The match reads
+    frame t+1 in a point's own row, and the road's range in a row is the same from anywhere along it, so the road matches
+    best at the step 0; between walls parallel to the road, which tell no step either, it outvoted the true step.
 
     Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last best,
     the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These matches move the
-    sensor along the chord of the turn (`chord`) and read frame t+1 (``points_t1``) between its points' own bearings, not its
+    sensor along the chord of the turn (`chord`) and read frame t+1 (``frame_t1``) between its points' own bearings, not its
     pixels' centres: the point nearest the sensor wins a pixel wherever in the pixel it lies, so a pixel centre's bearing is
     off by up to half a column, and a step or turn read from it biased. Refining the step and the turn one at a time
     converges slowly on a curve, where the two trade off.
     """
-    by_size = torch.tensor(sorted(shifts, key=abs), device=points_t.device, dtype=points_t.dtype)
-    batch, width = points_t.shape[0], points_t.shape[-1]
+    by_size = torch.tensor(sorted(shifts, key=abs), device=frame_t.device, dtype=frame_t.dtype)
+    batch, width = frame_t.shape[0], frame_t.shape[-1]
     with torch.no_grad():
-        x, y, z = points_t.unbind(dim=1)
-        weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far)
+        x, y, z = frame_t[:, :3].unbind(dim=1)
+        weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
         b, r, c = weight.nonzero(as_tuple=True)
         far_points = torch.stack([x[b, r, c], y[b, r, c], z[b, r, c], weight[b, r, c]]), b, r
-        range_t1 = _range(points_t1)
-        coarse = torch.tensor(steps, dtype=points_t.dtype, device=points_t.device).expand(batch, -1)
+        range_t1 = _range(frame_t1)
+        coarse = torch.tensor(steps, dtype=frame_t.dtype, device=frame_t.device).expand(batch, -1)
         score = moved_matches(far_points, range_t1, coarse, by_size.expand(batch, -1), tolerance)  # (B, S, K)
         best = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
         turn, step = by_size[best], coarse[0, score[torch.arange(batch), :, best].argmax(dim=1)]
-        bearings = _columns(points_t1)
+        bearings = _columns(frame_t1)
         fifths = torch.arange(-5, 6, dtype=step.dtype, device=step.device) / 5
         for scale in REFINEMENTS:  # each a grid of 11 x 11 (step, turn) about the last best, 1/5 of its spacing apart
             side = (turn * (math.pi / width)).tan()  # the chord's sideways metres a metre forward

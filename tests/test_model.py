@@ -8,7 +8,7 @@ import torch
 from scipy.spatial.transform import Rotation
 
 from deeplo.fusion import fold_batch_norms
-from deeplo.projection import ProjectionParams, project
+from deeplo.scan_maps import maps
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.model import DeepLO, FeatureNet, ModelConfig, MotionAlignment, best_motion, best_shifts, column_matches, count_parameters
@@ -153,13 +153,13 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
         return pose
 
     rng = np.random.default_rng(1)
-    frame_t, frame_t1 = (torch.from_numpy(project(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3].astype(np.float64),
-                                                  ProjectionParams())[0])[None].float() for s in (0.0, step))
+    frame_t, frame_t1 = (torch.from_numpy(np.concatenate(maps(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3])))[None]
+                         for s in (0.0, step))
     shifts, turn = tuple(range(-12, 13)), np.degrees(step / radius) / 0.5
     steps = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0)).steps
     assert steps[0] == -3.0 and steps[-1] == 3.0 and len(steps) == 25
     moved, forward = best_motion(frame_t, frame_t1, shifts, 0.02, 20.0, steps)
-    plain = int(best_shifts(frame_t.norm(dim=1), frame_t1.norm(dim=1), shifts, 0.02, 20.0))
+    plain = int(best_shifts(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), shifts, 0.02, 20.0))
     assert abs(float(moved) - turn) < 0.1 and plain <= 1, float(moved)  # 5.73 columns
     truth = radius * np.sin(step / radius)  # the step along frame t's x (1.4997 m)
     assert abs(float(forward) - truth) < 0.01, float(forward)
@@ -167,7 +167,7 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
                                          align_columns=12, align_forward=True)).eval()
     torch.nn.init.zeros_(forward_aligned.pose_net.translation.weight)  # the network's own translation: none
     with torch.no_grad():
-        t, _ = forward_aligned(*(torch.cat([frame, torch.zeros_like(frame)], dim=1) for frame in (frame_t, frame_t1)))
+        t, _ = forward_aligned(frame_t, frame_t1)
     sideways = float(forward) * np.tan(np.radians(float(moved) * 0.5) / 2)  # the chord of the turn: half its angle
     torch.testing.assert_close(t[0], torch.tensor([float(forward), sideways, 0.0], dtype=t.dtype))  # the pose's translation is the chord's
     assert abs(sideways - radius * (1 - np.cos(step / radius))) < 0.005  # 0.0375 m
