@@ -318,9 +318,11 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
     A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without
     the move the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
 
-    Far points on level surfaces (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote. The match reads
-    frame t+1 in a point's own row, and the road's range in a row is the same from anywhere along it, so the road matches
-    best at the step 0; between walls parallel to the road, which tell no step either, it outvoted the true step.
+    The match reads frame t+1 in a point's own row, though a step moves the point's elevation too. So it compares horizontal
+    ranges, which a wall, a pole or a facade keeps at every elevation (with the slant ranges, a facade's points ahead and
+    behind both matched best a step too far, and the turn came out 0.6 % too large), and far points on level surfaces
+    (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote: the road's range in a row is the same from
+    anywhere along it, so it matches best at the step 0, and between walls parallel to the road it outvoted the true step.
 
     Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last best,
     the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These matches move the
@@ -335,8 +337,8 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
         x, y, z = frame_t[:, :3].unbind(dim=1)
         weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
         b, r, c = weight.nonzero(as_tuple=True)
-        far_points = torch.stack([x[b, r, c], y[b, r, c], z[b, r, c], weight[b, r, c]]), b, r
-        range_t1 = _range(frame_t1)
+        far_points = torch.stack([x[b, r, c], y[b, r, c], weight[b, r, c]]), b, r
+        range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # horizontal ranges (0: empty; no point lies on the z axis)
         coarse = torch.tensor(steps, dtype=frame_t.dtype, device=frame_t.device).expand(batch, -1)
         score = moved_matches(far_points, range_t1, coarse, by_size.expand(batch, -1), tolerance)  # (B, S, K)
         best = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
@@ -376,14 +378,14 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
                   tolerance: float, side: Tensor | None = None, bearings_t1: Tensor | None = None) -> Tensor:
     """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
 
-    ``far_points``: ((4, N) x, y, z and weight of each point, (N,) its pair, (N,) its row). ``shifts`` are in columns and may
-    be fractional. ``side`` (B,): the sensor also moves that many metres sideways (+y) a metre of step. Frame t+1's range at
-    a point's new bearing plus the shift is interpolated between the two nearest columns where both hold a point (else the
-    nearer column's), at their pixels' centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own
-    bearings. Reading the nearest column alone favours the step 0, at which a wall along the road or the ground matches
-    itself pixel for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
+    ``far_points``: ((3, N) x, y and weight of each point, (N,) its pair, (N,) its row); ``range_t1`` (B, H, W) and the
+    ranges compared are horizontal. ``shifts`` are in columns and may be fractional. ``side`` (B,): the sensor also moves
+    that many metres sideways (+y) a metre of step. Frame t+1's range at a point's new bearing plus the shift is
+    interpolated between the two nearest columns where both hold a point (else the nearer column's), at their pixels'
+    centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own bearings. Reading the nearest column
+    alone favours the step 0, at which a wall along the road or the ground matches itself pixel for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
     """
-    (x, y, z, weight), pair, row = far_points
+    (x, y, weight), pair, row = far_points
     batch, height, width = range_t1.shape
     pad = int(shifts.abs().max().ceil()) + 1
     padded = _wrapped(range_t1, pad).flatten()
@@ -395,7 +397,7 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
     for i in range(steps.shape[1]):
         ahead = x - steps[pair, i]
         beside = y if side is None else y - steps[pair, i] * side[pair]
-        moved = (ahead.square() + beside.square() + z.square()).sqrt()[:, None]
+        moved = (ahead.square() + beside.square()).sqrt()[:, None]
         column = _column(beside, ahead, width)[:, None] + point_shifts
         left = column.floor()
         index = start + left.long()
