@@ -37,7 +37,8 @@ Conventions:
   chord of the turn, and predicts the rest of the translation; the pose's translation is the chord's plus the
   network's. With ``align_motion`` the turn is a fraction of a column (`best_motion`): frame t+1's pixels move by whole
   columns, its points turn by the angle itself. ``align_level``: frame t+1 is also tilted so that its ground lies on
-  frame t's (`deeplo.ground`): the roll and pitch of the motion, a tenth of a pixel, which the network does not read.
+  frame t's (`deeplo.ground`): the roll and pitch of the motion, a tenth of a pixel, which the network does not read; the
+  network's rotation is then its turn about the vertical alone (`twist_about_z`).
 - Convolutions pad circularly in azimuth (W) and with zeros in elevation (H) when
   the image covers 360 deg (``wrap``). The paper names no padding; its recipe pads with zeros.
 - BatchNorm by default (``norm="group"``: GroupNorm; ``normal_norm`` gives NormalNet its own). The paper
@@ -59,7 +60,7 @@ from torch import Tensor, nn
 from deeplo.augment import roll_columns, rotate_frames
 from deeplo.config import ModelConfig
 from deeplo.ground import ground_planes, levelling
-from deeplo.rotations import matrix_to_quaternion, then_rotate, yaw_matrix
+from deeplo.rotations import matrix_to_quaternion, then_rotate, twist_about_z, yaw_matrix
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
@@ -175,6 +176,8 @@ class DeepLO(nn.Module):
             t = t + translation
         else:
             t, q = self.predict(frame_t, frame_t1)
+        if self.config.align_level:  # roll and pitch: the ground's alone (the network's added noise, docs/robotcar.md)
+            q = twist_about_z(q)
         return t, then_rotate(q, rotation)
 
     def predict(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:

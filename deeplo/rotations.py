@@ -90,6 +90,13 @@ def yaw_matrix(angle: Tensor) -> Tensor:
     return turn
 
 
+def twist_about_z(q: Tensor) -> Tensor:
+    """Unit quaternions (B, 4, wxyz) of ``q``'s rotation about z alone: its twist in the swing-twist decomposition."""
+    w, _, _, z = q.unbind(-1)
+    twist = torch.stack([w, torch.zeros_like(w), torch.zeros_like(w), z], dim=-1)
+    return twist / twist.norm(dim=-1, keepdim=True).clamp_min(1e-12)
+
+
 def then_rotate(q: Tensor, rotation: Tensor) -> Tensor:
     """Unit quaternions (B, 4, wxyz) of ``R(q) rotation``: ``rotation`` (B, 3, 3) applied first."""
     w, x, y, z = q.unbind(-1)

@@ -13,7 +13,7 @@ from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import euler_from_pose
 from deeplo.ground import ground_planes, levelling
-from deeplo.model import ModelConfig, MotionAlignment
+from deeplo.model import DeepLO, ModelConfig, MotionAlignment
 from deeplo.rotations import matrix_to_euler, yaw_matrix
 from deeplo.scan_maps import maps
 from pipelines.cli import main
@@ -97,3 +97,27 @@ def test_levelling_takes_out_most_of_the_tilt_between_real_kitti_scans(tmp_path)
     levelled = matrix_to_euler(levelling(normal_t.double(), normal_t1.double(), turn, found_t & found_t1) @ turn)
     error, motion = (levelled - true)[:, :2].square().mean(0).sqrt(), true[:, :2].square().mean(0).sqrt()
     assert (error < 0.5 * motion).all(), (np.degrees(error.numpy()), np.degrees(motion.numpy()))
+
+
+def test_with_levelling_the_network_turns_the_pair_about_the_vertical_alone(street_frames):
+    """The network's roll and pitch (here 1 and 0.5 deg from its rotation head's bias) are dropped where the ground gives
+    them: the pose's roll and pitch are the levelled alignment's, its yaw the alignment's and the network's 0.2 deg."""
+    frame_t, frame_t1, _ = street_frames
+    config = ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0, align_columns=12,
+                         align_forward=True, align_level=True)
+    network_turn = Rotation.from_euler("xyz", [1.0, 0.5, 0.2], degrees=True).as_quat(scalar_first=True)
+    angles = {}
+    for level in (True, False):
+        model = DeepLO(ModelConfig(**{**config.as_dict(), "align_level": level})).eval()
+        torch.nn.init.zeros_(model.pose_net.rotation.weight)
+        with torch.no_grad():
+            model.pose_net.rotation.bias.copy_(torch.from_numpy(network_turn))
+            _, q = model(frame_t, frame_t1)
+            _, q_alone = MotionAlignment(model.config)(frame_t, frame_t1)
+        angles[level] = [Rotation.from_quat(x[0].double().numpy(), scalar_first=True).as_euler("xyz", degrees=True)
+                         for x in (q, q_alone)]
+    pose, alone = angles[True]
+    np.testing.assert_allclose(pose[:2], alone[:2], atol=1e-4)
+    assert abs(pose[2] - alone[2] - 0.2) < 0.005  # the twist of those Euler angles: 0.2 deg less roll x pitch / 2
+    pose, alone = angles[False]
+    np.testing.assert_allclose(pose[:2], [1.0, 0.5], atol=0.05)  # without levelling: the network's (composed with the turn)
