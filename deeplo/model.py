@@ -337,8 +337,8 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
     by_size = torch.tensor(sorted(shifts, key=abs), device=frame_t.device, dtype=frame_t.dtype)
     batch, width = frame_t.shape[0], frame_t.shape[-1]
     with torch.no_grad():
-        x, y, z = frame_t[:, :3].unbind(dim=1)
-        weight = far_weights((x.square() + y.square() + z.square()).sqrt(), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
+        x, y = frame_t[:, 0], frame_t[:, 1]
+        weight = far_weights(_range(frame_t), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
         b, r, c = weight.nonzero(as_tuple=True)
         far_points = torch.stack([x[b, r, c], y[b, r, c], weight[b, r, c]]), b, r
         range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # horizontal ranges (0: empty; no point lies on the z axis)
@@ -386,7 +386,8 @@ def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, s
     that many metres sideways (+y) a metre of step. Frame t+1's range at a point's new bearing plus the shift is
     interpolated between the two nearest columns where both hold a point (else the nearer column's), at their pixels'
     centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own bearings. Reading the nearest column
-    alone favours the step 0, at which a wall along the road or the ground matches itself pixel for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
+    alone favours the step 0, at which a wall along the road or the ground matches itself pixel for pixel. The match is
+    ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
     """
     (x, y, weight), pair, row = far_points
     batch, height, width = range_t1.shape
