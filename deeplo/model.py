@@ -52,6 +52,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import replace
+from typing import NamedTuple
 
 import torch
 import torch.nn.functional as F
@@ -65,6 +66,8 @@ from deeplo.rotations import matrix_to_quaternion, then_rotate, twist_about_z, y
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
 LEVEL_NORMAL = 0.7  # |z| of the normal beyond which a far point lies on a level surface (the road): no vote in `best_motion`
+MATCH_FLOOR = -80.0  # the moved match's exponent is clamped here: below about -87 CPU exp is ~10x slower, the match nil anyway
+NO_RANGE = -1e6  # what the moved match reads where frame t+1 holds no point: a range no point matches
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -317,7 +320,7 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
 
     As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H, W):
     vertices, normals) is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame
-    t+1's range at its new bearing plus the shift (`moved_matches`). The best (step, whole-column shift) over the image wins.
+    t+1's range at its new bearing plus the shift (`whole_column_matches`). The best (step, whole-column shift) over the image wins.
     A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without
     the move the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
 
@@ -334,18 +337,17 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
     off by up to half a column, and a step or turn read from it biased. Refining the step and the turn one at a time
     converges slowly on a curve, where the two trade off.
     """
-    by_size = torch.tensor(sorted(shifts, key=abs), device=frame_t.device, dtype=frame_t.dtype)
+    by_size = sorted(shifts, key=abs)  # ties: the smallest |shift|
     batch, width = frame_t.shape[0], frame_t.shape[-1]
     with torch.no_grad():
-        x, y = frame_t[:, 0], frame_t[:, 1]
         weight = far_weights(_range(frame_t), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
-        b, r, c = weight.nonzero(as_tuple=True)
-        far_points = torch.stack([x[b, r, c], y[b, r, c], weight[b, r, c]]), b, r
+        far_points = FarPoints.of(frame_t, weight)
         range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # horizontal ranges (0: empty; no point lies on the z axis)
         coarse = torch.tensor(steps, dtype=frame_t.dtype, device=frame_t.device).expand(batch, -1)
-        score = moved_matches(far_points, range_t1, coarse, by_size.expand(batch, -1), tolerance)  # (B, S, K)
-        best = score.amax(dim=1).argmax(dim=1)  # ties: the smallest |shift|
-        turn, step = by_size[best], coarse[0, score[torch.arange(batch), :, best].argmax(dim=1)]
+        score = whole_column_matches(far_points, range_t1, coarse, tuple(by_size), tolerance)  # (B, S, K)
+        best = score.amax(dim=1).argmax(dim=1)
+        turn = torch.tensor(by_size, dtype=frame_t.dtype, device=frame_t.device)[best]
+        step = coarse[0, score[torch.arange(batch), :, best].argmax(dim=1)]
         bearings = _columns(frame_t1)
         fifths = torch.arange(-5, 6, dtype=step.dtype, device=step.device) / 5
         for scale in REFINEMENTS:  # each a grid of 11 x 11 (step, turn) about the last best, 1/5 of its spacing apart
@@ -377,45 +379,114 @@ def _vertex(values: Tensor, best: Tensor, three: Tensor) -> Tensor:
     return values.gather(1, best[:, None])[:, 0] + offset * (values[:, 1] - values[:, 0])
 
 
-def moved_matches(far_points: tuple[Tensor, Tensor, Tensor], range_t1: Tensor, steps: Tensor, shifts: Tensor,
-                  tolerance: float, side: Tensor | None = None, bearings_t1: Tensor | None = None) -> Tensor:
+class FarPoints(NamedTuple):
+    """Frame t's far points in the moved match (`best_motion`): (N,) each one's x, y (m), pair and row, and (B, N) its
+    weight in its own pair's row (0 in the others), by which the matches sum to each pair's score."""
+
+    x: Tensor
+    y: Tensor
+    pair: Tensor
+    row: Tensor
+    weights: Tensor
+
+    @classmethod
+    def of(cls, frame: Tensor, weight: Tensor) -> FarPoints:
+        """The points of ``frame`` (B, 6, H, W) where ``weight`` (B, H, W) is not 0."""
+        pair, row, column = weight.nonzero(as_tuple=True)
+        weights = weight.new_zeros((weight.shape[0], pair.shape[0]))
+        weights[pair, torch.arange(pair.shape[0], device=pair.device)] = weight[pair, row, column]
+        return cls(frame[pair, 0, row, column], frame[pair, 1, row, column], pair, row, weights)
+
+
+def moved_matches(far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: Tensor, tolerance: float,
+                  side: Tensor | None = None, bearings_t1: Tensor | None = None) -> Tensor:
     """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
 
-    ``far_points``: ((3, N) x, y and weight of each point, (N,) its pair, (N,) its row); ``range_t1`` (B, H, W) and the
-    ranges compared are horizontal. ``shifts`` are in columns and may be fractional. ``side`` (B,): the sensor also moves
-    that many metres sideways (+y) a metre of step. Frame t+1's range at a point's new bearing plus the shift is
-    interpolated between the two nearest columns where both hold a point (else the nearer column's), at their pixels'
-    centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own bearings. Reading the nearest column
-    alone favours the step 0, at which a wall along the road or the ground matches itself pixel for pixel. The match is
-    ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each pair's points.
+    ``range_t1`` (B, H, W) and the ranges compared are horizontal. ``shifts`` are in columns and may be fractional.
+    ``side`` (B,): the sensor also moves that many metres sideways (+y) a metre of step. Frame t+1's range at a point's
+    new bearing plus the shift is interpolated between the two nearest columns where both hold a point (else the nearer
+    column's), at their pixels' centres or, given ``bearings_t1`` (B, H, W; `_columns`), at their points' own bearings
+    (`_readings`). Reading the nearest column alone favours the step 0, at which a wall along the road or the ground
+    matches itself pixel for pixel. The match is ``exp(-|rho_t1 - rho| / (tolerance rho))``, weighted, summed over each
+    pair's points.
     """
-    (x, y, weight), pair, row = far_points
     batch, height, width = range_t1.shape
     pad = int(shifts.abs().max().ceil()) + 1
-    padded = _wrapped(range_t1, pad).flatten()
-    if bearings_t1 is not None:
-        padded_bearings = _wrapped(bearings_t1, pad, width).flatten()
-    start = ((pair * height + row) * (width + 2 * pad) + pad)[:, None]  # (N, 1): where each point's row starts
-    point_shifts = shifts[pair]  # (N, K)
+    readings = _readings(range_t1, pad, bearings_t1)
+    starts, half = _row_starts(far_points, height, width, pad)[:, None], readings.shape[1] // 2
+    point_shifts = shifts[far_points.pair]  # (N, K)
     score = range_t1.new_zeros((batch, steps.shape[1], shifts.shape[1]))
     for i in range(steps.shape[1]):
-        ahead = x - steps[pair, i]
-        beside = y if side is None else y - steps[pair, i] * side[pair]
-        moved = (ahead.square() + beside.square()).sqrt()[:, None]
-        column = _column(beside, ahead, width)[:, None] + point_shifts
+        moved, column = _seen_from(far_points, steps[far_points.pair, i], width, side)
+        column = column[:, None] + point_shifts
         left = column.floor()
-        index = start + left.long()
-        range_left, range_right = padded.take(index), padded.take(index + 1)
-        both = (range_left > 0) & (range_right > 0)
         between = column - left
+        index = starts + left.long() + (between >= 0.5) * half
+        nearer, slope, *bearing = (channel.take(index) for channel in readings)  # each (N, K)
         if bearings_t1 is not None:
-            at_left, at_right = padded_bearings.take(index), padded_bearings.take(index + 1)
-            between = torch.where(both, ((column - at_left) / (at_right - at_left).clamp_min(1e-3)).clamp(0.0, 1.0), between)
-        nearer = torch.where(between < 0.5, range_left, range_right)
-        target = torch.where(both, torch.lerp(range_left, range_right, between), nearer)
-        match = (target - moved).abs_().div_(moved).mul_(-1 / tolerance).exp_().mul_(target > 0).mul_(weight[:, None])
-        score[:, i].index_add_(0, pair, match)
+            between = ((column - bearing[0]) * bearing[1]).clamp_(0.0, 1.0)
+        target = torch.addcmul(nearer, between, slope)
+        score[:, i] = far_points.weights @ _match(target, moved, tolerance)
     return score
+
+
+def whole_column_matches(far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: tuple[int, ...],
+                         tolerance: float) -> Tensor:
+    """(B, S, K) `moved_matches` at whole-column ``shifts`` (K, the same for every pair), at pixels' centres. A point lies
+    as far between two columns at each of them, so it reads one window of frame t+1 a step, not K values (3x faster)."""
+    batch, height, width = range_t1.shape
+    lowest, count = min(shifts), max(shifts) - min(shifts) + 1
+    pad = max(abs(shift) for shift in shifts) + 1
+    readings = _readings(range_t1, pad)
+    windows = [channel.unfold(0, count, 1) for channel in readings]  # window i: the places i .. i + count - 1
+    starts, half = _row_starts(far_points, height, width, pad) + lowest, readings.shape[1] // 2
+    score = range_t1.new_zeros((batch, steps.shape[1], count))
+    for i in range(steps.shape[1]):
+        moved, column = _seen_from(far_points, steps[far_points.pair, i], width)
+        left = column.floor()
+        between = column - left
+        first = starts + left.long() + (between >= 0.5) * half
+        nearer, slope = (window.index_select(0, first) for window in windows)  # each (N, count)
+        target = torch.addcmul(nearer, between[:, None], slope)
+        score[:, i] = far_points.weights @ _match(target, moved, tolerance)
+    return score[..., [shift - lowest for shift in shifts]]
+
+
+def _readings(range_t1: Tensor, pad: int, bearings_t1: Tensor | None = None) -> Tensor:
+    """(channels, 2 L) what the moved match reads of frame t+1 between each column and the next (L places: B H (W + 2 pad
+    - 1), its rows wrapped by ``pad`` columns), for a point nearer the left column (the first L) or the right one: where
+    both hold a point, the left range and the slope to the right one; else the nearer column's range (`NO_RANGE` if empty)
+    and the slope 0. Given ``bearings_t1``, also the left point's bearing and 1 / the two points' spacing, in columns."""
+    ranges = _wrapped(range_t1, pad)
+    left, right = ranges[..., :-1], ranges[..., 1:]
+    both = (left > 0) & (right > 0)
+    slope = torch.where(both, right - left, 0.0)
+    nearer_left = torch.where(left > 0, left, NO_RANGE)
+    nearer_right = torch.where(both, left, torch.where(right > 0, right, NO_RANGE))
+    extra = []
+    if bearings_t1 is not None:
+        bearings = _wrapped(bearings_t1, pad, range_t1.shape[-1])
+        extra = [bearings[..., :-1], 1.0 / (bearings[..., 1:] - bearings[..., :-1]).clamp_min(1e-3)]
+    return torch.stack([torch.cat([nearer_left.flatten(), nearer_right.flatten()]), slope.flatten().repeat(2),
+                        *(channel.flatten().repeat(2) for channel in extra)])
+
+
+def _row_starts(far_points: FarPoints, height: int, width: int, pad: int) -> Tensor:
+    """(N,) where in `_readings` each far point's row starts, plus ``pad``: the place of its column 0."""
+    return (far_points.pair * height + far_points.row) * (width + 2 * pad - 1) + pad
+
+
+def _seen_from(far_points: FarPoints, steps: Tensor, width: int, side: Tensor | None = None) -> tuple[Tensor, Tensor]:
+    """(N, 1) the horizontal range and (N,) the column (`_column`) of each far point seen from its step (N,) forward and,
+    given ``side`` (B,), that step times its pair's side sideways."""
+    ahead = far_points.x - steps
+    beside = far_points.y if side is None else far_points.y - steps * side[far_points.pair]
+    return (ahead.square() + beside.square()).sqrt()[:, None], _column(beside, ahead, width)
+
+
+def _match(target: Tensor, moved: Tensor, tolerance: float) -> Tensor:
+    """``exp(-|target - moved| / (tolerance moved))``, the exponent clamped at `MATCH_FLOOR`."""
+    return (target - moved).abs_().mul_(-1.0 / tolerance / moved).clamp_(min=MATCH_FLOOR).exp_()
 
 
 def chord(step: Tensor, angle: Tensor) -> Tensor:

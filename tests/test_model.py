@@ -11,7 +11,8 @@ from deeplo.fusion import fold_batch_norms
 from deeplo.scan_maps import maps
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, MotionAlignment, best_motion, best_shifts, column_matches, count_parameters
+from deeplo.model import (DeepLO, FarPoints, FeatureNet, ModelConfig, MotionAlignment, best_motion, best_shifts, column_matches,
+                          count_parameters, moved_matches, whole_column_matches)
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -135,6 +136,49 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
     shifts = tuple(range(-12, 13))
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02)) == slide
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02, far=20.0)) == turn
+
+
+def moved_match_by_hand(far_points: FarPoints, range_t1: np.ndarray, step: float, shift: float, tolerance: float) -> np.ndarray:
+    """(B,) `moved_matches`' score at one step and shift, point by point: frame t+1's range interpolated between the two
+    columns about the point's moved bearing where both hold a point, else the nearer column's; no match where empty."""
+    batch, _, width = range_t1.shape
+    score = np.zeros(batch)
+    for i, (x, y, pair, row) in enumerate(zip(*(value.numpy() for value in far_points[:4]))):
+        ahead = x - step
+        moved, column = np.hypot(ahead, y), (np.pi - np.arctan2(y, ahead)) * width / (2 * np.pi) - 0.5 + shift
+        left = int(np.floor(column))
+        between, (at_left, at_right) = column - left, range_t1[pair, row, [left % width, (left + 1) % width]]
+        if at_left > 0 and at_right > 0:
+            target = at_left + between * (at_right - at_left)
+        else:
+            target = at_left if between < 0.5 else at_right
+        if target > 0:
+            score[pair] += float(far_points.weights[pair, i]) * np.exp(-abs(target - moved) / (tolerance * moved))
+    return score
+
+
+def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_it_is_empty():
+    """`moved_matches` and its whole-column form `whole_column_matches` give the score computed point by point, on frames
+    with empty pixels, at steps forward and back and at shifts that wrap round the image."""
+    frame_t, frame_t1 = frames(batch=2, height=4, width=60, seed=3)
+    range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # 0 at the empty pixels
+    range_t1[:, :, 10:14] = 0.0  # and a gap, which a point reads as its nearer column's emptiness
+    weight = torch.rand(frame_t.shape[0], *frame_t.shape[2:], generator=torch.Generator().manual_seed(4))
+    far_points = FarPoints.of(frame_t, weight * (frame_t[:, :2].norm(dim=1) > 5.0))  # steps of 1.5 m: no point reached
+    steps, shifts = torch.tensor([[-1.0, 0.0, 1.5]] * 2), (0, -1, 1, -7, 7)
+    whole = whole_column_matches(far_points, range_t1, steps, shifts, 0.05)
+    fractional = moved_matches(far_points, range_t1, steps, torch.tensor([[0.0, -1.0, 1.0, -7.0, 7.0]] * 2), 0.05)
+    by_hand = np.stack([[moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in shifts]
+                        for step in (-1.0, 0.0, 1.5)]).transpose(2, 0, 1)  # (B, S, K)
+    assert by_hand.min() > 0.1
+    np.testing.assert_allclose(whole.numpy(), by_hand, rtol=1e-4)
+    np.testing.assert_allclose(fractional.numpy(), by_hand, rtol=1e-4)
+    between = moved_matches(far_points, range_t1, steps, torch.tensor([[0.3, 2.6]] * 2), 0.05)
+    expected = [[moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in (0.3, 2.6)]
+                for step in (-1.0, 0.0, 1.5)]
+    np.testing.assert_allclose(between.numpy(), np.transpose(expected, (2, 0, 1)), rtol=1e-4)
+    nothing = whole_column_matches(far_points, torch.zeros_like(range_t1), steps, shifts, 0.05)
+    assert float(nothing.max()) < 1e-30
 
 
 def test_moved_alignment_reads_the_turn_on_a_curve():
