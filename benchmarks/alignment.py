@@ -5,7 +5,7 @@ ones, and its time: the plain far match, the one moved by the forward step, and 
 
 For every pair of each group (frames ``skip`` apart), the whole-column turn that ``align`` takes out before the
 network, chosen as the recipe chooses it (``--recipe``, default ``quick``: pixels beyond ``align_far``, cos^2
-of azimuth) by `best_shifts` (the far match) and by `best_moved_shifts` (the far points first moved by each
+of azimuth) by `best_shifts` (the far match) and by `best_motion` (the far points first moved by each
 forward step up to +-``align_motion``, turns up to +-``align_columns``: `best_motion`). Prints the slope of each turn on
 the true yaw (1: unbiased), the mean absolute difference (deg), the rounding floor (the true yaw rounded to whole
 columns) and the milliseconds a batch of 8 pairs takes on this machine's torch threads; for the moved match also
@@ -22,10 +22,11 @@ import click
 import numpy as np
 import torch
 
+from deeplo.alignment import alignment, best_motion, best_shifts
 from deeplo.baselines import recipe_model_config
 from deeplo.data import FramePairs
 from deeplo.geometry import euler_from_pose
-from deeplo.model import DeepLO, alignment, best_motion, best_shifts
+from deeplo.model import DeepLO
 from deeplo.rotations import matrix_to_euler
 
 BATCH = 8

@@ -23,7 +23,7 @@ like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows
   (the vertical-angle calibration fix, ``_correct_kitti_scan``) and with no per-point timestamps,
   so the deskew step leaves KITTI scans as they are (KITTI odometry scans are motion-compensated).
 - ``alignment``: the motion the ``quick`` recipe's alignment reads from each pair's maps before any network
-  (`deeplo.model.MotionAlignment`: the turn and the forward step of the far points' best match, the step along the
+  (`deeplo.alignment.MotionAlignment`: the turn and the forward step of the far points' best match, the step along the
   chord of the turn), so DeepLO's rows show what its network adds; `deeplo.infer.infer_groups` runs it on the store.
 """
 
@@ -116,7 +116,7 @@ ALIGNMENT_RECIPE = "quick"  # the recipe whose alignment the ``alignment`` basel
 
 def motion_alignment() -> nn.Module:
     """The ``alignment`` baseline's network-free model: `MotionAlignment` with the `ALIGNMENT_RECIPE`'s settings."""
-    from deeplo.model import MotionAlignment
+    from deeplo.alignment import MotionAlignment
 
     return MotionAlignment(recipe_model_config(ALIGNMENT_RECIPE))
 

@@ -9,11 +9,12 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from conftest import shared_dataset
+from deeplo.alignment import MotionAlignment
 from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import euler_from_pose
 from deeplo.ground import ground_planes, levelling
-from deeplo.model import DeepLO, ModelConfig, MotionAlignment
+from deeplo.model import DeepLO, ModelConfig
 from deeplo.rotations import matrix_to_euler, yaw_matrix
 from deeplo.scan_maps import maps
 from pipelines.cli import main

@@ -11,8 +11,9 @@ from deeplo.fusion import fold_batch_norms
 from deeplo.scan_maps import maps
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.model import (DeepLO, FarPoints, FeatureNet, ModelConfig, MotionAlignment, best_motion, best_shifts, column_matches,
-                          count_parameters, moved_matches, whole_column_matches)
+from deeplo.alignment import (FarPoints, MotionAlignment, best_motion, best_shifts, column_matches, moved_matches,
+                              whole_column_matches)
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
