@@ -317,7 +317,7 @@ def moved_by(frame: Tensor, translation: Tensor) -> Tensor:
 def far_weights(range_t: Tensor, far: float) -> Tensor:
     """(B, H, W) the weight of each of frame t's pixels in the far match: cos^2 of its azimuth beyond ``far`` metres, else 0."""
     width = range_t.shape[-1]
-    azimuth = math.pi - (torch.arange(width, device=range_t.device) + 0.5) * (2 * math.pi / width)
+    azimuth = math.pi - (torch.arange(width, device=range_t.device, dtype=range_t.dtype) + 0.5) * (2 * math.pi / width)
     return (range_t > far) * azimuth.cos().square()
 
 

@@ -180,6 +180,8 @@ def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_it_is_
     np.testing.assert_allclose(between.numpy(), np.transpose(expected, (2, 0, 1)), rtol=1e-4)
     nothing = whole_column_matches(far_points, torch.zeros_like(range_t1), steps, shifts, 0.05)
     assert float(nothing.max()) < 1e-30
+    in_float64 = best_motion(frame_t.double(), frame_t1.double(), shifts, 0.05, 5.0, (-1.0, 0.0, 1.0))
+    torch.testing.assert_close(torch.stack(in_float64).float(), torch.stack(best_motion(frame_t, frame_t1, shifts, 0.05, 5.0, (-1.0, 0.0, 1.0))))
 
 
 def test_moved_alignment_reads_the_turn_on_a_curve():
