@@ -100,7 +100,7 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
     best-matching shift tells the turn, which a convolution alone would have to learn to find.
     """
     reach, width = max(abs(shift) for shift in shifts), range_t.shape[-1]
-    wrapped = torch.cat([range_t1[..., width - reach:], range_t1, range_t1[..., :reach]], dim=-1)
+    wrapped = _wrapped(range_t1, reach)
     empty_t, empty_t1 = range_t <= 0, wrapped <= 0
     scale = -1.0 / (tolerance * range_t).clamp_min(1e-6)
     matches = range_t.new_empty((range_t.shape[0], len(shifts), *range_t.shape[1:]))
