@@ -171,9 +171,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
     if dataloader is None:
         root = root or Path(section["raw_root"])
-        names = options.parse_sequences(sequences) if sequences else section["sequences"]
+        names = section["sequences"] if sequences is None else options.parse_sequences(sequences)
     else:
-        names = options.parse_names(sequences) if sequences else None
+        names = None if sequences is None else options.parse_names(sequences, "--sequences")
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,
