@@ -33,9 +33,11 @@ training loss's 1 m), so a start half a metre and a few degrees off still finds 
 
 from __future__ import annotations
 
+import math
 from concurrent.futures import Executor, ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numba
 import numpy as np
@@ -69,6 +71,22 @@ class RefineParams:
         return max(self.max_distance, self.initial_distance * 0.5**iteration)
 
 
+class Registration(NamedTuple):
+    """What `register` reached: the pose, the iterations run and the normal equations at the final gate."""
+
+    pose: np.ndarray  # (4, 4) T_t_t1
+    iterations: int
+    hessian: np.ndarray  # (6, 6) of the last iteration (zeros where none ran)
+    kept: int  # pairs within the gate in the last iteration
+    points: int  # valid points of frame t+1
+    residual: float  # m, mean |r| of the kept pairs (NaN where none)
+
+    @property
+    def inliers(self) -> float:
+        """The share of frame t+1's points that found a pair within the gate."""
+        return self.kept / max(self.points, 1)
+
+
 def refine(
     vertex_t: np.ndarray,
     normal_t: np.ndarray,
@@ -78,7 +96,20 @@ def refine(
     params: RefineParams = RefineParams(),
 ) -> tuple[np.ndarray, int]:
     """``T_t_t1`` (4, 4) float64 minimising ``L_icp`` of (3, H, W) maps, from the ``initial`` guess, and the number
-    of iterations run.
+    of iterations run (`register` without its diagnostics)."""
+    registration = register(vertex_t, normal_t, vertex_t1, initial, projection, params)
+    return registration.pose, registration.iterations
+
+
+def register(
+    vertex_t: np.ndarray,
+    normal_t: np.ndarray,
+    vertex_t1: np.ndarray,
+    initial: np.ndarray,
+    projection: ProjectionParams,
+    params: RefineParams = RefineParams(),
+) -> Registration:
+    """The refinement of `refine` with what its last iteration saw: its normal equations, pairs and residual.
 
     Where fewer than six pairs associate (no overlap), the pose reached so far is returned.
     """
@@ -89,24 +120,28 @@ def refine(
     constants = (*_constants(projection), projection.wraps)
     pose = np.array(initial, dtype=np.float64)
     iteration, threads = 0, numba.get_num_threads()
+    equations = np.zeros((6, 6)), np.zeros(6), 0, 0.0
     with ThreadPoolExecutor(threads) if threads > 1 else nullcontext() as pool:
         while iteration < params.iterations:
             gate = params.gate(iteration)
             equations = normal_equations(vertex_t, normal_t, points, pose, constants, gate, params, pool)
-            step = gauss_newton_step(*equations, params)
+            step = gauss_newton_step(*equations[:3], params)
             iteration += 1
             if step is None:
                 break
             pose = twist_exp(step) @ pose
             if gate <= params.max_distance and np.abs(step).max() < params.tolerance:
                 break
-    return pose, iteration
+    hessian, _, kept, residual = equations
+    return Registration(pose, iteration, hessian, kept, points.shape[1], residual / kept if kept else math.nan)
 
 
 def normal_equations(vertex_t: np.ndarray, normal_t: np.ndarray, points: np.ndarray, pose: np.ndarray, constants: tuple,
-                     gate: float, params: RefineParams, pool: Executor | None = None) -> tuple[np.ndarray, np.ndarray, int]:
-    """``H = sum w J J^T`` (6, 6), ``g = sum w J r`` (6,) and the number of kept pairs of (3, N) valid float32 points
-    under ``pose`` (steps 1-2), in CHUNKS of points (on ``pool``'s threads when given), summed in order."""
+                     gate: float, params: RefineParams, pool: Executor | None = None
+                     ) -> tuple[np.ndarray, np.ndarray, int, float]:
+    """``H = sum w J J^T`` (6, 6), ``g = sum w J r`` (6,), the number of kept pairs of (3, N) valid float32 points
+    under ``pose`` (steps 1-2) and the sum of their ``|r|``, in CHUNKS of points (on ``pool``'s threads when given),
+    summed in order."""
     pose32 = pose.astype(np.float32)
     rotation, translation = pose32[:3, :3].copy(), pose32[:3, 3].copy()
     bounds = np.linspace(0, points.shape[1], CHUNKS + 1).astype(np.int64)
@@ -119,7 +154,7 @@ def normal_equations(vertex_t: np.ndarray, normal_t: np.ndarray, points: np.ndar
     hessian = np.empty((6, 6))
     hessian[_UPPER] = sums[:21]
     hessian.T[_UPPER] = sums[:21]
-    return hessian, sums[21:27], int(sums[27])
+    return hessian, sums[21:27], int(sums[27]), float(sums[28])
 
 
 def gauss_newton_step(hessian: np.ndarray, gradient: np.ndarray, kept: int, params: RefineParams) -> np.ndarray | None:
@@ -138,7 +173,7 @@ def _accumulate(points, rotation, translation, vertex, normal, half_fov_h, fov_u
                 plane_weight, begin, end):  # pragma: no cover - compiled
     """Points ``begin:end``: transform, project (eq. 1), look up, gate, weight, and sum the pairs' normal equations."""
     height, width = vertex.shape[1], vertex.shape[2]
-    sums = np.zeros(28)
+    sums = np.zeros(29)
     jacobian = np.empty(6)
     for i in range(begin, end):
         x, y, z = points[0, i], points[1, i], points[2, i]
@@ -171,4 +206,5 @@ def _accumulate(points, rotation, translation, vertex, normal, half_fov_h, fov_u
                 k += 1
             sums[21 + a] += weight * jacobian[a] * residual
         sums[27] += 1.0
+        sums[28] += abs(residual)
     return sums

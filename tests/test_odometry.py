@@ -117,8 +117,9 @@ def test_the_solvers_normal_equations_are_those_of_the_losss_association(generat
                      (*_constants(projection), projection.wraps), gate, params)
         with ThreadPoolExecutor(2) as pool:
             results = [normal_equations(*equations), normal_equations(*equations, pool)]
-        (hessian, gradient, count), again = results
+        (hessian, gradient, count, absolute), again = results
         assert count == int(kept.sum()) > 10000
+        np.testing.assert_allclose(absolute, float(residual.abs().sum()), rtol=1e-4)
         np.testing.assert_allclose(hessian, expected[0], rtol=1e-4, atol=1e-6 * np.abs(expected[0]).max())
         np.testing.assert_allclose(gradient, expected[1], rtol=1e-4, atol=1e-6 * np.abs(expected[1]).max())
         for mine, other in zip(results[0], again):
