@@ -108,7 +108,8 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
               help="KITTI `dataset` folder (as for ingest-kitti), or what --dataloader reads. Default: catalog kitti.raw_root.")
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "
                                   "with --dataloader only for multi-sequence datasets.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, callback=options.outside_stores,
+              help="Output folder (never inside a store).")
 @click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
               help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
                    "package (trained on generated drives only). Default: none (the previous motion does).")
