@@ -60,7 +60,7 @@ class FramePairs(Dataset):
         for g, (url, name) in enumerate(self.groups):
             group = store.open_group(url, name)
             layouts[f"{url}:{name}"] = store.read_layout(group)
-            done, pose = group["done"][:], group["pose"][:]
+            done, pose = (store.read_checked(url, name, group, array) for array in ("done", "pose"))
             missing = store.missing_chunks(group, np.flatnonzero(done))
             if missing:
                 raise store.StoreError(store.damage_text(url, name, missing) + " (zarr would read zeros); "

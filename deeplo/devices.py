@@ -18,6 +18,21 @@ def check_device(name: str) -> str:
     return name
 
 
+def check_available(name: str) -> str:
+    """``name`` when it is one of `DEVICES` and that device is here (CUDA for ``cuda``, GPU N for ``cuda:N``), else a
+    ValueError saying what there is; ``auto`` and ``cpu`` always are."""
+    if not check_device(name).startswith("cuda"):
+        return name
+    import torch
+
+    if not torch.cuda.is_available():
+        raise ValueError(f"device {name}: CUDA is not available here (use --device cpu or auto)")
+    count = torch.cuda.device_count()
+    if ":" in name and int(name.partition(":")[2]) >= count:
+        raise ValueError(f"device {name}: this machine has {count} CUDA device(s), cuda:0 to cuda:{count - 1}")
+    return name
+
+
 def resolve_device(name: str = "auto", local_rank: int | None = None) -> torch.device:
     """The torch device of ``name``; plain ``cuda`` is GPU ``local_rank`` when given (torchrun's ranks), made current."""
     import torch

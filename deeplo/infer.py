@@ -59,7 +59,7 @@ def predict_motions(
     with the number of pairs of each batch done (e.g. a tqdm bar's ``update``). The network
     runs with its BatchNorms folded into its convolutions (`deeplo.fusion`; ``model`` itself is left as it is).
     """
-    done = store.open_group(url, group)["done"][:]
+    done = store.read_checked(url, group, store.open_group(url, group), "done")
     if len(done) < 2 or not done.all():
         raise ValueError(f"{url}/{group}: inference needs two or more frames, all written (finish the ingest stage)")
     pairs = FramePairs([(url, group)], skips=(1,))  # (t, t+1) in order of t

@@ -85,14 +85,14 @@ def frame_rows(frame_numbers: np.ndarray, frames: np.ndarray, where: str = "") -
 
 
 def group_poses(url: str, group: str) -> GroupPoses:
-    """Read a group's poses, timestamps, frame numbers and calibration."""
+    """Read a group's poses, timestamps, frame numbers and calibration; a damaged chunk is a `StoreError` naming it."""
     node = store.open_group(url, group)
     tr = node.attrs.get("velo_to_cam")
     return GroupPoses(
         name=group,
-        ground_truth=node["pose"][:],
-        timestamp=node["timestamp"][:],
-        source_index=node["source_index"][:],
+        ground_truth=store.read_checked(url, group, node, "pose"),
+        timestamp=store.read_checked(url, group, node, "timestamp"),
+        source_index=store.read_checked(url, group, node, "source_index"),
         velo_to_cam=None if tr is None else np.asarray(tr, dtype=np.float64),
         source=node.attrs.get("source"),
     )

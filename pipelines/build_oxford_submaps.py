@@ -36,9 +36,9 @@ def command(ctx: click.Context, root: Path | None, traversals: str | None, out: 
     section = options.catalog(ctx).get("oxford")
     if section is None:
         raise click.ClickException("the data catalog has no oxford section")
-    build_submaps(section, root or Path(section["raw_root"]),
-                  options.parse_names(traversals) if traversals else section["traversals"], out or section["store"]["url"],
-                  sensor, extrinsics, workers, scheduler, overwrite)
+    names = section["traversals"] if traversals is None else options.parse_names(traversals, "--sequences")
+    build_submaps(section, root or Path(section["raw_root"]), names, out or section["store"]["url"], sensor, extrinsics,
+                  workers, scheduler, overwrite)
 
 
 def build_submaps(section: dict[str, Any], root: Path, names: list[str], url: str, sensor: str | None = None,

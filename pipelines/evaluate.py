@@ -41,7 +41,7 @@ from pipelines import aliases, options
 @click.option("--allow-partial", is_flag=True,
               help="kitti: score a prediction on the frames it shares with the ground truth (the tables say so); "
                    "default: a prediction with other frames than the ground truth is refused.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder. Default: <first --pred>/evaluation.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), help="Output folder (never inside a store). Default: <first --pred>/evaluation.")
 @options.storage_options
 @click.pass_context
 def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods: tuple[str, ...], gt: str,
@@ -54,7 +54,7 @@ def command(ctx: click.Context, protocol: str, preds: tuple[Path, ...], methods:
     names = list(methods) or [p.resolve().stem if p.is_file() else p.resolve().name for p in preds]
     if len(set(names)) != len(names):
         raise click.BadParameter(f"method names must differ, got {names}; name them with --method", param_hint="--method")
-    out = out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation"
+    out = options.outside_stores(ctx, None, out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation")
     predictions = dict(zip(names, preds))
     if protocol == "kitti":
         if alignment == "posyaw" or any(p.is_file() for p in preds):

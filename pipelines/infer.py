@@ -21,7 +21,8 @@ from pipelines import aliases, options
               help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
                    "alignment: the motion the quick recipe's alignment reads from the maps, no network).")
 @options.data_options
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, callback=options.outside_stores,
+              help="Output folder (never inside a store).")
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @options.device_option("the network")
 @click.option("--loader-workers", "workers", type=click.IntRange(min=0), default=0, show_default=True,

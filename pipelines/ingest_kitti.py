@@ -33,7 +33,7 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: s
 
     section = options.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
-    names = options.parse_sequences(sequences, options.kitti_sequences(root)) if sequences else section["sequences"]
+    names = section["sequences"] if sequences is None else options.parse_sequences(sequences, options.kitti_sequences(root))
     layout = catalog_layout(section)
     if codec:
         layout = replace(layout, codec=replace(layout.codec, name=codec))

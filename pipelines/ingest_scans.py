@@ -39,7 +39,8 @@ def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | No
     if codec:
         layout = replace(layout, codec=replace(layout.codec, name=codec))
     try:
-        groups = scan_groups(dataloader, root, options.parse_names(sequences) if sequences else None, topic)
+        names = None if sequences is None else options.parse_names(sequences, "--sequences")
+        groups = scan_groups(dataloader, root, names, topic)
         ingest_scans("ingest-scans", out, layout, groups, scans_block, workers, scheduler, overwrite)
     except (ScanReadError, RuntimeError, ValueError) as error:
         raise click.ClickException(str(error)) from None

@@ -103,6 +103,19 @@ def checkpoint_option(ctx: click.Context, param: click.Parameter, value: Path | 
     return path
 
 
+def outside_stores(ctx: click.Context, param: click.Parameter, value: Path | None) -> Path | None:
+    """Click callback of an output folder option: refused when it is a store or lies inside one."""
+    if value is None:
+        return None
+    from deeplo.store import StoreError, check_outside_stores
+
+    try:
+        check_outside_stores(value)
+    except StoreError as error:
+        raise click.BadParameter(str(error), ctx, param) from None
+    return value
+
+
 def mirror_average_option(function):
     """``--mirror-average/--no-mirror-average`` of a command that runs a checkpoint (None: as it was trained)."""
     return click.option("--mirror-average/--no-mirror-average", default=None,
@@ -163,11 +176,11 @@ def _store_groups(url: str) -> list[str] | None:
         return None
 
 
-def parse_names(text: str) -> list[str]:
-    """A comma-separated list of names, each once."""
+def parse_names(text: str, option: str | None = None) -> list[str]:
+    """A comma-separated list of names (of ``option``), each once; an empty list is refused."""
     names = list(dict.fromkeys(p.strip() for p in text.split(",") if p.strip()))
     if not names:
-        raise click.BadParameter("no name given")
+        raise click.BadParameter("no name given", param_hint=option)
     return names
 
 
@@ -198,7 +211,7 @@ def storage_options(function):
 
 
 class Device(click.ParamType):
-    """Where a network runs: auto (CUDA when present), cpu, cuda or cuda:N (`deeplo.devices`)."""
+    """Where a network runs: auto (CUDA when present), cpu, cuda or cuda:N (`deeplo.devices`), checked to be here."""
 
     name = "auto|cpu|cuda|cuda:N"
 
@@ -206,10 +219,10 @@ class Device(click.ParamType):
         return f"[{self.name}]"
 
     def convert(self, value, param, ctx):
-        from deeplo.devices import check_device
+        from deeplo.devices import check_available
 
         try:
-            return check_device(str(value))
+            return check_available(str(value))
         except ValueError as error:
             self.fail(str(error), param, ctx)
 

@@ -196,7 +196,7 @@ def check_finished(groups: list[tuple[str, str]]) -> None:
     from deeplo import store
 
     for url, group in groups:
-        done = store.open_group(url, group)["done"][:]
+        done = store.read_checked(url, group, store.open_group(url, group), "done")
         if not done.all():
             raise click.ClickException(f"{url}/{group}: {int(done.sum())} of {len(done)} frames done (its ingest did not "
                                        "finish); rerun the ingest to finish the store before training on it")
@@ -248,8 +248,9 @@ def _show(value: Any) -> str:
               help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.")
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path),
-              help="Run folder (config, metrics, checkpoints); one that holds a run needs --resume or --overwrite. Required unless --print-config.")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), callback=options.outside_stores,
+              help="Run folder (config, metrics, checkpoints; never inside a store); one that holds a run needs --resume or "
+                   "--overwrite. Required unless --print-config.")
 @click.option("--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first.")
 @click.option("--init-from", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
               help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.")
@@ -276,21 +277,22 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
             return parse_data(catalog_section(ctx, dataset)["store"]["url"], sequences)
         return catalog_groups(ctx, dataset, split)
 
-    try:
-        if params["resume"]:
-            config = resumed_config(ctx, params, train_groups, lambda groups: validation_groups(ctx, val, groups))
-        else:
-            groups = train_groups()
-            config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, params)))
-        if print_config:
-            click.echo(json.dumps(config.as_dict(), indent=2))
-            return
-        from deeplo.train import train
+    rank0 = int(os.environ.get("RANK", "0")) == 0  # under torchrun, rank 0 holds the run folder
+    out = Path(params["out"])
+    try:  # the run folder's lock first: a second run there is refused before any setup
+        with errors.locks([out / LOCK], [str(out)]) if rank0 and not print_config else contextlib.nullcontext():
+            if params["resume"]:
+                config = resumed_config(ctx, params, train_groups, lambda groups: validation_groups(ctx, val, groups))
+            else:
+                groups = train_groups()
+                config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups),
+                                     **config_values(with_recipe(ctx, params)))
+            if print_config:
+                click.echo(json.dumps(config.as_dict(), indent=2))
+                return
+            from deeplo.train import train
 
-        check_finished([*config.train, *config.val])
-        rank0 = int(os.environ.get("RANK", "0")) == 0  # under torchrun, rank 0 holds the run folder
-        out = Path(config.out)
-        with errors.locks([out / LOCK], [str(out)]) if rank0 else contextlib.nullcontext():
+            check_finished([*config.train, *config.val])
             if rank0 and not config.resume:
                 clear_run_folder(out, overwrite)
             errors.on_interrupt(lambda: _saved_note(out))

@@ -1,4 +1,5 @@
-"""`pipe verify`: every done frame of a store has its map chunks, and they decode (checksums included)."""
+"""`pipe verify`: every array of every group of a store is whole (chunks present and decoding, checksums included), its
+summary metadata match its groups, and its folder holds nothing but its groups."""
 
 from __future__ import annotations
 
@@ -13,25 +14,42 @@ from pipelines import aliases, errors, options
 @options.storage_options
 @errors.one_line_errors
 def command(data: str, sequences: str | None) -> None:
-    """Check that every done frame of the store (or of --sequences) has its vertex and normal chunks and that they decode.
+    """Check every array of the store's groups (or of --sequences): maps, poses, timestamps, source indices, done flags.
 
-    Exit 1 with the list of damaged frames; rerunning the stage that built the store rewrites their blocks.
+    Also the store's summary metadata and what its folder holds. Exit 1 with each damaged or missing chunk by array and
+    frame; rerunning the stage that built the store rewrites damaged map blocks, --overwrite rebuilds a group.
     """
     from deeplo import store
 
     url, names = options.data_groups(data, sequences)
-    root = store.open_store(url, consolidated=False)
-    damaged = 0
-    for name in names:
-        damage = store.damaged_frames(url, name)
-        done = int(root[name]["done"][:].sum())
-        if damage:
-            click.echo(f"{url}/{name}: {len(damage)} damaged map chunk(s) of {done} done frames:")
-            for item in damage:
-                click.echo(f"  {url}/{name}: {item}")
-        else:
-            click.echo(f"{url}/{name}: {done} done frames of {root[name]['done'].shape[0]}, every map chunk present and intact")
-        damaged += len(damage)
-    if damaged:
-        click.echo(f"verify: {damaged} damaged map chunk(s); rerun the stage that built {url} to rewrite their blocks", err=True)
+    problems = sum(_report_group(url, name) for name in names)
+    lines = [*(f"{url}: {problem}" for problem in store.summary_damage(url)),
+             *(f"{entry}: not part of the store (a store's folder holds its groups alone)" for entry in store.foreign_entries(url))]
+    for line in lines:
+        click.echo(line)
+    problems += len(lines)
+    if problems:
+        click.echo(f"verify: {problems} problem(s) in {url}; rerun the stage that built it to rewrite damaged map "
+                   "blocks, or rebuild a group with damaged per-frame arrays (--overwrite)", err=True)
         raise SystemExit(1)
+
+
+def _report_group(url: str, name: str) -> int:
+    """Print what is damaged in one group (or that it is whole); return the number of problems."""
+    from deeplo import store
+
+    try:
+        group = store.stage_group(url, name)
+        damage = sorted([*store.table_damage(group), *store.damaged_frames(url, name)], key=lambda d: (d.frame, d.array))
+    except store.StoreError as error:
+        click.echo(str(error))
+        return 1
+    done = int(group["done"][:].sum()) if not any(d.array == "done" for d in damage) else "?"
+    if not damage:
+        click.echo(f"{url}/{name}: {done} done frames of {group['done'].shape[0]}, every chunk of every array present "
+                   "and intact")
+        return 0
+    click.echo(f"{url}/{name}: {len(damage)} damaged or missing chunk(s) ({done} done frames):")
+    for item in damage:
+        click.echo(f"  {url}/{name}: {item}")
+    return len(damage)

@@ -73,7 +73,7 @@ def test_map_chunks_carry_a_crc32c_checksum_and_the_store_verifies(built):
     for name in store.MAP_ARRAYS:
         assert "crc32c" in [codec.to_dict()["name"] for codec in group[name].compressors]
     result = invoke("verify", "--data", built["url"])
-    assert result.exit_code == 0 and "8 done frames of 8, every map chunk present and intact" in result.output
+    assert result.exit_code == 0 and "8 done frames of 8, every chunk of every array present and intact" in result.output
 
 
 def test_a_deleted_chunk_is_found_by_verify_readers_and_the_rerun(built, damaged_copy, tmp_path):

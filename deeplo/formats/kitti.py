@@ -5,7 +5,10 @@ x, y, z, reflectance), ``sequences/XX/calib.txt`` (``P0``..``P3``, ``Tr``
 velo->cam0), ``sequences/XX/times.txt`` and ``poses/XX.txt`` (camera-0 poses,
 12 numbers a line, only for sequences 00-10). Scan ``NNNNNN.bin`` belongs to line
 NNNNNN of ``times.txt`` and of the poses file, so a folder may hold any subset.
-Every reader raises `KittiFormatError` naming the file (and line) on bad input.
+Every reader raises `KittiFormatError` naming the file (and line) on bad input: numbers that are not
+finite, a pose or ``Tr`` whose rotation is not orthonormal with determinant +1 (to
+`deeplo.formats.checks.ROTATION_TOLERANCE`), timestamps that do not strictly increase, a scan not
+named by six digits.
 """
 
 from __future__ import annotations
@@ -14,6 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from deeplo.formats.checks import first_not_increasing, rotation_problem
 
 POINT_BYTES = 16
 
@@ -78,7 +83,7 @@ def correct_elevation(points: np.ndarray, degrees: float = ELEVATION_CORRECTION_
 
 
 def read_calib(path: Path) -> dict[str, list[float]]:
-    """Read ``calib.txt`` into ``{key: numbers}``; ``Tr`` must be there with 12 numbers."""
+    """Read ``calib.txt`` into ``{key: numbers}``: finite numbers, and ``Tr`` there with 12 numbers, a rigid motion."""
     if not path.is_file():
         raise KittiFormatError(f"{path}: calibration file not found")
     calib: dict[str, list[float]] = {}
@@ -92,10 +97,15 @@ def read_calib(path: Path) -> dict[str, list[float]]:
             raise KittiFormatError(f"{path}:{number}: expected 'KEY: numbers', got {line[:60]!r}") from None
         if not sep:
             raise KittiFormatError(f"{path}:{number}: expected 'KEY: numbers', got {line[:60]!r}")
+        if not np.isfinite(calib[key.strip()]).all():
+            raise KittiFormatError(f"{path}:{number}: non-finite number (nan or inf) in {key.strip()!r}")
     if "Tr" not in calib:
         raise KittiFormatError(f"{path}: no 'Tr' (Velodyne to camera-0) line")
     if len(calib["Tr"]) != 12:
         raise KittiFormatError(f"{path}: 'Tr' has {len(calib['Tr'])} numbers, expected 12")
+    problem = rotation_problem(np.reshape(calib["Tr"], (3, 4))[:, :3])
+    if problem:
+        raise KittiFormatError(f"{path}: 'Tr' (Velodyne to camera 0) is no rigid motion: its {problem}")
     return calib
 
 
@@ -107,19 +117,26 @@ def calibration_tr(calib: dict[str, list[float]]) -> np.ndarray:
 
 
 def read_times(path: Path) -> np.ndarray:
-    """Read ``times.txt`` (one float of seconds a line)."""
+    """Read ``times.txt`` (one float of seconds a line, finite and strictly increasing)."""
     if not path.is_file():
         raise KittiFormatError(f"{path}: times file not found")
-    lines = path.read_text().split("\n")
-    times = []
-    for number, line in enumerate(lines, start=1):
+    times, numbers = [], []
+    for number, line in enumerate(path.read_text().split("\n"), start=1):
         if not line.strip():
             continue
         try:
             times.append(float(line))
         except ValueError:
             raise KittiFormatError(f"{path}:{number}: expected one number, got {line[:60]!r}") from None
-    return np.asarray(times)
+        if not np.isfinite(times[-1]):
+            raise KittiFormatError(f"{path}:{number}: timestamp {line.strip()!r} is not finite")
+        numbers.append(number)
+    times = np.asarray(times)
+    late = first_not_increasing(times)
+    if late is not None:
+        raise KittiFormatError(f"{path}:{numbers[late]}: timestamp {times[late]!r} is not after the previous line's "
+                               f"{times[late - 1]!r} (times must strictly increase)")
+    return times
 
 
 def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -150,6 +167,9 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             raise KittiFormatError(f"{where}: non-finite number (nan or inf) in {line.strip()[:60]!r}")
         if columns == 13 and not (values[0].is_integer() and values[0] >= 0 and (not rows or values[0] > rows[-1][0])):
             raise KittiFormatError(f"{where}: frame index {fields[0]!r} is not a non-negative integer above the last")
+        problem = rotation_problem(np.reshape(values[-12:], (3, 4))[:, :3])
+        if problem:
+            raise KittiFormatError(f"{where}: pose of frame {int(values[0]) if columns == 13 else len(rows)}: {problem}")
         rows.append(values)
     if not rows:
         raise KittiFormatError(f"{path}: no poses")
@@ -218,8 +238,9 @@ def open_sequence(root: Path, sequence: str) -> KittiSequence:
 
 
 def _scan_index(path: Path) -> int:
-    if not path.stem.isdigit():
-        raise KittiFormatError(f"{path}: scan name is not a frame number NNNNNN.bin")
+    """The frame number of a scan named ``NNNNNN.bin`` (six digits: one name per frame)."""
+    if not (len(path.stem) == 6 and path.stem.isdigit()):
+        raise KittiFormatError(f"{path}: scan name is not a six-digit frame number NNNNNN.bin")
     return int(path.stem)
 
 

@@ -53,6 +53,8 @@ def ingest(url: str, layout: GroupLayout, groups: list[IngestGroup], block: Call
     """
     try:
         store.check_writable(url)
+        for group in groups:
+            store.check_group_name(url, group.name)
     except store.StoreError as error:
         raise IngestError(str(error)) from None
     with lock.group_locks(url, [group.name for group in groups], notice):

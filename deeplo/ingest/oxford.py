@@ -61,6 +61,9 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
 
     ``traversal_type`` (the paper's Long / Alternate / Short) is recorded in the group's attributes.
     """
+    if Path(name).name != name or name in (".", ".."):
+        raise ValueError(f"{root}: traversal {name!r} is not a folder name: traversals are folders of --root itself, "
+                         "never paths outside it")
     path = root / name
     if not path.is_dir():
         raise ValueError(f"{path}: traversal folder not found")

@@ -11,9 +11,12 @@ millisecond). Workers write blocks of ``frames_per_block`` frames; with
 is either fully written and marked, or rewritten on the next run. ``occupied`` (N,) int32
 counts each frame's filled pixels, so empty and near-empty frames are known.
 
-Integrity is checked, not assumed: map chunks end in a crc32c checksum (zarr v3's
-``crc32c`` codec), every map chunk of a done frame is written (zeros too), and
-`damaged_frames` finds done frames whose chunks are missing or do not decode. The group
+Integrity is checked, not assumed: every chunk of every array ends in a crc32c checksum (zarr
+v3's ``crc32c`` codec; the per-frame arrays of older groups have none), every map chunk
+of a done frame is written (zeros too), and so is every chunk of ``pose``, ``timestamp`` and
+``source_index``; `damaged_frames` finds done frames whose map chunks are missing or do not decode,
+`table_damage` the same of the per-frame arrays, `summary_damage` summary metadata that differ
+from the nodes, `foreign_entries` what a store's folder holds besides its groups. The group
 records a digest of the raw inputs it was built from (``inputs``), so a changed input is noticed.
 
 The parts: `layout` (arrays, codecs, errors), `access` (opening by path or fsspec URL), `lifecycle` (create or
@@ -24,27 +27,30 @@ stores) and `fast` (the zarrs switch).
 from __future__ import annotations
 
 from deeplo.store.layout import (
-    DAMAGED, GROUP_ARRAYS, LOSSLESS_LIMIT, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, PARAMETER_KEYS,
-    SPARSE_SHARE, Damage, DamagedChunk, FrameTable, GroupLayout, MapCodec, StoreError, StoreMismatchError, jsonable,
+    BLOCK_ARRAYS, DAMAGED, GROUP_ARRAYS, LOSSLESS_LIMIT, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, PARAMETER_KEYS,
+    SPARSE_SHARE, TABLE_ARRAYS, Damage, DamagedChunk, FrameTable, GroupLayout, MapCodec, StoreError, StoreMismatchError, jsonable,
     read_layout, source_digest,
 )
 from deeplo.store.access import (
-    EXTRAS, check_group, check_scheme, check_writable, open_group, open_store, partial_group, stage_group,
-    stored_bytes, use_storage_options,
+    EXTRAS, check_group, check_group_name, check_outside_stores, check_scheme, check_writable, enclosing_store,
+    open_group, open_store, partial_group, stage_group, stored_bytes, use_storage_options,
 )
 from deeplo.store.fast import FAST_PIPELINE, fast_codecs
 from deeplo.store.lifecycle import finalize, input_digest, pending_blocks, prepare_group, write_block
 from deeplo.store.integrity import (
-    chunk_error, damage_text, damaged_frames, decode_problem, missing_chunks, read_frame, sparse, sparse_frames,
+    chunk_error, damage_text, damaged_frames, decode_problem, foreign_entries, missing_chunks, read_checked, read_frame,
+    sparse, sparse_frames, summary_damage, table_damage,
 )
 from deeplo.store.chunks import SHUFFLES, FrameChunks
 
 __all__ = [
-    "DAMAGED", "Damage", "DamagedChunk", "EXTRAS", "FAST_PIPELINE", "FrameChunks", "FrameTable", "GROUP_ARRAYS",
-    "GroupLayout", "LOSSLESS_LIMIT", "MAP_ARRAYS", "MARKER_KEYS", "MAX_FRAMES", "MAX_PIXELS", "MapCodec",
-    "PARAMETER_KEYS", "SHUFFLES", "SPARSE_SHARE", "StoreError", "StoreMismatchError", "check_group", "check_scheme",
-    "check_writable", "chunk_error", "damage_text", "damaged_frames", "decode_problem", "fast_codecs", "finalize",
-    "input_digest", "jsonable", "missing_chunks", "open_group", "open_store", "partial_group", "pending_blocks",
-    "prepare_group", "read_frame", "read_layout", "source_digest", "sparse", "sparse_frames", "stage_group",
-    "stored_bytes", "use_storage_options", "write_block",
+    "BLOCK_ARRAYS", "DAMAGED", "EXTRAS", "FAST_PIPELINE", "GROUP_ARRAYS", "LOSSLESS_LIMIT", "MAP_ARRAYS",
+    "MARKER_KEYS", "MAX_FRAMES", "MAX_PIXELS", "PARAMETER_KEYS", "SHUFFLES", "SPARSE_SHARE", "TABLE_ARRAYS",
+    "Damage", "DamagedChunk", "FrameChunks", "FrameTable", "GroupLayout", "MapCodec", "StoreError",
+    "StoreMismatchError", "check_group", "check_group_name", "check_outside_stores", "check_scheme",
+    "check_writable", "chunk_error", "damage_text", "damaged_frames", "decode_problem", "enclosing_store",
+    "fast_codecs", "finalize", "foreign_entries", "input_digest", "jsonable", "missing_chunks", "open_group",
+    "open_store", "partial_group", "pending_blocks", "prepare_group", "read_checked", "read_frame", "read_layout",
+    "source_digest", "sparse", "sparse_frames", "stage_group", "stored_bytes", "summary_damage", "table_damage",
+    "use_storage_options", "write_block",
 ]

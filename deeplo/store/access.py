@@ -2,15 +2,17 @@
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import warnings
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 import fsspec
 import zarr
+from zarr.core.sync import sync
 
 from deeplo.store.layout import DAMAGED, GROUP_ARRAYS, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, StoreError
 
@@ -18,11 +20,44 @@ from deeplo.store.layout import DAMAGED, GROUP_ARRAYS, MAP_ARRAYS, MARKER_KEYS, 
 # with zarr-python (the only reader deeplo needs), which warns about them on every open.
 warnings.filterwarnings("ignore", message="Numcodecs codecs are not in the Zarr version 3 specification")
 warnings.filterwarnings("ignore", message="Consolidated metadata is currently not part in the Zarr format 3")
-warnings.filterwarnings("ignore", message=r"Object at .*\.lock is not recognized")  # writers' locks (`deeplo.lock`)
+# writers' locks (`deeplo.lock`); anything else a store's folder should not hold, `pipe verify` names
+warnings.filterwarnings("ignore", message=r"Object at .* is not recognized")
 
 EXTRAS = {"s3": "s3", "gs": "gcs", "gcs": "gcs", "az": "azure", "abfs": "azure"}  # URL scheme -> fsspec package hint
 
 
+Function = TypeVar("Function", bound=Callable)
+METADATA_DAMAGE = (json.JSONDecodeError, UnicodeDecodeError)  # what zarr raises on reading a zarr.json that is no JSON
+
+
+def damaged_metadata_file(url: str) -> str:
+    """The first ``zarr.json`` of a local store (root, groups, arrays) that is no JSON; for object stores, the store."""
+    local = url.removeprefix("file://")
+    if "://" in local:
+        return f"{url} (one of its zarr.json files)"
+    root = Path(local)
+    for path in [root / "zarr.json", *sorted(root.glob("*/zarr.json")), *sorted(root.glob("*/*/zarr.json"))]:
+        try:
+            json.loads(path.read_bytes())
+        except (*METADATA_DAMAGE, OSError):
+            return str(path)
+    return f"{url} (one of its zarr.json files)"
+
+
+def names_damaged_metadata(function: Function) -> Function:
+    """``function(url, ...)`` with a metadata file that is no JSON raised as a `StoreError` naming the file."""
+
+    @functools.wraps(function)
+    def wrapper(url: str, *args, **kwargs):
+        try:
+            return function(url, *args, **kwargs)
+        except METADATA_DAMAGE as error:
+            raise StoreError(f"{damaged_metadata_file(url)}: damaged metadata file (not JSON: {error}); {DAMAGED}") from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+@names_damaged_metadata
 def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Group:
     """Open a store root by path or fsspec URL; `StoreError` when there is none to read or its scheme's package is missing.
 
@@ -34,6 +69,8 @@ def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Gro
     try:
         return zarr.open_group(local, mode=mode, use_consolidated=None if consolidated else False)
     except (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError):
+        if "://" not in local and (Path(local) / "zarr.json").is_file():
+            raise StoreError(f"{damaged_metadata_file(url)}: damaged metadata file (zarr cannot read it); {DAMAGED}") from None
         raise StoreError(f"{url}: no zarr store there") from None
 
 
@@ -52,7 +89,7 @@ def check_writable(url: str) -> None:
     """Refuse an output store path that cannot become a store: one line naming the path and why.
 
     A `StoreError`. Local paths only (an object store answers for itself): not a file, not a non-empty folder
-    that is no zarr store, not under a file, and in a folder this user may write.
+    that is no zarr store, not inside another store, not under a file, and in a folder this user may write.
     """
     check_scheme(url)
     if "://" in url.removeprefix("file://"):
@@ -60,6 +97,9 @@ def check_writable(url: str) -> None:
     path = Path(url.removeprefix("file://"))
     if path.is_file():
         raise StoreError(f"{path}: is a file, not a store folder")
+    holder = enclosing_store(path.parent)
+    if holder is not None:
+        raise StoreError(f"{path}: lies inside the store {holder}; a store's folder holds its groups alone")
     if path.is_dir():
         if not (path / "zarr.json").is_file() and any(p.suffix != ".lock" for p in path.iterdir()):  # a lock: a first run cut short
             raise StoreError(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
@@ -73,6 +113,27 @@ def check_writable(url: str) -> None:
         raise StoreError(f"{path}: cannot be created, no permission to write in {parent}")
 
 
+def check_group_name(url: str, name: str) -> None:
+    """`StoreError` unless ``name`` is one folder name (a group is a folder of its store, never a path beside or above it)."""
+    if not name or Path(name).name != name or "\\" in name or name.startswith(".") or name.endswith(".lock"):
+        raise StoreError(f"{url}: {name!r} is no group name (one folder name, not starting with a dot)")
+
+
+def enclosing_store(path: Path) -> Path | None:
+    """The zarr store (a folder with a ``zarr.json``) that ``path`` is, or lies inside, nearest first; None outside any."""
+    path = Path(path).absolute()
+    return next((folder for folder in (path, *path.parents) if (folder / "zarr.json").is_file()), None)
+
+
+def check_outside_stores(path: Path) -> None:
+    """`StoreError` when the output folder ``path`` is a store or lies inside one (a store's folder holds its groups
+    alone, and rebuilding a group removes its folder)."""
+    holder = enclosing_store(path)
+    if holder is not None:
+        where = "is the store" if holder == Path(path).absolute() else f"lies inside the store {holder}"
+        raise StoreError(f"{path}: {where}; write outputs outside stores (a store's folder holds its groups alone)")
+
+
 def use_storage_options(options: Mapping[str, Any], protocol: str = "s3") -> None:
     """Keyword arguments for the file system of ``protocol:// `` stores (s3fs: endpoint_url, key, secret, anon, ...),
     for this process and the processes it starts (Dask's local workers, DataLoader workers: through ``FSSPEC_S3``)."""
@@ -81,15 +142,20 @@ def use_storage_options(options: Mapping[str, Any], protocol: str = "s3") -> Non
     os.environ[f"FSSPEC_{protocol.upper()}"] = json.dumps(merged)
 
 
+@names_damaged_metadata
 def open_group(url: str, group: str) -> zarr.Group:
-    """Open one group of a store for reading; `StoreError` naming the store when it is not there, or when it is not
-    the group deeplo writes (`check_group`)."""
+    """Open one group of a store for reading; `StoreError` naming the store when it is not there, when the store's
+    summary metadata list a group that is gone, or when it is not the group deeplo writes (`check_group`)."""
     root = open_store(url)
     if group not in root:
         raise StoreError(f"{url}: no group {group!r} (has {sorted(root.group_keys())})")
+    if not sync(root.store.exists(f"{root.path + '/' if root.path else ''}{group}/zarr.json")):
+        raise StoreError(f"{url}/{group}: the store's summary metadata list this group, but its zarr.json is gone "
+                         f"(pipe verify lists what else differs); {DAMAGED}")
     return check_group(url, group, root[group])
 
 
+@names_damaged_metadata
 def stage_group(url: str, group: str) -> zarr.Group:
     """A group as a running stage reads it (no consolidated metadata), checked (`check_group`)."""
     root = open_store(url, consolidated=False)

@@ -1,15 +1,21 @@
-"""Integrity: done frames whose map chunks are missing or do not decode, found and named."""
+"""Integrity: chunks of any array of a group that are missing or do not decode, summary metadata that differ from
+the nodes they summarise, and entries of a store's folder that are none of its own, found and named."""
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-from deeplo.store.access import open_group, stage_group
-from deeplo.store.layout import MAP_ARRAYS, SPARSE_SHARE, Damage, StoreError
+from deeplo.store.access import open_group, open_store, stage_group
+from deeplo.store.layout import (BLOCK_ARRAYS, MAP_ARRAYS, SPARSE_SHARE, TABLE_ARRAYS, Damage, StoreError,
+                                 source_digest)
+
+REBUILD = "rebuild the group (--overwrite)"
+
 
 def sparse(occupied: np.ndarray, pixels: int) -> np.ndarray:
     """Which frames are empty or near-empty: fewer filled pixels than `SPARSE_SHARE` of the image's ``pixels``."""
@@ -42,6 +48,86 @@ def _chunk_key(array: zarr.Array, frame: int) -> str:
 def _chunk_present(array: zarr.Array, frame: int) -> bool:
     store, path = array.store_path.store, array.store_path.path
     return sync(store.exists(f"{path}/{_chunk_key(array, frame)}"))
+
+
+def table_damage(group: zarr.Group) -> list[Damage]:
+    """Chunks of the per-frame arrays (`TABLE_ARRAYS`, `BLOCK_ARRAYS`) that are missing where they must exist or do not
+    decode, and source indices that differ from the digest the group records."""
+    damage = _chunk_damage(group["done"], lambda start, stop: False)  # a missing chunk of done: frames not done yet
+    done = np.zeros(group["done"].shape[0], bool) if damage else group["done"][:]
+    for name in TABLE_ARRAYS:
+        damage += _chunk_damage(group[name], lambda start, stop: True)
+    if "occupied" in group:
+        damage += _chunk_damage(group["occupied"], lambda start, stop: bool(done[start:stop].any()))
+    if not any(d.array == "source_index" for d in damage) and "source_index_digest" in group.attrs:
+        if source_digest(group["source_index"][:]) != group.attrs["source_index_digest"]:
+            damage.append(Damage(0, "source_index", "values differ from the digest the group records",
+                                 group["source_index"].shape[0] - 1))
+    return sorted(damage, key=lambda d: (d.frame, d.array))
+
+
+def read_checked(url: str, group: str, node: zarr.Group, name: str) -> np.ndarray:
+    """The whole per-frame array ``name`` of a group; `StoreError` naming the array and frames of a chunk that is
+    missing or does not decode (zarr would read a missing one as its fill value)."""
+    array = node[name]
+    damage = _chunk_damage(array, lambda start, stop: name != "done")
+    if damage:
+        raise StoreError(f"{url}/{group}: {damage[0]}; {REBUILD}")
+    return array[:]
+
+
+def _chunk_damage(array: zarr.Array, required: Callable[[int, int], bool]) -> list[Damage]:
+    """The chunks of a per-frame array that are missing though ``required(start, stop)`` for their frames, or that
+    do not decode."""
+    step, present, damage = (array.shards or array.chunks)[0], _chunk_keys(array), []
+    for start in range(0, array.shape[0], step):
+        stop = min(start + step, array.shape[0])
+        key = array.metadata.encode_chunk_key((start // step, *[0] * (array.ndim - 1)))
+        if key not in present:
+            if required(start, stop):
+                damage.append(Damage(start, array.basename, "chunk missing (zarr would read its fill value)", stop - 1))
+        elif problem := decode_problem(array, slice(start, stop)):
+            damage.append(Damage(start, array.basename, problem, stop - 1))
+    return damage
+
+
+def summary_damage(url: str) -> list[str]:
+    """Where the store's summary (consolidated) metadata in its root ``zarr.json`` differ from the nodes' own metadata."""
+    summary = open_store(url).metadata.consolidated_metadata
+    if summary is None:
+        return ["the root zarr.json holds no summary (consolidated) metadata"]
+    listed = summary.flattened_metadata
+    actual = {path: node.metadata for path, node in open_store(url, consolidated=False).members(max_depth=None)}
+    problems = [f"{path} is listed but not in the store" for path in sorted(set(listed) - set(actual))]
+    problems += [f"{path} is not listed" for path in sorted(set(actual) - set(listed))]
+    problems += [f"{path} is listed with other metadata than its zarr.json" for path in sorted(set(listed) & set(actual))
+                 if _comparable(listed[path]) != _comparable(actual[path])]
+    return [f"summary metadata: {problem}" for problem in problems]
+
+
+def _comparable(metadata) -> dict:
+    """Metadata as compared with their summary: all of an array's, a group's attributes."""
+    as_dict = metadata.to_dict()
+    return as_dict if as_dict.get("node_type") == "array" else as_dict.get("attributes", {})
+
+
+def foreign_entries(url: str) -> list[str]:
+    """Files and folders in a local store's folder that are none of its own (its groups, ``zarr.json``, writers'
+    locks) or in a group's folder that are none of its arrays; none for object stores."""
+    local = url.removeprefix("file://")
+    if "://" in local:
+        return []
+    root = Path(local)
+    foreign = []
+    for entry in sorted(root.iterdir()):
+        if entry.name == "zarr.json" or entry.suffix == ".lock" and entry.is_file():
+            continue
+        if not (entry.is_dir() and (entry / "zarr.json").is_file()):
+            foreign.append(str(entry))
+            continue
+        foreign += [str(item) for item in sorted(entry.iterdir())
+                    if item.name != "zarr.json" and not (item.is_dir() and (item / "zarr.json").is_file())]
+    return foreign
 
 
 def damaged_frames(url: str, group: str) -> list[Damage]:

@@ -25,6 +25,10 @@ MARKER_KEYS = (*PARAMETER_KEYS, "deeplo_version")  # written last when a group i
 
 GROUP_ARRAYS = (*MAP_ARRAYS, "pose", "timestamp", "source_index", "done")  # every group has them ("occupied" came later)
 
+TABLE_ARRAYS = ("pose", "timestamp", "source_index")  # written whole when a group is created: every chunk exists
+
+BLOCK_ARRAYS = ("occupied", "done")  # written with each block of maps: a chunk exists once its block is done
+
 MAX_FRAMES = 10_000_000  # frames of one group: 11 days of scans at 10 Hz; store metadata claiming more are damaged
 
 MAX_PIXELS = 1 << 24  # pixels of one map (KITTI's: 52 x 720)
@@ -46,14 +50,16 @@ class StoreMismatchError(ValueError):
 
 @dataclass(frozen=True)
 class Damage:
-    """A done frame whose map chunk is missing or does not decode."""
+    """A chunk of an array that is missing or does not decode: the frame it holds (or frames ``frame..last``)."""
 
     frame: int
     array: str
     problem: str
+    last: int | None = None  # the chunk's last frame, where it holds several
 
     def __str__(self) -> str:
-        return f"frame {self.frame} {self.array}: {self.problem}"
+        frames = f"frames {self.frame}-{self.last}" if self.last is not None and self.last > self.frame else f"frame {self.frame}"
+        return f"{frames} {self.array}: {self.problem}"
 
 
 class DamagedChunk(StoreError):

@@ -12,13 +12,15 @@ from typing import Any
 
 import numpy as np
 import zarr
+from zarr.codecs import Crc32cCodec, ZstdCodec
 
 import deeplo
-from deeplo.store.access import check_group, open_store, partial_group, stage_group
+from deeplo.store.access import check_group, names_damaged_metadata, open_store, partial_group, stage_group
 from deeplo.store.chunks import FrameChunks
 from deeplo.store.layout import (MAP_ARRAYS, PARAMETER_KEYS, Damage, FrameTable, GroupLayout, MapCodec, StoreError,
                                  StoreMismatchError, jsonable)
 
+@names_damaged_metadata
 def prepare_group(
     url: str,
     group: str,
@@ -62,8 +64,7 @@ def prepare_group(
     if group in root and isinstance(root.store, zarr.storage.LocalStore):  # zarr deletes file by file: 1 ms a chunk
         shutil.rmtree(Path(root.store.root) / root.path / group)
     target = root.create_group(group, overwrite=True)
-    n = len(frames)
-    block = layout.frames_per_block
+    n, block = len(frames), layout.frames_per_block
     height, width = layout.projection.height, layout.projection.width
     for name in MAP_ARRAYS:
         target.create_array(
@@ -76,14 +77,24 @@ def prepare_group(
             dimension_names=("frame", "xyz", "row", "column"),
             **layout.codec.zarr_codecs(name),
         )
-    target.create_array("pose", data=np.asarray(frames.pose, dtype=np.float64), chunks=(max(n, 1), 4, 4))
-    target.create_array("timestamp", data=np.asarray(frames.timestamp, dtype=np.float64), chunks=(max(n, 1),))
-    target.create_array("source_index", data=np.asarray(frames.source_index, dtype=np.int64), chunks=(max(n, 1),))
-    target.create_array("occupied", shape=(n,), dtype="int32", chunks=(block,), fill_value=0)
-    target.create_array("done", shape=(n,), dtype="bool", chunks=(block,), fill_value=False)
+    _create_frame_arrays(target, frames, block)
     # the attributes last: a group that has them is complete (`partial_group`), so a creation cut short is redone
     target.attrs.update({**attributes, **wanted, "inputs": dict(inputs or {}), "deeplo_version": deeplo.__version__})
     return True
+
+
+def _create_frame_arrays(target: zarr.Group, frames: FrameTable, block: int) -> None:
+    """The per-frame arrays of a new group, every chunk ending in its crc32c: the table written whole (every chunk,
+    fill values too, so that a missing one is damage), ``occupied`` and ``done`` for the blocks to write."""
+    n, checked = len(frames), [ZstdCodec(level=0), Crc32cCodec()]
+    with zarr.config.set({"array.write_empty_chunks": True}):
+        target.create_array("pose", data=np.asarray(frames.pose, dtype=np.float64), chunks=(max(n, 1), 4, 4),
+                            compressors=checked)
+        for name, dtype in (("timestamp", np.float64), ("source_index", np.int64)):
+            target.create_array(name, data=np.asarray(getattr(frames, name), dtype=dtype), chunks=(max(n, 1),),
+                                compressors=checked)
+    target.create_array("occupied", shape=(n,), dtype="int32", chunks=(block,), fill_value=0, compressors=checked)
+    target.create_array("done", shape=(n,), dtype="bool", chunks=(block,), fill_value=False, compressors=checked)
 
 
 def input_digest(files: Mapping[str, Path | None], scans: Mapping[str, Sequence[Path]]) -> dict[str, str]:
