@@ -3,18 +3,22 @@
 A checkpoint is a dict: the network's weights (``model``) and architecture, the loss weights,
 the optimiser and RNG states and the position of its run (for ``resume``), the run's config,
 the projection and normal parameters of its training maps and each training group's
-fingerprint. ``load_checkpoint`` reads one (``weights_only``) and checks its weights fit,
+fingerprint, and the digest of its tensors (`tensor_digest`, written by ``save`` and
+`deeplo.weights.export_weights`). ``load_checkpoint`` reads one (``weights_only``), refuses one whose
+tensors no longer match its digest or whose weights are not finite, and checks its weights fit;
 ``build_model`` / ``load_model`` make its network, ``check_maps`` refuses maps made with other
 parameters, ``save`` writes one whole or not at all.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 import pickle
 import shutil
 import warnings
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,14 +42,11 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     learning) settings that hold no weights, such as ``wrap``, may differ. A file that is not
     a deeplo checkpoint (empty, truncated, corrupt, foreign) is a one-line ValueError.
     """
-    if not Path(path).is_file():
-        raise FileNotFoundError(f"{path}: no checkpoint there")
-    checkpoint = _read_checkpoint(Path(path))
-    if not isinstance(checkpoint, dict):
-        raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
+    checkpoint = read_verified(Path(path))
     missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
     if missing:
         raise ValueError(f"{path}: not a deeplo checkpoint (missing {missing})")
+    _check_finite(path, checkpoint["model"])
     try:
         trained = ModelConfig.recorded(checkpoint["architecture"]).as_dict()
     except (TypeError, ValueError) as error:
@@ -63,6 +64,59 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
             f"missing {absent[:5]}, unexpected {unexpected[:5]}, wrong shape {wrong[:5]}"
         )
     return checkpoint
+
+
+DIGEST = "tensor_digest"  # the checkpoint key of `tensor_digest`
+
+
+def read_verified(path: Path) -> dict[str, Any]:
+    """A checkpoint dict whose tensors match the digest it records (checkpoints written before digests have none);
+    a file that is no such dict, or whose tensors changed since it was written, is a one-line ValueError naming it."""
+    if not Path(path).is_file():
+        raise FileNotFoundError(f"{path}: no checkpoint there")
+    checkpoint = _read_checkpoint(Path(path))
+    if not isinstance(checkpoint, dict):
+        raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
+    if DIGEST in checkpoint and checkpoint[DIGEST] != tensor_digest(checkpoint):
+        raise ValueError(f"{path}: its tensors differ from the digest it was written with (the file was changed or "
+                         "damaged on disk); use another copy of it")
+    return checkpoint
+
+
+def tensor_digest(state: dict[str, Any]) -> str:
+    """The sha256 of every tensor of a checkpoint dict (its key path, dtype, shape and bytes), `DIGEST` left out."""
+    hasher = hashlib.sha256()
+    for name, tensor in _tensors({key: value for key, value in state.items() if key != DIGEST}):
+        flat = tensor.detach().cpu().contiguous().reshape(-1)
+        hasher.update(f"{name} {flat.dtype} {tuple(tensor.shape)}".encode())
+        hasher.update(flat.view(torch.uint8).numpy())
+    return hasher.hexdigest()
+
+
+def with_digest(state: dict[str, Any]) -> dict[str, Any]:
+    """The checkpoint dict with the digest of its tensors (`tensor_digest`)."""
+    return {**state, DIGEST: tensor_digest(state)}
+
+
+def _tensors(value: Any, name: str = "") -> Iterator[tuple[str, Tensor]]:
+    """The tensors of a nested checkpoint dict with their key paths, in a fixed order."""
+    if isinstance(value, Tensor):
+        yield name, value
+    elif isinstance(value, dict):
+        for key in sorted(value, key=str):
+            yield from _tensors(value[key], f"{name}/{key}")
+    elif isinstance(value, list | tuple):
+        for index, item in enumerate(value):
+            yield from _tensors(item, f"{name}/{index}")
+
+
+def _check_finite(path: Path, weights: dict[str, Any]) -> None:
+    """Refuse weights with a NaN or an infinity, naming the first few tensors that hold one."""
+    bad = [name for name, tensor in weights.items()
+           if isinstance(tensor, Tensor) and tensor.is_floating_point() and not torch.isfinite(tensor).all()]
+    if bad:
+        raise ValueError(f"{path}: weights not finite (NaN or infinity) in {', '.join(bad[:3])}"
+                         f"{f' and {len(bad) - 3} more' if len(bad) > 3 else ''}; use another checkpoint")
 
 
 def _read_checkpoint(path: Path) -> Any:
@@ -150,12 +204,13 @@ def training_state(model, balance, optimizer, generator, position: dict, config:
 
 
 def save(state: dict[str, Any], path: Path) -> None:
-    """Write the checkpoint under a temporary name, then rename it into place; one that does not fit is an `OSError`
-    giving the space it needs (the old checkpoint stays until the new one is whole)."""
+    """Write the checkpoint with the digest of its tensors (`with_digest`) under a temporary name, then rename it into
+    place; one that does not fit is an `OSError` giving the space it needs (the old checkpoint stays until the new one
+    is whole)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     partial = path.with_suffix(".partial")
     try:
-        torch.save(state, partial)
+        torch.save(with_digest(state), partial)
     except (RuntimeError, OSError) as error:
         partial.unlink(missing_ok=True)
         needed, free = _tensor_bytes(state), shutil.disk_usage(path.parent).free

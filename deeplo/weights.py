@@ -27,10 +27,13 @@ def resolve_checkpoint(checkpoint: str | Path) -> Path:
 
 def export_weights(checkpoint: Path, out: Path) -> Path:
     """``checkpoint`` without its optimiser and random-number states (what resuming needs, inference and
-    ``--init-from`` do not): about a third of the size. Writes ``out`` and returns it."""
+    ``--init-from`` do not): about a third of the size, with the digest of the tensors it keeps. The source is
+    checked against its own digest first. Writes ``out`` and returns it."""
     import torch
 
-    state = torch.load(checkpoint, map_location="cpu", weights_only=True)
+    from deeplo.checkpoint import read_verified, with_digest
+
+    state = read_verified(checkpoint)
     out.parent.mkdir(parents=True, exist_ok=True)
-    torch.save({key: value for key, value in state.items() if key not in ("optimizer", "rng")}, out)
+    torch.save(with_digest({key: value for key, value in state.items() if key not in ("optimizer", "rng")}), out)
     return out
