@@ -8,20 +8,25 @@
 The protocol of `benchmarks/learn.py` (its drives, store and training command): per seed S, generated drives 00
 (seed S, 600 frames) and 01 (seed S+1, 300 frames, held out); every row trains on 00 with ``pipe train --seed 1
 --batch-size 8 --device cpu --max-steps STEPS`` in each mode and is scored on 01 alone: the mean per-pair
-translation and rotation error and their ratios to the better of the identity and the constant velocity of 01.
-Nothing is chosen here: the default seeds (61, 71, 81) are none of those the recipes were tuned on.
+translation and rotation error, and the same for the row's network untrained (``--max-steps 0``, the same
+initialisation). Ratios: to the better of the identity and the constant velocity of 01, to the alignment alone
+(no network) and to the row's untrained network. Nothing is chosen here: the default seeds (61, 71, 81) are none of
+those the recipes were tuned on.
 
 Rows (``--form add``): ``paper`` (``--recipe paper``), ``paper + CHANGE`` for each of `CHANGES` (its flags over
 the paper recipe, in the modes where it changes anything) and ``quick`` (deeplo's recipe at this budget, every
-change on). ``--form remove``: ``quick``, ``quick - CHANGE`` for each, and ``paper``. ``--rows`` runs only the
-named rows. The table gives each row's mean and sample standard deviation of the ratios over the seeds;
-``OUT/ablate.json`` is rewritten after every run, so a stopped run keeps what it measured.
+change on). ``--form remove``: ``quick``, ``quick - REMOVAL`` for each of `REMOVALS` (deeplo's changes in groups:
+the alignment, the extra inputs, the split heads, mirroring with frame skipping, the truncated ICP mean), and
+``paper``. ``--rows`` runs only the named rows. Runs go row by row, each over every mode and seed, so a stopped run
+has the first rows complete; ``OUT/ablate.json`` is rewritten after every run and a rerun with the same ``--out``
+skips what it holds. The stores stay in ``OUT/seed_S``. The table gives each row's mean and sample standard
+deviation over the seeds.
 """
 
 from __future__ import annotations
 
 import json
-import tempfile
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,7 +35,7 @@ import click
 import numpy as np
 import torch
 
-from learn import HELD_OUT, baselines, learning_curve, make_store  # benchmarks/learn.py, next to this file
+from learn import HELD_OUT, controls, learning_curve, make_store, ratios  # benchmarks/learn.py, next to this file
 
 MODES = ("sup", "uns")
 
@@ -63,23 +68,35 @@ CHANGES = (
 )
 
 
+REMOVALS = (
+    Change("alignment", (), ("--no-align", "--no-align-level")),
+    Change("extra inputs", (), ("--no-validity", "--no-difference")),  # the column matches stay: the alignment reads them
+    Change("split heads", (), ("--heads", "shared")),
+    Change("mirroring and frame skipping", (), ("--no-mirror", "--skip", "1")),
+    Change("truncated ICP mean", (), ("--no-icp-truncate",)),  # quick sup trains on the ICP loss too (--geometry)
+)
+
+
 def rows(form: str, mode: str) -> list[tuple[str, str, tuple[str, ...]]]:
     """``(row, recipe, flags)`` of the ablation's rows in ``mode``."""
     if form == "add":
         changed = [(f"paper + {c.name}", "paper", c.on) for c in CHANGES if mode in c.modes]
         return [("paper", "paper", ()), *changed, ("quick", "quick", ())]
-    changed = [(f"quick - {c.name}", "quick", c.off) for c in CHANGES if mode in c.removal_modes]
+    changed = [(f"quick - {c.name}", "quick", c.off) for c in REMOVALS if mode in c.removal_modes]
     return [("quick", "quick", ()), *changed, ("paper", "paper", ())]
 
 
-def summary(results: list[dict]) -> list[tuple[str, str, int, float, float, float, float]]:
-    """Per (row, mode), in first-measured order: seeds, mean and sample std of the t ratio, then of the r ratio."""
+RATIOS = ("t_ratio", "r_ratio", "t_vs_alignment", "r_vs_alignment", "t_vs_untrained", "r_vs_untrained")
+
+
+def summary(results: list[dict]) -> list[tuple]:
+    """Per (row, mode), in first-measured order: the seeds, then the mean and sample std of each of `RATIOS`."""
     keys = list(dict.fromkeys((r["row"], r["mode"]) for r in results))
     table = []
     for row, mode in keys:
-        ratios = np.array([(r["t_ratio"], r["r_ratio"]) for r in results if (r["row"], r["mode"]) == (row, mode)])
-        spread = ratios.std(axis=0, ddof=1) if len(ratios) > 1 else np.full(2, np.nan)
-        table.append((row, mode, len(ratios), ratios[:, 0].mean(), spread[0], ratios[:, 1].mean(), spread[1]))
+        values = np.array([[r.get(name, np.nan) for name in RATIOS] for r in results if (r["row"], r["mode"]) == (row, mode)])
+        spread = values.std(axis=0, ddof=1) if len(values) > 1 else np.full(len(RATIOS), np.nan)
+        table.append((row, mode, len(values), *(x for pair in zip(values.mean(axis=0), spread) for x in pair)))
     return table
 
 
@@ -92,11 +109,14 @@ def merged(records: list[dict]) -> dict:
 
 
 def print_table(record: dict) -> None:
-    click.echo(f"\nheld-out drive 01 after {record['steps']} steps of batch 8, seeds {record['seeds']}; ratio: mean per-pair error "
-               "over the better of identity and constant velocity; mean +- sample std over seeds")
-    click.echo(f"{'row':34s} {'mode':4s} {'seeds':>5s} {'t ratio':>15s} {'r ratio':>15s}")
-    for row, mode, n, t, t_std, r, r_std in summary(record["results"]):
-        click.echo(f"{row:34s} {mode:4s} {n:5d} {t:8.2f} +- {t_std:4.2f} {r:8.2f} +- {r_std:4.2f}")
+    click.echo(f"\nheld-out drive 01 after {record['steps']} steps of batch 8, seeds {record['seeds']}; mean per-pair error "
+               "over the better of identity and constant velocity (/base), over the alignment alone (/align) and over the "
+               "row's network untrained (/untr); mean +- sample std over seeds")
+    heads = " ".join(f"{name:>13s}" for name in ("t/base", "r/base", "t/align", "r/align", "t/untr", "r/untr"))
+    click.echo(f"{'row':36s} {'mode':4s} {'seeds':>5s} {heads}")
+    for row, mode, n, *values in summary(record["results"]):
+        cells = " ".join(f"{mean:6.2f} +- {std:4.2f}" for mean, std in zip(values[::2], values[1::2]))
+        click.echo(f"{row:36s} {mode:4s} {n:5d} {cells}")
 
 
 @click.command()
@@ -119,27 +139,43 @@ def benchmark(seeds: str, modes: str, steps: int, form: str, only: str, train_fr
         return
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
+    path = out / "ablate.json"
+    budget = {"form": form, "steps": steps, "train_frames": train_frames, "held_out_frames": held_out_frames}
+    record = json.loads(path.read_text()) if path.exists() else {**budget, "seeds": seeds, "results": [], "controls": {}}
+    if {key: record[key] for key in budget} != budget:
+        raise click.ClickException(f"{path} was measured at {({key: record[key] for key in budget})}: use another --out")
+    record["seeds"] = ",".join(dict.fromkeys(record["seeds"].split(",") + seeds.split(",")))
+    done = {(r["seed"], r["mode"], r["row"]) for r in record["results"]}
     wanted = set(only.split(",")) - {""}
-    record = {"form": form, "steps": steps, "seeds": seeds, "train_frames": train_frames, "held_out_frames": held_out_frames,
-              "results": []}
+    stores = {}
     for seed in map(int, seeds.split(",")):
-        with tempfile.TemporaryDirectory() as tmp:
-            work = Path(tmp)
-            url = make_store(work, seed, train_frames, held_out_frames)
-            best = [min(values[i] for values in baselines(url, HELD_OUT).values()) for i in (0, 1)]
-            for mode in modes.split(","):
-                for index, (row, recipe, flags) in enumerate(rows(form, mode)):
-                    if wanted and row not in wanted:
-                        continue
-                    started = time.perf_counter()
-                    final = learning_curve(url, work / f"{mode}_{index}", mode, steps, steps, recipe, flags,
-                                           drives=(("held_out", HELD_OUT),))[-1]
-                    t, r = final["held_out_t"], final["held_out_r"]
-                    record["results"].append({"seed": seed, "mode": mode, "row": row, "recipe": recipe, "flags": list(flags),
-                                              "t": t, "r": r, "t_ratio": t / best[0], "r_ratio": r / best[1]})
-                    (out / "ablate.json").write_text(json.dumps(record, indent=1))
-                    click.echo(f"seed {seed} {mode} {row}: t {t / best[0]:.2f}x, r {r / best[1]:.2f}x "
-                               f"({time.perf_counter() - started:.0f} s)")
+        stores[seed] = make_store(out / f"seed_{seed}", seed, train_frames, held_out_frames)
+        record["controls"].setdefault(str(seed), controls(stores[seed], HELD_OUT))
+        path.write_text(json.dumps(record, indent=1))
+    names = list(dict.fromkeys(row for mode in modes.split(",") for row, _, _ in rows(form, mode)))
+    for row in (name for name in names if not wanted or name in wanted):
+        for mode in modes.split(","):
+            settings = {name: (recipe, flags) for name, recipe, flags in rows(form, mode)}
+            if row not in settings:
+                continue
+            recipe, flags = settings[row]
+            for seed, url in stores.items():
+                if (seed, mode, row) in done:
+                    continue
+                started = time.perf_counter()
+                run = out / f"seed_{seed}" / "runs" / f"{mode}-{row.replace(' ', '_')}"
+                curve = learning_curve(url, run, mode, steps, steps, recipe, flags, drives=(("held_out", HELD_OUT),))
+                t, r = curve[-1]["held_out_t"], curve[-1]["held_out_r"]
+                untrained = (curve[0]["held_out_t"], curve[0]["held_out_r"])
+                x = ratios(t, r, record["controls"][str(seed)], untrained)
+                record["results"].append({"seed": seed, "mode": mode, "row": row, "recipe": recipe, "flags": list(flags),
+                                          "t": t, "r": r, "untrained_t": untrained[0], "untrained_r": untrained[1], **x})
+                path.write_text(json.dumps(record, indent=1))
+                shutil.rmtree(run)  # its checkpoints are not needed again: keep the disk
+                click.echo(f"seed {seed} {mode} {row}: t {x['t_ratio']:.2f}x, r {x['r_ratio']:.2f}x the baseline, "
+                           f"{x['t_vs_alignment']:.2f}x / {x['r_vs_alignment']:.2f}x the alignment, "
+                           f"{x['t_vs_untrained']:.2f}x / {x['r_vs_untrained']:.2f}x untrained "
+                           f"({time.perf_counter() - started:.0f} s)")
     print_table(record)
 
 

@@ -7,17 +7,21 @@ Per seed S, as a user would: ``pipe make-sample --frames 600 --held-out-frames 3
 --data STORE:00 --mode MODE --max-steps N --batch-size 8 --device cpu --seed 1 --recipe R`` (the
 unsupervised run sees no ground truth; nothing is chosen on 01), run in pieces of ``--every``
 steps with ``--resume`` (exact, so the curve is that of one run) to measure the mean per-pair
-error on the training drive and on the held-out drive after each piece. Prints the final table
-next to the identity and the best constant velocity (01's mean ground-truth motion), the ratio to
-the better of the two, and writes ``OUT/learning_curve_S.png``, ``OUT/learn.json`` and the final
-checkpoints ``OUT/<mode>_S.pt``.
+error on the training drive and on the held-out drive after each piece. The curve starts at step 0:
+the network as initialised (``--max-steps 0``), the untrained control.
+
+Next to the trained network, on the same held-out pairs: its untrained control, the alignment alone (the
+``quick`` recipe's `MotionAlignment`, no network), the identity and the best constant velocity (01's mean
+ground-truth motion). Prints each row's error and its ratios to the better of identity and constant velocity,
+to the alignment alone and to the untrained network; writes ``OUT/learning_curve_S.png``, ``OUT/learn.json``
+(after every point) and the final checkpoints ``OUT/<mode>_S.pt``. The stores and runs stay in ``OUT/seed_S``,
+so a stopped run, or one asked for more ``--steps``, resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import json
 import shutil
-import tempfile
 import time
 from pathlib import Path
 
@@ -27,17 +31,18 @@ import torch
 from click.testing import CliRunner
 from matplotlib.figure import Figure
 
-from deeplo.baselines import constant_velocity
+from deeplo.baselines import constant_velocity, motion_alignment
+from deeplo.checkpoint import load_model
 from deeplo.data import FramePairs
 from deeplo.evaluate.plots import save_png
 from deeplo.geometry import euler_from_pose
 from deeplo.infer import predict_motions
-from deeplo.checkpoint import load_model
-from deeplo.validation import pair_metrics
 from deeplo.trajectories import group_poses
+from deeplo.validation import pair_metrics
 from pipelines.cli import main
 
 TRAIN, HELD_OUT = "00", "01"
+CONTROLS = ("identity", "constant velocity", "alignment alone")
 
 
 def pipe(*args: str) -> None:
@@ -47,11 +52,15 @@ def pipe(*args: str) -> None:
 
 
 def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -> str:
-    pipe("make-sample", "--out", work / "sample", "--frames", train_frames, "--held-out-frames", held_out_frames,
-         "--robotcar-length", 0, "--held-out-robotcar-length", 0, "--seed", seed)
-    url = str(work / "kitti.zarr")
-    pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url, "--dask-workers", 2)
-    return url
+    """The store of drives 00 (seed) and 01 (seed + 1) in ``work``; kept there once complete, and reused."""
+    url, complete = work / "kitti.zarr", work / "kitti.complete"
+    if not complete.exists():
+        pipe("make-sample", "--out", work / "sample", "--frames", train_frames, "--held-out-frames", held_out_frames,
+             "--robotcar-length", 0, "--held-out-robotcar-length", 0, "--seed", seed)
+        pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url,
+             "--dask-workers", 2, "--overwrite")
+        complete.write_text(f"{seed} {train_frames} {held_out_frames}\n")
+    return str(url)
 
 
 def errors(url: str, group: str, motions: dict[int, np.ndarray]) -> tuple[float, float]:
@@ -60,10 +69,17 @@ def errors(url: str, group: str, motions: dict[int, np.ndarray]) -> tuple[float,
 
 
 def baselines(url: str, group: str) -> dict[str, tuple[float, float]]:
+    """The identity's and the best constant velocity's mean per-pair errors on ``group``."""
     n = len(FramePairs([(url, group)]))
     steady = constant_velocity(group_poses(url, group))[1]  # the trajectory starts at the identity: pose 1 is the step
     return {"identity": errors(url, group, {i: np.eye(4) for i in range(n)}),
             "constant velocity": errors(url, group, {i: steady for i in range(n)})}
+
+
+def controls(url: str, group: str) -> dict[str, tuple[float, float]]:
+    """`baselines` and the alignment alone (no network), on ``group``."""
+    aligned = predict_motions(motion_alignment(), url, group).motions
+    return {**baselines(url, group), "alignment alone": errors(url, group, dict(enumerate(aligned)))}
 
 
 def model_errors(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
@@ -86,41 +102,79 @@ def motion_gains(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, float
 
 
 def learning_curve(url: str, run: Path, mode: str, steps: int, every: int, recipe: str, flags: tuple[str, ...] = (),
-                   drives: tuple[tuple[str, str], ...] = (("train", TRAIN), ("held_out", HELD_OUT))) -> list[dict[str, float]]:
+                   drives: tuple[tuple[str, str], ...] = (("train", TRAIN), ("held_out", HELD_OUT)),
+                   curve: list[dict[str, float]] | None = None,
+                   on_point=lambda curve: None) -> list[dict[str, float]]:
     """Train ``mode`` (``recipe`` and the extra ``pipe train`` ``flags``) to ``steps`` in pieces of ``every``; the errors
-    on ``drives`` (name, group) after each piece."""
-    curve = []
-    for done in range(every, steps + every, every):
-        done = min(done, steps)
-        resume = ["--resume"] if curve else ["--data", f"{url}:{TRAIN}", "--mode", mode, "--batch-size", 8,
-                                             "--device", "cpu", "--seed", 1, "--recipe", recipe, *flags]
-        pipe("train", "--out", run, "--max-steps", done, "--log-every", 50, *resume)
+    on ``drives`` (name, group) at step 0 (the untrained network) and after each piece. ``curve``: the points a
+    stopped run measured (its run folder kept), continued from there; ``on_point`` is called after each new point."""
+    curve = list(curve or []) if (run / "last.pt").exists() else []  # the points of a run that is still there
+    targets = [0, *range(every, steps, every), steps]
+    for done in targets[len(curve):]:
+        resume = ["--resume"] if (run / "last.pt").exists() and curve else [
+            "--data", f"{url}:{TRAIN}", "--mode", mode, "--batch-size", 8, "--device", "cpu", "--seed", 1,
+            "--recipe", recipe, "--overwrite", *flags]
+        pipe("train", "--out", run, "--max-steps", done, "--log-every", 25, *resume)
         point = {"step": done}
         for name, group in drives:
             point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, run / "last.pt", group)
         curve.append(point)
+        on_point(curve)
         click.echo(f"  {mode} step {done}: " + ", ".join(
-            f"{name.replace('_', ' ')} {point[f'{name}_t']:.3f} m / {point[f'{name}_r']:.3f} deg" for name, _ in drives))
-        if done == steps:
-            break
+            f"{name.replace('_', ' ')} {point[f'{name}_t']:.4f} m / {point[f'{name}_r']:.4f} deg" for name, _ in drives))
     return curve
 
 
 def plot_curves(path: Path, seed: int, curves: dict[str, list[dict]], reference: dict[str, tuple[float, float]]) -> Path:
-    figure = Figure(figsize=(11, 4))
+    figure = Figure(figsize=(11, 4), layout="constrained")
     for column, (unit, axes) in enumerate(zip(("t", "r"), figure.subplots(1, 2))):
         for mode, curve in curves.items():
             steps = [p["step"] for p in curve]
             line, = axes.plot(steps, [p[f"held_out_{unit}"] for p in curve], "o-", label=f"{mode}: held-out drive")
             axes.plot(steps, [p[f"train_{unit}"] for p in curve], "o--", color=line.get_color(), alpha=0.6,
                       label=f"{mode}: training drive")
-        for (name, values), style in zip(reference.items(), (":", "-.")):
+        for (name, values), style in zip(reference.items(), (":", "-.", "--")):
             axes.axhline(values[column], color="grey", linestyle=style, label=f"{name} (held out)")
-        axes.set(xlabel="optimiser step (batch 8)", ylabel="mean per-pair " + ("translation error (m)" if unit == "t" else "rotation error (deg)"))
-        axes.grid(alpha=0.3)
+        axes.set(xlabel="optimiser step (batch 8; step 0: untrained)", yscale="log",
+                 ylabel="mean per-pair " + ("translation error (m)" if unit == "t" else "rotation error (deg)"))
+        axes.grid(alpha=0.3, which="both")
     axes.legend(fontsize=7)
     figure.suptitle(f"DeepLO learning curves, generated drives: train seed {seed}, held out seed {seed + 1}")
     return save_png(figure, path)
+
+
+def ratios(t: float, r: float, reference: dict[str, tuple[float, float]], untrained: tuple[float, float]) -> dict[str, float]:
+    """``(t, r)`` over the better of identity and constant velocity, over the alignment alone and over the untrained net."""
+    best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
+    aligned = reference["alignment alone"]
+    return {"t_ratio": t / best[0], "r_ratio": r / best[1], "t_vs_alignment": t / aligned[0],
+            "r_vs_alignment": r / aligned[1], "t_vs_untrained": t / untrained[0], "r_vs_untrained": r / untrained[1]}
+
+
+def print_table(record: dict) -> None:
+    click.echo(f"\nheld-out drive 01, mean per-pair error after {record['steps']} steps of batch 8 (recipe "
+               f"{record['recipe']}); ratios to the better of identity and constant velocity (baseline), to the alignment "
+               "alone and to the same network untrained (step 0); gain: slope of the predicted on the true forward motion "
+               "and yaw")
+    click.echo(f"{'seed':>4s} {'method':22s} {'t err (m)':>10s} {'r err (deg)':>11s} {'t/base':>7s} {'r/base':>7s} "
+               f"{'t/align':>7s} {'r/align':>7s} {'t/untr':>7s} {'r/untr':>7s} {'fwd gain':>8s} {'yaw gain':>8s}")
+    for seed, result in record["results"].items():
+        reference = result["controls"]
+        for mode, curve in result["curves"].items():
+            if curve[-1]["step"] != record["steps"]:
+                continue
+            untrained = (curve[0]["held_out_t"], curve[0]["held_out_r"])
+            for name, point in ((f"DeepLO {mode}", curve[-1]), (f"DeepLO {mode} untrained", curve[0])):
+                t, r = point["held_out_t"], point["held_out_r"]
+                x = ratios(t, r, reference, untrained)
+                forward, yaw = result.get("gains", {}).get(mode, (np.nan, np.nan)) if "untrained" not in name else (np.nan,) * 2
+                click.echo(f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
+                           f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f} {x['t_vs_untrained']:7.2f} "
+                           f"{x['r_vs_untrained']:7.2f} {forward:8.2f} {yaw:8.2f}")
+        for name, (t, r) in reference.items():
+            x = ratios(t, r, reference, (np.nan, np.nan))
+            click.echo(f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
+                       f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f}")
 
 
 @click.command()
@@ -137,34 +191,35 @@ def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train
               threads: int, out: Path) -> None:
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
-    rows, results = [], {}
-    for seed in map(int, seeds.split(",")):
-        with tempfile.TemporaryDirectory() as tmp:
-            work = Path(tmp)
-            url = make_store(work, seed, train_frames, held_out_frames)
-            reference = baselines(url, HELD_OUT)
-            best = tuple(min(values[i] for values in reference.values()) for i in (0, 1))
-            curves = {}
-            for mode in modes.split(","):
-                started = time.perf_counter()
-                curves[mode] = learning_curve(url, work / mode, mode, steps, every, recipe)
-                final = curves[mode][-1]
-                ratio = (final["held_out_t"] / best[0], final["held_out_r"] / best[1])
-                slopes = gains(url, work / mode / "last.pt", HELD_OUT)
-                rows.append((seed, f"DeepLO {mode}", final["held_out_t"], final["held_out_r"], *ratio, *slopes))
-                click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")
-                shutil.copyfile(work / mode / "last.pt", out / f"{mode}_{seed}.pt")  # for benchmarks/real_kitti.py
-            rows += [(seed, name, t, r, t / best[0], r / best[1], np.nan, np.nan) for name, (t, r) in reference.items()]
-            results[seed] = {"baselines": reference, "curves": curves}
-            plot_curves(out / f"learning_curve_{seed}.png", seed, curves, reference)
-    (out / "learn.json").write_text(json.dumps({"recipe": recipe, "steps": steps, "results": results}, indent=1))
-    click.echo(f"\nheld-out drive 01, mean per-pair error after {steps} steps of batch 8 (recipe {recipe}); "
-               "ratio: to the better of identity and constant velocity; gain: slope of the predicted on the true forward "
-               "motion and yaw")
-    click.echo(f"{'seed':>4s} {'method':18s} {'t err (m)':>10s} {'r err (deg)':>12s} {'t ratio':>8s} {'r ratio':>8s} "
-               f"{'fwd gain':>9s} {'yaw gain':>9s}")
-    for seed, method, t, r, t_ratio, r_ratio, forward, yaw in rows:
-        click.echo(f"{seed:4d} {method:18s} {t:10.3f} {r:12.3f} {t_ratio:8.2f} {r_ratio:8.2f} {forward:9.2f} {yaw:9.2f}")
+    path = out / "learn.json"
+    record = json.loads(path.read_text()) if path.exists() else {"results": {}}
+    if record.get("recipe", recipe) != recipe:
+        raise click.ClickException(f"{path} holds recipe {record['recipe']}: use another --out")
+    record |= {"recipe": recipe, "steps": steps}
+
+    def save() -> None:
+        path.write_text(json.dumps(record, indent=1))
+
+    for seed in seeds.split(","):
+        work = out / f"seed_{seed}"
+        url = make_store(work, int(seed), train_frames, held_out_frames)
+        result = record["results"].setdefault(seed, {"curves": {}, "gains": {}})
+        result.setdefault("controls", controls(url, HELD_OUT))
+        save()
+        for mode in modes.split(","):
+            started = time.perf_counter()
+
+            def keep(curve: list[dict], mode: str = mode) -> None:
+                result["curves"][mode] = curve
+                save()
+
+            learning_curve(url, work / mode, mode, steps, every, recipe, curve=result["curves"].get(mode), on_point=keep)
+            result["gains"][mode] = gains(url, work / mode / "last.pt", HELD_OUT)
+            save()
+            click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")
+            shutil.copyfile(work / mode / "last.pt", out / f"{mode}_{seed}.pt")  # for benchmarks/real_kitti.py
+        plot_curves(out / f"learning_curve_{seed}.png", int(seed), result["curves"], result["controls"])
+    print_table(record)
     click.echo(f"curves: {out}/learning_curve_*.png")
 
 

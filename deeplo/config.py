@@ -154,7 +154,8 @@ class TrainConfig:
     init_from: str | None = None  # checkpoint to take the weights from (transfer learning; resume reads last.pt instead)
     allow_other_maps: bool = setting(False, "With --init-from: accept a checkpoint trained on maps of other normal parameters (a "
                                             "change of projection alone, e.g. KITTI -> Oxford, is stated and accepted).", recipe=False)
-    max_steps: int | None = setting(None, "Stop after this many optimiser steps in all.", low=1, high=1_000_000_000, recipe=False)
+    max_steps: int | None = setting(None, "Stop after this many optimiser steps in all (0: save the network as initialised, the "
+                                                 "untrained control).", low=0, high=1_000_000_000, recipe=False)
     log_every: int = setting(10, "Log the training loss every this many steps.", low=1, high=1_000_000, recipe=False)
     augmentation: Augmentation = field(default_factory=Augmentation)
     model: ModelConfig = field(default_factory=ModelConfig)

@@ -143,6 +143,9 @@ def train(config: TrainConfig) -> dict[str, Any]:
     schedule = LearningRate(config, sampler.batches_per_epoch())
 
     step, metrics = position["step"], {}
+    if config.max_steps == 0 and rank == 0:  # the untrained control: the network as initialised
+        checkpoint.save(checkpoint.training_state(model, balance, optimizer, generator, position, config, trained_on),
+                        run_dir / "last.pt")
     for epoch in range(position["epoch"], config.epochs):
         if config.max_steps is not None and step >= config.max_steps:
             break
@@ -173,7 +176,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             if log is not None and (step % config.log_every == 0 or step == config.max_steps):
                 rate = pairs / (time.perf_counter() - clock)
                 record = {"loss": loss.item(), **{k: v.item() for k, v in terms.items()}}
-                record |= {f"s_{k}": v.item() for k, v in balance.s.items()}
+                record |= {f"s_{k}": v.item() for k, v in balance.s.items()} | gradient_norms(model)
                 log.write(step, {**record, "lr": schedule(step - 1), "pairs_per_s": rate, "epoch": epoch})
                 bar.set_postfix(loss=f"{record['loss']:.3f}", pairs_s=f"{rate:.0f}")
                 clock, pairs = time.perf_counter(), 0
@@ -201,6 +204,15 @@ def train(config: TrainConfig) -> dict[str, Any]:
         dist.barrier()
         dist.destroy_process_group()
     return {"step": step, **metrics}
+
+
+def gradient_norms(model: DeepLO) -> dict[str, float]:
+    """The L2 norm of the last backward pass's gradient per block (``grad_vertex_net.stem``, ..., ``grad_pose_net.rotation``)."""
+    norms: dict[str, list[Tensor]] = {}
+    for name, parameter in model.named_parameters():
+        if parameter.grad is not None:
+            norms.setdefault("grad_" + ".".join(name.split(".")[:2]), []).append(parameter.grad.detach().pow(2).sum())
+    return {block: torch.stack(squares).sum().sqrt().item() for block, squares in norms.items()}
 
 
 class LearningRate:

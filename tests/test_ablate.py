@@ -31,7 +31,7 @@ def test_the_summary_gives_mean_and_sample_spread_per_row_and_mode():
     results = [{"row": "paper", "mode": "sup", "t_ratio": t, "r_ratio": r} for t, r in ((0.5, 1.0), (0.7, 2.0), (0.9, 3.0))]
     results.append({"row": "quick", "mode": "sup", "t_ratio": 0.4, "r_ratio": 0.3})
     (paper, quick) = ablate.summary(results)
-    assert paper[:3] == ("paper", "sup", 3) and paper[3:] == pytest.approx((0.7, 0.2, 2.0, 1.0))
+    assert paper[:3] == ("paper", "sup", 3) and paper[3:7] == pytest.approx((0.7, 0.2, 2.0, 1.0))
     assert quick[:4] == ("quick", "sup", 1, 0.4) and np.isnan(quick[4])
 
 
@@ -44,8 +44,12 @@ def test_a_tiny_ablation_runs_and_prints_its_table(tmp_path):
     assert result.exit_code == 0, result.output[-3000:]
     record = json.loads((out / "ablate.json").read_text())
     assert [(r["mode"], r["row"]) for r in record["results"]] == [
-        (mode, row) for mode in ("sup", "uns") for row in ("paper", "paper + split heads", "quick")]
-    assert all(np.isfinite([r["t_ratio"], r["r_ratio"]]).all() for r in record["results"])
+        (mode, row) for row in ("paper", "paper + split heads", "quick") for mode in ("sup", "uns")]
+    assert all(np.isfinite([r[name] for name in ablate.RATIOS]).all() for r in record["results"])
+    assert set(record["controls"]["3"]) == {"identity", "constant velocity", "alignment alone"}
+    rerun = CliRunner().invoke(ablate.benchmark, args, catch_exceptions=False)  # resumes: nothing left to run
+    assert rerun.exit_code == 0 and "seed 3 " not in rerun.output
+    assert json.loads((out / "ablate.json").read_text())["results"] == record["results"]
     table = result.output.split("mean +- sample std over seeds\n")[1].strip().splitlines()
     assert len(table) == 1 + 6 and table[1].split()[:3] == ["paper", "sup", "1"]
     again = CliRunner().invoke(ablate.benchmark, ["--report", str(out / "ablate.json")])
