@@ -71,6 +71,9 @@ class RefineParams:
         return max(self.max_distance, self.initial_distance * 0.5**iteration)
 
 
+CONSTRAINT_LENGTH = 10.0  # m: a rotation counts as the motion of points this far away in `Registration.constraint`
+
+
 class Registration(NamedTuple):
     """What `register` reached: the pose, the iterations run and the normal equations at the final gate."""
 
@@ -85,6 +88,14 @@ class Registration(NamedTuple):
     def inliers(self) -> float:
         """The share of frame t+1's points that found a pair within the gate."""
         return self.kept / max(self.points, 1)
+
+    @property
+    def constraint(self) -> float:
+        """How well the pairs pin the pose down: the smallest over the largest eigenvalue of the Hessian, its rotation
+        in metres at `CONSTRAINT_LENGTH` (0: a direction the pairs do not see)."""
+        scale = np.repeat([1.0, 1.0 / CONSTRAINT_LENGTH], 3)
+        eigenvalues = np.linalg.eigvalsh(self.hessian * np.outer(scale, scale))
+        return float(eigenvalues[0] / eigenvalues[-1]) if eigenvalues[-1] > 0 else 0.0
 
 
 def refine(
