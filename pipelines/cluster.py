@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from deeplo.faults import stop_point
 from pipelines.aliases import old_spelling
 
 if TYPE_CHECKING:
@@ -34,6 +35,7 @@ def dask_options(function):
 
 
 DASHBOARD = ":8787"  # Dask's own default; a busy port gets another one (Dask says which)
+NO_DASHBOARD = ":0"  # without bokeh: the scheduler's HTTP routes on any free port, no dashboard, no port warnings
 
 LOCAL_CLUSTER_CONFIG = {  # what the local cluster's workers run with; each cost a block task's CPU, measured
     # Dask's nannies set glibc's trim threshold to 64 kB, so every freed buffer went back to the system and each
@@ -47,47 +49,78 @@ LOCAL_CLUSTER_CONFIG = {  # what the local cluster's workers run with; each cost
     "distributed.admin.tick.interval": "1s",  # Dask: 20 ms
     "distributed.worker.memory.monitor-interval": "1s",  # Dask: 100 ms
     "distributed.admin.system-monitor.interval": "2s",  # Dask: 500 ms
+    "distributed.worker.preload": ["pipelines.cluster"],  # `dask_setup`: workers ignore Ctrl-C
 }
+
+
+SCHEDULER_TIMEOUT = 10.0  # seconds to reach a --scheduler before the stage gives up, naming it
 
 
 @contextlib.contextmanager
 def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
     """A client of the given scheduler, or of a local cluster of ``workers`` single-threaded processes
-    (`LOCAL_CLUSTER_CONFIG`) serving the Dask dashboard (when bokeh is installed); prints the dashboard's address
-    either way."""
+    (`LOCAL_CLUSTER_CONFIG`) serving the Dask dashboard (when bokeh is installed; without, on no fixed port); prints
+    the dashboard's address either way. Ctrl-C while the local cluster starts is honoured once it is up."""
     import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
-        with Client(scheduler) as client:
+        with _scheduler_client(scheduler) as client:
             _say_dashboard(client)
             yield client
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
     # worker logs off: a failed task reaches the client as one line (`deeplo.ingest.blocks`), not as a task dump
-    with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _workers_ignore_ctrl_c():
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=DASHBOARD,
-                               silence_logs=logging.CRITICAL)
+    with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _ctrl_c_deferred() as interrupted:
+        stop_point("cluster")
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=DASHBOARD if bokeh else NO_DASHBOARD, silence_logs=logging.CRITICAL)
+    if interrupted:
+        cluster.close()
+        raise KeyboardInterrupt
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), cluster, Client(cluster) as client:
         _say_dashboard(client, bokeh)
         yield client
 
 
+def _scheduler_client(address: str) -> Client:
+    """A client of the scheduler at ``address``; one that does not answer in `SCHEDULER_TIMEOUT` s is one line naming it."""
+    from distributed import Client
+
+    try:
+        return Client(address, timeout=SCHEDULER_TIMEOUT)
+    except (OSError, TimeoutError, ValueError) as error:
+        reason = str(error).splitlines()[0] if str(error) else type(error).__name__
+        raise click.ClickException(f"--scheduler {address}: no Dask scheduler answers there within {SCHEDULER_TIMEOUT:g} s "
+                                   f"({reason[:120]})") from None
+
+
 @contextlib.contextmanager
-def _workers_ignore_ctrl_c() -> Iterator[None]:
-    """SIGINT ignored while worker processes are started: they inherit it, so Ctrl-C reaches this process alone, which
-    then stops them (each worker printed its own KeyboardInterrupt traceback)."""
+def _ctrl_c_deferred() -> Iterator[list[bool]]:
+    """Ctrl-C recorded, not raised, while the local cluster starts (the yielded list is then not empty): raised inside,
+    it was swallowed by the start-up's threads, or left workers half started."""
     import signal
     import threading
 
+    interrupted: list[bool] = []
     if threading.current_thread() is not threading.main_thread():
-        yield
+        yield interrupted
         return
-    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    previous = signal.signal(signal.SIGINT, lambda signum, frame: interrupted.append(True))
     try:
-        yield
+        yield interrupted
     finally:
         signal.signal(signal.SIGINT, previous)
+
+
+def dask_setup(worker: object) -> None:
+    """Dask's preload hook, run in each local worker process as it starts (`LOCAL_CLUSTER_CONFIG`): Ctrl-C ignored, so
+    that it reaches the command alone, which stops the workers (each printed its own KeyboardInterrupt traceback)."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextlib.contextmanager
