@@ -57,6 +57,7 @@ class LazyGroup(click.Group):
     """
 
     def main(self, *args, **kwargs):
+        sys.unraisablehook = _abandoned_requests_quiet(sys.unraisablehook)
         if threading.current_thread() is not threading.main_thread():  # signal handlers belong to the main thread
             return super().main(*args, **kwargs)
         previous = signal.signal(signal.SIGTERM, _terminate)
@@ -101,6 +102,20 @@ def first_sentence(text: str) -> str:
     paragraph = " ".join(inspect.cleandoc(text).split("\n\n")[0].split())
     match = re.match(r".*?[.!?](?=\s+[A-Z]|$)", paragraph)
     return match.group(0) if match else paragraph
+
+
+def _abandoned_requests_quiet(hook):
+    """``hook`` without the reports of an object store's requests abandoned when one of them failed (their coroutines,
+    closed as the command exits, each printed a traceback after its one-line error)."""
+    if getattr(hook, "abandoned_requests_quiet", False):
+        return hook
+
+    def quiet(unraisable) -> None:
+        if not (inspect.iscoroutine(unraisable.object) and "different Context" in str(unraisable.exc_value)):
+            hook(unraisable)
+
+    quiet.abandoned_requests_quiet = True
+    return quiet
 
 
 def _close_progress_bars() -> None:

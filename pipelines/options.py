@@ -172,6 +172,8 @@ def _store_groups(url: str) -> list[str] | None:
 
     try:
         return sorted(store.open_store(url).group_keys())
+    except store.StoreUnavailable as error:
+        raise click.ClickException(str(error)) from None
     except (OSError, ValueError, KeyError):
         return None
 

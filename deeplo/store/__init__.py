@@ -28,8 +28,8 @@ from __future__ import annotations
 
 from deeplo.store.layout import (
     BLOCK_ARRAYS, DAMAGED, GROUP_ARRAYS, LOSSLESS_LIMIT, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, PARAMETER_KEYS,
-    SPARSE_SHARE, TABLE_ARRAYS, Damage, DamagedChunk, FrameTable, GroupLayout, MapCodec, StoreError, StoreMismatchError, jsonable,
-    read_layout, source_digest,
+    SPARSE_SHARE, TABLE_ARRAYS, Damage, DamagedChunk, FrameTable, GroupLayout, MapCodec, StoreError, StoreMismatchError,
+    StoreUnavailable, jsonable, read_layout, source_digest,
 )
 from deeplo.store.access import (
     EXTRAS, check_group, check_group_name, check_outside_stores, check_scheme, check_writable, enclosing_store,
@@ -47,7 +47,7 @@ __all__ = [
     "BLOCK_ARRAYS", "DAMAGED", "EXTRAS", "FAST_PIPELINE", "GROUP_ARRAYS", "LOSSLESS_LIMIT", "MAP_ARRAYS",
     "MARKER_KEYS", "MAX_FRAMES", "MAX_PIXELS", "PARAMETER_KEYS", "SHUFFLES", "SPARSE_SHARE", "TABLE_ARRAYS",
     "Damage", "DamagedChunk", "FrameChunks", "FrameTable", "GroupLayout", "MapCodec", "StoreError",
-    "StoreMismatchError", "check_group", "check_group_name", "check_outside_stores", "check_scheme",
+    "StoreMismatchError", "StoreUnavailable", "check_group", "check_group_name", "check_outside_stores", "check_scheme",
     "check_writable", "chunk_error", "damage_text", "damaged_frames", "decode_problem", "enclosing_store",
     "fast_codecs", "finalize", "foreign_entries", "input_digest", "jsonable", "missing_chunks", "open_group",
     "open_store", "partial_group", "pending_blocks", "prepare_group", "read_checked", "read_frame", "read_layout",

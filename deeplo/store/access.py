@@ -14,7 +14,8 @@ import fsspec
 import zarr
 from zarr.core.sync import sync
 
-from deeplo.store.layout import DAMAGED, GROUP_ARRAYS, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, StoreError
+from deeplo.store.layout import (DAMAGED, GROUP_ARRAYS, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, StoreError,
+                                 StoreUnavailable)
 
 # Quantised maps use numcodecs' fixed-scale codec and readers use consolidated metadata: both work
 # with zarr-python (the only reader deeplo needs), which warns about them on every open.
@@ -68,10 +69,30 @@ def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Gro
     check_scheme(local)
     try:
         return zarr.open_group(local, mode=mode, use_consolidated=None if consolidated else False)
-    except (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError):
+    except Exception as error:  # noqa: BLE001 - an object store's faults come as its client library's own errors
+        if "://" in local and (isinstance(error, PermissionError) or _client_fault(error)):
+            raise _unavailable(url, error) from None
+        if not isinstance(error, (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError)):
+            raise
         if "://" not in local and (Path(local) / "zarr.json").is_file():
             raise StoreError(f"{damaged_metadata_file(url)}: damaged metadata file (zarr cannot read it); {DAMAGED}") from None
         raise StoreError(f"{url}: no zarr store there") from None
+
+
+def _client_fault(error: BaseException) -> bool:
+    """Whether an error is an object-store client's (botocore, aiohttp, ...) rather than the store's content."""
+    return type(error).__module__.split(".")[0] in ("botocore", "aiobotocore", "aiohttp", "google", "azure", "gcsfs",
+                                                    "adlfs") or isinstance(error, (ConnectionError, TimeoutError))
+
+
+def _unavailable(url: str, error: BaseException) -> StoreUnavailable:
+    """The `StoreUnavailable` of an object store that refuses access or does not answer."""
+    reason = (str(error).splitlines() or [type(error).__name__])[0][:160]
+    if isinstance(error, PermissionError) or "credential" in reason.lower() or "accessdenied" in reason.lower():
+        return StoreUnavailable(f"{url}: the object store refuses access ({reason}); check the credentials (AWS_* "
+                                "variables, --storage-options)")
+    return StoreUnavailable(f"{url}: the object store does not answer ({reason}); check its address "
+                            "(--storage-options endpoint_url) and the network")
 
 
 def check_scheme(url: str) -> None:

@@ -44,6 +44,10 @@ class StoreError(ValueError):
     """A store or group is missing, unreadable or damaged."""
 
 
+class StoreUnavailable(StoreError):
+    """A store's object storage does not answer, or refuses the credentials."""
+
+
 class StoreMismatchError(ValueError):
     """An existing group was written with other parameters, frames or inputs."""
 
