@@ -58,27 +58,62 @@ def stage_line(odometry: Odometry, reading: float, scans: int) -> str:
     return f"per scan: {times}; {odometry.mean_iterations:.2f} refinement iterations on average"
 
 
-def anomaly_line(odometry: Odometry, frames: np.ndarray, shown: int = 10) -> str:
-    """The broken scans by kind, with counts and frame numbers (the first ``shown`` of each)."""
+def counted(groups: dict[str, list[int]], frames: np.ndarray, shown: int = 10) -> str:
+    """Each group's count and frame numbers (the first ``shown``), e.g. ``1 repeated (frame 3); 0 still``."""
     def kind(name: str, indices: list[int]) -> str:
         listed = ", ".join(str(frames[k]) for k in indices[:shown]) + (", ..." if len(indices) > shown else "")
         return f"{len(indices)} {name}" + (f" (frame{'s' * (len(indices) > 1)} {listed})" if indices else "")
 
-    found = "; ".join(kind(name, indices) for name, indices in odometry.anomalies.items())
+    return "; ".join(kind(name, indices) for name, indices in groups.items())
+
+
+def anomaly_line(odometry: Odometry, frames: np.ndarray) -> str:
+    """The broken scans by kind, with counts and frame numbers."""
+    found = counted(odometry.anomalies, frames)
     return f"input: {found}" + ("; those frames have the predicted pose" if any(odometry.anomalies.values()) else "")
 
 
-def write_outputs(out: Path, sequence: ScanSequence, poses: np.ndarray) -> dict[str, Path]:
-    """``<name>.txt`` (KITTI, 12 numbers a line), ``<name>.frames.txt`` and, with timestamps, ``<name>.tum``, each written
-    whole or not at all (the ``.txt`` after its ``.frames.txt``)."""
+FLAG_NAMES = {"retried": "re-tried", "weak": "poorly constrained", "residual_high": "high residual"}
+
+
+def flag_line(odometry: Odometry, frames: np.ndarray, path: Path) -> str:
+    """The registrations flagged unsure by kind (`deeplo.odometry.Check`), with counts and frame numbers."""
+    flags = {FLAG_NAMES[flag]: indices for flag, indices in odometry.flags.items()}
+    return f"unsure: {counted(flags, frames)} -> {path.name}"
+
+
+FLAG_COLUMNS = "frame,start,retried,weak,residual_high,residual_m,inliers,constraint"
+
+
+def write_flags(path: Path, odometry: Odometry, frames: np.ndarray) -> None:
+    """``<name>.flags.csv``: a line per scan (`FLAG_COLUMNS`; `deeplo.odometry.Check`); a scan with no check has the
+    start ``first`` (the first scan), ``predicted`` (a broken scan: the input line) or ``unrefined`` (--refine 0), and
+    no figures."""
+    anomalous = {index for indices in odometry.anomalies.values() for index in indices}
+    lines = [FLAG_COLUMNS]
+    for index, frame in enumerate(frames):
+        check = None if index in anomalous else odometry.checks.get(index)
+        if check is None:
+            start = "first" if index == 0 else "predicted" if index in anomalous else "unrefined"
+            lines.append(f"{frame},{start},,,,,,")
+        else:
+            lines.append(f"{frame},{check.start},{check.retried:d},{check.weak:d},{check.residual_high:d},"
+                         f"{check.residual:.5f},{check.inliers:.4f},{check.constraint:.4f}")
+    path.write_text("\n".join(lines) + "\n")
+
+
+def write_outputs(out: Path, sequence: ScanSequence, odometry: Odometry) -> dict[str, Path]:
+    """``<name>.txt`` (KITTI, 12 numbers a line), ``<name>.frames.txt``, ``<name>.flags.csv`` (`write_flags`) and, with
+    timestamps, ``<name>.tum``, each written whole or not at all (the ``.txt`` after its ``.frames.txt``)."""
     import numpy as np
 
     from deeplo.evaluate.trajectory_io import write_kitti_poses, write_tum_poses
 
-    paths = {kind: out / f"{sequence.name}.{kind}" for kind in ("txt", "frames.txt", "tum")}
-    written, times = sequence.to_output(poses), sequence.timestamps
+    paths = {kind: out / f"{sequence.name}.{kind}" for kind in ("txt", "frames.txt", "flags.csv", "tum")}
+    written, times = sequence.to_output(odometry.poses), sequence.timestamps
     try:
         out.mkdir(parents=True, exist_ok=True)
+        write_flags(paths["flags.csv"], odometry, sequence.frames)
         write_kitti_poses(paths["txt"], written, sequence.frames)
         if np.isfinite(times).all() and (np.diff(times) > 0).all():
             write_tum_poses(paths["tum"], written, times)
@@ -122,6 +157,13 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 @click.option("--local-map", type=click.IntRange(min=1),
               help="Scans in the local map each scan is refined against, rendered from its guessed pose (1: the "
                    "previous scan alone). Default: 5.")
+@click.option("--start", type=click.Choice(["motion", "alignment"]), default="motion", show_default=True,
+              help="Where each scan's refinement starts: motion: the network's prediction with --checkpoint, else the "
+                   "previous motion; alignment: the turn and step the maps' far points match best at (no network).")
+@click.option("--retry/--no-retry", default=True, show_default=True,
+              help="Refine again from the alignment's start where a registration looks failed (poorly constrained, or "
+                   "its residual 1.5x the recent median) and keep the better: what keeps track through stops, "
+                   "reversals, corners and scans far apart.")
 @click.option("--plane-weight", type=click.FloatRange(min=0),
               help="Refinement weighs each pair by |n . v|^P, the distance of its plane from the sensor (0: the "
                    "training loss's unweighted mean). Default: 0.5.")
@@ -137,15 +179,20 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
                    "work keeps busy, one thread can be the faster.")
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, plane_weight: float | None,
-            kitti_correction: bool | None, mirror_average: bool | None, device: str, threads: int) -> None:
-    """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum and .frames.txt.
+            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, start: str, retry: bool,
+            plane_weight: float | None, kitti_correction: bool | None, mirror_average: bool | None, device: str,
+            threads: int) -> None:
+    """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum, .frames.txt and .flags.csv.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
     expect; --dataloader input in the dataloader's output frame (the sensor's for most).
     One line per scan in scan order, the first pose the identity; .frames.txt holds the scan
-    index of each line, .tum the scans' timestamps (when the input has them). Maps have the
-    checkpoint's projection and normal parameters, else the catalog's kitti ones.
+    index of each line, .tum the scans' timestamps (when the input has them), .flags.csv a line
+    per scan: frame, start (velocity, network, alignment; first, or predicted for a broken scan),
+    retried, weak (poorly constrained), residual_high (0 or 1 each), residual_m (mean |r| of the
+    pairs), inliers (share of the scan's points paired) and constraint (smallest over largest
+    eigenvalue of the refinement's Hessian). Maps have the checkpoint's projection and normal
+    parameters, else the catalog's kitti ones.
     """
     import numba
 
@@ -165,8 +212,9 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     refine = DEFAULT_REFINE if refine is None else refine
     local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
     plane_weight = RefineParams.plane_weight if plane_weight is None else plane_weight
-    if checkpoint is None and refine == 0:
-        raise click.UsageError("--refine 0 needs a --checkpoint (without one, refinement is the estimator)")
+    if checkpoint is None and refine == 0 and start == "motion":
+        raise click.UsageError("--refine 0 needs a --checkpoint or --start alignment (without either, refinement is the "
+                               "estimator)")
     if dataloader is not None and (root is None or kitti_correction):
         raise click.UsageError("--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)")
     kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
@@ -178,33 +226,38 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
         odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,
-                            "mirror_average": mirror_average, "plane_weight": plane_weight}
+                            "mirror_average": mirror_average, "plane_weight": plane_weight, "start": start, "retry": retry}
         if checkpoint is None:
             maps = layout(section)
             odometry_options.update(projection=maps.projection, normals=maps.normals)
-        total_frames, total_seconds, iterations = 0, 0.0, []
+        total_frames, total_seconds, iterations, flagged = 0, 0.0, [], {name: 0 for name in FLAG_NAMES.values()}
         for sequence in opened:
             odometry = Odometry(**odometry_options)
             poses, seconds, reading = run(sequence, odometry)
-            paths = write_outputs(out, sequence, poses)
+            paths = write_outputs(out, sequence, odometry)
             total_frames, total_seconds = total_frames + len(poses), total_seconds + seconds
             iterations += odometry.iterations
+            for flag, indices in odometry.flags.items():
+                flagged[FLAG_NAMES[flag]] += len(indices)
             click.echo(f"odometry: {sequence.name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
                        f"-> {paths['txt']} (+ {', '.join(p.name for k, p in paths.items() if k != 'txt')})")
             click.echo(f"odometry: {sequence.name}: {stage_line(odometry, reading, len(poses))}")
             click.echo(f"odometry: {sequence.name}: {anomaly_line(odometry, sequence.frames)}")
+            click.echo(f"odometry: {sequence.name}: {flag_line(odometry, sequence.frames, paths['flags.csv'])}")
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     mean = sum(iterations) / max(len(iterations), 1)
     click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz, "
-               f"{mean:.2f} refinement iterations a scan on average "
-               f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None)})")
+               f"{mean:.2f} refinement iterations a scan on average, "
+               f"{', '.join(f'{count} {name}' for name, count in flagged.items())} "
+               f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry)})")
 
 
-def method(network: bool, refine: int, local_map: int, plane_weight: float, corrected: bool) -> str:
+def method(network: bool, refine: int, local_map: int, plane_weight: float, corrected: bool, start: str = "motion",
+           retry: bool = True) -> str:
     """What the summary line says was run, e.g. ``network + 10 refinement iterations at most per scan (local map of 5,
-    plane weight 0.5)``."""
-    steps = (["network"] if network else []) + (
+    plane weight 0.5) + re-tries from the alignment``."""
+    steps = (["network"] if network and start == "motion" else ["alignment"] if start == "alignment" else []) + (
         [f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight {plane_weight:g})"]
-        if refine else [])
+        if refine else []) + (["re-tries from the alignment"] if retry and refine and start == "motion" else [])
     return " + ".join(steps) + ("; KITTI elevation correction" if corrected else "")

@@ -14,11 +14,11 @@ camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from deeplo.evaluate.report import strict_json
 from deeplo.names import slug
 
 if TYPE_CHECKING:
@@ -107,7 +107,7 @@ def evaluate_methods(
         },
     }
     (out / "ate_rpe.md").write_text(ate_rpe_markdown(numbers, sequences))
-    (out / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    (out / "metrics.json").write_text(strict_json(numbers))
     return numbers
 
 

@@ -16,7 +16,6 @@ frame of `deeplo.trajectories`. Each method is a TUM file or a prediction folder
 
 from __future__ import annotations
 
-import json
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from deeplo.evaluate import (
     read_tum_poses,
 )
 from deeplo.trajectories import group_poses
+from deeplo.evaluate.report import strict_json
 from deeplo.names import slug
 
 
@@ -105,13 +105,13 @@ def evaluate_traversals(
         "assoc_max_diff_s": max_difference, "assoc_offset_s": offset,
         "predictions": {method: str(path) for method, path in predictions.items()}, "traversals": traversals,
     }
-    (out / "metrics.json").write_text(json.dumps(numbers, indent=2) + "\n")
+    (out / "metrics.json").write_text(strict_json(numbers))
     (out / "table.md").write_text(f"ATE RMSE (m) after {alignment} alignment\n\n" + ate_table_markdown(kinds, ate))
     (out / "table.csv").write_text(ate_table_csv(kinds, ate))
     table = {"alignment": alignment, "columns": ["Traversal", "Type", *ate],
              "rows": [{"traversal": name, "type": kind, "ate_rmse_m": {m: ate[m][name] for m in ate}}
                       for name, kind in kinds.items()]}
-    (out / "table.json").write_text(json.dumps(table, indent=2) + "\n")
+    (out / "table.json").write_text(strict_json(table))
     return numbers
 
 
