@@ -5,14 +5,20 @@ from __future__ import annotations
 
 import csv
 import io
+import json
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from deeplo.evaluate.alignment import Alignment, align_trajectory
 from deeplo.evaluate.ate_rpe import RelativeErrors, error_stats, position_errors, relative_errors
 from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
+
+NO_SEGMENT = ("n/a: no segment of the devkit's lengths (100 to 800 m) fits in the trajectory, so the devkit metric has "
+              "no value there (null in metrics.json)")
 
 TableRows = Mapping[str, Mapping[str, tuple[float, float]]]  # method -> column -> (t_rel, r_rel)
 AteRows = Mapping[str, Mapping[str, float]]  # method -> traversal -> ATE RMSE (m)
@@ -102,14 +108,38 @@ def _table(rows: TableRows, columns: Sequence[str] | None, number: str) -> list[
         cells = [method]
         for column in columns:
             values = row.get(column)
-            cells += [number % value for value in values] if values is not None else ["", ""]
+            cells += [_cell(number, value) for value in values] if values is not None else ["", ""]
         lines.append(cells)
     return lines
 
 
+def _cell(number: str, value: float) -> str:
+    """A table's number, or n/a where it is not finite (the devkit metric of a trajectory no segment fits)."""
+    return number % value if math.isfinite(value) else "n/a"
+
+
 def table_markdown(rows: TableRows, columns: Sequence[str] | None = None, digits: int = 2) -> str:
-    """The paper's Table I layout: method rows; per sequence t_rel (%) and r_rel (deg/100 m)."""
-    return _markdown(_table(rows, columns, f"%.{digits}f"), text_columns=1)
+    """The paper's Table I layout: method rows; per sequence t_rel (%) and r_rel (deg/100 m); a value the devkit metric
+    has not (no segment fits) is n/a, with a note saying why."""
+    lines = _table(rows, columns, f"%.{digits}f")
+    note = f"\n{NO_SEGMENT}\n" if any("n/a" in line[1:] for line in lines[1:]) else ""
+    return _markdown(lines, text_columns=1) + note
+
+
+def strict_json(value: Any) -> str:
+    """``value`` as indented JSON that strict parsers read: NaN and infinities as null (the Markdown says why)."""
+    return json.dumps(_finite_or_none(value), indent=2, allow_nan=False) + "\n"
+
+
+def _finite_or_none(value: Any) -> Any:
+    """``value`` with every float that is not finite replaced by None, through dicts, lists and tuples."""
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {key: _finite_or_none(item) for key, item in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(item) for item in value]
+    return value
 
 
 def table_csv(rows: TableRows, columns: Sequence[str] | None = None) -> str:
