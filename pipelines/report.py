@@ -98,7 +98,7 @@ class Report:
             f"## {title}", "",
             "KITTI devkit metric (Table I layout): t_rel in %, r_rel in deg/100 m; "
             "nan where the sequence is shorter than the shortest segment (100 m).", "",
-            (folder / "table.md").read_text(), *([KISS_NOTE, ""] if "KISS-ICP" in self.methods[dataset] else []),
+            (folder / "table.md").read_text(), KISS_NOTE if "KISS-ICP" in self.methods[dataset] else NO_KISS_NOTE, "",
             "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
             f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
             f"Inference speed: {self._speeds(dataset)}.", "",
@@ -130,7 +130,9 @@ class Report:
             terms = ", ".join(f"{k} {loss[k]:.3f}" for k in ("t", "r", "icp", "fov") if k in loss)
             lines.append(f"| [{run.name}]({self._link(run / 'config.json')}) | {loss.get('step', '-')} | "
                          f"{_number(loss, 'loss', 3)} | {terms} |")
-        return lines + [""]
+        return lines + ["", "Why a balanced loss goes negative: each term L adds L * exp(-s) + s, with a learned log-weight "
+                            "s that starts at -3; that is below zero whenever L * exp(-s) < -s (s < 0 and a small loss), "
+                            "so a negative total is expected. The terms beside it are the losses before weighting.", ""]
 
     def _figures_section(self) -> list[str]:
         landscape = json.loads(next(self.figures.glob("landscape_*.json")).read_text())
@@ -140,7 +142,8 @@ class Report:
             f"![KITTI maps]({self._link(self.figures / 'kitti_maps.png')})", "",
             f"![Oxford submap]({self._link(self.figures / 'oxford_submap.png')})", "",
             f"Fig. 5, unsupervised loss around the ground truth of pair {landscape['pair']}: minimum per axis at {minimum} "
-            "(m, deg) from the ground truth; the dashed marks are the identity and the supervised model's prediction.", "",
+            "(m, deg) from the ground truth (the open circles); the dashed lines and crosses are the identity and the supervised "
+            "model's prediction.", "",
             *(f"![loss landscape]({self._link(p)})" for p in sorted(self.figures.glob("landscape_*.png"))), "",
             "Fig. 1, the map accumulated along the supervised model's trajectory, coloured by time "
             f"([PLY]({self._link(next(self.figures.glob('map_*.ply')))})):", "",
@@ -153,6 +156,7 @@ class Report:
 
 KISS_NOTE = ("KISS-ICP runs as `kiss_icp_pipeline --dataloader kitti` does: its default configuration (max range "
              "100 m, voxel 1 m, deskew on), its KITTI scan correction, and no per-point timestamps (so no deskewing).")
+NO_KISS_NOTE = "KISS-ICP is not in the table: it needs the `kiss` extra (`pip install 'deeplo[kiss]'`)."
 SCORES = {"t_rel": "t_rel (%)", "t_pair": "per-pair t err (m)", "r_pair": "per-pair r err (deg)"}
 
 
