@@ -7,6 +7,8 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.cm import ScalarMappable
+from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from deeplo.evaluate.plots import save_png
@@ -14,6 +16,7 @@ from deeplo.landscape import AXES, Landscape
 from deeplo.pointmap import PointMap
 
 _MARK_COLOURS = ("tab:red", "tab:orange", "tab:pink", "tab:brown")
+_MARK_STYLES = ("--", "-.", ":", (0, (5, 1)))
 _UNITS = {"dx": "m", "dy": "m", "dz": "m", "droll": "deg", "dpitch": "deg", "dyaw": "deg"}
 
 
@@ -51,37 +54,47 @@ def plot_landscape(
     """
     marks = marks or {}
     rows = 2 + (1 if slices else 0)
-    figure = Figure(figsize=(13, 3.4 * rows))
+    figure = Figure(figsize=(13, 3.4 * rows + 0.4), layout="constrained")
     grid = figure.add_gridspec(rows, 6)
     for k, axis in enumerate(AXES):
         axes = figure.add_subplot(grid[k // 3, 2 * (k % 3) : 2 * (k % 3) + 2])
         offsets, loss = landscape.sweep(axis)
-        axes.plot(offsets, loss, linewidth=1.2)
-        axes.axvline(offsets[np.argmin(loss)], color="k", linestyle=":", linewidth=0.8, label="minimum")
-        for (label, mark), colour in zip(marks.items(), _MARK_COLOURS):
-            axes.axvline(mark[k], linestyle="--", linewidth=0.8, label=label, color=colour)
+        axes.plot(offsets, loss, color="tab:blue", linewidth=1.2, label="L_icp + L_fov")
+        lowest = np.argmin(loss)
+        axes.plot(offsets[lowest], loss[lowest], "o", markersize=9, markerfacecolor="none", markeredgecolor="k",
+                  markeredgewidth=1.5, label="minimum", zorder=3)
+        for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES):
+            axes.axvline(mark[k], linestyle=style, linewidth=1.4, label=label, color=colour)
         axes.set(xlabel=f"{axis} ({_UNITS[axis]})", ylabel="L_icp + L_fov")
         axes.grid(alpha=0.3)
-        if k == 0:
-            axes.legend(fontsize=8)
+    figure.legend(*axes.get_legend_handles_labels(), loc="outside lower center", ncols=2 + len(marks))
     for k, pair in enumerate(slices):
         axes = figure.add_subplot(grid[2, 3 * k : 3 * k + 3])
         a, b, loss = landscape.slice(pair)
         image = axes.pcolormesh(a, b, loss, cmap="viridis", shading="nearest")
         figure.colorbar(image, ax=axes, label="L_icp + L_fov")
+        row, column = np.unravel_index(np.nanargmin(loss), loss.shape)
+        axes.plot(a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5)
         for (label, mark), colour in zip(marks.items(), _MARK_COLOURS):
-            axes.plot(mark[AXES.index(pair[0])], mark[AXES.index(pair[1])], "+", color=colour, markersize=10, label=label)
-        axes.set(xlabel=f"{pair[0]} ({_UNITS[pair[0]]})", ylabel=f"{pair[1]} ({_UNITS[pair[1]]})")
+            axes.plot(mark[AXES.index(pair[0])], mark[AXES.index(pair[1])], "+", color=colour, markersize=12,
+                      markeredgewidth=2, label=label)
+        axes.set(xlabel=f"{pair[0]} ({_UNITS[pair[0]]})", ylabel=f"{pair[1]} ({_UNITS[pair[1]]})",
+                 xlim=_cell_edges(a), ylim=_cell_edges(b))
     figure.suptitle(title)
-    figure.tight_layout()
     return save_png(figure, path)
 
 
-def plot_point_map(
-    path: str | Path, point_map: PointMap, colours: np.ndarray, positions: np.ndarray, title: str = ""
-) -> Path:
-    """Top view (x-y of the sensor frame) of the map, coloured by time, with the trajectory ``positions`` (N, 3)."""
-    figure = Figure(figsize=(9, 9))
+def _cell_edges(centres: np.ndarray) -> tuple[float, float]:
+    """The outer edges of a regular grid of cell ``centres`` (2 or more)."""
+    half = 0.5 * (centres[1] - centres[0]) if len(centres) > 1 else 0.5
+    return float(centres[0] - half), float(centres[-1] + half)
+
+
+def plot_point_map(path: str | Path, point_map: PointMap, colours: np.ndarray, positions: np.ndarray, title: str = "",
+                   colormap: str = "viridis") -> Path:
+    """Top view (x-y of the sensor frame) of the map, coloured by time (``colours`` from `time_colours` with
+    ``colormap``, its colour bar below), with the trajectory ``positions`` (N, 3)."""
+    figure = Figure(figsize=(9, 9.6), layout="constrained")
     axes = figure.add_subplot()
     order = np.argsort(point_map.points[:, 2])  # draw low points first, so walls and poles stay on top
     axes.scatter(point_map.points[order, 0], point_map.points[order, 1], c=colours[order] / 255.0, s=0.3, linewidths=0)
@@ -89,4 +102,6 @@ def plot_point_map(
     axes.plot(positions[0, 0], positions[0, 1], "ks", label="Start")
     axes.set(xlabel="x (m)", ylabel="y (m)", title=title, aspect="equal")
     axes.legend()
+    scale = ScalarMappable(Normalize(float(point_map.time.min()), float(point_map.time.max())), colormap)
+    figure.colorbar(scale, ax=axes, orientation="horizontal", shrink=0.6, label="Scan (store row) a point was seen from")
     return save_png(figure, path)

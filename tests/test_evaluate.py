@@ -408,7 +408,33 @@ def test_trajectory_legend_lies_beside_the_axes():
     truth[:, 0, 3] = np.linspace(0.0, 250.0, 50)
     truth[:, 1, 3] = -np.linspace(0.0, 100.0, 50) ** 2 / 100.0
     methods = {f"method {k}": truth for k in range(10)}
-    assert_legend_beside_the_axes(trajectories_figure(truth, methods, "xy"), ["Ground truth", *methods, "Start"])
+    assert_legend_beside_the_axes(trajectories_figure(truth, methods, "xy"), ["Ground truth", "Start", *methods])
+
+
+def test_a_method_standing_still_is_a_marker_and_the_canvas_takes_the_paths_shape():
+    from deeplo.evaluate.plots import trajectories_figure
+
+    truth = smooth_trajectory(100)
+    figure = trajectories_figure(truth, {"moving": truth, "still": np.tile(np.eye(4), (100, 1, 1))}, "xy")
+    still = [line for line in figure.axes[0].get_lines() if line.get_label() == "still"][0]
+    assert len(still.get_xdata()) == 1 and still.get_marker() not in ("None", "")
+    width, height = figure.get_size_inches()
+    assert height < width  # the path is wider than high: no half-empty square canvas
+
+
+def test_short_sequences_plot_errors_over_fractions_of_their_length_and_no_pooled_copy(tmp_path):
+    from deeplo.evaluate.methods import length_curves
+
+    truth = smooth_trajectory(150)  # 150 m: of the devkit's lengths only 100 m fits
+    pred = truth.copy()
+    pred[:, :3, 3] *= 1.02
+    evaluation = evaluate_sequence(truth, pred, alignment="none")
+    assert list(evaluation.segments.by_length()) == [100.0]
+    curves, note = length_curves({"DeepLO": evaluation})
+    assert len(curves["DeepLO"].by_length()) == 5 and "10-50 % of the" in note and "only 100 m fits" in note
+    result = evaluate_cli(tmp_path, smooth_trajectory(300))
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "e" / "errors_vs_length_00.png").is_file() and not (tmp_path / "e" / "errors_vs_length.png").exists()
 
 
 def assert_legend_beside_the_axes(figure, labels: list[str]) -> None:
@@ -419,3 +445,20 @@ def assert_legend_beside_the_axes(figure, labels: list[str]) -> None:
     legend = figure.legends[0].get_window_extent(renderer)
     assert [text.get_text() for text in figure.legends[0].get_texts()] == labels
     assert all(not legend.overlaps(axes.get_window_extent(renderer)) for axes in figure.axes)
+
+
+def test_a_path_shorter_than_the_devkit_segments_says_why_t_rel_is_empty_and_gives_the_end_point_drift(tmp_path):
+    from deeplo.evaluate.methods import evaluate_methods
+
+    truth = smooth_trajectory(48)  # 47 m
+    pred = truth.copy()
+    pred[:, :3, 3] *= 1.02  # 2 % long: the end point 0.94 m off
+    for name, poses in (("gt", truth), ("pred", pred)):
+        (tmp_path / name).mkdir()
+        write_kitti_poses(tmp_path / name / "00.txt", poses)
+    numbers = evaluate_methods({"pred": tmp_path / "pred"}, str(tmp_path / "gt"), ["00"], tmp_path / "e", alignment="none")
+    end = numbers["methods"]["pred"]["sequences"]["00"]["end_point"]
+    assert end["path_m"] == pytest.approx(47.0, abs=0.1) and end["drift_percent"] == pytest.approx(2.0, abs=0.01)
+    assert "00: t_rel and r_rel are empty (nan): its 47 m path is shorter than the shortest devkit segment (100 m)" in (
+        tmp_path / "e" / "table.md").read_text()
+    assert "| 2.00 |" in (tmp_path / "e" / "ate_rpe.md").read_text()

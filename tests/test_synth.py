@@ -10,6 +10,7 @@ import pytest
 
 from deeplo.formats.kitti import ELEVATION_CORRECTION_DEG
 from deeplo.geometry import euler_from_pose
+from deeplo.projection import ProjectionParams, project
 from deeplo.synth import scene as sc
 from deeplo.synth.kitti import SENSORS, Sensor, simulate_hdl64, velo_to_cam0, write_kitti_sequence
 from deeplo.synth.trajectory import SENSOR_HEIGHT, vehicle_path
@@ -103,9 +104,12 @@ def test_hdl64_scan(street, poses):
         assert 100_000 <= len(scan) <= 130_000
         xyz = scan[:, :3].astype(np.float64)
         elevation = np.degrees(np.arctan2(xyz[:, 2], np.hypot(xyz[:, 0], xyz[:, 1])))
-        assert elevation.min() >= -24.8 - 1e-3 and elevation.max() <= 2.0 + 1e-3
+        assert elevation.min() >= -24.33 - 1e-3 and elevation.max() <= 2.0 + 1e-3
         assert np.linalg.norm(xyz, axis=1).max() < 80.0
         assert 0.0 <= scan[:, 3].min() and scan[:, 3].max() <= 1.0
+        vertex, _ = project(xyz, ProjectionParams())
+        empty_rows = np.flatnonzero((np.linalg.norm(vertex, axis=0) > 0).mean(axis=1) < 0.2)
+        assert empty_rows.size == 0, f"rows {empty_rows} of the 52 x 720 map are (nearly) empty"
 
 
 def test_scan_noise_is_about_2cm(street, poses):
@@ -208,3 +212,14 @@ def test_kitti_sensor_reports_points_0_2_deg_low_and_none_in_the_vehicles_shadow
 
 def test_make_sample_offers_every_sensor():
     assert SENSOR_NAMES == tuple(SENSORS)
+
+
+def test_make_sample_says_what_it_wrote(tmp_path):
+    from deeplo.synth.sample import make_sample
+
+    notices: list[str] = []
+    make_sample(tmp_path, 2, 0, 0.0, 0.0, seed=0, notice=notices.append)
+    (line,) = notices
+    assert line.startswith(f"make-sample: KITTI-format sequence 00 (2 scans) in {tmp_path / 'kitti'} (")
+    assert line.endswith("; no 01 (0 scans asked)")
+    assert sorted(p.name for p in (tmp_path / "kitti" / "sequences").iterdir()) == ["00"]

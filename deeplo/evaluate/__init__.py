@@ -21,7 +21,15 @@ from __future__ import annotations
 from typing import Any
 
 from deeplo.evaluate.alignment import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
-from deeplo.evaluate.ate_rpe import RelativeErrors, ate, error_stats, position_errors, relative_errors, rotation_angle
+from deeplo.evaluate.ate_rpe import (
+    RelativeErrors,
+    ate,
+    end_point_drift,
+    error_stats,
+    position_errors,
+    relative_errors,
+    rotation_angle,
+)
 from deeplo.evaluate.kitti_metric import (
     SEGMENT_LENGTHS,
     STEP_SIZE,
@@ -75,6 +83,7 @@ __all__ = [
     "ate_table_markdown",
     "compute_statistics",
     "cam_to_velo",
+    "end_point_drift",
     "error_poses",
     "error_stats",
     "evaluate_sequence",

@@ -39,6 +39,15 @@ def ate(ground_truth: np.ndarray, prediction: np.ndarray, alignment: Alignment =
     return error_stats(position_errors(ground_truth, prediction, alignment))["rmse"]
 
 
+def end_point_drift(ground_truth: np.ndarray, prediction: np.ndarray) -> dict[str, float]:
+    """The end point's position error (m) with both trajectories anchored at their first pose, the ground truth's
+    path length (m) and the error as a share of it (%): the drift of a recording too short for the devkit's segments."""
+    anchored = [np.linalg.inv(poses[0]) @ poses[-1] for poses in (ground_truth, prediction)]
+    error = float(np.linalg.norm(anchored[0][:3, 3] - anchored[1][:3, 3]))
+    path = float(trajectory_distances(ground_truth)[-1])
+    return {"error_m": error, "path_m": path, "drift_percent": 100.0 * error / path if path > 0 else float("nan")}
+
+
 def rotation_angle(pose: np.ndarray) -> np.ndarray:
     """Rotation angle (rad) of pose(s) (..., 4, 4) as ``atan2(sin, cos)``.
 

@@ -6,9 +6,11 @@ camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
 
 - ``table.md`` / ``table.csv``: the paper's Table I (method rows; per sequence and over all
   sequences pooled, t_rel in % and r_rel in deg/100 m, the KITTI devkit metric);
-- ``ate_rpe.md``: ATE (RMSE) and RPE (consecutive frames and over ``--rpe-delta`` metres; mean and RMSE);
+- ``ate_rpe.md``: ATE (RMSE), RPE (consecutive frames and over ``--rpe-delta`` metres; mean and RMSE) and the
+  end-point drift (the last pose's position error over the path length, both anchored at the first frame);
 - ``metrics.json``: every number, per method and sequence;
-- ``trajectories_<seq>.png``, ``errors_vs_length_<seq>.png``, ``errors_vs_length.png`` (pooled)
+- ``trajectories_<seq>.png``, ``errors_vs_length_<seq>.png`` (the devkit's segment lengths, or 10-50 % of the
+  path where fewer than two of them fit it), ``errors_vs_length.png`` (pooled, with two or more sequences)
   and ``frame_errors_<seq>_<method>.png``.
 """
 
@@ -24,7 +26,7 @@ from deeplo.names import slug
 if TYPE_CHECKING:
     import numpy as np
 
-    from deeplo.evaluate import SequenceEvaluation
+    from deeplo.evaluate import SegmentErrors, SequenceEvaluation
 
 OVERALL = "overall"
 
@@ -61,12 +63,13 @@ def evaluate_methods(
     A prediction must have a pose for every ground-truth frame and no other (ValueError naming both counts);
     ``allow_partial`` scores the frames they share instead, and the tables say so.
     """
-    from deeplo.evaluate import (SegmentErrors, evaluate_sequence, plot_errors_vs_length, read_kitti_poses, table_csv,
-                                 table_markdown, table_row)
+    from deeplo.evaluate import (SegmentErrors, end_point_drift, evaluate_sequence, plot_errors_vs_length, read_kitti_poses,
+                                 table_csv, table_markdown, table_row)
     from deeplo.trajectories import frame_rows
 
     out.mkdir(parents=True, exist_ok=True)
     evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}
+    drifts: dict[str, dict[str, dict]] = {method: {} for method in predictions}
     partial: dict[str, dict[str, str]] = {method: {} for method in predictions}
     for sequence in sequences:
         reference, reference_frames, plane = ground_truth(gt, sequence)
@@ -81,16 +84,18 @@ def evaluate_methods(
                 evaluations[method][sequence] = evaluate_sequence(reference, prediction, rows, alignment)
             except ValueError as error:
                 raise ValueError(f"{path}: {error}") from None
+            drifts[method][sequence] = end_point_drift(reference[rows], prediction)
         _plot_sequence(out, sequence, plane, {m: e[sequence] for m, e in evaluations.items()})
-    plot_errors_vs_length(
-        out / "errors_vs_length.png",
-        {m: SegmentErrors.concatenate(e.segments for e in by_sequence.values()) for m, by_sequence in evaluations.items()},
-        title=f"Sequences {', '.join(sequences)}",
-    )
+    if len(sequences) > 1:
+        pooled = {m: SegmentErrors.concatenate(e.segments for e in by_sequence.values())
+                  for m, by_sequence in evaluations.items()}
+        plot_errors_vs_length(out / "errors_vs_length.png", pooled, title=f"Sequences {', '.join(sequences)}, pooled",
+                              note="" if any(map(len, pooled.values())) else "No sequence is long enough for a 100 m segment")
     rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
     columns = [*sequences, OVERALL]
     notes = "".join(f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
                     for method, by_sequence in partial.items() for sequence, note in by_sequence.items())
+    notes += "".join(f"\n{note}\n" for note in _empty_metric_notes(evaluations, sequences))
     (out / "table.md").write_text(table_markdown(rows, columns) + notes)
     (out / "table.csv").write_text(table_csv(rows, columns))
     numbers = {
@@ -100,7 +105,8 @@ def evaluate_methods(
         "methods": {
             method: {
                 "prediction": str(predictions[method]),
-                "sequences": {s: {**_numbers(e, rpe_delta), "partial": partial[method].get(s)} for s, e in by_sequence.items()},
+                "sequences": {s: {**_numbers(e, rpe_delta), "end_point": drifts[method][s], "partial": partial[method].get(s)}
+                              for s, e in by_sequence.items()},
                 OVERALL: _pooled(by_sequence.values()),
             }
             for method, by_sequence in evaluations.items()
@@ -136,17 +142,34 @@ def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, refer
 
 
 def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
-    """ATE RMSE and RPE (mean / RMSE) per method and sequence, as Markdown."""
+    """ATE RMSE, RPE (mean / RMSE) and end-point drift per method and sequence, as Markdown."""
     delta = f"{numbers['rpe_delta_m']:g} m"
     header = ["Method", "Seq", "ATE RMSE (m)", "RPE 1 frame t mean / RMSE (m)", "RPE 1 frame r mean / RMSE (deg)",
-              f"RPE {delta} t mean / RMSE (m)", f"RPE {delta} r mean / RMSE (deg)"]
+              f"RPE {delta} t mean / RMSE (m)", f"RPE {delta} r mean / RMSE (deg)", "End-point error (m) / path (m)",
+              "End-point drift (%)"]
     lines = [header, ["---", "---"] + ["---:"] * (len(header) - 2)]
     for method, entry in numbers["methods"].items():
         for sequence in sequences:
             n = entry["sequences"][sequence]
             pairs = [n["rpe"]["translation"], n["rpe"]["rotation"], n["rpe_distance"]["translation"], n["rpe_distance"]["rotation"]]
-            lines.append([method, sequence, f"{n['ate']['rmse']:.4f}", *(f"{p['mean']:.4f} / {p['rmse']:.4f}" for p in pairs)])
+            end = n["end_point"]
+            lines.append([method, sequence, f"{n['ate']['rmse']:.4f}", *(f"{p['mean']:.4f} / {p['rmse']:.4f}" for p in pairs),
+                          f"{end['error_m']:.3f} / {end['path_m']:.1f}", f"{end['drift_percent']:.2f}"])
     return "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
+
+
+def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]) -> list[str]:
+    """Why t_rel and r_rel are empty (nan) for a sequence without devkit segments."""
+    from deeplo.evaluate import SEGMENT_LENGTHS, trajectory_distances
+
+    notes = []
+    for sequence in sequences:
+        scored = [by_sequence[sequence] for by_sequence in evaluations.values()]
+        if scored and not any(len(e.segments) for e in scored):
+            path = float(trajectory_distances(scored[0].ground_truth)[-1])
+            notes.append(f"{sequence}: t_rel and r_rel are empty (nan): its {path:.0f} m path is shorter than the shortest "
+                         f"devkit segment ({SEGMENT_LENGTHS[0]:g} m); ate_rpe.md gives its end-point drift.")
+    return notes
 
 
 def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
@@ -180,8 +203,8 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
     reference = next(iter(evaluations.values())).ground_truth
     plot_trajectories(out / f"trajectories_{sequence}.png", reference,
                       {m: e.prediction for m, e in evaluations.items()}, plane=plane, title=f"Sequence {sequence}")
-    plot_errors_vs_length(out / f"errors_vs_length_{sequence}.png", {m: e.segments for m, e in evaluations.items()},
-                          title=f"Sequence {sequence}")
+    curves, note = length_curves(evaluations)
+    plot_errors_vs_length(out / f"errors_vs_length_{sequence}.png", curves, title=f"Sequence {sequence}", note=note)
     for method, e in evaluations.items():
         starts = e.frames[e.rpe.first]
         plot_frame_errors(
@@ -191,3 +214,20 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
              "RPE rotation (deg)": (starts, e.rpe.rotation)},
             title=f"{method}, sequence {sequence}",
         )
+
+
+def length_curves(evaluations: Mapping[str, SequenceEvaluation]) -> tuple[dict[str, SegmentErrors], str]:
+    """Each method's segments for an error-vs-length curve of one sequence, and a note on their lengths: the devkit's
+    where two or more of its lengths fit the sequence, else 10-50 % of the path length (the tutorial's)."""
+    from deeplo.evaluate import segment_errors, trajectory_distances
+    from deeplo.evaluate.rpg import subtrajectory_lengths
+
+    devkit = {method: e.segments for method, e in evaluations.items()}
+    if max(len(segments.by_length()) for segments in devkit.values()) >= 2:
+        return devkit, ""
+    path = float(trajectory_distances(next(iter(evaluations.values())).ground_truth)[-1])
+    lengths = subtrajectory_lengths(path)
+    fits = "only 100 m fits" if any(map(len, devkit.values())) else "none fits"
+    note = (f"Segments of {lengths[0]:g}-{lengths[-1]:g} m (10-50 % of the {path:.0f} m path): of the devkit's 100-800 m, "
+            f"{fits} it")
+    return {method: segment_errors(e.ground_truth, e.prediction, lengths=lengths) for method, e in evaluations.items()}, note

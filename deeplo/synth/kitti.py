@@ -25,11 +25,9 @@ from deeplo.synth.trajectory import vehicle_path
 RATE_HZ = 10.0
 MAX_RANGE = 80.0
 RANGE_NOISE = 0.02  # m, 1 sigma
-# HDL-64E: 32 upper lasers at ~1/3 deg spacing, 32 lower ones at ~1/2 deg.
-ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.8, 32)])
-# The HDL-64E S2's nominal table: the lower block at 1/2 deg, so at KITTI's 0.5 deg rows no row stays empty
-# (the lower block above, at 0.515 deg, leaves row 33 of every map empty, which real scans never do).
-ELEVATIONS_S2_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)])
+# The HDL-64E S2's nominal table: 32 upper lasers at 1/3 deg spacing, 32 lower ones at 1/2 deg, so at KITTI's 0.5 deg
+# rows every row of the map holds a laser (a lower block at 0.515 deg would leave row 33 empty, as no real scan does).
+ELEVATIONS_DEG = np.concatenate([np.linspace(2.0, -8.33, 32), np.linspace(-8.83, -24.33, 32)])
 N_AZIMUTH = 2000
 
 # Calibration of KITTI odometry sequence 00 (calib.txt), row-major 3x4.
@@ -61,11 +59,11 @@ class Sensor:
 SENSORS = {
     "ideal": Sensor(),
     # KITTI's odometry scans: beams ~0.2 deg low (what KISS-ICP's loader corrects), one sweep spread over 0.1 s with
-    # the seam behind the car and no motion compensation, few returns from surfaces hit at grazing angles, the S2's
-    # nominal elevation table, the car's own shadow in the lowest rows and the lower block's weaker returns (its rows
-    # 0.9 to 0.5 occupied, the upper block's 0.95: measured on real frames 11-40).
-    "kitti": Sensor(elevation_offset_deg=ELEVATION_CORRECTION_DEG, sweep=True, grazing_dropout=0.3,
-                    elevations_deg=tuple(ELEVATIONS_S2_DEG), shadow=True, lower_block_dropout=(0.1, 0.4)),
+    # the seam behind the car and no motion compensation, few returns from surfaces hit at grazing angles, the car's
+    # own shadow in the lowest rows and the lower block's weaker returns (its rows 0.9 to 0.5 occupied, the upper
+    # block's 0.95: measured on real frames 11-40).
+    "kitti": Sensor(elevation_offset_deg=ELEVATION_CORRECTION_DEG, sweep=True, grazing_dropout=0.3, shadow=True,
+                    lower_block_dropout=(0.1, 0.4)),
 }
 
 
@@ -88,7 +86,7 @@ def simulate_hdl64(scene: Scene, pose_world_velo: np.ndarray, rng: np.random.Gen
                    sweep_motion: np.ndarray | None = None) -> np.ndarray:
     """One HDL-64E sweep (M, 4) float32: x, y, z, reflectance in the Velodyne frame.
 
-    64 lasers (+2.0 .. -24.8 deg) x 2000 columns from a random start azimuth; no return
+    64 lasers (+2.0 .. -24.33 deg) x 2000 columns from a random start azimuth; no return
     beyond 80 m or with probability 2-12 % growing with range; 2 cm range noise. ``sensor``
     adds KITTI's departures from that; with ``sensor.sweep``, ``sweep_motion`` is the motion
     ``T_t_t1`` over one 0.1 s sweep, and the column at azimuth ``a`` (deg, 0 ahead, +90 left) is
