@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib.util
 import logging
 import os
@@ -34,8 +35,8 @@ def dask_options(function):
     return old_spelling("--workers", "--dask-workers")(function)
 
 
-DASHBOARD = ":8787"  # Dask's own default; a busy port gets another one (Dask says which)
-NO_DASHBOARD = ":0"  # without bokeh: the scheduler's HTTP routes on any free port, no dashboard, no port warnings
+DASHBOARD_PORT = 8787  # Dask's own default; when it is busy, any free port (printed), without Dask's port warnings
+ANY_PORT = ":0"  # without bokeh, the scheduler's HTTP routes there: no dashboard, no port warnings
 
 LOCAL_CLUSTER_CONFIG = {  # what the local cluster's workers run with; each cost a block task's CPU, measured
     # Dask's nannies set glibc's trim threshold to 64 kB, so every freed buffer went back to the system and each
@@ -74,7 +75,8 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _ctrl_c_deferred() as interrupted:
         stop_point("cluster")
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=DASHBOARD if bokeh else NO_DASHBOARD, silence_logs=logging.CRITICAL)
+                               dashboard_address=_dashboard_address() if bokeh else ANY_PORT,
+                               silence_logs=logging.CRITICAL)
     if interrupted:
         cluster.close()
         raise KeyboardInterrupt
@@ -135,10 +137,28 @@ def environment_kept() -> Iterator[None]:
         os.environ.update(saved)
 
 
+def _dashboard_address() -> str:
+    """``:8787`` when that port is free here, else ``:0`` (any free one)."""
+    import socket
+
+    with socket.socket() as probe:
+        try:
+            probe.bind(("", DASHBOARD_PORT))
+        except OSError:
+            return ANY_PORT
+    return f":{DASHBOARD_PORT}"
+
+
+@functools.cache
+def _say_no_bokeh() -> None:
+    """Say once a process that there is no dashboard, and why."""
+    click.echo("dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')")
+
+
 def _say_dashboard(client: Client, bokeh: bool = True) -> None:
-    """Print the address of the client's dashboard, or why there is none."""
+    """Print the address of the client's dashboard, or (once) why there is none."""
     if not bokeh:
-        click.echo("dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')")
+        _say_no_bokeh()
     elif "dashboard" not in client.scheduler_info().get("services", {}):
         click.echo("dask: the scheduler serves no dashboard")
     else:

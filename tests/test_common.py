@@ -10,6 +10,7 @@ import click
 import pytest
 import zarr
 
+from pipelines import cluster
 from pipelines.cluster import dask_client
 from pipelines.options import data_groups, split_data
 from pipelines.cli import main
@@ -73,12 +74,27 @@ def test_the_local_cluster_serves_its_dashboard_and_says_where(capsys):
             assert page.status == 200
 
 
+def test_a_busy_dashboard_port_gets_another_without_warnings(capsys, recwarn):
+    pytest.importorskip("bokeh", reason="bokeh (the dashboard's requirement) is not installed")
+    import socket
+
+    with socket.socket() as busy:
+        busy.bind(("", cluster.DASHBOARD_PORT))
+        busy.listen()
+        with dask_client(1, None) as client:
+            assert f":{cluster.DASHBOARD_PORT}/" not in client.dashboard_link
+            assert capsys.readouterr().out.strip() == f"dask: dashboard at {client.dashboard_link}"
+    assert not [w for w in recwarn if "already in use" in str(w.message)]
+
+
 def test_without_bokeh_the_cluster_runs_and_says_there_is_no_dashboard(capsys, monkeypatch):
     real = importlib.util.find_spec
     monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name == "bokeh" else real(name, *a))
     monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
-    with dask_client(1, None) as client:
-        assert client.submit(sum, [1, 2]).result() == 3
+    cluster._say_no_bokeh.cache_clear()
+    for _ in range(2):  # said once a process (the demo starts two clusters)
+        with dask_client(1, None) as client:
+            assert client.submit(sum, [1, 2]).result() == 3
     assert capsys.readouterr().out == "dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')\n"
     assert "OMP_NUM_THREADS" not in os.environ  # the nannies' setting for their workers: a later torch would run on one thread
 

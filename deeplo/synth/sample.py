@@ -23,14 +23,16 @@ def make_sample(out: Path, frames: int, held_out_frames: int, robotcar_length: f
     from deeplo.synth.robotcar import write_robotcar_traversal
 
     root = out / "kitti"
-    plan = [(sequence, count, sequence_seed) for sequence, count, sequence_seed in
-            ((TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1)) if count >= 2]
+    asked = ((TRAIN_SEQUENCE, frames, seed), (HELD_OUT_SEQUENCE, held_out_frames, seed + 1))
+    plan = [sequence for sequence in asked if sequence[1] >= 2]
     started = time.perf_counter()
     with side_by_side(len(plan)) as pool:
         for done in [pool.submit(_write_kitti, root, *sequence, position, sensor) for position, sequence in enumerate(plan)]:
             done.result()
-    notice(f"make-sample: KITTI-format sequences {TRAIN_SEQUENCE} ({frames} scans) and {HELD_OUT_SEQUENCE} "
-               f"({held_out_frames} scans) in {root} ({time.perf_counter() - started:.1f} s)")
+    written = " and ".join(f"{sequence} ({count} scans)" for sequence, count, _ in plan)
+    skipped = "".join(f"; no {sequence} ({count} scans asked)" for sequence, count, _ in asked if count < 2)
+    notice(f"make-sample: KITTI-format {'sequence' if len(plan) == 1 else 'sequences'} {written or 'none'} in {root} "
+           f"({time.perf_counter() - started:.1f} s){skipped}")
     for name, length, traversal_seed in ((ROBOTCAR_TRAVERSAL, robotcar_length, seed),
                                          (HELD_OUT_TRAVERSAL, held_out_robotcar_length, seed + 1)):
         if length <= 0:
