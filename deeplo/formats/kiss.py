@@ -1,9 +1,10 @@
 """Any recording `kiss_icp.datasets` reads, as a `ScanSequence` (the optional ``kiss`` extra).
 
 KISS-ICP's dataloaders cover KITTI (odometry and raw), MulRan, NCLT, Newer College, nuScenes,
-HeLiPR, Boreas, Apollo, Ouster PCAP, ROS bags, MCAP and generic folders of .bin/.ply/.pcd scans:
-deeplo reads them through that library, with its conventions (e.g. its KITTI scan correction),
-and has no readers of its own for them. Frame numbers are the dataloader's scan order; timestamps
+HeLiPR, Boreas, Apollo, Ouster PCAP, ROS bags and MCAP: deeplo reads them through that library,
+with its conventions (e.g. its KITTI scan correction). Its ``generic`` folders of .bin/.ply/.pcd scans
+deeplo reads itself (`deeplo.formats.clouds`: the same files in the same order, without the mesh
+libraries KISS-ICP tries for them), with or without KISS-ICP installed. Frame numbers are the dataloader's scan order; timestamps
 come from its ``get_frames_timestamps`` where it has one, ground truth from its ``gt_poses`` (both
 only when there is one per scan); trajectories are written in the dataloader's output frame
 (``apply_calibration``: KITTI's camera 0) where it defines one, else in the sensor frame.
@@ -17,9 +18,11 @@ from typing import Any
 
 import numpy as np
 
+from deeplo.formats.clouds import cloud_folder
 from deeplo.formats.scans import ScanReadError, ScanSequence
 
 INSTALL = "pip install 'deeplo[kiss]'"
+GENERIC = "generic"  # KISS-ICP's name for a folder of point-cloud files
 
 
 class KissNotInstalled(RuntimeError):
@@ -27,7 +30,7 @@ class KissNotInstalled(RuntimeError):
 
 
 def dataloaders() -> list[str]:
-    """The names ``--dataloader`` takes (KISS-ICP's), or `KissNotInstalled`."""
+    """The names ``--dataloader`` takes (KISS-ICP's, ``generic`` among them), or `KissNotInstalled`."""
     try:
         from kiss_icp.datasets import available_dataloaders
     except ImportError:
@@ -36,7 +39,10 @@ def dataloaders() -> list[str]:
 
 
 def open_dataloader(name: str, root: Path, sequence: str | None = None, topic: str | None = None) -> ScanSequence:
-    """The scans of ``root`` through KISS-ICP's dataloader ``name`` (``sequence`` for multi-sequence datasets)."""
+    """The scans of ``root`` through KISS-ICP's dataloader ``name`` (``sequence`` for multi-sequence datasets);
+    ``generic`` (a folder of .bin/.ply/.pcd files) through `deeplo.formats.clouds`."""
+    if name == GENERIC:
+        return cloud_folder(root)
     known = dataloaders()
     if name not in known:
         raise ScanReadError(f"unknown dataloader {name!r}; KISS-ICP has {', '.join(known)}")
