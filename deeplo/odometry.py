@@ -12,7 +12,7 @@ Each step of `Odometry.register_frame` is one step of the method:
    ``local_map=1``: against the previous scan; ``refine=0`` keeps the guess: the paper's
    network-only output);
 4. re-try (``retry``): where the registration looks failed, it is run again from the alignment's
-   start and the one with the smaller residual kept (below);
+   start, which is kept where it does not look failed, or has the smaller residual (below);
 5. update: chain the motion onto the last registered pose and add the scan to the local map.
 
 A registration looks failed when its pairs pin the pose down poorly (`Registration.constraint` under
@@ -273,7 +273,7 @@ class Odometry:
         if retried:
             other, again = self._refined(scan, self._alignment(scan, velocity))
             iterations += again.iterations
-            if again.residual < registration.residual:
+            if self._better(again, registration):
                 motion, registration, start = other, again, "alignment"
         self.iterations.append(iterations)
         return motion, Check(start, retried, registration.constraint < MIN_CONSTRAINT, self._residual_high(registration),
@@ -302,6 +302,12 @@ class Odometry:
         """Whether a registration looks failed: poorly constrained, its residual high, or no pairs at all."""
         return (registration.constraint < MIN_CONSTRAINT or self._residual_high(registration)
                 or not registration.residual < math.inf)
+
+    def _better(self, registration: Registration, than: Registration) -> bool:
+        """Whether a registration is to be kept over another: it does not look failed where the other does, or both or
+        neither do and its residual is the smaller (a start metres off can settle where the road alone matches, at a
+        small residual)."""
+        return (self._failed(than), -registration.residual) > (self._failed(registration), -than.residual)
 
     def _residual_high(self, registration: Registration) -> bool:
         """Whether the mean |r| is over RETRY_RESIDUAL times the median of the last registered scans' (False before any)."""
