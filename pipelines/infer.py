@@ -9,6 +9,7 @@ import click
 from deeplo.config import BASELINES
 from deeplo.errors import one_line
 from pipelines import aliases, options
+from pipelines.threads import threads_option
 
 
 @aliases.old_spelling("--raw-root", "--root")
@@ -38,6 +39,7 @@ from pipelines import aliases, options
               help="Test-time refinement: at most this many Gauss-Newton iterations per pair on its own maps, starting "
                    "from the network's (or the baseline's) motion (0: none).")
 @options.storage_options
+@threads_option
 def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
             device: str, workers: int, mirror_average: bool | None, allow_other_maps: bool, raw_root: Path | None,
             refine: int) -> None:

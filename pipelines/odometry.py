@@ -6,7 +6,6 @@ come with `deeplo.odometry` and the trajectory writers when the command runs.
 
 from __future__ import annotations
 
-import os
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -14,6 +13,7 @@ from typing import TYPE_CHECKING
 import click
 
 from pipelines import options
+from pipelines.threads import threads_option
 
 if TYPE_CHECKING:
     import numpy as np
@@ -173,15 +173,11 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
                    "scans as they are, and a network sees the maps it was trained on).")
 @options.mirror_average_option
 @options.device_option("the network")
-@click.option("--threads", type=click.IntRange(min=1), default=lambda: os.cpu_count() or 1, show_default="one per CPU core",
-              help="CPU threads of the refinement and the local map's normals (and of torch), as KISS-ICP uses every "
-                   "core. Reading and maps of the next scan run on a thread of their own besides; on cores that other "
-                   "work keeps busy, one thread can be the faster.")
+@threads_option
 @click.pass_context
 def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
             refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, start: str, retry: bool,
-            plane_weight: float | None, kitti_correction: bool | None, mirror_average: bool | None, device: str,
-            threads: int) -> None:
+            plane_weight: float | None, kitti_correction: bool | None, mirror_average: bool | None, device: str) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum, .frames.txt and .flags.csv.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -194,19 +190,12 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     eigenvalue of the refinement's Hessian). Maps have the checkpoint's projection and normal
     parameters, else the catalog's kitti ones.
     """
-    import numba
-
     from deeplo.catalog import layout
     from deeplo.formats import kitti
     from deeplo.formats.scans import ScanReadError
     from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
     from deeplo.refine import RefineParams
 
-    if checkpoint is not None:  # torch only for the network: without one it is not even imported
-        import torch
-
-        torch.set_num_threads(threads)
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
 
     section = options.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine

@@ -34,6 +34,7 @@ from deeplo import settings
 from deeplo.config import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
 from deeplo.errors import one_line
 from pipelines import aliases, errors, options
+from pipelines.threads import threads_option
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
 AUGMENTATION_OPTIONS = tuple(f.name for f in settings.specified(Augmentation))  # reverse, mirror, yaw_deg, turn_deg, scale
@@ -257,6 +258,7 @@ def _show(value: Any) -> str:
 @click.option("--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit.")
 @setting_options
 @options.storage_options
+@threads_option
 @click.pass_context
 def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
             **params) -> None:

@@ -134,8 +134,8 @@ def read_times(path: Path) -> np.ndarray:
     times = np.asarray(times)
     late = first_not_increasing(times)
     if late is not None:
-        raise KittiFormatError(f"{path}:{numbers[late]}: timestamp {times[late]!r} is not after the previous line's "
-                               f"{times[late - 1]!r} (times must strictly increase)")
+        raise KittiFormatError(f"{path}:{numbers[late]}: timestamp {float(times[late])!r} is not after the previous line's "
+                               f"{float(times[late - 1])!r} (times must strictly increase)")
     return times
 
 

@@ -141,9 +141,9 @@ def check_group_name(url: str, name: str) -> None:
 
 
 def enclosing_store(path: Path) -> Path | None:
-    """The zarr store (a folder with a ``zarr.json``) that ``path`` is, or lies inside, nearest first; None outside any."""
+    """The zarr store (the outermost folder with a ``zarr.json``) that ``path`` is, or lies inside; None outside any."""
     path = Path(path).absolute()
-    return next((folder for folder in (path, *path.parents) if (folder / "zarr.json").is_file()), None)
+    return next((folder for folder in reversed((path, *path.parents)) if (folder / "zarr.json").is_file()), None)
 
 
 def check_outside_stores(path: Path) -> None:

@@ -10,7 +10,7 @@ import numpy as np
 import zarr
 from zarr.core.sync import sync
 
-from deeplo.store.access import open_group, open_store, stage_group
+from deeplo.store.access import names_damaged_metadata, open_group, open_store, stage_group
 from deeplo.store.layout import (BLOCK_ARRAYS, MAP_ARRAYS, SPARSE_SHARE, TABLE_ARRAYS, Damage, StoreError,
                                  source_digest)
 
@@ -91,6 +91,7 @@ def _chunk_damage(array: zarr.Array, required: Callable[[int, int], bool]) -> li
     return damage
 
 
+@names_damaged_metadata
 def summary_damage(url: str) -> list[str]:
     """Where the store's summary (consolidated) metadata in its root ``zarr.json`` differ from the nodes' own metadata."""
     summary = open_store(url).metadata.consolidated_metadata
@@ -130,6 +131,7 @@ def foreign_entries(url: str) -> list[str]:
     return foreign
 
 
+@names_damaged_metadata
 def damaged_frames(url: str, group: str) -> list[Damage]:
     """Done frames of ``url/group`` whose map chunks are missing or do not decode (checksum, truncation)."""
     target = stage_group(url, group)
