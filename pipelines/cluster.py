@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import click
 
 from deeplo.faults import stop_point
+from deeplo.threads import allowed_cores
 from pipelines.aliases import old_spelling
 
 if TYPE_CHECKING:
@@ -29,8 +30,9 @@ def dask_options(function):
         help=f"Address of an existing Dask scheduler (tcp://host:8786; also ${SCHEDULER_ENV}). Default: a local cluster.",
     )(function)
     function = click.option(
-        "--dask-workers", "workers", type=click.IntRange(min=1), default=lambda: os.cpu_count() or 1,
-        show_default="one per CPU core", help="Dask worker processes of the local cluster (one thread each).",
+        "--dask-workers", "workers", type=click.IntRange(min=1), default=allowed_cores,
+        show_default="one per core this process may use",
+        help="Dask worker processes of the local cluster (one thread each).",
     )(function)
     return old_spelling("--workers", "--dask-workers")(function)
 
