@@ -35,7 +35,7 @@ def build_wheel(out: Path) -> Path:
     """The wheel of a copy of the checkout's sources (offline where setuptools is recent enough)."""
     source = out / "source"
     source.mkdir()
-    for name in ("pyproject.toml", "README.md", "data_catalog.yaml", "deeplo", "pipelines"):
+    for name in ("pyproject.toml", "setup.py", "README.md", "data_catalog.yaml", "deeplo", "pipelines"):
         if (REPO / name).is_dir():  # the catalog's link inside the package stays a link
             shutil.copytree(REPO / name, source / name, symlinks=True, ignore=shutil.ignore_patterns("__pycache__"))
         else:
@@ -62,6 +62,8 @@ def test_the_wheel_runs_outside_the_checkout(tmp_path):
     wheel = build_wheel(tmp_path)
     with zipfile.ZipFile(wheel) as archive:
         assert archive.read("deeplo/resources/data_catalog.yaml") == CATALOG.read_bytes()
+        kernels = {Path(name).name.split("-")[0] for name in archive.namelist() if name.endswith(".nbi")}
+    assert {"normals._normals_kernel", "projection._scatter_nearest", "refine._accumulate"} <= kernels  # compiled
     bin_folder = fresh_venv(tmp_path / "venv")
     subprocess.run([sys.executable, "-m", "pip", "--python", str(bin_folder / "python"), "install", "--quiet",
                     "--no-deps", "--no-index", "--force-reinstall", str(wheel)], check=True)
