@@ -36,6 +36,7 @@ from pipelines import figures, options
 from pipelines.build_oxford_submaps import build_submaps
 from pipelines.ingest_kitti import ingest_kitti
 from pipelines.report import Report
+from pipelines.threads import threads_option
 from pipelines.train import config_values, recipe_values
 
 RECIPE = "quick"
@@ -215,6 +216,7 @@ def _logged_step(run: Path) -> int:
 @click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
               help="default: about 6 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a smoke test of about a minute.")
 @click.option("--small", is_flag=True, help="Same as --size small.")
+@threads_option
 @click.pass_context
 def command(ctx: click.Context, out: Path, size: str, small: bool) -> None:
     """Run every stage on generated data: sample, stores, training, inference, evaluation, figures, report."""
