@@ -83,7 +83,15 @@ def test_device_is_one_type_with_default_auto_in_every_command():
     assert set(devices) == {"train", "infer", "odometry", "loss-landscape"}
     for name, param in devices.items():
         assert param.type is DEVICE and param.default == "auto", name
-    assert [DEVICE.convert(value, None, None) for value in ("auto", "cpu", "cuda", "cuda:1")] == ["auto", "cpu", "cuda", "cuda:1"]
+    assert [DEVICE.convert(value, None, None) for value in ("auto", "cpu")] == ["auto", "cpu"]
+    import torch
+
+    for value, needed in (("cuda", 1), ("cuda:1", 2)):  # a device that is not here is refused as the option is read
+        if torch.cuda.device_count() >= needed:
+            assert DEVICE.convert(value, None, None) == value
+        else:
+            with pytest.raises(click.BadParameter, match=f"device {value}: "):
+                DEVICE.convert(value, None, None)
     for value in ("gpu", "cuda:", "cuda:x", "CPU"):
         with pytest.raises(click.BadParameter, match="auto, cpu, cuda or cuda:N"):
             DEVICE.convert(value, None, None)

@@ -97,7 +97,7 @@ def test_a_pose_whose_rotation_is_scaled_or_sheared_is_refused_in_every_reader(c
 
 
 @pytest.mark.parametrize(("tr", "problem"), [
-    ("nan " * 12, f"{{calib}}:5: non-finite number (nan or inf) in 'Tr'"),
+    ("nan " * 12, "{calib}:5: non-finite number (nan or inf) in 'Tr'"),
     ("0 " * 12, "{calib}: 'Tr' (Velodyne to camera 0) is no rigid motion: its rotation is singular (determinant 0)"),
 ])
 def test_a_calibration_that_is_not_finite_or_not_invertible_is_one_line_naming_the_file(catalog, root, tmp_path, tr,
@@ -259,7 +259,7 @@ def test_a_device_that_is_not_here_is_one_line_before_a_run_folder_is_made(store
 
 
 def test_an_unreachable_scheduler_is_one_line_naming_it(catalog, kitti_root, tmp_path, monkeypatch):
-    monkeypatch.setattr(cluster, "SCHEDULER_TIMEOUT", 1.0)
+    monkeypatch.setattr(cluster, "SCHEDULER_TIMEOUT", 1.0, raising=False)
     result = ingest(catalog, kitti_root, tmp_path / "s.zarr", "tcp://127.0.0.1:1")
     assert result.exit_code == 1 and last_line(result).startswith(
         "Error: --scheduler tcp://127.0.0.1:1: no Dask scheduler answers there within 1 s")

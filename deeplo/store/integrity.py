@@ -11,8 +11,7 @@ import zarr
 from zarr.core.sync import sync
 
 from deeplo.store.access import names_damaged_metadata, open_group, open_store, stage_group
-from deeplo.store.layout import (BLOCK_ARRAYS, MAP_ARRAYS, SPARSE_SHARE, TABLE_ARRAYS, Damage, StoreError,
-                                 source_digest)
+from deeplo.store.layout import MAP_ARRAYS, SPARSE_SHARE, TABLE_ARRAYS, Damage, StoreError, source_digest
 
 REBUILD = "rebuild the group (--overwrite)"
 
@@ -51,7 +50,7 @@ def _chunk_present(array: zarr.Array, frame: int) -> bool:
 
 
 def table_damage(group: zarr.Group) -> list[Damage]:
-    """Chunks of the per-frame arrays (`TABLE_ARRAYS`, `BLOCK_ARRAYS`) that are missing where they must exist or do not
+    """Chunks of the per-frame arrays (`TABLE_ARRAYS`, ``occupied`` and ``done``) that are missing where they must exist or do not
     decode, and source indices that differ from the digest the group records."""
     damage = _chunk_damage(group["done"], lambda start, stop: False)  # a missing chunk of done: frames not done yet
     done = np.zeros(group["done"].shape[0], bool) if damage else group["done"][:]
@@ -59,10 +58,10 @@ def table_damage(group: zarr.Group) -> list[Damage]:
         damage += _chunk_damage(group[name], lambda start, stop: True)
     if "occupied" in group:
         damage += _chunk_damage(group["occupied"], lambda start, stop: bool(done[start:stop].any()))
-    if not any(d.array == "source_index" for d in damage) and "source_index_digest" in group.attrs:
-        if source_digest(group["source_index"][:]) != group.attrs["source_index_digest"]:
-            damage.append(Damage(0, "source_index", "values differ from the digest the group records",
-                                 group["source_index"].shape[0] - 1))
+    recorded = group.attrs.get("source_index_digest")
+    if recorded and not any(d.array == "source_index" for d in damage) and source_digest(group["source_index"][:]) != recorded:
+        damage.append(Damage(0, "source_index", "values differ from the digest the group records",
+                             group["source_index"].shape[0] - 1))
     return sorted(damage, key=lambda d: (d.frame, d.array))
 
 
