@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-import torch
 from click.testing import CliRunner
 
 from conftest import shared_dataset
@@ -15,17 +14,9 @@ from deeplo.geometry import invert, relative
 from deeplo.odometry import FLAGS
 from deeplo.synth.manoeuvres import manoeuvre_scans
 from pipelines.cli import main
+from test_odometry import one_torch_thread  # noqa: F401 (autouse: torch on one thread)
 
 REAL_FAR = "kitti-odometry-seq00-frames000011-000060"
-
-
-@pytest.fixture(autouse=True)
-def one_torch_thread():
-    """The alignment on one thread, as the refinement."""
-    threads = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(threads)
 
 
 def per_pair_error(poses: np.ndarray, truth: np.ndarray) -> float:
