@@ -14,13 +14,15 @@ Next to the trained network, on the same held-out pairs: its untrained control, 
 ``quick`` recipe's `MotionAlignment`, no network), the identity and the best constant velocity (01's mean
 ground-truth motion). Prints each row's error and its ratios to the better of identity and constant velocity,
 to the alignment alone and to the untrained network; writes ``OUT/learning_curve_S.png``, ``OUT/learn.json``
-(after every point) and the final checkpoints ``OUT/<mode>_S.pt``. The stores and runs stay in ``OUT/seed_S``,
+(after every point), ``OUT/training_S.png`` (each run's loss terms, learned loss weights and per-block gradient norms by
+step) and the final checkpoints ``OUT/<mode>_S.pt``. The stores and runs stay in ``OUT/seed_S``,
 so a stopped run, or one asked for more ``--steps``, resumes where it stopped.
 """
 
 from __future__ import annotations
 
 import json
+import shlex
 import shutil
 import time
 from pathlib import Path
@@ -32,11 +34,13 @@ from click.testing import CliRunner
 from matplotlib.figure import Figure
 
 from deeplo.baselines import constant_velocity, motion_alignment
-from deeplo.checkpoint import load_model
+from deeplo.checkpoint import build_model, load_checkpoint, load_model
+from deeplo.config import ModelConfig
 from deeplo.data import FramePairs
 from deeplo.evaluate.plots import save_png
 from deeplo.geometry import euler_from_pose
 from deeplo.infer import predict_motions
+from deeplo.model import DeepLO
 from deeplo.trajectories import group_poses
 from deeplo.validation import pair_metrics
 from pipelines.cli import main
@@ -80,6 +84,15 @@ def controls(url: str, group: str) -> dict[str, tuple[float, float]]:
     """`baselines` and the alignment alone (no network), on ``group``."""
     aligned = predict_motions(motion_alignment(), url, group).motions
     return {**baselines(url, group), "alignment alone": errors(url, group, dict(enumerate(aligned)))}
+
+
+def untrained_like(checkpoint: Path) -> torch.nn.Module:
+    """The network of ``checkpoint`` as its run initialised it (its architecture and seed), untrained, wrapped as the
+    trained one is (`build_model`): the control of ``checkpoint`` where its run's step-0 checkpoint is not kept."""
+    recorded = load_checkpoint(checkpoint)
+    torch.manual_seed(recorded["config"]["seed"])
+    initialised = DeepLO(ModelConfig(**recorded["architecture"])).state_dict()
+    return build_model({**recorded, "model": initialised})
 
 
 def model_errors(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
@@ -143,6 +156,23 @@ def plot_curves(path: Path, seed: int, curves: dict[str, list[dict]], reference:
     return save_png(figure, path)
 
 
+def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
+    """Per run (mode -> run folder): its logged loss terms, learned log-weights s and per-block gradient norms by step."""
+    figure = Figure(figsize=(15, 3.6 * len(runs)), layout="constrained")
+    for row, (mode, run) in zip(figure.subplots(len(runs), 3, squeeze=False), runs.items()):
+        records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"loss"' in line]
+        steps = [r["step"] for r in records]
+        for axes, prefix, title, scale in zip(row, ("", "s_", "grad_"), ("loss terms (before weighting)", "learned log-weights s",
+                                                                         "gradient L2 norm per block"), ("log", "linear", "log")):
+            keys = [k for k in records[-1] if (k.startswith(prefix) if prefix else k in ("t", "r", "icp", "fov"))]
+            for key in keys:
+                axes.plot(steps, [r.get(key, np.nan) for r in records], label=key.removeprefix(prefix) or key)
+            axes.set(title=f"{mode}: {title}", xlabel="optimiser step", yscale=scale)
+            axes.grid(alpha=0.3)
+            axes.legend(fontsize=6, ncol=2)
+    return save_png(figure, path)
+
+
 def ratios(t: float, r: float, reference: dict[str, tuple[float, float]], untrained: tuple[float, float]) -> dict[str, float]:
     """``(t, r)`` over the better of identity and constant velocity, over the alignment alone and over the untrained net."""
     best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
@@ -153,7 +183,7 @@ def ratios(t: float, r: float, reference: dict[str, tuple[float, float]], untrai
 
 def print_table(record: dict) -> None:
     click.echo(f"\nheld-out drive 01, mean per-pair error after {record['steps']} steps of batch 8 (recipe "
-               f"{record['recipe']}); ratios to the better of identity and constant velocity (baseline), to the alignment "
+               f"{record['recipe']} {record.get('train_args', '')}); ratios to the better of identity and constant velocity (baseline), to the alignment "
                "alone and to the same network untrained (step 0); gain: slope of the predicted on the true forward motion "
                "and yaw")
     click.echo(f"{'seed':>4s} {'method':22s} {'t err (m)':>10s} {'r err (deg)':>11s} {'t/base':>7s} {'r/base':>7s} "
@@ -183,19 +213,20 @@ def print_table(record: dict) -> None:
 @click.option("--steps", default=1000, show_default=True)
 @click.option("--every", default=1000, show_default=True, help="Measure both drives every this many steps (the curve).")
 @click.option("--recipe", default="quick", show_default=True)
+@click.option("--train-args", default="", help="More `pipe train` flags over the recipe, e.g. '--no-align --no-align-level'.")
 @click.option("--train-frames", default=600, show_default=True)
 @click.option("--held-out-frames", default=300, show_default=True)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True)
-def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train_frames: int, held_out_frames: int,
-              threads: int, out: Path) -> None:
+def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train_args: str, train_frames: int,
+              held_out_frames: int, threads: int, out: Path) -> None:
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "learn.json"
     record = json.loads(path.read_text()) if path.exists() else {"results": {}}
-    if record.get("recipe", recipe) != recipe:
-        raise click.ClickException(f"{path} holds recipe {record['recipe']}: use another --out")
-    record |= {"recipe": recipe, "steps": steps}
+    if (record.get("recipe", recipe), record.get("train_args", train_args)) != (recipe, train_args):
+        raise click.ClickException(f"{path} holds recipe {record['recipe']} {record['train_args']}: use another --out")
+    record |= {"recipe": recipe, "train_args": train_args, "steps": steps}
 
     def save() -> None:
         path.write_text(json.dumps(record, indent=1))
@@ -213,12 +244,14 @@ def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train
                 result["curves"][mode] = curve
                 save()
 
-            learning_curve(url, work / mode, mode, steps, every, recipe, curve=result["curves"].get(mode), on_point=keep)
+            learning_curve(url, work / mode, mode, steps, every, recipe, tuple(shlex.split(train_args)),
+                           curve=result["curves"].get(mode), on_point=keep)
             result["gains"][mode] = gains(url, work / mode / "last.pt", HELD_OUT)
             save()
             click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")
             shutil.copyfile(work / mode / "last.pt", out / f"{mode}_{seed}.pt")  # for benchmarks/real_kitti.py
         plot_curves(out / f"learning_curve_{seed}.png", int(seed), result["curves"], result["controls"])
+        plot_diagnostics(out / f"training_{seed}.png", {mode: work / mode for mode in modes.split(",")})
     print_table(record)
     click.echo(f"curves: {out}/learning_curve_*.png")
 

@@ -11,9 +11,11 @@ The real scans of KITTI 00 in ``../shared/data`` are split once, before anything
 Per checkpoint (trained on generated drives only): the mean per-pair error of the network's own prediction
 (``predict_motions``, no refinement) on each scored set, then the same after ``--adapt-steps`` steps of ``pipe train
 --mode uns --init-from`` on the adaptation frames (no ground truth; the last checkpoint is kept, nothing is chosen).
-Next to the identity and constant velocity (the scored frames' mean ground-truth motion, in hindsight), the ratio
-to the better of the two, and the forward and yaw gains (`learn.motion_gains`) with the forward scale (mean
-predicted over mean true forward motion: on a straight stretch the gains' slopes rest on little spread).
+Next to its controls on the same pairs: the same network untrained (`learn.untrained_like`: as its run initialised
+it, with the same alignment) and the alignment alone (no network); and to the identity and constant velocity (the
+scored frames' mean ground-truth motion, in hindsight). Ratios: to the better of identity and constant velocity, and
+to the alignment alone; the forward and yaw gains (`learn.motion_gains`) with the forward scale (mean predicted over
+mean true forward motion: on a straight stretch the gains' slopes rest on little spread).
 """
 
 from __future__ import annotations
@@ -30,7 +32,7 @@ from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.infer import predict_motions
 from deeplo.checkpoint import load_model
-from learn import baselines, errors, motion_gains, pipe  # benchmarks/learn.py, next to this file
+from learn import controls, errors, motion_gains, pipe, untrained_like  # benchmarks/learn.py, next to this file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
 SOURCES = (SHARED / "kitti-odometry-seq00-frames000011-000060", SHARED / "kitti-odometry-seq00-frames000000-000005")
@@ -53,9 +55,9 @@ def adapt(checkpoint: Path, url: str, run: Path, steps: int, recipe: str) -> Pat
     return run / "last.pt"
 
 
-def scores(url: str, checkpoint: Path) -> tuple[float, ...]:
-    """t err, r err, forward gain, yaw gain, forward scale of ``checkpoint``'s network alone on ``url:00``."""
-    predicted = predict_motions(load_model(checkpoint), url, "00").motions
+def scores(url: str, model: torch.nn.Module) -> tuple[float, ...]:
+    """t err, r err, forward gain, yaw gain, forward scale of ``model`` alone on ``url:00``."""
+    predicted = predict_motions(model, url, "00").motions
     truth = FramePairs([(url, "00")]).poses.astype(np.float64)
     forward_scale = predicted[:, 0, 3].mean() / truth[:, 0, 3].mean()
     return (*errors(url, "00", dict(enumerate(predicted))), *motion_gains(predicted, truth), forward_scale)
@@ -84,21 +86,27 @@ def benchmark(checkpoints: tuple[str, ...], adapt_steps: int, recipe: str, threa
                 keep.mkdir(parents=True, exist_ok=True)
                 for name in models:
                     shutil.copyfile(work / f"adapt_{name}" / "last.pt", keep / f"{name}_adapted.pt")
+        networks = {**{f"{n} untrained": untrained_like(p) for n, p in models.items()},
+                    **{name: load_model(path) for name, path in {**{f"{n} zero-shot": p for n, p in models.items()},
+                                                                 **adapted}.items()}}
         for scored, url in urls.items():
-            reference = baselines(url, "00")
-            best = [min(values[i] for values in reference.values()) for i in (0, 1)]
-            rows[scored] = [(name, t, r, t / best[0], r / best[1], np.nan, np.nan, np.nan) for name, (t, r) in reference.items()]
-            for name, path in {**{f"{n} zero-shot": p for n, p in models.items()}, **adapted}.items():
-                t, r, forward, yaw, scale = scores(url, path)
-                rows[scored].append((name, t, r, t / best[0], r / best[1], forward, yaw, scale))
+            reference = controls(url, "00")
+            best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
+            aligned = reference["alignment alone"]
+            rows[scored] = [(name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], np.nan, np.nan, np.nan)
+                            for name, (t, r) in reference.items()]
+            for name, network in networks.items():
+                t, r, forward, yaw, scale = scores(url, network)
+                rows[scored].append((name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], forward, yaw, scale))
     for scored, table in rows.items():
-        click.echo(f"\nreal KITTI 00 frames {scored}, network only, mean per-pair error; ratio: to the better of identity "
-                   "and constant velocity; gain: slope of predicted on true forward motion / yaw; fwd scale: mean ratio")
-        click.echo(f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t ratio':>8s} {'r ratio':>8s} {'fwd gain':>9s} "
-                   f"{'yaw gain':>9s} {'fwd scale':>10s}")
-        for name, *values in table:
-            t, r, t_ratio, r_ratio, forward, yaw, scale = values
-            click.echo(f"{name:40s} {t:7.3f} {r:8.3f} {t_ratio:8.2f} {r_ratio:8.2f} {forward:9.2f} {yaw:9.2f} {scale:10.2f}")
+        click.echo(f"\nreal KITTI 00 frames {scored}, no refinement, mean per-pair error; /base: ratio to the better of "
+                   "identity and constant velocity; /align: to the alignment alone; gain: slope of predicted on true forward "
+                   "motion / yaw; fwd scale: mean ratio")
+        click.echo(f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t/base':>7s} {'r/base':>7s} {'t/align':>7s} {'r/align':>7s} "
+                   f"{'fwd gain':>9s} {'yaw gain':>9s} {'fwd scale':>10s}")
+        for name, t, r, *ratios, forward, yaw, scale in table:
+            cells = " ".join(f"{x:7.2f}" for x in ratios)
+            click.echo(f"{name:40s} {t:7.4f} {r:8.4f} {cells} {forward:9.2f} {yaw:9.2f} {scale:10.2f}")
 
 
 if __name__ == "__main__":

@@ -12,14 +12,16 @@ Per seed S, as a user would:
 3. ``pipe train --data STORE:2014-05-14-13-50-20 --mode sup|uns --init-from KITTI_CKPT --max-steps N
    --batch-size 8 --device cpu --seed 1 --recipe R`` (DeepLO-S, DeepLO-U; nothing is chosen on the held-out
    traversal, and the unsupervised run sees no INS pose);
-4. ``pipe infer`` on 2014-06-25-16-22-15: DeepLO-S, DeepLO-U, the KITTI models as they are (no fine-tuning),
-   StereoVO, the alignment alone (``--baseline alignment``: the turn and step the networks start from), identity and
-   constant velocity (the traversal's mean ground-truth motion); DeepLO-S, DeepLO-U and constant velocity also with
-   ``--refine 10`` (test-time refinement of each pair on its submaps), then ``pipe evaluate --protocol oxford``.
+4. ``pipe infer`` on 2014-06-25-16-22-15: DeepLO-S, DeepLO-U, the KITTI models as they are (no fine-tuning), the
+   controls of the networks, the same network untrained (``pipe train --max-steps 0`` on the training traversal: as
+   initialised, with the same alignment) and the alignment alone (``--baseline alignment``: the turn, step and tilt
+   the networks start from), StereoVO, identity and constant velocity (the traversal's mean ground-truth motion); every
+   start but the identity and StereoVO also with ``--refine 10`` (test-time refinement of each pair on its submaps),
+   then ``pipe evaluate --protocol oxford``.
 
 Prints per seed and method the ATE RMSE (m, SE(3) alignment), its ratio to the better of identity and constant
-velocity and to StereoVO, the relative translation (%) and heading (deg) errors (median per sub-trajectory
-length) and the forward and yaw gains on the held-out pairs (`learn.gains`); writes ``OUT/robotcar.json``
+velocity, to the alignment alone (refined as the method is) and to StereoVO, the relative translation (%) and
+heading (deg) errors (median per sub-trajectory length) and the forward and yaw gains on the held-out pairs (`learn.gains`); writes ``OUT/robotcar.json``
 and each seed's evaluation (Table II, Fig. 7) to ``OUT/S/``.
 """
 
@@ -43,6 +45,8 @@ KITTI_STEPS = 1000  # the learning check's budget and recipe
 KITTI_RECIPE = "quick"
 BASELINES = {"StereoVO": "stereo-vo", "Alignment alone": "alignment", "Identity": "identity", "Constant velocity": "constant-velocity"}
 MODES = {"DeepLO-S": "sup", "DeepLO-U": "uns"}
+UNTRAINED = "DeepLO untrained"
+REFINED = (*MODES, UNTRAINED)  # ... and every baseline but StereoVO and the identity
 REFINE = 10  # Gauss-Newton iterations a pair of the refined rows
 
 
@@ -75,9 +79,8 @@ def score(url: str, checkpoints: dict[str, Path], work: Path, out: Path) -> dict
     velocity also with test-time refinement (``--refine``), the last as the refinement's own reference."""
     data = f"{url}:{HELD_OUT_TRAVERSAL}"
     sources = {m: ["--checkpoint", c, *(["--allow-other-maps"] if m.startswith("KITTI") else [])] for m, c in checkpoints.items()}
-    sources |= {f"{m} + refine": ["--checkpoint", checkpoints[m], "--refine", REFINE] for m in MODES}
     sources |= {m: ["--baseline", b] for m, b in BASELINES.items()}
-    sources["Constant velocity + refine"] = ["--baseline", "constant-velocity", "--refine", REFINE]
+    sources |= {f"{m} + refine": [*sources[m], "--refine", REFINE] for m in (*REFINED, "Alignment alone", "Constant velocity")}
     folders = {}
     for method, source in sources.items():
         folders[method] = work / "predictions" / slug(method)
@@ -106,6 +109,9 @@ def run_seed(seed: int, steps: int, recipe: str, kitti: Path, length: float, hel
             click.echo(f"seed {seed} {method}: {steps} fine-tune steps in {time.perf_counter() - started:.0f} s")
             checkpoints[method] = work / method / "last.pt"
             checkpoints[f"KITTI {mode}, no fine-tune"] = start
+        pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "sup", "--max-steps", 0, "--batch-size", 8,
+             "--device", "cpu", "--seed", 1, "--recipe", recipe, "--out", work / UNTRAINED)
+        checkpoints[UNTRAINED] = work / UNTRAINED / "last.pt"
         results = score(url, checkpoints, work, out / str(seed))
         for method, checkpoint in checkpoints.items():
             results[method]["gains"] = gains(url, checkpoint, HELD_OUT_TRAVERSAL)
@@ -115,16 +121,18 @@ def run_seed(seed: int, steps: int, recipe: str, kitti: Path, length: float, hel
 def print_table(results: dict[int, dict[str, dict]], steps: int, recipe: str, development: set[int]) -> None:
     click.echo(f"\nheld-out traversal {HELD_OUT_TRAVERSAL} (seed S+1), ATE RMSE after SE(3) alignment; DeepLO: {steps} "
                f"fine-tune steps (recipe {recipe}) from the KITTI models; ratios: to the better of identity and constant "
-               "velocity, to StereoVO; relative errors: median per sub-trajectory length; gains: slope of the predicted "
+               "velocity, to the alignment alone (refined as the method is), to StereoVO; relative errors: median per sub-trajectory length; gains: slope of the predicted "
                "on the true forward motion and yaw (1: unbiased)")
-    click.echo(f"{'seed':>9s} {'method':24s} {'ATE (m)':>8s} {'/best':>6s} {'/VO':>6s}  {'t err (%) per length':30s} "
+    click.echo(f"{'seed':>9s} {'method':30s} {'ATE (m)':>8s} {'/best':>6s} {'/align':>6s} {'/VO':>6s}  {'t err (%) per length':30s} "
                f"{'heading (deg) per length':30s} {'fwd':>5s} {'yaw':>5s}")
     for seed, methods in results.items():
         best = min(methods[m]["ate"] for m in ("Identity", "Constant velocity"))
         label = f"{seed}{' (dev)' if seed in development else ''}"
         for method, r in methods.items():
             forward, yaw = r.get("gains", (np.nan, np.nan))
-            click.echo(f"{label:>9s} {method:24s} {r['ate']:8.2f} {r['ate'] / best:6.2f} {r['ate'] / methods['StereoVO']['ate']:6.2f}  "
+            aligned = methods["Alignment alone + refine" if method.endswith(" + refine") else "Alignment alone"]["ate"]
+            click.echo(f"{label:>9s} {method:30s} {r['ate']:8.2f} {r['ate'] / best:6.2f} {r['ate'] / aligned:6.2f} "
+                       f"{r['ate'] / methods['StereoVO']['ate']:6.2f}  "
                        f"{' / '.join(f'{v:.1f}' for v in r['trans_perc']):30s} {' / '.join(f'{v:.1f}' for v in r['yaw']):30s} "
                        f"{forward:5.2f} {yaw:5.2f}")
 

@@ -9,12 +9,14 @@ The steps (each the function behind a `pipe` command, called in-process; `pipeli
    validation (nothing is chosen on held-out data, and the unsupervised run sees no ground truth);
    then each fine-tuned on the training traversal's submaps (``init_from``): DeepLO-S supervised on
    its INS poses, DeepLO-U unsupervised;
-4. ``infer``: both KITTI models and the baselines (identity, constant velocity, KISS-ICP when
-   installed) on 01; StereoVO, DeepLO-S, DeepLO-U (as they are and with test-time refinement) and the
-   baselines on the held-out traversal;
+4. ``infer``: both KITTI models, their controls and the baselines on 01; StereoVO, DeepLO-S, DeepLO-U, their controls
+   and the baselines on the held-out traversal, each start also with test-time refinement. The controls: the same
+   network untrained (``max_steps=0``: as initialised, with the same alignment) and the alignment alone (no network);
+   the baselines: identity, constant velocity and KISS-ICP when installed;
 5. ``evaluate``: Table I with ATE / RPE on 01; Table II and Fig. 7 (the tutorial's metrics) on the traversal;
 6. figures: ``show`` (Fig. 2), ``loss-landscape`` (Fig. 5), ``map`` (Fig. 1);
-7. ``report.md``: every number and figure, with links, and whether DeepLO beat the baselines.
+7. ``report.md``: every number and figure, with links, and whether each DeepLO model is ahead of its controls and the
+   baselines.
 """
 
 from __future__ import annotations
@@ -65,6 +67,8 @@ SIZES = {
     "small": DemoSize(40, 220, 120.0, 12, 4, 4, 8, "0.3,1.5", "0.02,0.1", 9),
 }
 BASELINES = {"Identity": "identity", "Constant velocity": "constant-velocity"}
+ALIGNMENT, UNTRAINED = "Alignment alone", "DeepLO untrained"  # the controls of every DeepLO row
+REFINED = " + refine"
 
 
 class Demo:
@@ -85,12 +89,14 @@ class Demo:
         self._step("ingest KITTI", self.ingest_kitti)
         self._step("build Oxford submaps", self.build_oxford_submaps)
         self._step("train supervised and unsupervised (KITTI)", lambda: self.train(
-            {f"kitti-{mode}": self.config(f"kitti-{mode}", mode, kitti_train, self.size.steps) for mode in ("sup", "uns")}))
+            {f"kitti-{mode}": self.config(f"kitti-{mode}", mode, kitti_train, self.size.steps) for mode in ("sup", "uns")}
+            | {f"{dataset}-untrained": self.config(f"{dataset}-untrained", "sup", groups, 0)
+               for dataset, groups in (("kitti", kitti_train), ("oxford", oxford_train))}))
         self._step("fine-tune on Oxford (DeepLO-S, DeepLO-U)", lambda: self.finetune(oxford_train))
         self._step("infer", self.infer)
         self._step("evaluate", self.evaluate)
         self._step("figures", self.make_figures)
-        return Report(self, RECIPE, REFINE, BASELINES).write()
+        return Report(self, RECIPE, REFINE, BASELINES, (ALIGNMENT, UNTRAINED), REFINED).write()
 
     # --- steps ---------------------------------------------------------------------------------
 
@@ -140,16 +146,19 @@ class Demo:
         from deeplo.baselines import kiss_icp_available
         from deeplo.infer import infer_groups
 
+        controls = {ALIGNMENT: {"baseline": "alignment"}} | {method: {"baseline": baseline} for method, baseline in BASELINES.items()}
         kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
-                 "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"}}
-        oxford = {"StereoVO": {"baseline": "stereo-vo"}, "Alignment alone": {"baseline": "alignment"},
-                  **{f"DeepLO-{m}{suffix}": {"checkpoint": self.runs / f"oxford-{mode}" / "last.pt", "refine": refine}
-                     for m, mode in (("S", "sup"), ("U", "uns")) for suffix, refine in (("", 0), (" + refine", REFINE))}}
-        baselines = {method: {"baseline": baseline} for method, baseline in BASELINES.items()}
+                 "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"},
+                 UNTRAINED: {"checkpoint": self.runs / "kitti-untrained" / "last.pt"}, **controls}
+        starts = {"DeepLO-S": {"checkpoint": self.runs / "oxford-sup" / "last.pt"},
+                  "DeepLO-U": {"checkpoint": self.runs / "oxford-uns" / "last.pt"},
+                  UNTRAINED: {"checkpoint": self.runs / "oxford-untrained" / "last.pt"}, **controls}
+        oxford = {"StereoVO": {"baseline": "stereo-vo"}, **starts,
+                  **{method + REFINED: source | {"refine": REFINE} for method, source in starts.items() if method != "Identity"}}
         if kiss_icp_available():
             kitti["KISS-ICP"] = {"baseline": "kiss-icp"}
-        for dataset, data, group, runs in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti | baselines),
-                                           ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford | baselines)):
+        for dataset, data, group, runs in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti),
+                                           ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford)):
             for method, source in runs.items():
                 folder = self.predictions / dataset / slug(method)
                 speeds = infer_groups(data, [group], folder, batch_size=self.size.batch_size, notice=click.echo, **source)

@@ -18,11 +18,15 @@ class Report:
     """The report of a finished demo: ``recipe`` trained its models, ``refine`` iterations refined the Oxford ones, and
     ``baselines`` (method name -> baseline) are what DeepLO is measured against."""
 
-    def __init__(self, demo: Demo, recipe: str, refine: int, baselines: Mapping[str, str]) -> None:
+    def __init__(self, demo: Demo, recipe: str, refine: int, baselines: Mapping[str, str], controls: tuple[str, str],
+                 refined: str) -> None:
+        """``controls``: the names of the alignment alone and of the untrained network; ``refined``: the suffix of a
+        method refined at test time."""
         self.out, self.size_name, self.size = demo.out, demo.size_name, demo.size
         self.runs, self.evaluations, self.figures = demo.runs, demo.evaluations, demo.figures
         self.timings, self.speeds, self.methods = demo.timings, demo.speeds, demo.methods
         self.recipe, self.refine, self.baselines = recipe, refine, baselines
+        (self.alignment, self.untrained), self.refined = controls, refined
 
     def write(self) -> Path:
         """``report.md``: the verdict, the tables, training, speeds, figures and step times, with links."""
@@ -42,54 +46,81 @@ class Report:
         return report
 
     def _verdict_section(self) -> list[str]:
-        """Whether each DeepLO model beats the better baseline on 01, in t_rel and per-pair errors (measured here)."""
+        """Whether each DeepLO model is ahead of its controls and of the better baseline on 01, in t_rel and per-pair errors."""
         methods = json.loads((self.evaluations / "kitti" / "metrics.json").read_text())["methods"]
         scores = {method: _scores(numbers["sequences"][HELD_OUT_SEQUENCE]) for method, numbers in methods.items()}
-        best = {key: min(scores[b][key] for b in self.baselines) for key in SCORES}
-        lines = ["## Does DeepLO beat the baselines on the held-out sequence?", "",
-                 f"Sequence {HELD_OUT_SEQUENCE}, another seed than the training drive; better of identity and constant velocity "
-                 "(the sequence's mean ground-truth motion) in each column.", "",
-                 "| Method | " + " | ".join(SCORES.values()) + " | Ahead of both baselines in all |",
-                 "| --- |" + " ---: |" * (len(SCORES) + 1)]
+        lines = [f"## Does the trained network add to what it is given, on the held-out sequence {HELD_OUT_SEQUENCE}?", "",
+                 f"Sequence {HELD_OUT_SEQUENCE} is another seed than the training drive. {self._controls_text()} Each "
+                 "\"ahead\" column: yes when the model's error is lower in all three scores.", "",
+                 "| Method | " + " | ".join(SCORES.values()) + " | " + " | ".join(self._verdict_heads()) + " |",
+                 "| --- |" + " ---: |" * (len(SCORES) + 3)]
+        verdicts = {}
         for method, score in scores.items():
-            ahead = "yes" if all(score[k] < best[k] for k in SCORES) else "no"
-            cells = [f"{score[k]:.3f}" for k in SCORES] + ([ahead] if method.startswith("DeepLO") else ["-"])
+            if self._trained(method):
+                verdicts[method] = self._verdicts(method, {m: [s[k] for k in SCORES] for m, s in scores.items()})
+            cells = [f"{score[k]:.3f}" for k in SCORES] + (["yes" if v else "no" for v in verdicts[method]]
+                                                           if method in verdicts else ["-"] * 3)
             lines.append(f"| {method} | " + " | ".join(cells) + " |")
-        lines.append("")
-        if not all(all(scores[m][k] < best[k] for k in SCORES) for m in scores if m.startswith("DeepLO")):
-            lines += [f"At this size ({self.size.steps} steps) not every DeepLO model is ahead of both baselines. "
-                      "`pipe demo --size large` trains 1000 steps on a 600-frame drive, the "
-                      "budget of the held-out check in docs/results.md, where both modes are ahead of both baselines "
-                      "in both per-pair errors.", ""]
-        return lines
+        return lines + ["", self._verdict_text(verdicts), ""]
 
     def _oxford_verdict_section(self) -> list[str]:
-        """Whether DeepLO-S and DeepLO-U beat the better of identity and constant velocity, and StereoVO, in ATE on the
-        held-out traversal; with the relative translation and heading errors (median per sub-trajectory length)."""
+        """Whether DeepLO-S and DeepLO-U are ahead of their controls, of the better of identity and constant velocity, and of
+        StereoVO, in ATE on the held-out traversal; with the relative translation and heading errors."""
         traversal = json.loads((self.evaluations / "oxford" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]
         methods = traversal["methods"]
         ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
-        best = min(ate[b] for b in self.baselines)
         lengths = " / ".join(f"{float(length):.0f}" for length in next(iter(methods.values()))["subtraj_lengths_m"])
-        lines = [f"## Does DeepLO beat the baselines on the held-out traversal {HELD_OUT_TRAVERSAL}?", "",
+        lines = [f"## Does the trained network add to what it is given, on the held-out traversal {HELD_OUT_TRAVERSAL}?", "",
                  "ATE RMSE (m) after SE(3) alignment; relative errors: the median per sub-trajectory length "
-                 f"({lengths} m). Alignment alone: the turn and forward step the networks start from "
-                 "(`pipe infer --baseline alignment`), no network.", "",
-                 "| Method | ATE RMSE (m) | Translation error (%) | Heading error (deg) | Ahead of identity and constant "
-                 "velocity | Ahead of StereoVO |", "| --- | ---: | ---: | ---: | ---: | ---: |"]
+                 f"({lengths} m). {self._controls_text()} \"{self.refined.strip()}\": that start refined at test time "
+                 f"(`pipe infer --refine {self.refine}`), and compared with the controls refined the same way.", "",
+                 "| Method | ATE RMSE (m) | Translation error (%) | Heading error (deg) | "
+                 + " | ".join(self._verdict_heads()) + " | Ahead of StereoVO |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
+        verdicts = {}
         for method, numbers in methods.items():
             medians = {metric: " / ".join(f"{errors[metric]['median']:.{digits}f}" for errors in numbers["relative_errors"].values())
                        for metric, digits in (("trans_perc", 1), ("yaw", 2))}
-            verdict = ([("yes" if ate[method] < best else "no"), ("yes" if ate[method] < ate["StereoVO"] else "no")]
-                       if method.startswith("DeepLO") else ["-", "-"])
-            lines.append(f"| {method} | {ate[method]:.2f} | {medians['trans_perc']} | {medians['yaw']} | " + " | ".join(verdict) + " |")
-        behind = [m for m in ate if m.startswith("DeepLO") and ate[m] >= best]
+            cells = ["-"] * 4
+            if self._trained(method):
+                verdicts[method] = self._verdicts(method, {m: [value] for m, value in ate.items()})
+                cells = ["yes" if v else "no" for v in (*verdicts[method], ate[method] < ate["StereoVO"])]
+            lines.append(f"| {method} | {ate[method]:.2f} | {medians['trans_perc']} | {medians['yaw']} | " + " | ".join(cells) + " |")
+        return lines + ["", self._verdict_text(verdicts), ""]
+
+    def _controls_text(self) -> str:
+        return (f"The controls on the same pairs: \"{self.alignment}\" is the turn, forward step and tilt the `{self.recipe}` "
+                f"recipe's alignment reads from the maps before any network (`pipe infer --baseline alignment`); "
+                f"\"{self.untrained}\" is the same network as initialised (`pipe train --max-steps 0`), with that "
+                "alignment; the baselines are identity and constant velocity (the mean ground-truth motion).")
+
+    def _verdict_heads(self) -> list[str]:
+        return [f"Ahead of {self.alignment.lower()}", f"Ahead of {self.untrained.replace('DeepLO', 'the network')}",
+                "Ahead of identity and constant velocity"]
+
+    def _trained(self, method: str) -> bool:
+        return method.startswith("DeepLO") and not method.startswith(self.untrained)
+
+    def _verdicts(self, method: str, errors: Mapping[str, list[float]]) -> tuple[bool, bool, bool]:
+        """Whether ``method``'s errors are all below the alignment alone's, the untrained network's and the better baseline's
+        (the controls refined as ``method`` is, where it is)."""
+        suffix = self.refined if method.endswith(self.refined) else ""
+
+        def ahead(*others: str) -> bool:
+            present = [errors[o] for o in others if o in errors]
+            return bool(present) and all(mine < min(o[i] for o in present) for i, mine in enumerate(errors[method]))
+
+        baselines = [b + suffix if b + suffix in errors else b for b in self.baselines]
+        return ahead(self.alignment + suffix), ahead(self.untrained + suffix), ahead(*baselines)
+
+    def _verdict_text(self, verdicts: Mapping[str, tuple[bool, bool, bool]]) -> str:
+        ahead = [method for method, (aligned, *_) in verdicts.items() if aligned]
+        behind = [method for method in verdicts if method not in ahead]
+        text = (f"Ahead of {self.alignment.lower()}: {', '.join(ahead) or 'none'}. "
+                f"Not ahead of it: {', '.join(behind) or 'none'}")
         if behind:
-            lines += ["", f"At this size ({self.size.finetune_steps} fine-tune steps on a {self.size.robotcar_length_m:.0f} m "
-                      f"traversal) {', '.join(behind)} {'is' if len(behind) == 1 else 'are'} not ahead of constant velocity "
-                      f"({best:.2f} m). docs/robotcar.md gives the transfer protocol's budget (1000-step KITTI models, 500 "
-                      "fine-tune steps on a 1000 m traversal, `python benchmarks/robotcar.py`) and what it measured."]
-        return lines + [""]
+            text += (f" (at this size: {self.size.steps} steps a KITTI model, {self.size.finetune_steps} fine-tune steps); "
+                     "docs/results.md gives the held-out checks at larger budgets with the same controls")
+        return text + "."
 
     def _evaluation_section(self, dataset: str, title: str) -> list[str]:
         folder = self.evaluations / dataset
