@@ -22,34 +22,38 @@ def command(data: str, sequences: str | None) -> None:
     from deeplo import store
 
     url, names = options.data_groups(data, sequences)
-    problems = sum(_report_group(url, name) for name in names)
+    reports = [_report_group(url, name) for name in names]
+    unreadable = [error for _, error in reports if error is not None]
+    problems = sum(count for count, _ in reports)
     lines = [*(f"{url}: {problem}" for problem in store.summary_damage(url)),
              *(f"{entry}: not part of the store (a store's folder holds its groups alone)" for entry in store.foreign_entries(url))]
     for line in lines:
         click.echo(line)
     problems += len(lines)
+    if unreadable:  # the first group that cannot be read says why, as every other stage does
+        raise click.ClickException(unreadable[0])
     if problems:
         click.echo(f"verify: {problems} problem(s) in {url}; rerun the stage that built it to rewrite damaged map "
                    "blocks, or rebuild a group with damaged per-frame arrays (--overwrite)", err=True)
         raise SystemExit(1)
 
 
-def _report_group(url: str, name: str) -> int:
-    """Print what is damaged in one group (or that it is whole); return the number of problems."""
+def _report_group(url: str, name: str) -> tuple[int, str | None]:
+    """Print what is damaged in one group (or that it is whole); return the number of problems and why the group
+    cannot be read (None where it can)."""
     from deeplo import store
 
     try:
         group = store.stage_group(url, name)
         damage = sorted([*store.table_damage(group), *store.damaged_frames(url, name)], key=lambda d: (d.frame, d.array))
     except store.StoreError as error:
-        click.echo(str(error))
-        return 1
+        return 1, str(error)
     done = int(group["done"][:].sum()) if not any(d.array == "done" for d in damage) else "?"
     if not damage:
         click.echo(f"{url}/{name}: {done} done frames of {group['done'].shape[0]}, every chunk of every array present "
                    "and intact")
-        return 0
+        return 0, None
     click.echo(f"{url}/{name}: {len(damage)} damaged or missing chunk(s) ({done} done frames):")
     for item in damage:
         click.echo(f"  {url}/{name}: {item}")
-    return len(damage)
+    return len(damage), None
