@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import sys
 
-POOL_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS")  # read at load
+POOL_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")  # read as each library loads
 
 
 def allowed_cores() -> int:
@@ -36,10 +36,12 @@ def use_threads(threads: int) -> None:
     os.environ.update(dict.fromkeys(POOL_VARIABLES, str(threads)))
     if "torch" in sys.modules:
         _torch_threads(threads)
-    if "numba" in sys.modules:
+    if "numba" in sys.modules:  # its variable must then stay as numba read it: numba re-reads it at each compile
         import numba
 
         numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    else:
+        os.environ["NUMBA_NUM_THREADS"] = str(threads)
 
 
 def _torch_threads(threads: int) -> None:

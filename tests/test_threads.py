@@ -21,9 +21,11 @@ def test_default_threads_are_the_allowed_cores_others_leave_free(monkeypatch, co
     assert threads.default_threads() == expected
 
 
-def test_use_threads_sizes_torch_numba_and_openmp_and_waits_passively():
-    code = ("import os, sys; os.environ.pop('OMP_WAIT_POLICY', None); from deeplo.threads import use_threads; "
-            "use_threads(1); import numba, torch; "
+@pytest.mark.parametrize("numba_first", [False, True])
+def test_use_threads_sizes_torch_numba_and_openmp_and_waits_passively(numba_first):
+    """Before or after numba loads; a compile afterwards (numba re-reads its variables then) keeps the count."""
+    code = ("import os; os.environ.pop('OMP_WAIT_POLICY', None); " + ("import numba; " if numba_first else "")
+            + "from deeplo.threads import use_threads; use_threads(1); import numba, torch; numba.njit(lambda: 1)(); "
             "print(torch.get_num_threads(), numba.get_num_threads(), os.environ['OMP_WAIT_POLICY'])")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
                           env={key: value for key, value in os.environ.items() if not key.endswith("_NUM_THREADS")})
