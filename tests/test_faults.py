@@ -14,6 +14,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import click
 import numpy as np
@@ -421,18 +422,21 @@ def test_full_and_read_only_disks_are_one_line_naming_the_path_and_leave_nothing
     from pipelines.odometry import write_outputs
 
     sequence = kitti_sequence(kitti_root, "00")
-    poses = np.tile(np.eye(4), (len(sequence), 1, 1))
+
+    def registered(scale: float) -> SimpleNamespace:  # what write_outputs reads of an Odometry
+        return SimpleNamespace(poses=np.tile(np.eye(4), (len(sequence), 1, 1)) * scale, checks={}, anomalies={})
+
     (small_disk / "filler").write_bytes(b"\0" * (1024 * 1024 - 2048))  # about a page left
     out = small_disk / "o"
     with pytest.raises(ValueError, match=f"^{out / '00.txt'}: cannot be written \\(No space left on device\\)$"):
-        write_outputs(out, sequence, poses)
+        write_outputs(out, sequence, registered(1))
     assert list(out.iterdir()) == []
     (small_disk / "filler").unlink()
-    write_outputs(out, sequence, poses)
+    write_outputs(out, sequence, registered(1))
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
     with pytest.raises(ValueError, match=f"^{out / '00.txt'}: cannot be written \\(Read-only file system\\)$"):
-        write_outputs(out, sequence, np.tile(np.eye(4), (len(sequence), 1, 1)) * 2)
+        write_outputs(out, sequence, registered(2))
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
     result = pipe("make-sample", "--out", small_disk / "sample", "--frames", 2, "--held-out-frames", 0,
                   "--robotcar-length", 0)
