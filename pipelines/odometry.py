@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING
 
 import click
 
+from deeplo import atomic
 from pipelines import options
 from pipelines.threads import threads_option
 
@@ -99,7 +100,7 @@ def write_flags(path: Path, odometry: Odometry, frames: np.ndarray) -> None:
         else:
             lines.append(f"{frame},{check.start},{check.retried:d},{check.weak:d},{check.residual_high:d},"
                          f"{check.residual:.5f},{check.inliers:.4f},{check.constraint:.4f}")
-    path.write_text("\n".join(lines) + "\n")
+    atomic.write_text(path, "\n".join(lines) + "\n")
 
 
 def write_outputs(out: Path, sequence: ScanSequence, odometry: Odometry) -> dict[str, Path]:
@@ -113,12 +114,12 @@ def write_outputs(out: Path, sequence: ScanSequence, odometry: Odometry) -> dict
     written, times = sequence.to_output(odometry.poses), sequence.timestamps
     try:
         out.mkdir(parents=True, exist_ok=True)
-        write_flags(paths["flags.csv"], odometry, sequence.frames)
         write_kitti_poses(paths["txt"], written, sequence.frames)
         if np.isfinite(times).all() and (np.diff(times) > 0).all():
             write_tum_poses(paths["tum"], written, times)
         else:
             del paths["tum"]
+        write_flags(paths["flags.csv"], odometry, sequence.frames)
     except OSError as error:  # a full or read-only disk: nothing half-written is left
         raise ValueError(f"{paths['txt']}: cannot be written ({error.strerror or error})") from None
     return paths
