@@ -159,4 +159,4 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss
     finetune:                         # runs from a checkpoint (--init-from)
-      lr_warmup_steps: 0              # no ramp: 16 steps from a KITTI model onto submaps, ATE 11.9 -> 1.7 m (docs/robotcar.md)
+      lr_warmup_steps: 0              # no ramp: a ramp leaves a 16-step fine-tune at 0.06x the peak rate on average (docs/robotcar.md)

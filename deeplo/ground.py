@@ -6,8 +6,8 @@ ground gives roll and pitch, the rest of the scene yaw): the road seen from eith
 normal turns by the motion's rotation. `ground_planes` fits each frame's plane to its near, level pixels below
 the sensor (z up), trimming what stands on the road in a few rounds; `levelling` turns two frames' normals into
 the tilt of the motion. The plane's height would give the motion's z too, but a real road is not one plane
-40 m across (camber, kerbs, changes of grade): on real KITTI pairs it was biased by 4-6 mm a pair, where the
-network's own z was not, so the height is left to the network (docs/robotcar.md).
+40 m across (camber, kerbs, changes of grade), so its height is a biased reading of z; the height is left to the
+network.
 """
 
 from __future__ import annotations

@@ -10,7 +10,7 @@ Split heads (``heads="split"``, the default): the translation head reads VertexN
 and the rotation head NormalNet's plus VertexNet's without its gradient, each through its own
 hidden layer, so VertexNet trains for the translation and NormalNet for the rotation; NormalNet
 then sees every input, VertexNet's channels (vertices, their change, the column matches) next to
-its normals. docs/method.md gives the measured effect of this and of every other departure from the paper.
+its normals. docs/method.md lists every departure from the paper; benchmarks/ablate.py measures each.
 
 Conventions:
 - Quaternions are scalar-first ``(w, x, y, z)`` everywhere in deeplo's torch code

@@ -45,6 +45,6 @@ def test_a_short_label_free_fine_tune_of_the_shipped_weights_beats_constant_velo
          *[arg for method in sources for arg in ("--pred", tmp_path / method.replace(" ", ""), "--method", method)])
     methods = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]["methods"]
     ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
-    # measured (seed 3, development data): see docs/robotcar.md
+    # seed 3 is development data: the thresholds were set on it
     assert ate["DeepLO-U"] < ate["Constant velocity"], ate
     assert ate["DeepLO-U + refine"] < 0.5 * min(ate["Constant velocity"], ate["StereoVO"], ate["DeepLO-U"]), ate
