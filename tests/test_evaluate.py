@@ -459,6 +459,6 @@ def test_a_path_shorter_than_the_devkit_segments_says_why_t_rel_is_empty_and_giv
     numbers = evaluate_methods({"pred": tmp_path / "pred"}, str(tmp_path / "gt"), ["00"], tmp_path / "e", alignment="none")
     end = numbers["methods"]["pred"]["sequences"]["00"]["end_point"]
     assert end["path_m"] == pytest.approx(47.0, abs=0.1) and end["drift_percent"] == pytest.approx(2.0, abs=0.01)
-    assert "00: t_rel and r_rel are empty (nan): its 47 m path is shorter than the shortest devkit segment (100 m)" in (
+    assert "00: its 47 m path is shorter than the devkit's shortest segment (100 m); ate_rpe.md gives its end-point" in (
         tmp_path / "e" / "table.md").read_text()
     assert "| 2.00 |" in (tmp_path / "e" / "ate_rpe.md").read_text()

@@ -159,7 +159,7 @@ def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
 
 
 def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]) -> list[str]:
-    """Why t_rel and r_rel are empty (nan) for a sequence without devkit segments."""
+    """Why a sequence has no devkit segments (no t_rel, r_rel), and where its drift is."""
     from deeplo.evaluate import SEGMENT_LENGTHS, trajectory_distances
 
     notes = []
@@ -167,8 +167,8 @@ def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluatio
         scored = [by_sequence[sequence] for by_sequence in evaluations.values()]
         if scored and not any(len(e.segments) for e in scored):
             path = float(trajectory_distances(scored[0].ground_truth)[-1])
-            notes.append(f"{sequence}: t_rel and r_rel are empty (nan): its {path:.0f} m path is shorter than the shortest "
-                         f"devkit segment ({SEGMENT_LENGTHS[0]:g} m); ate_rpe.md gives its end-point drift.")
+            notes.append(f"{sequence}: its {path:.0f} m path is shorter than the devkit's shortest segment "
+                         f"({SEGMENT_LENGTHS[0]:g} m); ate_rpe.md gives its end-point drift.")
     return notes
 
 
