@@ -45,11 +45,12 @@ def trajectories_figure(ground_truth: np.ndarray, predictions: Mapping[str, np.n
     """
     if len(plane) != 2 or not set(plane) <= set(_AXES):
         raise ValueError(f"plane must be two of x, y, z (e.g. 'xz'), got {plane!r}")
-    columns = [_AXES[plane[0]], _AXES[plane[1]]]
-    tracks = {label: poses[:, columns, 3] for label, poses in predictions.items()}
-    truth = ground_truth[:, columns, 3]
-    figure = Figure(figsize=_canvas_size([truth, *tracks.values()], legend_rows=-(-(len(tracks) + 2) // 4)),
-                    layout="constrained")
+    axis_rows = [_AXES[plane[0]], _AXES[plane[1]]]
+    tracks = {label: poses[:, axis_rows, 3] for label, poses in predictions.items()}
+    truth = ground_truth[:, axis_rows, 3]
+    width, height = _canvas_size([truth, *tracks.values()])
+    columns = min(len(tracks) + 2, 4 if width >= 8 else 2)
+    figure = Figure(figsize=(width, height + 0.3 * -(-(len(tracks) + 2) // columns)), layout="constrained")
     axes = figure.add_subplot()
     axes.plot(*truth.T, color="0.55", label="Ground truth", linewidth=3.5, solid_capstyle="round", zorder=1)
     axes.plot(*truth[0], "s", markersize=11, markerfacecolor="none", markeredgecolor="k", label="Start", zorder=2)
@@ -62,7 +63,7 @@ def trajectories_figure(ground_truth: np.ndarray, predictions: Mapping[str, np.n
             axes.plot(*track.T, linestyle=_LINE_STYLES[k % len(_LINE_STYLES)], linewidth=1.4, **style)
     axes.set(xlabel=f"{plane[0]} (m)", ylabel=f"{plane[1]} (m)", title=title, aspect="equal", adjustable="datalim")
     axes.grid(alpha=0.3)
-    figure.legend(*axes.get_legend_handles_labels(), loc="outside lower center", ncols=min(len(tracks) + 2, 4))
+    figure.legend(*axes.get_legend_handles_labels(), loc="outside lower center", ncols=columns)
     return figure
 
 
@@ -76,12 +77,14 @@ def _extent(points: np.ndarray) -> np.ndarray:
     return np.ptp(points, axis=0) if len(points) else np.zeros(2)
 
 
-def _canvas_size(tracks: Sequence[np.ndarray], legend_rows: int, width: float = 9.0) -> tuple[float, float]:
-    """A figure size whose axes take the aspect of the box around every track, between 1:3 and 1:1, plus the legend."""
+def _canvas_size(tracks: Sequence[np.ndarray], side: float = 9.0) -> tuple[float, float]:
+    """Width and height (inches, the legend's rows not included) whose axes take the aspect of the box around every
+    track, from 3:1 wide to 1:2 tall, the longer side ``side``."""
     points = np.concatenate([track for track in tracks if len(track)])
     points = points[np.isfinite(points).all(axis=1)]
     span_x, span_y = np.maximum(_extent(points), 1e-9)
-    return width, width * float(np.clip(span_y / span_x, 1 / 3, 1.0)) + 0.6 + 0.3 * legend_rows
+    aspect = float(np.clip(span_y / span_x, 1 / 3, 2.0))  # height over width
+    return (side, side * aspect + 0.6) if aspect <= 1.0 else (side / aspect + 0.8, side)
 
 
 def plot_errors_vs_length(path: str | Path, segments: Mapping[str, SegmentErrors], title: str = "",
