@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -154,7 +155,8 @@ def relative_errors_figure(errors: Mapping[str, Mapping[float, SubtrajectoryErro
     and a second row shows every method on a log axis.
     """
     lengths = sorted({length for by_length in errors.values() for length in by_length})
-    colours = {method: f"C{k % 10}" for k, method in enumerate(errors)}
+    palette = matplotlib.colormaps["tab10" if len(errors) <= 10 else "tab20"].colors  # a colour of its own each
+    colours = {method: palette[k % len(palette)] for k, method in enumerate(errors)}
     rows = [list(errors)]
     largest = {method: max((float(np.median(e.errors["trans_perc"])) for e in by_length.values() if len(e.start)),
                            default=0.0) for method, by_length in errors.items()}
@@ -178,7 +180,7 @@ def relative_errors_figure(errors: Mapping[str, Mapping[float, SubtrajectoryErro
 
 
 def _boxes(axes, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], lengths: Sequence[float], metric: str,
-           colours: Mapping[str, str], log: bool = False) -> None:
+           colours: Mapping[str, tuple[float, ...]], log: bool = False) -> None:
     """One box per method and length of ``metric`` on ``axes``, the methods side by side at each length; ``log``: a
     log axis, else a linear one from 0."""
     width = 0.8 / max(len(errors), 1)
