@@ -1,8 +1,7 @@
 """One number of CPU threads for every pool of a process: torch's (intra- and inter-op), numba's, OpenMP's and BLAS's.
 
 On cores that other processes keep busy, a pool as wide as the machine waits for threads that do not run, and
-OpenMP's workers (torch's) spin at every barrier while they wait: the network's pass took 14-18x longer beside one
-other busy process on two cores. `default_threads` is the cores left free, `use_threads` sizes the pools to a number
+OpenMP's workers (torch's) spin at every barrier while they wait, taking the cores from the thread they wait for. `default_threads` is the cores left free, `use_threads` sizes the pools to a number
 and makes OpenMP's waiting threads sleep.
 """
 
