@@ -12,7 +12,7 @@ from deeplo.baselines import kiss_icp_available
 from deeplo.formats.clouds import cloud_folder, read_cloud
 from deeplo.formats.kiss import open_dataloader
 from deeplo.formats.scans import ScanReadError
-from tests.conftest import shared_dataset
+from conftest import shared_dataset
 
 REAL_FRAMES = "kitti-odometry-seq00-frames000011-000060"
 
