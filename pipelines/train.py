@@ -22,7 +22,7 @@ import contextlib
 import json
 import os
 import typing
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import asdict, replace
 from pathlib import Path
 from typing import Any
@@ -203,6 +203,20 @@ def check_finished(groups: list[tuple[str, str]]) -> None:
                                        "finish); rerun the ingest to finish the store before training on it")
 
 
+@contextlib.contextmanager
+def held_run_folder(out: Path) -> Iterator[None]:
+    """The run folder's lock (`LOCK`); a folder that the lock made is removed again when the run stops before writing
+    anything in it (a refused option, a missing store)."""
+    existed = out.exists()
+    try:
+        with errors.locks([out / LOCK], [str(out)]):
+            yield
+    except BaseException:
+        if not existed and out.is_dir() and not any(out.iterdir()):
+            out.rmdir()
+        raise
+
+
 def clear_run_folder(out: Path, overwrite: bool) -> None:
     """Before a new run writes anything: refuse a folder that holds a run, unless ``overwrite``, which removes its files."""
     held = sorted(p for p in out.glob("*") if p.name in RUN_FILES or p.name.startswith("events.out.tfevents")
@@ -282,7 +296,7 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
     rank0 = int(os.environ.get("RANK", "0")) == 0  # under torchrun, rank 0 holds the run folder
     out = Path(params["out"])
     try:  # the run folder's lock first: a second run there is refused before any setup
-        with errors.locks([out / LOCK], [str(out)]) if rank0 and not print_config else contextlib.nullcontext():
+        with held_run_folder(out) if rank0 and not print_config else contextlib.nullcontext():
             if params["resume"]:
                 config = resumed_config(ctx, params, train_groups, lambda groups: validation_groups(ctx, val, groups))
             else:

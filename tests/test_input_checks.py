@@ -215,9 +215,10 @@ def test_evaluation_json_is_strict_with_null_where_no_segment_fits(store, tmp_pa
 # --- checkpoints carry a digest -----------------------------------------------------------------------------------
 
 
-def changed_checkpoint(path: Path, value: float, digest: bool) -> Path:
-    """The shipped checkpoint with one weight set to ``value``; its digest recomputed or left as it was."""
-    state = torch.load(shipped_checkpoint("default"), map_location="cpu", weights_only=True)
+def changed_checkpoint(path: Path, value: float, digest: bool, source: Path | None = None) -> Path:
+    """``source`` (default: the shipped checkpoint) with one weight set to ``value``, written to ``path``; its digest
+    recomputed or left as it was."""
+    state = torch.load(source or shipped_checkpoint("default"), map_location="cpu", weights_only=True)
     name = next(iter(state["model"]))
     state["model"][name].view(-1)[0] = value
     torch.save(with_digest(state) if digest else state, path)
@@ -246,6 +247,11 @@ def test_a_changed_or_non_finite_checkpoint_is_refused_by_every_reader(kitti_roo
     for name, result in results.items():
         assert result.exit_code == 1 and last_line(result).startswith(f"Error: {path}: {problem}"), (name, result.output)
     assert not (tmp_path / "p").exists() and not (tmp_path / "o").exists()
+    run = tmp_path / "resumed"  # --resume reads the run's own last.pt through the same check
+    pipe("train", "--data", f"{store}:00", "--out", run, "--max-steps", 0, "--device", "cpu", "--loader-workers", 0)
+    changed_checkpoint(run / "last.pt", value, digest, source=run / "last.pt")
+    resumed = pipe("train", "--resume", "--out", run, "--max-steps", 1, "--device", "cpu", "--loader-workers", 0)
+    assert resumed.exit_code == 1 and last_line(resumed).startswith(f"Error: {run / 'last.pt'}: {problem}"), resumed.output
 
 
 # --- the environment's faults are one line ------------------------------------------------------------------------

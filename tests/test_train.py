@@ -35,7 +35,7 @@ from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.losses import LossBalance
-from deeplo.checkpoint import load_checkpoint, load_model
+from deeplo.checkpoint import load_checkpoint, load_model, with_digest
 from deeplo.train import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
 from deeplo.validation import evaluate, pair_metrics
 from pipelines.train import command, parse_data
@@ -385,7 +385,10 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
     broken = torch.load(last, weights_only=True)
     del broken["model"]["pose_net.translation.bias"]
     torch.save(broken, tmp_path / "broken.pt")
-    with pytest.raises(ValueError, match="missing"):
+    with pytest.raises(ValueError, match="differ from the digest"):  # changed on disk
+        load_checkpoint(tmp_path / "broken.pt")
+    torch.save(with_digest(broken), tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match="missing"):  # written so, with its digest
         load_checkpoint(tmp_path / "broken.pt")
     result = train(config(pairs_store, tmp_path / "c", max_steps=1, init_from=str(last), lr=1e-12))
     assert result["step"] == 1
