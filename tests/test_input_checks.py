@@ -210,6 +210,9 @@ def test_evaluation_json_is_strict_with_null_where_no_segment_fits(store, tmp_pa
     numbers = json.loads(text, parse_constant=lambda name: pytest.fail(f"metrics.json holds {name}"))
     assert numbers["methods"]["p"]["sequences"]["00"]["t_rel"] is None
     assert "n/a: no segment of the devkit's lengths (100 to 800 m) fits" in (tmp_path / "e" / "table.md").read_text()
+    assert numbers["methods"]["p"]["sequences"]["00"]["rpe_distance"]["translation"]["mean"] is None  # a path under 10 m
+    ate_rpe = (tmp_path / "e" / "ate_rpe.md").read_text()
+    assert "nan" not in ate_rpe and "n/a: nothing to measure, e.g. no two frames 10 m of path apart" in ate_rpe
 
 
 # --- checkpoints carry a digest -----------------------------------------------------------------------------------

@@ -20,7 +20,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from deeplo.evaluate.report import strict_json
+from deeplo.evaluate.report import cell, strict_json
 from deeplo.names import slug
 
 if TYPE_CHECKING:
@@ -153,9 +153,14 @@ def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
             n = entry["sequences"][sequence]
             pairs = [n["rpe"]["translation"], n["rpe"]["rotation"], n["rpe_distance"]["translation"], n["rpe_distance"]["rotation"]]
             end = n["end_point"]
-            lines.append([method, sequence, f"{n['ate']['rmse']:.4f}", *(f"{p['mean']:.4f} / {p['rmse']:.4f}" for p in pairs),
-                          f"{end['error_m']:.3f} / {end['path_m']:.1f}", f"{end['drift_percent']:.2f}"])
-    return "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
+            lines.append([method, sequence, cell("%.4f", n["ate"]["rmse"]),
+                          *(f"{cell('%.4f', p['mean'])} / {cell('%.4f', p['rmse'])}" for p in pairs),
+                          f"{end['error_m']:.3f} / {end['path_m']:.1f}", cell("%.2f", end["drift_percent"])])
+    table = "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
+    if any("n/a" in line for line in table.splitlines()[2:]):
+        table += (f"\nn/a: nothing to measure, e.g. no two frames {delta} of path apart on a path shorter than that "
+                  "(null in metrics.json).\n")
+    return table
 
 
 def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]) -> list[str]:

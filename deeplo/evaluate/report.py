@@ -108,13 +108,13 @@ def _table(rows: TableRows, columns: Sequence[str] | None, number: str) -> list[
         cells = [method]
         for column in columns:
             values = row.get(column)
-            cells += [_cell(number, value) for value in values] if values is not None else ["", ""]
+            cells += [cell(number, value) for value in values] if values is not None else ["", ""]
         lines.append(cells)
     return lines
 
 
-def _cell(number: str, value: float) -> str:
-    """A table's number, or n/a where it is not finite (the devkit metric of a trajectory no segment fits)."""
+def cell(number: str, value: float) -> str:
+    """A table's number (``number % value``), or n/a where it is not finite (a metric with nothing to measure)."""
     return number % value if math.isfinite(value) else "n/a"
 
 
