@@ -128,7 +128,7 @@ class Report:
         return [
             f"## {title}", "",
             "KITTI devkit metric (Table I layout): t_rel in %, r_rel in deg/100 m; "
-            "nan where the sequence is shorter than the shortest segment (100 m).", "",
+            "n/a where the sequence is shorter than the shortest segment (100 m).", "",
             (folder / "table.md").read_text(), KISS_NOTE if "KISS-ICP" in self.methods[dataset] else NO_KISS_NOTE, "",
             "ATE and RPE after SE(3) alignment:", "", (folder / "ate_rpe.md").read_text(),
             f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
