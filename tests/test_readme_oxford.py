@@ -42,7 +42,7 @@ def oxford_commands() -> list[list[str]]:
 def test_readme_oxford_sequence_runs_as_written(tmp_path, monkeypatch):
     commands = oxford_commands()
     assert [c[0] for c in commands] == ["ingest-kitti", "train", "train", "build-oxford-submaps", "train", "train",
-                                        "infer", "infer", "infer", "evaluate"]
+                                        "infer", "infer", "infer", "infer", "evaluate"]
     assert all("--allow-other-maps" not in c for c in commands)
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
