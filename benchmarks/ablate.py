@@ -60,8 +60,11 @@ CHANGES = (
     Change("truncated ICP mean", ("--icp-truncate",), ("--no-icp-truncate",), modes=("uns",)),  # quick sup: --geometry
     Change("gated fov term", ("--fov-loss", "gated"), ("--fov-loss", "step"), modes=("uns",)),
     Change("far-pixel alignment", ("--match-columns", "12", "--align", "--align-far", "20"), ("--no-align",)),
-    Change("quick's lr schedule", ("--lr", "3e-4", "--schedule", "cosine", "--lr-warmup-steps", "50"),
-           ("--lr", "1e-4", "--schedule", "step", "--lr-warmup-steps", "0")),
+    Change(
+        "quick's lr schedule",
+        ("--lr", "3e-4", "--schedule", "cosine", "--lr-warmup-steps", "50"),
+        ("--lr", "1e-4", "--schedule", "step", "--lr-warmup-steps", "0"),
+    ),
     Change("frame skipping", ("--skip", "2"), ("--skip", "1")),
     Change("mirroring", ("--mirror",), ("--no-mirror",)),
     Change("geometry on sup", ("--geometry",), ("--no-geometry",), modes=("sup",), removal_modes=("sup",)),
@@ -70,7 +73,9 @@ CHANGES = (
 
 REMOVALS = (
     Change("alignment", (), ("--no-align", "--no-align-level")),
-    Change("extra inputs", (), ("--no-validity", "--no-difference")),  # the column matches stay: the alignment reads them
+    Change(
+        "extra inputs", (), ("--no-validity", "--no-difference")
+    ),  # the column matches stay: the alignment reads them
     Change("split heads", (), ("--heads", "shared")),
     Change("mirroring and frame skipping", (), ("--no-mirror", "--skip", "1")),
     Change("truncated ICP mean", (), ("--no-icp-truncate",)),  # quick sup trains on the ICP loss too (--geometry)
@@ -94,7 +99,9 @@ def summary(results: list[dict]) -> list[tuple]:
     keys = list(dict.fromkeys((r["row"], r["mode"]) for r in results))
     table = []
     for row, mode in keys:
-        values = np.array([[r.get(name, np.nan) for name in RATIOS] for r in results if (r["row"], r["mode"]) == (row, mode)])
+        values = np.array(
+            [[r.get(name, np.nan) for name in RATIOS] for r in results if (r["row"], r["mode"]) == (row, mode)]
+        )
         spread = values.std(axis=0, ddof=1) if len(values) > 1 else np.full(len(RATIOS), np.nan)
         table.append((row, mode, len(values), *(x for pair in zip(values.mean(axis=0), spread) for x in pair)))
     return table
@@ -105,13 +112,19 @@ def merged(records: list[dict]) -> dict:
     budgets = {(r["form"], r["steps"], r["train_frames"], r["held_out_frames"]) for r in records}
     if len(budgets) > 1:
         raise click.ClickException(f"the reports were measured at different budgets {sorted(budgets)}")
-    return {**records[0], "seeds": ",".join(r["seeds"] for r in records), "results": [x for r in records for x in r["results"]]}
+    return {
+        **records[0],
+        "seeds": ",".join(r["seeds"] for r in records),
+        "results": [x for r in records for x in r["results"]],
+    }
 
 
 def print_table(record: dict) -> None:
-    click.echo(f"\nheld-out drive 01 after {record['steps']} steps of batch 8, seeds {record['seeds']}; mean per-pair error "
-               "over the better of identity and constant velocity (/base), over the alignment alone (/align) and over the "
-               "row's network untrained (/untr); mean +- sample std over seeds")
+    click.echo(
+        f"\nheld-out drive 01 after {record['steps']} steps of batch 8, seeds {record['seeds']}; mean per-pair error "
+        "over the better of identity and constant velocity (/base), over the alignment alone (/align) and over the "
+        "row's network untrained (/untr); mean +- sample std over seeds"
+    )
     heads = " ".join(f"{name:>13s}" for name in ("t/base", "r/base", "t/align", "r/align", "t/untr", "r/untr"))
     click.echo(f"{'row':36s} {'mode':4s} {'seeds':>5s} {heads}")
     for row, mode, n, *values in summary(record["results"]):
@@ -120,20 +133,41 @@ def print_table(record: dict) -> None:
 
 
 @click.command()
-@click.option("--seeds", default="61,71,81", show_default=True, help="Drive seeds (00: S, held-out 01: S+1); never tuned on.")
+@click.option(
+    "--seeds", default="61,71,81", show_default=True, help="Drive seeds (00: S, held-out 01: S+1); never tuned on."
+)
 @click.option("--modes", default="sup,uns", show_default=True)
 @click.option("--steps", default=1000, show_default=True)
-@click.option("--form", type=click.Choice(["add", "remove"]), default="add", show_default=True,
-              help="add: each change over the paper recipe; remove: each change taken out of quick.")
+@click.option(
+    "--form",
+    type=click.Choice(["add", "remove"]),
+    default="add",
+    show_default=True,
+    help="add: each change over the paper recipe; remove: each change taken out of quick.",
+)
 @click.option("--rows", "only", default="", help="Run only these rows (comma-separated names, e.g. paper,quick).")
 @click.option("--train-frames", default=600, show_default=True)
 @click.option("--held-out-frames", default=300, show_default=True)
 @click.option("--threads", default=1, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("ablate"), show_default=True)
-@click.option("--report", type=click.Path(dir_okay=False, exists=True, path_type=Path), multiple=True,
-              help="Print the table of these ablate.json files (runs of other seeds, same budget) and exit.")
-def benchmark(seeds: str, modes: str, steps: int, form: str, only: str, train_frames: int, held_out_frames: int, threads: int,
-              out: Path, report: tuple[Path, ...]) -> None:
+@click.option(
+    "--report",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    multiple=True,
+    help="Print the table of these ablate.json files (runs of other seeds, same budget) and exit.",
+)
+def benchmark(
+    seeds: str,
+    modes: str,
+    steps: int,
+    form: str,
+    only: str,
+    train_frames: int,
+    held_out_frames: int,
+    threads: int,
+    out: Path,
+    report: tuple[Path, ...],
+) -> None:
     if report:
         print_table(merged([json.loads(path.read_text()) for path in report]))
         return
@@ -141,9 +175,13 @@ def benchmark(seeds: str, modes: str, steps: int, form: str, only: str, train_fr
     out.mkdir(parents=True, exist_ok=True)
     path = out / "ablate.json"
     budget = {"form": form, "steps": steps, "train_frames": train_frames, "held_out_frames": held_out_frames}
-    record = json.loads(path.read_text()) if path.exists() else {**budget, "seeds": seeds, "results": [], "controls": {}}
+    record = (
+        json.loads(path.read_text()) if path.exists() else {**budget, "seeds": seeds, "results": [], "controls": {}}
+    )
     if {key: record[key] for key in budget} != budget:
-        raise click.ClickException(f"{path} was measured at {({key: record[key] for key in budget})}: use another --out")
+        raise click.ClickException(
+            f"{path} was measured at { ({key: record[key] for key in budget}) }: use another --out"
+        )
     record["seeds"] = ",".join(dict.fromkeys(record["seeds"].split(",") + seeds.split(",")))
     done = {(r["seed"], r["mode"], r["row"]) for r in record["results"]}
     wanted = set(only.split(",")) - {""}
@@ -168,14 +206,28 @@ def benchmark(seeds: str, modes: str, steps: int, form: str, only: str, train_fr
                 t, r = curve[-1]["held_out_t"], curve[-1]["held_out_r"]
                 untrained = (curve[0]["held_out_t"], curve[0]["held_out_r"])
                 x = ratios(t, r, record["controls"][str(seed)], untrained)
-                record["results"].append({"seed": seed, "mode": mode, "row": row, "recipe": recipe, "flags": list(flags),
-                                          "t": t, "r": r, "untrained_t": untrained[0], "untrained_r": untrained[1], **x})
+                record["results"].append(
+                    {
+                        "seed": seed,
+                        "mode": mode,
+                        "row": row,
+                        "recipe": recipe,
+                        "flags": list(flags),
+                        "t": t,
+                        "r": r,
+                        "untrained_t": untrained[0],
+                        "untrained_r": untrained[1],
+                        **x,
+                    }
+                )
                 path.write_text(json.dumps(record, indent=1))
                 shutil.rmtree(run)  # its checkpoints are not needed again: keep the disk
-                click.echo(f"seed {seed} {mode} {row}: t {x['t_ratio']:.2f}x, r {x['r_ratio']:.2f}x the baseline, "
-                           f"{x['t_vs_alignment']:.2f}x / {x['r_vs_alignment']:.2f}x the alignment, "
-                           f"{x['t_vs_untrained']:.2f}x / {x['r_vs_untrained']:.2f}x untrained "
-                           f"({time.perf_counter() - started:.0f} s)")
+                click.echo(
+                    f"seed {seed} {mode} {row}: t {x['t_ratio']:.2f}x, r {x['r_ratio']:.2f}x the baseline, "
+                    f"{x['t_vs_alignment']:.2f}x / {x['r_vs_alignment']:.2f}x the alignment, "
+                    f"{x['t_vs_untrained']:.2f}x / {x['r_vs_untrained']:.2f}x untrained "
+                    f"({time.perf_counter() - started:.0f} s)"
+                )
     print_table(record)
 
 

@@ -48,7 +48,9 @@ def rms(values: np.ndarray) -> np.ndarray:
 
 
 @click.command()
-@click.option("--data", "groups", multiple=True, required=True, metavar="STORE:GROUP", help="A group's pairs (repeatable).")
+@click.option(
+    "--data", "groups", multiple=True, required=True, metavar="STORE:GROUP", help="A group's pairs (repeatable)."
+)
 @click.option("--skip", default=1, show_default=True, help="Frames between the two of a pair.")
 @click.option("--recipe", default="quick", show_default=True, help="The recipe whose alignment settings to use.")
 @click.option("--threads", default=2, show_default=True)
@@ -59,21 +61,26 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
     plain = network.shifts
 
     def far_match(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        shift = best_shifts(frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), plain, config.match_tolerance, config.align_far)
+        shift = best_shifts(
+            frame_t[:, :3].norm(dim=1), frame_t1[:, :3].norm(dim=1), plain, config.match_tolerance, config.align_far
+        )
         return shift, torch.full(shift.shape, float("nan"))
 
     def moved(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        return best_motion(frame_t, frame_t1, network.turns, config.match_tolerance,
-                           config.align_far, network.steps)
+        return best_motion(frame_t, frame_t1, network.turns, config.match_tolerance, config.align_far, network.steps)
 
     def levelled(frame_t: torch.Tensor, frame_t1: torch.Tensor) -> tuple[torch.Tensor]:
         return (matrix_to_euler(alignment(frame_t, frame_t1, config)[1].double())[:, :2],)
 
-    click.echo(f"recipe {recipe}: align_far {config.align_far} m, align_motion +-{config.align_motion} m, "
-               f"turns +-{len(network.turns) // 2} columns (far match +-{len(plain) // 2}); {threads} threads")
-    click.echo(f"{'group':44s} {'pairs':>5s} {'mean|yaw|':>9s} {'rounding':>8s}   {'far match: gain / err / ms':>27s}   "
-               f"{'moved: gain / err / ms':>23s}   {'step: sum ratio / rms':>21s}"
-               + (f"   {'roll, pitch rms: true / err':>27s}   {'all ms':>6s}" if config.align_level else ""))
+    click.echo(
+        f"recipe {recipe}: align_far {config.align_far} m, align_motion +-{config.align_motion} m, "
+        f"turns +-{len(network.turns) // 2} columns (far match +-{len(plain) // 2}); {threads} threads"
+    )
+    click.echo(
+        f"{'group':44s} {'pairs':>5s} {'mean|yaw|':>9s} {'rounding':>8s}   {'far match: gain / err / ms':>27s}   "
+        f"{'moved: gain / err / ms':>23s}   {'step: sum ratio / rms':>21s}"
+        + (f"   {'roll, pitch rms: true / err':>27s}   {'all ms':>6s}" if config.align_level else "")
+    )
     for spec in groups:
         url, group = spec.rsplit(":", 1)
         data = FramePairs([(url, group)], skips=(skip,))
@@ -84,15 +91,19 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
         cells = []
         for choose in (far_match, moved):
             (turn, step), ms = motions(data, choose)
-            cells.append(f"{np.polyfit(yaw, turn * column, 1)[0]:.3f} / {np.abs(turn * column - yaw).mean():.3f} / {ms:4.0f}")
+            cells.append(
+                f"{np.polyfit(yaw, turn * column, 1)[0]:.3f} / {np.abs(turn * column - yaw).mean():.3f} / {ms:4.0f}"
+            )
         cells.append(f"{step.sum() / forward.sum():.4f} / {rms(step - forward):.3f}")
         if config.align_level:
             (tilt,), ms = motions(data, levelled)
             true, error = rms(roll_pitch), rms(np.degrees(tilt) - roll_pitch)
             cells += [f"{true[0]:.3f}, {true[1]:.3f} / {error[0]:.3f}, {error[1]:.3f}", f"{ms:4.0f}"]
         rounding = np.abs(np.round(yaw / column) * column - yaw).mean()
-        click.echo(f"{spec[-44:]:44s} {len(yaw):5d} {np.abs(yaw).mean():9.3f} {rounding:8.3f}   {cells[0]:>27s}   {cells[1]:>23s}   {cells[2]:>21s}"
-                   + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 6))))
+        click.echo(
+            f"{spec[-44:]:44s} {len(yaw):5d} {np.abs(yaw).mean():9.3f} {rounding:8.3f}   {cells[0]:>27s}   {cells[1]:>23s}   {cells[2]:>21s}"
+            + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 6)))
+        )
 
 
 if __name__ == "__main__":

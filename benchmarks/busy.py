@@ -29,12 +29,45 @@ SCANS = "kitti-odometry-seq00-frames000011-000060"
 def commands(root: Path, store: str, out: Path, threads: list[str]) -> dict[str, list[str]]:
     """The measured commands' ``pipe`` arguments."""
     return {
-        "pipe odometry --checkpoint default": ["odometry", "--root", str(root), "--sequences", "00", "--checkpoint",
-                                               "default", "--out", str(out / "odometry"), *threads],
-        "pipe infer --checkpoint default": ["infer", "--checkpoint", "default", "--data", store, "--sequences", "00",
-                                            "--out", str(out / "infer"), *threads],
-        "pipe train (8 steps of 4 pairs)": ["train", "--data", f"{store}:00", "--max-steps", "8", "--batch-size", "4",
-                                            "--loader-workers", "0", "--out", str(out / "train"), "--overwrite", *threads],
+        "pipe odometry --checkpoint default": [
+            "odometry",
+            "--root",
+            str(root),
+            "--sequences",
+            "00",
+            "--checkpoint",
+            "default",
+            "--out",
+            str(out / "odometry"),
+            *threads,
+        ],
+        "pipe infer --checkpoint default": [
+            "infer",
+            "--checkpoint",
+            "default",
+            "--data",
+            store,
+            "--sequences",
+            "00",
+            "--out",
+            str(out / "infer"),
+            *threads,
+        ],
+        "pipe train (8 steps of 4 pairs)": [
+            "train",
+            "--data",
+            f"{store}:00",
+            "--max-steps",
+            "8",
+            "--batch-size",
+            "4",
+            "--loader-workers",
+            "0",
+            "--out",
+            str(out / "train"),
+            "--overwrite",
+            *threads,
+        ],
     }
 
 
@@ -60,9 +93,12 @@ def competitor(busy: bool) -> Iterator[None]:
 
 
 @click.command()
-@click.option("--data", type=click.Path(file_okay=False, path_type=Path),
-              default=lambda: Path(os.environ.get("DEEPLO_TEST_DATA", REPO.parent / "shared" / "data")),
-              help="The folder holding the real scans' folder (default $DEEPLO_TEST_DATA or ../shared/data).")
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=lambda: Path(os.environ.get("DEEPLO_TEST_DATA", REPO.parent / "shared" / "data")),
+    help="The folder holding the real scans' folder (default $DEEPLO_TEST_DATA or ../shared/data).",
+)
 @click.option("--rounds", default=2, show_default=True, help="Idle-then-busy rounds of each command.")
 @click.option("--threads", type=int, help="--threads of every command. Default: theirs (the free cores).")
 def main(data: Path, rounds: int, threads: int | None) -> None:
@@ -73,9 +109,11 @@ def main(data: Path, rounds: int, threads: int | None) -> None:
         store = str(Path(scratch) / "kitti.zarr")
         pipe(["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", store])
         extra = ["--threads", str(threads)] if threads else []
-        click.echo(f"{os.cpu_count()} cores; --threads {threads or 'default'}\n\n"
-                   "| Command | Round | Alone (s) | Load | Beside a busy process (s) | Load | Rate beside / alone |\n"
-                   "| --- | ---: | ---: | ---: | ---: | ---: | ---: |")
+        click.echo(
+            f"{os.cpu_count()} cores; --threads {threads or 'default'}\n\n"
+            "| Command | Round | Alone (s) | Load | Beside a busy process (s) | Load | Rate beside / alone |\n"
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |"
+        )
         for name, args in commands(root, store, Path(scratch), extra).items():
             for round_ in range(1, rounds + 1):
                 seconds, loads = [], []
@@ -83,8 +121,10 @@ def main(data: Path, rounds: int, threads: int | None) -> None:
                     loads.append(os.getloadavg()[0])
                     with competitor(busy):
                         seconds.append(pipe(args))
-                click.echo(f"| {name} | {round_} | {seconds[0]:.1f} | {loads[0]:.1f} | {seconds[1]:.1f} | {loads[1]:.1f} "
-                           f"| {seconds[0] / seconds[1]:.2f} |")
+                click.echo(
+                    f"| {name} | {round_} | {seconds[0]:.1f} | {loads[0]:.1f} | {seconds[1]:.1f} | {loads[1]:.1f} "
+                    f"| {seconds[0] / seconds[1]:.2f} |"
+                )
 
 
 if __name__ == "__main__":

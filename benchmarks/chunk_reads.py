@@ -42,11 +42,15 @@ def write_store(root: Path, url: str) -> int:
     sequence = kitti.open_sequence(root, "00")
     frames = store.FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices)
     store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
-    clouds = [scan_maps(kitti.read_scan(path).points, layout.projection, layout.normals) for path in sequence.scan_paths]
+    clouds = [
+        scan_maps(kitti.read_scan(path).points, layout.projection, layout.normals) for path in sequence.scan_paths
+    ]
     block = layout.frames_per_block
     for start in range(0, len(clouds), block):
-        part = clouds[start:start + block]
-        store.write_block(url, "00", start, {"vertex": np.stack([m[0] for m in part]), "normal": np.stack([m[1] for m in part])})
+        part = clouds[start : start + block]
+        store.write_block(
+            url, "00", start, {"vertex": np.stack([m[0] for m in part]), "normal": np.stack([m[1] for m in part])}
+        )
     store.finalize(url)
     return len(clouds)
 
@@ -99,13 +103,21 @@ def timed(read, batches: list[list[int]], repeats: int, threads: int) -> tuple[f
 
 
 @click.command()
-@click.option("--root", type=click.Path(exists=True, file_okay=False, path_type=Path), required=True,
-              help="KITTI dataset folder whose sequence 00 is written to the store.")
+@click.option(
+    "--root",
+    type=click.Path(exists=True, file_okay=False, path_type=Path),
+    required=True,
+    help="KITTI dataset folder whose sequence 00 is written to the store.",
+)
 @click.option("--batches", type=click.IntRange(min=1), default=100, show_default=True, help="Batches a pass.")
 @click.option("--batch-size", type=click.IntRange(min=1), default=16, show_default=True, help="Frames a batch.")
 @click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True, help="Timed passes.")
-@click.option("--threads", default="0,2", show_default=True,
-              help="Reading threads to time each reader with (0: one batch after another in the calling thread).")
+@click.option(
+    "--threads",
+    default="0,2",
+    show_default=True,
+    help="Reading threads to time each reader with (0: one batch after another in the calling thread).",
+)
 def main(root: Path, batches: int, batch_size: int, repeats: int, threads: str) -> None:
     """Time batched frame reads per reader, in one run."""
     with tempfile.TemporaryDirectory() as folder:
@@ -123,12 +135,16 @@ def main(root: Path, batches: int, batch_size: int, repeats: int, threads: str) 
                 assert all(np.array_equal(a, b) for a, b in zip(read(rows[0]), reference)), name  # the same values
                 for count in map(int, threads.split(",")):
                     results[count, name] = timed(read, rows, repeats, count)
-    print(f"zarr {zarr.__version__}; {n} frames; {batches} batches of {batch_size} frames (vertex + normal) a pass, "
-          f"median of {repeats} passes")
+    print(
+        f"zarr {zarr.__version__}; {n} frames; {batches} batches of {batch_size} frames (vertex + normal) a pass, "
+        f"median of {repeats} passes"
+    )
     for (count, name), (wall, cpu) in results.items():
         base_wall, base_cpu = results[count, "FrameChunks (direct)"]
-        print(f"{count} threads  {name:24s} {wall:7.2f} ms wall {cpu:7.2f} ms CPU a batch  "
-              f"({wall / base_wall:.2f}x / {cpu / base_cpu:.2f}x the direct path)")
+        print(
+            f"{count} threads  {name:24s} {wall:7.2f} ms wall {cpu:7.2f} ms CPU a batch  "
+            f"({wall / base_wall:.2f}x / {cpu / base_cpu:.2f}x the direct path)"
+        )
 
 
 if __name__ == "__main__":

@@ -31,8 +31,9 @@ def seconds(args: list[str]) -> tuple[float, float]:
 
 def slowest_imports(args: list[str], over_ms: float = 20.0) -> list[tuple[str, float]]:
     """Top-level packages whose import (cumulative, ``-X importtime``) took over ``over_ms``."""
-    result = subprocess.run([sys.executable, "-X", "importtime", "-m", "pipelines.cli", *args],
-                            check=True, capture_output=True, text=True)
+    result = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "pipelines.cli", *args], check=True, capture_output=True, text=True
+    )
     slow = {}
     for line in result.stderr.splitlines():
         if not line.startswith("import time:") or "|" not in line or "cumulative" in line:
@@ -55,8 +56,12 @@ def main(runs: int) -> None:
         times = [seconds(args) for _ in range(runs)]
         best, cpu = min(wall for wall, _ in times), min(cpu for _, cpu in times)
         worst = max(worst, best)
-        print(f"pipe {' '.join(args):28s} {best:.3f} s wall, {cpu:.3f} s CPU{'' if best < TARGET_S else '  over the target'}")
-    print(f"slowest {worst:.3f} s: {'target met' if worst < TARGET_S else 'target NOT met'} (load {os.getloadavg()[0]:.1f})")
+        print(
+            f"pipe {' '.join(args):28s} {best:.3f} s wall, {cpu:.3f} s CPU{'' if best < TARGET_S else '  over the target'}"
+        )
+    print(
+        f"slowest {worst:.3f} s: {'target met' if worst < TARGET_S else 'target NOT met'} (load {os.getloadavg()[0]:.1f})"
+    )
     imports = ", ".join(f"{name} {ms:.0f} ms" for name, ms in slowest_imports(["--help"]))
     print(f"`pipe --help` imports (cumulative, > 20 ms): {imports}")
 

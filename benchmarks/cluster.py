@@ -28,17 +28,37 @@ def start_cluster(folder: Path, workers: int, env: dict[str, str]) -> tuple[str,
     scheduler_file = folder / "scheduler.json"
     logs = folder / "cluster.log"
     with logs.open("w") as log:
-        scheduler = subprocess.Popen(["dask", "scheduler", "--port", "0", "--no-dashboard", "--scheduler-file",
-                                      str(scheduler_file)], env=env, stdout=log, stderr=subprocess.STDOUT)
+        scheduler = subprocess.Popen(
+            ["dask", "scheduler", "--port", "0", "--no-dashboard", "--scheduler-file", str(scheduler_file)],
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
         processes = [scheduler]
         deadline = time.monotonic() + 60
         while not scheduler_file.is_file():
             if time.monotonic() > deadline or scheduler.poll() is not None:
                 raise RuntimeError(f"the scheduler did not start: {logs.read_text()[-2000:]}")
             time.sleep(0.2)
-        processes += [subprocess.Popen(["dask", "worker", "--scheduler-file", str(scheduler_file), "--nthreads", "1",
-                                        "--no-dashboard", "--name", f"worker-{i}"], env=env, stdout=log,
-                                       stderr=subprocess.STDOUT) for i in range(workers)]
+        processes += [
+            subprocess.Popen(
+                [
+                    "dask",
+                    "worker",
+                    "--scheduler-file",
+                    str(scheduler_file),
+                    "--nthreads",
+                    "1",
+                    "--no-dashboard",
+                    "--name",
+                    f"worker-{i}",
+                ],
+                env=env,
+                stdout=log,
+                stderr=subprocess.STDOUT,
+            )
+            for i in range(workers)
+        ]
     from distributed import Client
 
     with Client(scheduler_file=str(scheduler_file), timeout=60) as client:
@@ -58,8 +78,21 @@ def stop_cluster(processes: list[subprocess.Popen]) -> None:
 
 def ingest_seconds(address: str, root: Path, url: str, env: dict[str, str]) -> float:
     """Wall seconds of `pipe ingest-kitti --scheduler ADDRESS` (a client process)."""
-    command = [sys.executable, "-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
-               "--out", url, "--scheduler", address, "--overwrite"]
+    command = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "ingest-kitti",
+        "--root",
+        str(root),
+        "--sequences",
+        "00",
+        "--out",
+        url,
+        "--scheduler",
+        address,
+        "--overwrite",
+    ]
     started = time.perf_counter()
     result = subprocess.run(command, cwd=REPO, env=env, capture_output=True, text=True)
     if result.returncode:
@@ -83,15 +116,19 @@ def run() -> None:
         roots = {n: repeated_sequence(args.shared_data, work / f"dataset-{n}", n) for n in (short, long)}
         started = time.perf_counter()
         address, processes = start_cluster(work, args.workers, env)
-        print(f"cluster: scheduler {address}, {args.workers} single-threaded workers, up in "
-              f"{time.perf_counter() - started:.1f} s")
+        print(
+            f"cluster: scheduler {address}, {args.workers} single-threaded workers, up in "
+            f"{time.perf_counter() - started:.1f} s"
+        )
         try:
             seconds = {n: ingest_seconds(address, roots[n], str(work / f"store-{n}.zarr"), env) for n in (short, long)}
         finally:
             stop_cluster(processes)
     rate = (long - short) / (seconds[long] - seconds[short])
-    print(f"ingest on the cluster: {short} scans {seconds[short]:.1f} s, {long} scans {seconds[long]:.1f} s "
-          f"(client start-up included): marginal {rate:.0f} scans/s ({load()}); cluster stopped")
+    print(
+        f"ingest on the cluster: {short} scans {seconds[short]:.1f} s, {long} scans {seconds[long]:.1f} s "
+        f"(client start-up included): marginal {rate:.0f} scans/s ({load()}); cluster stopped"
+    )
 
 
 if __name__ == "__main__":

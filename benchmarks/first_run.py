@@ -24,32 +24,62 @@ import click
 
 REPO = Path(__file__).resolve().parents[1]
 SCANS = "kitti-odometry-seq00-frames000011-000060"
-REGISTER = ("import glob, numpy as np, deeplo; scan = sorted(glob.glob('{root}/sequences/00/velodyne/*.bin'))[0]; "
-            "deeplo.Odometry().register_frame(np.fromfile(scan, np.float32).reshape(-1, 4))")
+REGISTER = (
+    "import glob, numpy as np, deeplo; scan = sorted(glob.glob('{root}/sequences/00/velodyne/*.bin'))[0]; "
+    "deeplo.Odometry().register_frame(np.fromfile(scan, np.float32).reshape(-1, 4))"
+)
 
 
 def commands(root: Path, out: Path) -> dict[str, list[str]]:
     """Each measured command as arguments of the environment's python."""
     return {
-        "pipe odometry": ["-m", "pipelines.cli", "odometry", "--root", str(root), "--sequences", "00", "--out", str(out / "odometry")],
-        "pipe ingest-kitti": ["-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
-                              "--out", str(out / "kitti.zarr"), "--overwrite"],
+        "pipe odometry": [
+            "-m",
+            "pipelines.cli",
+            "odometry",
+            "--root",
+            str(root),
+            "--sequences",
+            "00",
+            "--out",
+            str(out / "odometry"),
+        ],
+        "pipe ingest-kitti": [
+            "-m",
+            "pipelines.cli",
+            "ingest-kitti",
+            "--root",
+            str(root),
+            "--sequences",
+            "00",
+            "--out",
+            str(out / "kitti.zarr"),
+            "--overwrite",
+        ],
         "import + register_frame": ["-c", REGISTER.format(root=root)],
     }
 
 
 def build_wheel(folder: Path) -> Path:
     """The wheel of this checkout (``pip wheel``, as ``pip install .`` builds it)."""
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(folder), str(REPO)], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [sys.executable, "-m", "pip", "wheel", "--no-deps", "-q", "-w", str(folder), str(REPO)],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return next(folder.glob("deeplo-*.whl"))
 
 
 def installed(wheel: Path, folder: Path) -> Path:
     """A new virtual environment with ``wheel`` and its dependencies."""
     subprocess.run([sys.executable, "-m", "venv", str(folder)], check=True)
-    subprocess.run([str(folder / "bin" / "python"), "-m", "pip", "install", "-q", str(wheel)], check=True,
-                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run(
+        [str(folder / "bin" / "python"), "-m", "pip", "install", "-q", str(wheel)],
+        check=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     return folder
 
 
@@ -70,10 +100,15 @@ def timed(python: Path, args: list[str], cwd: Path) -> float:
 
 
 @click.command()
-@click.option("--wheel", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Default: build this checkout's.")
-@click.option("--data", type=click.Path(file_okay=False, path_type=Path),
-              default=lambda: Path(os.environ.get("DEEPLO_TEST_DATA", REPO.parent / "shared" / "data")),
-              help="The folder holding the real scans' folder (default $DEEPLO_TEST_DATA or ../shared/data).")
+@click.option(
+    "--wheel", type=click.Path(exists=True, dir_okay=False, path_type=Path), help="Default: build this checkout's."
+)
+@click.option(
+    "--data",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=lambda: Path(os.environ.get("DEEPLO_TEST_DATA", REPO.parent / "shared" / "data")),
+    help="The folder holding the real scans' folder (default $DEEPLO_TEST_DATA or ../shared/data).",
+)
 @click.option("--runs", default=1, show_default=True, help="Cold and warm runs of each command, each in a new copy.")
 @click.option("--without-kernels", is_flag=True, help="Also measure copies without the wheel's compiled kernels.")
 def main(wheel: Path | None, data: Path, runs: int, without_kernels: bool) -> None:
@@ -85,7 +120,9 @@ def main(wheel: Path | None, data: Path, runs: int, without_kernels: bool) -> No
         wheel = wheel or build_wheel(scratch / "wheel")
         base = installed(wheel, scratch / "base")
         variants = {"as installed": False, **({"without kernels": True} if without_kernels else {})}
-        click.echo(f"| Command | Install | Cold (s) | Warm (s) | Cold / warm | Load average |\n{'| --- ' * 2}{'| ---: ' * 4}|")
+        click.echo(
+            f"| Command | Install | Cold (s) | Warm (s) | Cold / warm | Load average |\n{'| --- ' * 2}{'| ---: ' * 4}|"
+        )
         for name, args in commands(root, scratch / "out").items():
             for variant, strip in variants.items():
                 for _ in range(runs):

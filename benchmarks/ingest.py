@@ -60,6 +60,7 @@ def repeated_sequence(shared: Path, target: Path, scans: int) -> Path:
 
 # --- plain numpy: the same steps, the baseline of the kernels -------------------------------------
 
+
 def numpy_project(points: np.ndarray, params) -> np.ndarray:
     """Eq. 1 in numpy: pixels, then the nearest point of each pixel (sort by pixel and range)."""
     xyz = points[:, :3].astype(np.float64)
@@ -85,12 +86,14 @@ def numpy_normals(vertex: np.ndarray, params) -> np.ndarray:
         for dc in range(-(params.window_cols // 2), params.window_cols // 2 + 1):
             shifted = np.roll(np.concatenate([vertex, ranges[None]]), (-dr, -dc), axis=(1, 2))
             if dr > 0:
-                shifted[:, height - dr:] = 0
+                shifted[:, height - dr :] = 0
             elif dr < 0:
                 shifted[:, :-dr] = 0
             use = (shifted[3] > 0) & (np.abs(shifted[3] - ranges) <= params.range_gate)
             d = np.where(use, shifted[:3] - vertex, 0.0)
-            sums += np.concatenate([use[None], d, [d[i] * d[j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]])
+            sums += np.concatenate(
+                [use[None], d, [d[i] * d[j] for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))]]
+            )
     valid = (ranges > 0) & (sums[0] >= params.min_neighbours)
     s = sums[:, valid]
     mean = s[1:4] / s[0]
@@ -110,14 +113,15 @@ def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
     counts every thread of the process, zarr encodes on its own threads).
     """
     from deeplo import store
-    from deeplo.catalog import layout as catalog_layout
-    from deeplo.catalog import load_catalog
+    from deeplo.catalog import layout as catalog_layout, load_catalog
     from deeplo.formats import kitti
     from deeplo.normals import compute_normals
     from deeplo.projection import project
     from deeplo.store import FrameTable
 
-    layout = catalog_layout(load_catalog(Path(store.__file__).parents[2] / "data_catalog.yaml")["kitti"])  # the code's own
+    layout = catalog_layout(
+        load_catalog(Path(store.__file__).parents[2] / "data_catalog.yaml")["kitti"]
+    )  # the code's own
     sequence = kitti.open_sequence(root, "00")
     n = layout.frames_per_block * max(1, frames // layout.frames_per_block)
     url = str(work / f"stages-{os.getpid()}.zarr")
@@ -159,17 +163,20 @@ def print_stages(root: Path, work: Path) -> None:
     s = per_stage(root, work)
     ours = sum(s[k] for k in ("read", "projection", "normals", "write"))
     plain = s["read"] + s["numpy projection"] + s["numpy normals"] + s["write"]
-    print(f"  CPU per scan (ms): read {s['read']:.2f}, projection {s['projection']:.2f}, normals {s['normals']:.2f}, "
-          f"write {s['write']:.2f}; sum {ours:.2f} = {1e3 / ours:.0f} scans/s on one core ({load()})")
-    print(f"  plain numpy: projection {s['numpy projection']:.2f}, normals {s['numpy normals']:.2f}; "
-          f"sum {plain:.2f} = {1e3 / plain:.1f} scans/s: the kernels are {plain / ours:.0f}x that")
+    print(
+        f"  CPU per scan (ms): read {s['read']:.2f}, projection {s['projection']:.2f}, normals {s['normals']:.2f}, "
+        f"write {s['write']:.2f}; sum {ours:.2f} = {1e3 / ours:.0f} scans/s on one core ({load()})"
+    )
+    print(
+        f"  plain numpy: projection {s['numpy projection']:.2f}, normals {s['numpy normals']:.2f}; "
+        f"sum {plain:.2f} = {1e3 / plain:.1f} scans/s: the kernels are {plain / ours:.0f}x that"
+    )
 
 
 def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     """MB per frame, worst vertex and normal error and read time of each encoding."""
     from deeplo import store
-    from deeplo.catalog import layout as catalog_layout
-    from deeplo.catalog import load_catalog
+    from deeplo.catalog import layout as catalog_layout, load_catalog
     from deeplo.formats import kitti
     from deeplo.scan_maps import maps_with_stats
     from deeplo.store import FrameTable
@@ -180,7 +187,9 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     shape = (frames, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
     for i, path in enumerate(sequence.scan_paths[:frames]):
-        maps["vertex"][i], maps["normal"][i], _ = maps_with_stats(kitti.read_scan(path).points, layout.projection, layout.normals)
+        maps["vertex"][i], maps["normal"][i], _ = maps_with_stats(
+            kitti.read_scan(path).points, layout.projection, layout.normals
+        )
     options = {
         "lossless float32, zstd-3": store.MapCodec(name="lossless", compressor="zstd", level=3),
         "lossless float32, lz4": store.MapCodec(name="lossless", compressor="lz4", level=5),
@@ -202,8 +211,10 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
             group["vertex"][i], group["normal"][i]
         read_ms = 1e3 * (time.perf_counter() - t0) / frames
         default = " (default)" if codec == layout.codec else ""
-        print(f"  {label + default:36s} {store.stored_bytes(url, '00') / frames / 1e6:.3f} MB/frame, vertex error "
-              f"{error_mm:.2f} mm, normal error {angle:.3f} deg, reads a frame in {read_ms:.2f} ms")
+        print(
+            f"  {label + default:36s} {store.stored_bytes(url, '00') / frames / 1e6:.3f} MB/frame, vertex error "
+            f"{error_mm:.2f} mm, normal error {angle:.3f} deg, reads a frame in {read_ms:.2f} ms"
+        )
 
 
 IDLE_CLUSTER = """
@@ -225,8 +236,14 @@ with dask_client(2, None) as client:
 def idle_cluster_cpu(code: Path, seconds: float = 15) -> float:
     """CPU milliseconds a second that ``code``'s local cluster of 2 workers (`pipelines.cluster.dask_client`) takes
     while it waits for tasks: the periodic work that a slower run pays more of per scan."""
-    result = subprocess.run([sys.executable, "-c", IDLE_CLUSTER, str(seconds)], cwd=code, capture_output=True, text=True,
-                            env={**os.environ, "PYTHONPATH": str(code)}, check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", IDLE_CLUSTER, str(seconds)],
+        cwd=code,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "PYTHONPATH": str(code)},
+        check=True,
+    )
     return float(result.stdout.strip().splitlines()[-1])
 
 
@@ -239,11 +256,29 @@ def ingest_seconds(code: Path, root: Path, url: str, workers: int) -> tuple[floa
     import psutil  # a requirement of distributed
 
     shutil.rmtree(url, ignore_errors=True)  # a fresh store: rebuilding one deletes its chunks first, O(N) on one core
-    command = [sys.executable, "-m", "pipelines.cli", "ingest-kitti", "--root", str(root), "--sequences", "00",
-               "--out", url, "--workers", str(workers)]
+    command = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "ingest-kitti",
+        "--root",
+        str(root),
+        "--sequences",
+        "00",
+        "--out",
+        url,
+        "--workers",
+        str(workers),
+    ]
     started, used = time.perf_counter(), _children_cpu()
-    process = subprocess.Popen(command, cwd=code, env={**os.environ, "PYTHONPATH": str(code)}, text=True,
-                               stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    process = subprocess.Popen(
+        command,
+        cwd=code,
+        env={**os.environ, "PYTHONPATH": str(code)},
+        text=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
     sampled: dict[int, tuple[str, float]] = {}
     with contextlib.suppress(psutil.Error):
         main = psutil.Process(process.pid)
@@ -312,7 +347,7 @@ def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> N
     block = layout.frames_per_block
 
     def write(start: int) -> None:
-        kitti_block("00", start, start + block, (url, paths[start:start + block], layout))
+        kitti_block("00", start, start + block, (url, paths[start : start + block], layout))
 
     write(starts[0])
     wall, cpu = time.perf_counter(), time.process_time()
@@ -324,11 +359,14 @@ def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> N
 def machine_scaling(seconds: float = 3.0) -> dict[str, float]:
     """What 2 processes give over 1 on this machine, for pure arithmetic and for streaming through memory
     (the ceiling of any workers' scaling here: kernels that move memory share its bandwidth)."""
+
     def rate(loop, processes: int) -> float:
         return sum(_spawned(loop, [(seconds,)] * processes))
 
-    return {loop.__name__.strip("_"): max(rate(loop, 2) for _ in range(2)) / max(rate(loop, 1) for _ in range(2))
-            for loop in (_arithmetic, _streaming)}
+    return {
+        loop.__name__.strip("_"): max(rate(loop, 2) for _ in range(2)) / max(rate(loop, 1) for _ in range(2))
+        for loop in (_arithmetic, _streaming)
+    }
 
 
 def _arithmetic(seconds: float, results) -> None:
@@ -366,8 +404,12 @@ def run() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default="200,2000", help="Scans of the short and the long end-to-end run.")
     parser.add_argument("--workers", default="1,2")
-    parser.add_argument("--repeat", type=int, default=3,
-                        help="Rounds of every end-to-end run, interleaved; the fastest of each counts (others' load only slows).")
+    parser.add_argument(
+        "--repeat",
+        type=int,
+        default=3,
+        help="Rounds of every end-to-end run, interleaved; the fastest of each counts (others' load only slows).",
+    )
     parser.add_argument("--compare", type=Path, help="Another checkout (e.g. main) measured the same way, interleaved.")
     parser.add_argument("--shared-data", type=Path, default=REPO.parent / "shared" / "data")
     parser.add_argument("--stages-only", action="store_true", help=argparse.SUPPRESS)
@@ -376,7 +418,8 @@ def run() -> None:
     if args.stages_only:  # one checkout's in-process figures (run with its PYTHONPATH), in a worker process as
         # the ingest's tasks run (zarrs, when installed, writes only in worker processes: `store.fast_codecs`)
         worker = multiprocessing.get_context("spawn").Process(
-            target=print_stages, args=(args.root, Path(tempfile.mkdtemp(dir=args.root.parent))))
+            target=print_stages, args=(args.root, Path(tempfile.mkdtemp(dir=args.root.parent)))
+        )
         worker.start()
         worker.join()
         return
@@ -389,15 +432,20 @@ def run() -> None:
         roots = {n: repeated_sequence(args.shared_data, work / f"dataset-{n}", n) for n in (short, long)}
         for label, code in codes.items():
             print(f"in-process stages, {label}:", flush=True)
-            subprocess.run([sys.executable, __file__, "--stages-only", "--root", str(roots[short])],
-                           env={**os.environ, "PYTHONPATH": str(code)}, check=True)
+            subprocess.run(
+                [sys.executable, __file__, "--stages-only", "--root", str(roots[short])],
+                env={**os.environ, "PYTHONPATH": str(code)},
+                check=True,
+            )
         if REPO in codes.values():
             sys.path.insert(0, str(REPO))
             print("codecs (this checkout):")
             codec_table(roots[short], work)
         for label, code in codes.items():
-            print(f"idle local cluster of 2 workers, {label}: {idle_cluster_cpu(code):.1f} ms CPU a second ({load()})",
-                  flush=True)
+            print(
+                f"idle local cluster of 2 workers, {label}: {idle_cluster_cpu(code):.1f} ms CPU a second ({load()})",
+                flush=True,
+            )
         rates: dict[tuple[str, int], float] = {}
         worker_counts = [int(w) for w in args.workers.split(",")]
         runs: dict[tuple[str, int, int], list] = {}
@@ -406,35 +454,51 @@ def run() -> None:
                 for label, code in codes.items():
                     for n in (short, long):
                         runs.setdefault((label, workers, n), []).append(
-                            ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers))
+                            ingest_seconds(code, roots[n], str(work / f"e2e-{n}.zarr"), workers)
+                        )
         for workers in worker_counts:
             for label in codes:
                 (wall_short, cpu_short, roles_short), (wall_long, cpu_long, roles_long) = (
-                    min(runs[label, workers, n], key=lambda run: run[0]) for n in (short, long))
+                    min(runs[label, workers, n], key=lambda run: run[0]) for n in (short, long)
+                )
                 rates[label, workers] = (long - short) / (wall_long - wall_short)
                 cpu_ms = 1e3 * (cpu_long - cpu_short) / (long - short)
-                split = ", ".join(f"{role} {1e3 * (roles_long[role] - roles_short[role]) / (long - short):.2f}"
-                                  for role in ROLES)
-                print(f"end to end, {label}, {workers} worker(s): {short} scans {wall_short:.1f} s, {long} scans "
-                      f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s (wall, {load()}); CPU "
-                      f"{cpu_ms:.2f} ms a scan in all processes ({split}), so {workers * 1e3 / cpu_ms:.0f} scans/s "
-                      f"on {workers} idle core(s)", flush=True)
+                split = ", ".join(
+                    f"{role} {1e3 * (roles_long[role] - roles_short[role]) / (long - short):.2f}" for role in ROLES
+                )
+                print(
+                    f"end to end, {label}, {workers} worker(s): {short} scans {wall_short:.1f} s, {long} scans "
+                    f"{wall_long:.1f} s: marginal {rates[label, workers]:.0f} scans/s (wall, {load()}); CPU "
+                    f"{cpu_ms:.2f} ms a scan in all processes ({split}), so {workers * 1e3 / cpu_ms:.0f} scans/s "
+                    f"on {workers} idle core(s)",
+                    flush=True,
+                )
         if REPO in codes.values():  # the same blocks without Dask: what the cores give
             for processes in (1, 2):
                 rate, cpu_ms = plain_processes(roots[long], str(work / f"e2e-{long}.zarr"), processes)
-                print(f"the block function without Dask, this checkout, {processes} plain process(es): {rate:.0f} "
-                      f"scans/s (wall, {load()}), {cpu_ms:.2f} ms CPU a scan", flush=True)
+                print(
+                    f"the block function without Dask, this checkout, {processes} plain process(es): {rate:.0f} "
+                    f"scans/s (wall, {load()}), {cpu_ms:.2f} ms CPU a scan",
+                    flush=True,
+                )
         ceiling = machine_scaling()
-        print(f"this machine, 1 -> 2 processes: pure arithmetic {ceiling['arithmetic']:.2f}x, streaming through "
-              f"memory {ceiling['streaming']:.2f}x ({load()})", flush=True)
+        print(
+            f"this machine, 1 -> 2 processes: pure arithmetic {ceiling['arithmetic']:.2f}x, streaming through "
+            f"memory {ceiling['streaming']:.2f}x ({load()})",
+            flush=True,
+        )
         for label in codes:
             if (label, 1) in rates and (label, 2) in rates:
                 rate = rates[label, 2]
-                rounds = [_round_rate(runs, label, 2, i, short, long) / _round_rate(runs, label, 1, i, short, long)
-                          for i in range(args.repeat)]
-                print(f"{label}: 1 -> 2 workers {rate / rates[label, 1]:.2f}x (round by round: "
-                      f"{', '.join(f'{r:.2f}x' for r in rounds)}); KITTI 00-10 (23,201 scans) at {rate:.0f} scans/s: "
-                      f"{23201 / rate / 60:.1f} min")
+                rounds = [
+                    _round_rate(runs, label, 2, i, short, long) / _round_rate(runs, label, 1, i, short, long)
+                    for i in range(args.repeat)
+                ]
+                print(
+                    f"{label}: 1 -> 2 workers {rate / rates[label, 1]:.2f}x (round by round: "
+                    f"{', '.join(f'{r:.2f}x' for r in rounds)}); KITTI 00-10 (23,201 scans) at {rate:.0f} scans/s: "
+                    f"{23201 / rate / 60:.1f} min"
+                )
 
 
 def _round_rate(runs: dict, label: str, workers: int, round_: int, short: int, long: int) -> float:

@@ -59,10 +59,33 @@ def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -
     """The store of drives 00 (seed) and 01 (seed + 1) in ``work``; kept there once complete, and reused."""
     url, complete = work / "kitti.zarr", work / "kitti.complete"
     if not complete.exists():
-        pipe("make-sample", "--out", work / "sample", "--frames", train_frames, "--held-out-frames", held_out_frames,
-             "--robotcar-length", 0, "--held-out-robotcar-length", 0, "--seed", seed)
-        pipe("ingest-kitti", "--root", work / "sample" / "kitti", "--sequences", f"{TRAIN},{HELD_OUT}", "--out", url,
-             "--dask-workers", 2, "--overwrite")
+        pipe(
+            "make-sample",
+            "--out",
+            work / "sample",
+            "--frames",
+            train_frames,
+            "--held-out-frames",
+            held_out_frames,
+            "--robotcar-length",
+            0,
+            "--held-out-robotcar-length",
+            0,
+            "--seed",
+            seed,
+        )
+        pipe(
+            "ingest-kitti",
+            "--root",
+            work / "sample" / "kitti",
+            "--sequences",
+            f"{TRAIN},{HELD_OUT}",
+            "--out",
+            url,
+            "--dask-workers",
+            2,
+            "--overwrite",
+        )
         complete.write_text(f"{seed} {train_frames} {held_out_frames}\n")
     return str(url)
 
@@ -76,8 +99,10 @@ def baselines(url: str, group: str) -> dict[str, tuple[float, float]]:
     """The identity's and the best constant velocity's mean per-pair errors on ``group``."""
     n = len(FramePairs([(url, group)]))
     steady = constant_velocity(group_poses(url, group))[1]  # the trajectory starts at the identity: pose 1 is the step
-    return {"identity": errors(url, group, {i: np.eye(4) for i in range(n)}),
-            "constant velocity": errors(url, group, {i: steady for i in range(n)})}
+    return {
+        "identity": errors(url, group, {i: np.eye(4) for i in range(n)}),
+        "constant velocity": errors(url, group, {i: steady for i in range(n)}),
+    }
 
 
 def controls(url: str, group: str) -> dict[str, tuple[float, float]]:
@@ -114,42 +139,83 @@ def motion_gains(predicted: np.ndarray, truth: np.ndarray) -> tuple[float, float
     return forward, yaw
 
 
-def learning_curve(url: str, run: Path, mode: str, steps: int, every: int, recipe: str, flags: tuple[str, ...] = (),
-                   drives: tuple[tuple[str, str], ...] = (("train", TRAIN), ("held_out", HELD_OUT)),
-                   curve: list[dict[str, float]] | None = None,
-                   on_point=lambda curve: None) -> list[dict[str, float]]:
+def learning_curve(
+    url: str,
+    run: Path,
+    mode: str,
+    steps: int,
+    every: int,
+    recipe: str,
+    flags: tuple[str, ...] = (),
+    drives: tuple[tuple[str, str], ...] = (("train", TRAIN), ("held_out", HELD_OUT)),
+    curve: list[dict[str, float]] | None = None,
+    on_point=lambda curve: None,
+) -> list[dict[str, float]]:
     """Train ``mode`` (``recipe`` and the extra ``pipe train`` ``flags``) to ``steps`` in pieces of ``every``; the errors
     on ``drives`` (name, group) at step 0 (the untrained network) and after each piece. ``curve``: the points a
     stopped run measured (its run folder kept), continued from there; ``on_point`` is called after each new point."""
     curve = list(curve or []) if (run / "last.pt").exists() else []  # the points of a run that is still there
     targets = [0, *range(every, steps, every), steps]
-    for done in targets[len(curve):]:
-        resume = ["--resume"] if (run / "last.pt").exists() and curve else [
-            "--data", f"{url}:{TRAIN}", "--mode", mode, "--batch-size", 8, "--device", "cpu", "--seed", 1,
-            "--recipe", recipe, "--overwrite", *flags]
+    for done in targets[len(curve) :]:
+        resume = (
+            ["--resume"]
+            if (run / "last.pt").exists() and curve
+            else [
+                "--data",
+                f"{url}:{TRAIN}",
+                "--mode",
+                mode,
+                "--batch-size",
+                8,
+                "--device",
+                "cpu",
+                "--seed",
+                1,
+                "--recipe",
+                recipe,
+                "--overwrite",
+                *flags,
+            ]
+        )
         pipe("train", "--out", run, "--max-steps", done, "--log-every", 25, *resume)
         point = {"step": done}
         for name, group in drives:
             point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, run / "last.pt", group)
         curve.append(point)
         on_point(curve)
-        click.echo(f"  {mode} step {done}: " + ", ".join(
-            f"{name.replace('_', ' ')} {point[f'{name}_t']:.4f} m / {point[f'{name}_r']:.4f} deg" for name, _ in drives))
+        click.echo(
+            f"  {mode} step {done}: "
+            + ", ".join(
+                f"{name.replace('_', ' ')} {point[f'{name}_t']:.4f} m / {point[f'{name}_r']:.4f} deg"
+                for name, _ in drives
+            )
+        )
     return curve
 
 
-def plot_curves(path: Path, seed: int, curves: dict[str, list[dict]], reference: dict[str, tuple[float, float]]) -> Path:
+def plot_curves(
+    path: Path, seed: int, curves: dict[str, list[dict]], reference: dict[str, tuple[float, float]]
+) -> Path:
     figure = Figure(figsize=(11, 4), layout="constrained")
     for column, (unit, axes) in enumerate(zip(("t", "r"), figure.subplots(1, 2))):
         for mode, curve in curves.items():
             steps = [p["step"] for p in curve]
-            line, = axes.plot(steps, [p[f"held_out_{unit}"] for p in curve], "o-", label=f"{mode}: held-out drive")
-            axes.plot(steps, [p[f"train_{unit}"] for p in curve], "o--", color=line.get_color(), alpha=0.6,
-                      label=f"{mode}: training drive")
+            (line,) = axes.plot(steps, [p[f"held_out_{unit}"] for p in curve], "o-", label=f"{mode}: held-out drive")
+            axes.plot(
+                steps,
+                [p[f"train_{unit}"] for p in curve],
+                "o--",
+                color=line.get_color(),
+                alpha=0.6,
+                label=f"{mode}: training drive",
+            )
         for (name, values), style in zip(reference.items(), (":", "-.", "--")):
             axes.axhline(values[column], color="grey", linestyle=style, label=f"{name} (held out)")
-        axes.set(xlabel="optimiser step (batch 8; step 0: untrained)", yscale="log",
-                 ylabel="mean per-pair " + ("translation error (m)" if unit == "t" else "rotation error (deg)"))
+        axes.set(
+            xlabel="optimiser step (batch 8; step 0: untrained)",
+            yscale="log",
+            ylabel="mean per-pair " + ("translation error (m)" if unit == "t" else "rotation error (deg)"),
+        )
         axes.grid(alpha=0.3, which="both")
     axes.legend(fontsize=7)
     figure.suptitle(f"DeepLO learning curves, generated drives: train seed {seed}, held out seed {seed + 1}")
@@ -162,8 +228,12 @@ def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
     for row, (mode, run) in zip(figure.subplots(len(runs), 3, squeeze=False), runs.items()):
         records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"loss"' in line]
         steps = [r["step"] for r in records]
-        for axes, prefix, title, scale in zip(row, ("", "s_", "grad_"), ("loss terms (before weighting)", "learned log-weights s",
-                                                                         "gradient L2 norm per block"), ("log", "linear", "log")):
+        for axes, prefix, title, scale in zip(
+            row,
+            ("", "s_", "grad_"),
+            ("loss terms (before weighting)", "learned log-weights s", "gradient L2 norm per block"),
+            ("log", "linear", "log"),
+        ):
             keys = [k for k in records[-1] if (k.startswith(prefix) if prefix else k in ("t", "r", "icp", "fov"))]
             for key in keys:
                 axes.plot(steps, [r.get(key, np.nan) for r in records], label=key.removeprefix(prefix) or key)
@@ -173,21 +243,33 @@ def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
     return save_png(figure, path)
 
 
-def ratios(t: float, r: float, reference: dict[str, tuple[float, float]], untrained: tuple[float, float]) -> dict[str, float]:
+def ratios(
+    t: float, r: float, reference: dict[str, tuple[float, float]], untrained: tuple[float, float]
+) -> dict[str, float]:
     """``(t, r)`` over the better of identity and constant velocity, over the alignment alone and over the untrained net."""
     best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
     aligned = reference["alignment alone"]
-    return {"t_ratio": t / best[0], "r_ratio": r / best[1], "t_vs_alignment": t / aligned[0],
-            "r_vs_alignment": r / aligned[1], "t_vs_untrained": t / untrained[0], "r_vs_untrained": r / untrained[1]}
+    return {
+        "t_ratio": t / best[0],
+        "r_ratio": r / best[1],
+        "t_vs_alignment": t / aligned[0],
+        "r_vs_alignment": r / aligned[1],
+        "t_vs_untrained": t / untrained[0],
+        "r_vs_untrained": r / untrained[1],
+    }
 
 
 def print_table(record: dict) -> None:
-    click.echo(f"\nheld-out drive 01, mean per-pair error after {record['steps']} steps of batch 8 (recipe "
-               f"{record['recipe']} {record.get('train_args', '')}); ratios to the better of identity and constant velocity (baseline), to the alignment "
-               "alone and to the same network untrained (step 0); gain: slope of the predicted on the true forward motion "
-               "and yaw")
-    click.echo(f"{'seed':>4s} {'method':22s} {'t err (m)':>10s} {'r err (deg)':>11s} {'t/base':>7s} {'r/base':>7s} "
-               f"{'t/align':>7s} {'r/align':>7s} {'t/untr':>7s} {'r/untr':>7s} {'fwd gain':>8s} {'yaw gain':>8s}")
+    click.echo(
+        f"\nheld-out drive 01, mean per-pair error after {record['steps']} steps of batch 8 (recipe "
+        f"{record['recipe']} {record.get('train_args', '')}); ratios to the better of identity and constant velocity (baseline), to the alignment "
+        "alone and to the same network untrained (step 0); gain: slope of the predicted on the true forward motion "
+        "and yaw"
+    )
+    click.echo(
+        f"{'seed':>4s} {'method':22s} {'t err (m)':>10s} {'r err (deg)':>11s} {'t/base':>7s} {'r/base':>7s} "
+        f"{'t/align':>7s} {'r/align':>7s} {'t/untr':>7s} {'r/untr':>7s} {'fwd gain':>8s} {'yaw gain':>8s}"
+    )
     for seed, result in record["results"].items():
         reference = result["controls"]
         for mode, curve in result["curves"].items():
@@ -197,14 +279,20 @@ def print_table(record: dict) -> None:
             for name, point in ((f"DeepLO {mode}", curve[-1]), (f"DeepLO {mode} untrained", curve[0])):
                 t, r = point["held_out_t"], point["held_out_r"]
                 x = ratios(t, r, reference, untrained)
-                forward, yaw = result.get("gains", {}).get(mode, (np.nan, np.nan)) if "untrained" not in name else (np.nan,) * 2
-                click.echo(f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
-                           f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f} {x['t_vs_untrained']:7.2f} "
-                           f"{x['r_vs_untrained']:7.2f} {forward:8.2f} {yaw:8.2f}")
+                forward, yaw = (
+                    result.get("gains", {}).get(mode, (np.nan, np.nan)) if "untrained" not in name else (np.nan,) * 2
+                )
+                click.echo(
+                    f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
+                    f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f} {x['t_vs_untrained']:7.2f} "
+                    f"{x['r_vs_untrained']:7.2f} {forward:8.2f} {yaw:8.2f}"
+                )
         for name, (t, r) in reference.items():
             x = ratios(t, r, reference, (np.nan, np.nan))
-            click.echo(f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
-                       f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f}")
+            click.echo(
+                f"{seed:>4s} {name:22s} {t:10.4f} {r:11.4f} {x['t_ratio']:7.2f} {x['r_ratio']:7.2f} "
+                f"{x['t_vs_alignment']:7.2f} {x['r_vs_alignment']:7.2f}"
+            )
 
 
 @click.command()
@@ -213,13 +301,25 @@ def print_table(record: dict) -> None:
 @click.option("--steps", default=1000, show_default=True)
 @click.option("--every", default=1000, show_default=True, help="Measure both drives every this many steps (the curve).")
 @click.option("--recipe", default="quick", show_default=True)
-@click.option("--train-args", default="", help="More `pipe train` flags over the recipe, e.g. '--no-align --no-align-level'.")
+@click.option(
+    "--train-args", default="", help="More `pipe train` flags over the recipe, e.g. '--no-align --no-align-level'."
+)
 @click.option("--train-frames", default=600, show_default=True)
 @click.option("--held-out-frames", default=300, show_default=True)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True)
-def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train_args: str, train_frames: int,
-              held_out_frames: int, threads: int, out: Path) -> None:
+def benchmark(
+    seeds: str,
+    modes: str,
+    steps: int,
+    every: int,
+    recipe: str,
+    train_args: str,
+    train_frames: int,
+    held_out_frames: int,
+    threads: int,
+    out: Path,
+) -> None:
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "learn.json"
@@ -244,8 +344,17 @@ def benchmark(seeds: str, modes: str, steps: int, every: int, recipe: str, train
                 result["curves"][mode] = curve
                 save()
 
-            learning_curve(url, work / mode, mode, steps, every, recipe, tuple(shlex.split(train_args)),
-                           curve=result["curves"].get(mode), on_point=keep)
+            learning_curve(
+                url,
+                work / mode,
+                mode,
+                steps,
+                every,
+                recipe,
+                tuple(shlex.split(train_args)),
+                curve=result["curves"].get(mode),
+                on_point=keep,
+            )
             result["gains"][mode] = gains(url, work / mode / "last.pt", HELD_OUT)
             save()
             click.echo(f"seed {seed} {mode}: {time.perf_counter() - started:.0f} s")

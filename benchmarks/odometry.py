@@ -61,13 +61,16 @@ from deeplo.geometry import invert, relative
 from pipelines.cli import main
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry-seq00-frames000011-000060"
-DEFAULT_RUNS = {"deeplo, no checkpoint (default: local map, KITTI correction, plane weight)": (),
-                "deeplo, no checkpoint, 1 refinement thread (--threads 1)": ("--threads", 1)}
-VARIANT_RUNS = {"deeplo, no checkpoint, --plane-weight 0 (the loss's unweighted mean)": ("--plane-weight", 0),
-                "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
-                "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),
-                "deeplo, no checkpoint, scan to scan, --no-kitti-correction": ("--local-map", 1,
-                                                                                                   "--no-kitti-correction")}
+DEFAULT_RUNS = {
+    "deeplo, no checkpoint (default: local map, KITTI correction, plane weight)": (),
+    "deeplo, no checkpoint, 1 refinement thread (--threads 1)": ("--threads", 1),
+}
+VARIANT_RUNS = {
+    "deeplo, no checkpoint, --plane-weight 0 (the loss's unweighted mean)": ("--plane-weight", 0),
+    "deeplo, no checkpoint, --no-kitti-correction": ("--no-kitti-correction",),
+    "deeplo, no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1),
+    "deeplo, no checkpoint, scan to scan, --no-kitti-correction": ("--local-map", 1, "--no-kitti-correction"),
+}
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -101,10 +104,19 @@ def scores(poses: np.ndarray, truth: np.ndarray) -> Scores:
     path = np.linalg.norm(true[:, :3, 3], axis=1).sum()
     headings, positions = true.copy(), true.copy()
     headings[:, :3, :3], positions[:, :3, 3] = estimated[:, :3, :3], estimated[:, :3, 3]
-    drifts = [100 * np.linalg.norm(end_point(motions) - end_point(true)) / path for motions in (estimated, headings, positions)]
+    drifts = [
+        100 * np.linalg.norm(end_point(motions) - end_point(true)) / path
+        for motions in (estimated, headings, positions)
+    ]
     segments = segment_errors(truth, poses, lengths=SEGMENTS, step_size=1)
-    return Scores(float(translation), float(rotation), *map(float, drifts), segments.t_rel, segments.r_rel,
-                  yaw_gain(estimated, true))
+    return Scores(
+        float(translation),
+        float(rotation),
+        *map(float, drifts),
+        segments.t_rel,
+        segments.r_rel,
+        yaw_gain(estimated, true),
+    )
 
 
 def yaw_gain(estimated: np.ndarray, true: np.ndarray, min_spread_deg: float = 0.02) -> float:
@@ -135,20 +147,42 @@ def deeplo_run(root: Path, sequence: str, out: Path, threads: int, *options, cod
     """`pipe odometry` of the checkout ``code`` in a process of its own: poses, Hz (from its summary line), the CPU
     time of the whole command a scan and its stage line."""
     options = (*options, "--threads", threads) if threads and "--threads" not in options else options
-    command = [sys.executable, "-m", "pipelines.cli", "odometry", "--root", root, "--sequences", sequence, "--out", out,
-               *options]
+    command = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "odometry",
+        "--root",
+        root,
+        "--sequences",
+        sequence,
+        "--out",
+        out,
+        *options,
+    ]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    result = subprocess.run([str(c) for c in command], capture_output=True, text=True, cwd=code,
-                            env={**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": str(threads or 1)})
+    result = subprocess.run(
+        [str(c) for c in command],
+        capture_output=True,
+        text=True,
+        cwd=code,
+        env={**os.environ, "PYTHONPATH": str(code), "OMP_NUM_THREADS": str(threads or 1)},
+    )
     if result.returncode:
-        raise RuntimeError(f"pipe odometry {' '.join(map(str, options))} ({code}):\n{result.stdout[-3000:]}{result.stderr[-3000:]}")
+        raise RuntimeError(
+            f"pipe odometry {' '.join(map(str, options))} ({code}):\n{result.stdout[-3000:]}{result.stderr[-3000:]}"
+        )
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
     hz = float(re.search(r"frames in [\d.]+ s, ([\d.]+) Hz", result.stdout).group(1))
     stages = re.search(r"per scan: (.*)$", result.stdout, re.MULTILINE)
     poses, _ = read_kitti_poses(out / f"{sequence}.txt")
-    return Run(kitti.cam_to_velo(poses, kitti.open_sequence(root, sequence).velo_to_cam), hz, 1e3 * cpu / len(poses),
-               stages.group(1) if stages else "")
+    return Run(
+        kitti.cam_to_velo(poses, kitti.open_sequence(root, sequence).velo_to_cam),
+        hz,
+        1e3 * cpu / len(poses),
+        stages.group(1) if stages else "",
+    )
 
 
 def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
@@ -157,7 +191,9 @@ def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
     from kiss_icp.pipeline import OdometryPipeline
 
     config = work / "kiss.yaml"
-    config.write_text(f"out_dir: {work / 'kiss'}\n" + (f"registration:\n  max_num_threads: {threads}\n" if threads else ""))
+    config.write_text(
+        f"out_dir: {work / 'kiss'}\n" + (f"registration:\n  max_num_threads: {threads}\n" if threads else "")
+    )
     pipeline = OdometryPipeline(dataset_factory("kitti", root, sequence=sequence), config=config)
     started = time.process_time()  # all its threads
     pipeline._run_pipeline()  # its loop as run() runs it; run()'s TUM writer fails on its KITTI timestamps under numpy 2
@@ -167,8 +203,21 @@ def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
 
 def make_sample(work: Path) -> Path:
     """The KITTI folder of the generated drives: 00 (seed 11) to train on, 01 (seed 12) held out."""
-    pipe("make-sample", "--out", work / "sample", "--frames", 300, "--held-out-frames", 100, "--robotcar-length", 0,
-         "--held-out-robotcar-length", 0, "--seed", 11)
+    pipe(
+        "make-sample",
+        "--out",
+        work / "sample",
+        "--frames",
+        300,
+        "--held-out-frames",
+        100,
+        "--robotcar-length",
+        0,
+        "--held-out-robotcar-length",
+        0,
+        "--seed",
+        11,
+    )
     return work / "sample" / "kitti"
 
 
@@ -176,29 +225,80 @@ def train(root: Path, work: Path, steps: int) -> Path:
     """A checkpoint trained supervised on sequence 00 of ``root`` for ``steps`` steps."""
     url = str(work / "kitti.zarr")
     pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1)
-    pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", steps, "--batch-size", 8, "--device", "cpu",
-         "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", work / "run")
+    pipe(
+        "train",
+        "--data",
+        f"{url}:00",
+        "--mode",
+        "sup",
+        "--max-steps",
+        steps,
+        "--batch-size",
+        8,
+        "--device",
+        "cpu",
+        "--seed",
+        1,
+        "--recipe",
+        "quick",
+        "--loader-workers",
+        0,
+        "--out",
+        work / "run",
+    )
     return work / "run" / "last.pt"
 
 
 @click.command()
-@click.option("--real", type=click.Path(file_okay=False, exists=True, path_type=Path), multiple=True, default=[REAL],
-              show_default=True, help="KITTI folder(s) of real scans (sequence 00), each its own table.")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              help="Checkpoint trained on the generated drive of seed 11 (sequence 00); default: train one here.")
-@click.option("--sample", type=click.Path(file_okay=False, exists=True, path_type=Path),
-              help="KITTI folder of that generated sample (make-sample --frames 300 --held-out-frames 100 --seed 11).")
+@click.option(
+    "--real",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    multiple=True,
+    default=[REAL],
+    show_default=True,
+    help="KITTI folder(s) of real scans (sequence 00), each its own table.",
+)
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    help="Checkpoint trained on the generated drive of seed 11 (sequence 00); default: train one here.",
+)
+@click.option(
+    "--sample",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    help="KITTI folder of that generated sample (make-sample --frames 300 --held-out-frames 100 --seed 11).",
+)
 @click.option("--train-steps", default=400, show_default=True, help="Steps of the checkpoint trained here.")
 @click.option("--threads", default=0, show_default=True, help="Threads of both methods (0: their defaults).")
-@click.option("--synthetic/--no-synthetic", default=True, show_default=True,
-              help="Also the held-out generated drive (trains a checkpoint unless --checkpoint).")
-@click.option("--variants/--no-variants", default=True, show_default=True,
-              help="Also the real scans without the plane weight, the correction, the local map.")
-@click.option("--compare", type=click.Path(file_okay=False, exists=True, path_type=Path),
-              help="Another checkout (e.g. the code before a change): its default pipe odometry in the same rounds.")
+@click.option(
+    "--synthetic/--no-synthetic",
+    default=True,
+    show_default=True,
+    help="Also the held-out generated drive (trains a checkpoint unless --checkpoint).",
+)
+@click.option(
+    "--variants/--no-variants",
+    default=True,
+    show_default=True,
+    help="Also the real scans without the plane weight, the correction, the local map.",
+)
+@click.option(
+    "--compare",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    help="Another checkout (e.g. the code before a change): its default pipe odometry in the same rounds.",
+)
 @click.option("--repeats", default=2, show_default=True, help="Rounds of the real-scan methods, alternating.")
-def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | None, train_steps: int, threads: int,
-              synthetic: bool, variants: bool, compare: Path | None, repeats: int) -> None:
+def benchmark(
+    real: tuple[Path, ...],
+    checkpoint: Path | None,
+    sample: Path | None,
+    train_steps: int,
+    threads: int,
+    synthetic: bool,
+    variants: bool,
+    compare: Path | None,
+    repeats: int,
+) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
         kiss_name = "KISS-ICP (its pipeline, default config)"
@@ -206,11 +306,14 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
             truth = kitti.open_sequence(folder, "00").poses_velo
             rows: dict[str, tuple[Scores, list[Run]]] = {}
             for _ in range(repeats):  # alternate the methods: the CPU is shared, its load changes
-                runs = {name: deeplo_run(folder, "00", work / "real", threads, *options)
-                        for name, options in {**DEFAULT_RUNS, **(VARIANT_RUNS if variants else {})}.items()}
+                runs = {
+                    name: deeplo_run(folder, "00", work / "real", threads, *options)
+                    for name, options in {**DEFAULT_RUNS, **(VARIANT_RUNS if variants else {})}.items()
+                }
                 if compare is not None:
-                    runs[f"deeplo of {compare} (its default)"] = deeplo_run(folder, "00", work / "real", threads,
-                                                                             code=compare.resolve())
+                    runs[f"deeplo of {compare} (its default)"] = deeplo_run(
+                        folder, "00", work / "real", threads, code=compare.resolve()
+                    )
                 runs[kiss_name] = kiss_run(folder, "00", work, threads)
                 for name, run in runs.items():
                     rows.setdefault(name, (scores(run.poses, truth), []))[1].append(run)
@@ -223,11 +326,13 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
         checkpoint = checkpoint or train(sample, work, train_steps)
         held_out = kitti.open_sequence(sample, "01").poses_velo
         rows = {}
-        for name, options in {"no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1, "--no-kitti-correction"),
-                              "no checkpoint, --plane-weight 0": ("--plane-weight", 0, "--no-kitti-correction"),
-                              "no checkpoint (local map)": ("--no-kitti-correction",),
-                              f"{checkpoint.name}, --refine 0 (network only)": ("--checkpoint", checkpoint, "--refine", 0),
-                              f"{checkpoint.name}, refined (default: local map)": ("--checkpoint", checkpoint)}.items():
+        for name, options in {
+            "no checkpoint, scan to scan (--local-map 1)": ("--local-map", 1, "--no-kitti-correction"),
+            "no checkpoint, --plane-weight 0": ("--plane-weight", 0, "--no-kitti-correction"),
+            "no checkpoint (local map)": ("--no-kitti-correction",),
+            f"{checkpoint.name}, --refine 0 (network only)": ("--checkpoint", checkpoint, "--refine", 0),
+            f"{checkpoint.name}, refined (default: local map)": ("--checkpoint", checkpoint),
+        }.items():
             run = deeplo_run(sample, "01", work / "synthetic", threads, *options)
             rows[name] = (scores(run.poses, held_out), [run])
         report(f"{len(held_out)} scans of the held-out generated drive (seed 12, sequence 01)", rows)
@@ -236,13 +341,17 @@ def benchmark(real: tuple[Path, ...], checkpoint: Path | None, sample: Path | No
 
 def report(title: str, rows: dict[str, tuple[Scores, list[Run]]]) -> None:
     click.echo(f"\n{title}; CPU cores: {os.cpu_count()}, load average {os.getloadavg()[0]:.1f}")
-    click.echo("| method | t err (m) | r err (deg) | end-point drift (% of path) | of the rotations alone | "
-               "of the translations alone | 10-40 m segments: t (%) | r (deg/100 m) | yaw gain | Hz (each run) | "
-               "CPU ms a scan (each run) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|")
+    click.echo(
+        "| method | t err (m) | r err (deg) | end-point drift (% of path) | of the rotations alone | "
+        "of the translations alone | 10-40 m segments: t (%) | r (deg/100 m) | yaw gain | Hz (each run) | "
+        "CPU ms a scan (each run) |\n|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    )
     for name, (s, runs) in rows.items():
-        click.echo(f"| {name} | {s.translation:.4f} | {s.rotation:.4f} | {s.drift:.2f} | {s.heading:.2f} | "
-                   f"{s.position:.2f} | {s.segment_translation:.2f} | {s.segment_rotation:.2f} | {s.yaw_gain:.3f} | "
-                   f"{' / '.join(f'{run.hz:.1f}' for run in runs)} | {' / '.join(f'{run.cpu:.0f}' for run in runs)} |")
+        click.echo(
+            f"| {name} | {s.translation:.4f} | {s.rotation:.4f} | {s.drift:.2f} | {s.heading:.2f} | "
+            f"{s.position:.2f} | {s.segment_translation:.2f} | {s.segment_rotation:.2f} | {s.yaw_gain:.3f} | "
+            f"{' / '.join(f'{run.hz:.1f}' for run in runs)} | {' / '.join(f'{run.cpu:.0f}' for run in runs)} |"
+        )
 
 
 STAGES = ("read", "maps", "network", "refinement", "local map")
@@ -251,8 +360,12 @@ STAGES = ("read", "maps", "network", "refinement", "local map")
 def stage_report(rows: dict[str, tuple[Scores, list[Run]]], kiss_name: str | None = None) -> None:
     """`pipe odometry`'s milliseconds a scan per stage and mean iterations, each round, next to KISS-ICP's Hz."""
     kiss = [run.hz for run in rows[kiss_name][1]] if kiss_name in rows else []
-    click.echo("\nper scan, each round (ms; read and maps on a thread of their own)\n| method | Hz | "
-               + " | ".join(STAGES) + " | iterations | KISS-ICP Hz |\n|---|" + "---:|" * (len(STAGES) + 3))
+    click.echo(
+        "\nper scan, each round (ms; read and maps on a thread of their own)\n| method | Hz | "
+        + " | ".join(STAGES)
+        + " | iterations | KISS-ICP Hz |\n|---|"
+        + "---:|" * (len(STAGES) + 3)
+    )
     for name, (_, runs) in rows.items():
         if name == kiss_name:
             continue

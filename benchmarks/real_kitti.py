@@ -28,10 +28,10 @@ import click
 import numpy as np
 import torch
 
+from deeplo.checkpoint import load_model
 from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.infer import predict_motions
-from deeplo.checkpoint import load_model
 from learn import controls, errors, motion_gains, pipe, untrained_like  # benchmarks/learn.py, next to this file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"
@@ -50,8 +50,29 @@ def real_store(work: Path, name: str, frames: range, sources: tuple[Path, ...] =
 
 def adapt(checkpoint: Path, url: str, run: Path, steps: int, recipe: str) -> Path:
     """``checkpoint`` after ``steps`` unsupervised steps on ``url:00`` (no ground truth); the last checkpoint."""
-    pipe("train", "--data", f"{url}:00", "--mode", "uns", "--init-from", checkpoint, "--out", run, "--max-steps", steps,
-         "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", recipe, "--loader-workers", 0)
+    pipe(
+        "train",
+        "--data",
+        f"{url}:00",
+        "--mode",
+        "uns",
+        "--init-from",
+        checkpoint,
+        "--out",
+        run,
+        "--max-steps",
+        steps,
+        "--batch-size",
+        8,
+        "--device",
+        "cpu",
+        "--seed",
+        1,
+        "--recipe",
+        recipe,
+        "--loader-workers",
+        0,
+    )
     return run / "last.pt"
 
 
@@ -64,8 +85,14 @@ def scores(url: str, model: torch.nn.Module) -> tuple[float, ...]:
 
 
 @click.command()
-@click.option("--checkpoint", "checkpoints", multiple=True, required=True, metavar="NAME=FILE",
-              help="A model trained on generated data only (repeatable).")
+@click.option(
+    "--checkpoint",
+    "checkpoints",
+    multiple=True,
+    required=True,
+    metavar="NAME=FILE",
+    help="A model trained on generated data only (repeatable).",
+)
 @click.option("--adapt-steps", default=300, show_default=True, help="Unsupervised steps on frames 11-40 (0: none).")
 @click.option("--recipe", default="quick", show_default=True)
 @click.option("--threads", default=2, show_default=True)
@@ -80,30 +107,46 @@ def benchmark(checkpoints: tuple[str, ...], adapt_steps: int, recipe: str, threa
         adapted = {}
         if adapt_steps:
             adapt_url = real_store(work, "adapt", ADAPT)
-            adapted = {f"{name} + {adapt_steps} uns steps on 11-40": adapt(path, adapt_url, work / f"adapt_{name}", adapt_steps, recipe)
-                       for name, path in models.items()}
+            adapted = {
+                f"{name} + {adapt_steps} uns steps on 11-40": adapt(
+                    path, adapt_url, work / f"adapt_{name}", adapt_steps, recipe
+                )
+                for name, path in models.items()
+            }
             if keep is not None:
                 keep.mkdir(parents=True, exist_ok=True)
                 for name in models:
                     shutil.copyfile(work / f"adapt_{name}" / "last.pt", keep / f"{name}_adapted.pt")
-        networks = {**{f"{n} untrained": untrained_like(p) for n, p in models.items()},
-                    **{name: load_model(path) for name, path in {**{f"{n} zero-shot": p for n, p in models.items()},
-                                                                 **adapted}.items()}}
+        networks = {
+            **{f"{n} untrained": untrained_like(p) for n, p in models.items()},
+            **{
+                name: load_model(path)
+                for name, path in {**{f"{n} zero-shot": p for n, p in models.items()}, **adapted}.items()
+            },
+        }
         for scored, url in urls.items():
             reference = controls(url, "00")
             best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
             aligned = reference["alignment alone"]
-            rows[scored] = [(name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], np.nan, np.nan, np.nan)
-                            for name, (t, r) in reference.items()]
+            rows[scored] = [
+                (name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], np.nan, np.nan, np.nan)
+                for name, (t, r) in reference.items()
+            ]
             for name, network in networks.items():
                 t, r, forward, yaw, scale = scores(url, network)
-                rows[scored].append((name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], forward, yaw, scale))
+                rows[scored].append(
+                    (name, t, r, t / best[0], r / best[1], t / aligned[0], r / aligned[1], forward, yaw, scale)
+                )
     for scored, table in rows.items():
-        click.echo(f"\nreal KITTI 00 frames {scored}, no refinement, mean per-pair error; /base: ratio to the better of "
-                   "identity and constant velocity; /align: to the alignment alone; gain: slope of predicted on true forward "
-                   "motion / yaw; fwd scale: mean ratio")
-        click.echo(f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t/base':>7s} {'r/base':>7s} {'t/align':>7s} {'r/align':>7s} "
-                   f"{'fwd gain':>9s} {'yaw gain':>9s} {'fwd scale':>10s}")
+        click.echo(
+            f"\nreal KITTI 00 frames {scored}, no refinement, mean per-pair error; /base: ratio to the better of "
+            "identity and constant velocity; /align: to the alignment alone; gain: slope of predicted on true forward "
+            "motion / yaw; fwd scale: mean ratio"
+        )
+        click.echo(
+            f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t/base':>7s} {'r/base':>7s} {'t/align':>7s} {'r/align':>7s} "
+            f"{'fwd gain':>9s} {'yaw gain':>9s} {'fwd scale':>10s}"
+        )
         for name, t, r, *ratios, forward, yaw, scale in table:
             cells = " ".join(f"{x:7.2f}" for x in ratios)
             click.echo(f"{name:40s} {t:7.4f} {r:8.4f} {cells} {forward:9.2f} {yaw:9.2f} {scale:10.2f}")

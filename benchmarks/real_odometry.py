@@ -26,7 +26,6 @@ import importlib.util
 import tempfile
 import time
 from pathlib import Path
-
 from typing import NamedTuple
 
 import click
@@ -35,10 +34,10 @@ import numpy as np
 import torch
 
 from deeplo import Odometry
+from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.formats import kitti
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import relative
-from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.synth.manoeuvres import CASES, manoeuvre_scans
 from deeplo.weights import resolve_checkpoint
 from odometry import kiss_run, scores
@@ -61,11 +60,13 @@ def pair_errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     return float(t), float(r)
 
 
-STARTS = {"constant velocity, no re-try": {"retry": False},
-          "constant velocity + re-try (default)": {},
-          "alignment every scan": {"start": "alignment"},
-          "network (default weights), no re-try": {"checkpoint": "default", "retry": False},
-          "network (default weights) + re-try": {"checkpoint": "default"}}
+STARTS = {
+    "constant velocity, no re-try": {"retry": False},
+    "constant velocity + re-try (default)": {},
+    "alignment every scan": {"start": "alignment"},
+    "network (default weights), no re-try": {"checkpoint": "default", "retry": False},
+    "network (default weights) + re-try": {"checkpoint": "default"},
+}
 KISS = "KISS-ICP (its pipeline, default config)"
 HARD_FRAMES, HARD_SEED = 60, 5
 
@@ -82,11 +83,14 @@ def skipped(poses: np.ndarray, truth: np.ndarray, retried: int, hz: float) -> Sk
     return Skipped(found.translation, found.drift, retried, hz)
 
 
-def odometry_run(scans: list[np.ndarray], times: np.ndarray, options: dict, corrected: list[np.ndarray] | None = None
-                 ) -> tuple[np.ndarray, int, float]:
+def odometry_run(
+    scans: list[np.ndarray], times: np.ndarray, options: dict, corrected: list[np.ndarray] | None = None
+) -> tuple[np.ndarray, int, float]:
     """`Odometry(**options)` on ``scans`` (``corrected`` instead without a checkpoint, as `pipe odometry`): poses, scans
     re-tried, Hz."""
-    options = {**options, "checkpoint": resolve_checkpoint(options["checkpoint"])} if "checkpoint" in options else options
+    options = (
+        {**options, "checkpoint": resolve_checkpoint(options["checkpoint"])} if "checkpoint" in options else options
+    )
     chosen = scans if "checkpoint" in options or corrected is None else corrected
     odometry = Odometry(**options)
     started = time.perf_counter()
@@ -95,12 +99,16 @@ def odometry_run(scans: list[np.ndarray], times: np.ndarray, options: dict, corr
     return odometry.poses, len(odometry.flags["retried"]), len(chosen) / (time.perf_counter() - started)
 
 
-def starts_rows(scans: list[np.ndarray], times: np.ndarray, truth: np.ndarray,
-                corrected: list[np.ndarray] | None = None) -> dict[str, Skipped]:
+def starts_rows(
+    scans: list[np.ndarray], times: np.ndarray, truth: np.ndarray, corrected: list[np.ndarray] | None = None
+) -> dict[str, Skipped]:
     """Each start of `STARTS` on ``scans`` (`odometry_run`), scored against ``truth``."""
-    return {name: skipped(poses, truth, retried, hz)
-            for name, (poses, retried, hz) in ((name, odometry_run(scans, times, options, corrected))
-                                               for name, options in STARTS.items())}
+    return {
+        name: skipped(poses, truth, retried, hz)
+        for name, (poses, retried, hz) in (
+            (name, odometry_run(scans, times, options, corrected)) for name, options in STARTS.items()
+        )
+    }
 
 
 def real_rows(every: int, work: Path) -> dict[str, Skipped]:
@@ -130,8 +138,11 @@ def skip_table(title: str, rows: dict[int, dict[str, Skipped]]) -> None:
     click.echo("| method | " + " | ".join(f"k={k}" for k in everys) + " |\n|---|" + "---:|" * len(everys))
     for name in rows[everys[0]]:
         cells = [rows[k][name] for k in everys]
-        click.echo(f"| {name} | " + " | ".join(f"{100 * c.translation:.2f} / {c.drift:.2f} / {c.retried} / {c.hz:.1f}"
-                                               for c in cells) + " |")
+        click.echo(
+            f"| {name} | "
+            + " | ".join(f"{100 * c.translation:.2f} / {c.drift:.2f} / {c.retried} / {c.hz:.1f}" for c in cells)
+            + " |"
+        )
 
 
 def frame_skip(everys: tuple[int, ...], hard: bool) -> None:
@@ -141,15 +152,24 @@ def frame_skip(everys: tuple[int, ...], hard: bool) -> None:
     pairs = ", ".join(f"k={k}: {len(range(0, 50, k)) - 1}" for k in everys)
     skip_table(f"Real KITTI 00 scans 11-60, every k-th ({pairs} pairs)", real)
     for case in CASES if hard else ():
-        skip_table(f"Generated drive '{case}' ({HARD_FRAMES} scans at 10 Hz, seed {HARD_SEED}), every k-th",
-                   {k: hard_rows(case, k) for k in everys})
+        skip_table(
+            f"Generated drive '{case}' ({HARD_FRAMES} scans at 10 Hz, seed {HARD_SEED}), every k-th",
+            {k: hard_rows(case, k) for k in everys},
+        )
 
 
 @click.command()
-@click.option("--checkpoint", "checkpoints", multiple=True, metavar="[NAME=]FILE", help="'default' or NAME=FILE (repeatable).")
+@click.option(
+    "--checkpoint", "checkpoints", multiple=True, metavar="[NAME=]FILE", help="'default' or NAME=FILE (repeatable)."
+)
 @click.option("--frames", type=click.Choice(list(SCORED)), default="41-60", show_default=True)
-@click.option("--every", "everys", type=click.IntRange(min=1), multiple=True,
-              help="Also the frame-skip tables at every K-th scan (repeatable).")
+@click.option(
+    "--every",
+    "everys",
+    type=click.IntRange(min=1),
+    multiple=True,
+    help="Also the frame-skip tables at every K-th scan (repeatable).",
+)
 @click.option("--hard/--no-hard", default=True, show_default=True, help="With --every: also the generated hard cases.")
 def benchmark(checkpoints: tuple[str, ...], frames: str, everys: tuple[int, ...], hard: bool) -> None:
     torch.set_num_threads(1)
@@ -160,8 +180,12 @@ def benchmark(checkpoints: tuple[str, ...], frames: str, everys: tuple[int, ...]
         folder = link_frames(SOURCES, "00", SCORED[frames], Path(tmp))
         rows = {name: register(folder, path) for name, path in starts.items()}
         if importlib.util.find_spec("kiss_icp"):  # the `kiss` extra: the reference registration on the same scans
-            rows["KISS-ICP (its pipeline)"] = (*pair_errors(np.asarray(kiss_run(folder, "00", Path(tmp), 0).poses),
-                                                            kitti.open_sequence(folder, "00").poses_velo), float("nan"))
+            rows["KISS-ICP (its pipeline)"] = (
+                *pair_errors(
+                    np.asarray(kiss_run(folder, "00", Path(tmp), 0).poses), kitti.open_sequence(folder, "00").poses_velo
+                ),
+                float("nan"),
+            )
     click.echo(f"Odometry on real KITTI 00 frames {frames}: mean per-pair error, mean refinement iterations per scan")
     click.echo(f"{'start':28s} {'t (m)':>8s} {'r (deg)':>8s} {'iterations':>11s}")
     for name, (t, r, iterations) in rows.items():

@@ -43,7 +43,9 @@ def map_statistics(url: str, frames: slice = slice(None)) -> dict[str, np.ndarra
     valid = rho > 0
     has_normal = valid & (np.abs(normal).sum(axis=1) > 0)
     ranges = torch.from_numpy(rho)
-    matches = column_matches(ranges[:-1], ranges[1:], SHIFTS, 0.02).sum(dim=(2, 3)) / valid[:-1].sum(axis=(1, 2))[:, None]
+    matches = (
+        column_matches(ranges[:-1], ranges[1:], SHIFTS, 0.02).sum(dim=(2, 3)) / valid[:-1].sum(axis=(1, 2))[:, None]
+    )
     relative = np.abs(rho[1:] - rho[:-1]) / np.maximum(rho[:-1], 1e-6)
     either, both = valid[1:] | valid[:-1], valid[1:] & valid[:-1]
     changed = (either & ~both) | (both & (relative > 0.05))
@@ -100,7 +102,9 @@ def plot(path: Path, sets: dict[str, dict[str, np.ndarray]]) -> Path:
     axes[1].set(xlabel="occupied share", ylabel="image row (0: top, +2 deg)", title="occupancy per row")
     axes[1].invert_yaxis()
     axes[2].set(xlabel="|n_z| (1: ground, 0: wall)", ylabel="share of normals", title="normal directions")
-    axes[3].set(xlabel="column shift (deg)", ylabel="mean match per valid pixel", title="column-match curve, consecutive frames")
+    axes[3].set(
+        xlabel="column shift (deg)", ylabel="mean match per valid pixel", title="column-match curve, consecutive frames"
+    )
     axes[4].set(xlabel="forward motion per pair (m)", ylabel="density", title="speed profile")
     axes[5].set(ylabel="share of pixels", title="pixels changed between consecutive frames")
     for a in axes[:5]:
@@ -113,10 +117,20 @@ def plot(path: Path, sets: dict[str, dict[str, np.ndarray]]) -> Path:
 
 @click.command()
 @click.option("--seed", "seeds", default="5", show_default=True, help="Generated drive seeds (comma-separated).")
-@click.option("--sample-args", "sample_args", multiple=True, metavar="ARGS",
-              help="make-sample options of one more generated set, e.g. '--sensor kitti' (repeatable).")
+@click.option(
+    "--sample-args",
+    "sample_args",
+    multiple=True,
+    metavar="ARGS",
+    help="make-sample options of one more generated set, e.g. '--sensor kitti' (repeatable).",
+)
 @click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path))
-@click.option("--png", type=click.Path(dir_okay=False, path_type=Path), default=Path("docs/real_vs_generated.png"), show_default=True)
+@click.option(
+    "--png",
+    type=click.Path(dir_okay=False, path_type=Path),
+    default=Path("docs/real_vs_generated.png"),
+    show_default=True,
+)
 @click.option("--threads", default=2, show_default=True)
 def benchmark(seeds: str, sample_args: tuple[str, ...], checkpoint: Path | None, png: Path, threads: int) -> None:
     torch.set_num_threads(threads)
@@ -127,8 +141,22 @@ def benchmark(seeds: str, sample_args: tuple[str, ...], checkpoint: Path | None,
             for extra in ("", *sample_args):
                 name = f"generated seed {seed} {extra}".strip()
                 folder = work / name.replace(" ", "_")
-                pipe("make-sample", "--out", folder, "--frames", 90, "--held-out-frames", 0, "--robotcar-length", 0,
-                     "--held-out-robotcar-length", 0, "--seed", seed, *shlex.split(extra))
+                pipe(
+                    "make-sample",
+                    "--out",
+                    folder,
+                    "--frames",
+                    90,
+                    "--held-out-frames",
+                    0,
+                    "--robotcar-length",
+                    0,
+                    "--held-out-robotcar-length",
+                    0,
+                    "--seed",
+                    seed,
+                    *shlex.split(extra),
+                )
                 url = str(folder / "kitti.zarr")
                 pipe("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--dask-workers", 1)
                 urls[name] = (url, slice(30, 90))
@@ -137,8 +165,13 @@ def benchmark(seeds: str, sample_args: tuple[str, ...], checkpoint: Path | None,
         if checkpoint is not None:
             for name, (url, _) in urls.items():  # generated: all 90 frames, the slow start included
                 t, r, forward, yaw, scale = scores(url, checkpoint)
-                table[name] |= {"network t err (m)": t, "network r err (deg)": r, "network forward gain": forward,
-                                "network yaw gain": yaw, "network forward scale": scale}
+                table[name] |= {
+                    "network t err (m)": t,
+                    "network r err (deg)": r,
+                    "network forward gain": forward,
+                    "network yaw gain": yaw,
+                    "network forward scale": scale,
+                }
     names = list(table)
     click.echo(f"{'statistic':30s}" + "".join(f"{name:>34s}" for name in names))
     for key in table[names[0]]:

@@ -43,7 +43,12 @@ from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 KITTI_STEPS = 1000  # the learning check's budget and recipe
 KITTI_RECIPE = "quick"
-BASELINES = {"StereoVO": "stereo-vo", "Alignment alone": "alignment", "Identity": "identity", "Constant velocity": "constant-velocity"}
+BASELINES = {
+    "StereoVO": "stereo-vo",
+    "Alignment alone": "alignment",
+    "Identity": "identity",
+    "Constant velocity": "constant-velocity",
+}
 MODES = {"DeepLO-S": "sup", "DeepLO-U": "uns"}
 UNTRAINED = "DeepLO untrained"
 REFINED = (*MODES, UNTRAINED)  # ... and every baseline but StereoVO and the identity
@@ -52,11 +57,33 @@ REFINE = 10  # Gauss-Newton iterations a pair of the refined rows
 
 def make_traversals(work: Path, seed: int, length: float, held_out_length: float) -> str:
     """The two generated traversals' submaps in one store; returns its path."""
-    pipe("make-sample", "--out", work / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", length,
-         "--held-out-robotcar-length", held_out_length, "--seed", seed)
+    pipe(
+        "make-sample",
+        "--out",
+        work / "sample",
+        "--frames",
+        2,
+        "--held-out-frames",
+        0,
+        "--robotcar-length",
+        length,
+        "--held-out-robotcar-length",
+        held_out_length,
+        "--seed",
+        seed,
+    )
     url = str(work / "oxford.zarr")
-    pipe("build-oxford-submaps", "--root", work / "sample" / "robotcar", "--sequences",
-         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--dask-workers", 2)
+    pipe(
+        "build-oxford-submaps",
+        "--root",
+        work / "sample" / "robotcar",
+        "--sequences",
+        f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}",
+        "--out",
+        url,
+        "--dask-workers",
+        2,
+    )
     return url
 
 
@@ -78,21 +105,38 @@ def score(url: str, checkpoints: dict[str, Path], work: Path, out: Path) -> dict
     A KITTI model as it is runs on the submaps with ``--allow-other-maps``; the fine-tuned models and constant
     velocity also with test-time refinement (``--refine``), the last as the refinement's own reference."""
     data = f"{url}:{HELD_OUT_TRAVERSAL}"
-    sources = {m: ["--checkpoint", c, *(["--allow-other-maps"] if m.startswith("KITTI") else [])] for m, c in checkpoints.items()}
+    sources = {
+        m: ["--checkpoint", c, *(["--allow-other-maps"] if m.startswith("KITTI") else [])]
+        for m, c in checkpoints.items()
+    }
     sources |= {m: ["--baseline", b] for m, b in BASELINES.items()}
-    sources |= {f"{m} + refine": [*sources[m], "--refine", REFINE] for m in (*REFINED, "Alignment alone", "Constant velocity")}
+    sources |= {
+        f"{m} + refine": [*sources[m], "--refine", REFINE] for m in (*REFINED, "Alignment alone", "Constant velocity")
+    }
     folders = {}
     for method, source in sources.items():
         folders[method] = work / "predictions" / slug(method)
         pipe("infer", "--data", data, "--out", folders[method], "--device", "cpu", *source)
-    pipe("evaluate", "--protocol", "oxford", "--data", data, "--out", out,
-         *[arg for method, folder in folders.items() for arg in ("--pred", folder, "--method", method)])
+    pipe(
+        "evaluate",
+        "--protocol",
+        "oxford",
+        "--data",
+        data,
+        "--out",
+        out,
+        *[arg for method, folder in folders.items() for arg in ("--pred", folder, "--method", method)],
+    )
     methods = json.loads((out / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]["methods"]
-    return {method: {"ate": numbers["absolute_errors"]["trans_m"]["rmse"],
-                     "lengths": [float(length) for length in numbers["subtraj_lengths_m"]],
-                     "trans_perc": [e["trans_perc"]["median"] for e in numbers["relative_errors"].values()],
-                     "yaw": [e["yaw"]["median"] for e in numbers["relative_errors"].values()]}
-            for method, numbers in methods.items()}
+    return {
+        method: {
+            "ate": numbers["absolute_errors"]["trans_m"]["rmse"],
+            "lengths": [float(length) for length in numbers["subtraj_lengths_m"]],
+            "trans_perc": [e["trans_perc"]["median"] for e in numbers["relative_errors"].values()],
+            "yaw": [e["yaw"]["median"] for e in numbers["relative_errors"].values()],
+        }
+        for method, numbers in methods.items()
+    }
 
 
 def run_seed(seed: int, steps: int, recipe: str, kitti: Path, length: float, held_out_length: float, out: Path) -> dict:
@@ -104,13 +148,51 @@ def run_seed(seed: int, steps: int, recipe: str, kitti: Path, length: float, hel
         for method, mode in MODES.items():
             start = kitti_checkpoint(kitti, work, seed, mode)
             started = time.perf_counter()
-            pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", mode, "--init-from", start, "--max-steps", steps,
-                 "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", recipe, "--out", work / method, "--log-every", 50)
+            pipe(
+                "train",
+                "--data",
+                f"{url}:{ROBOTCAR_TRAVERSAL}",
+                "--mode",
+                mode,
+                "--init-from",
+                start,
+                "--max-steps",
+                steps,
+                "--batch-size",
+                8,
+                "--device",
+                "cpu",
+                "--seed",
+                1,
+                "--recipe",
+                recipe,
+                "--out",
+                work / method,
+                "--log-every",
+                50,
+            )
             click.echo(f"seed {seed} {method}: {steps} fine-tune steps in {time.perf_counter() - started:.0f} s")
             checkpoints[method] = work / method / "last.pt"
             checkpoints[f"KITTI {mode}, no fine-tune"] = start
-        pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "sup", "--max-steps", 0, "--batch-size", 8,
-             "--device", "cpu", "--seed", 1, "--recipe", recipe, "--out", work / UNTRAINED)
+        pipe(
+            "train",
+            "--data",
+            f"{url}:{ROBOTCAR_TRAVERSAL}",
+            "--mode",
+            "sup",
+            "--max-steps",
+            0,
+            "--batch-size",
+            8,
+            "--device",
+            "cpu",
+            "--seed",
+            1,
+            "--recipe",
+            recipe,
+            "--out",
+            work / UNTRAINED,
+        )
         checkpoints[UNTRAINED] = work / UNTRAINED / "last.pt"
         results = score(url, checkpoints, work, out / str(seed))
         for method, checkpoint in checkpoints.items():
@@ -119,37 +201,62 @@ def run_seed(seed: int, steps: int, recipe: str, kitti: Path, length: float, hel
 
 
 def print_table(results: dict[int, dict[str, dict]], steps: int, recipe: str, development: set[int]) -> None:
-    click.echo(f"\nheld-out traversal {HELD_OUT_TRAVERSAL} (seed S+1), ATE RMSE after SE(3) alignment; DeepLO: {steps} "
-               f"fine-tune steps (recipe {recipe}) from the KITTI models; ratios: to the better of identity and constant "
-               "velocity, to the alignment alone (refined as the method is), to StereoVO; relative errors: median per sub-trajectory length; gains: slope of the predicted "
-               "on the true forward motion and yaw (1: unbiased)")
-    click.echo(f"{'seed':>9s} {'method':30s} {'ATE (m)':>8s} {'/best':>6s} {'/align':>6s} {'/VO':>6s}  {'t err (%) per length':30s} "
-               f"{'heading (deg) per length':30s} {'fwd':>5s} {'yaw':>5s}")
+    click.echo(
+        f"\nheld-out traversal {HELD_OUT_TRAVERSAL} (seed S+1), ATE RMSE after SE(3) alignment; DeepLO: {steps} "
+        f"fine-tune steps (recipe {recipe}) from the KITTI models; ratios: to the better of identity and constant "
+        "velocity, to the alignment alone (refined as the method is), to StereoVO; relative errors: median per sub-trajectory length; gains: slope of the predicted "
+        "on the true forward motion and yaw (1: unbiased)"
+    )
+    click.echo(
+        f"{'seed':>9s} {'method':30s} {'ATE (m)':>8s} {'/best':>6s} {'/align':>6s} {'/VO':>6s}  {'t err (%) per length':30s} "
+        f"{'heading (deg) per length':30s} {'fwd':>5s} {'yaw':>5s}"
+    )
     for seed, methods in results.items():
         best = min(methods[m]["ate"] for m in ("Identity", "Constant velocity"))
         label = f"{seed}{' (dev)' if seed in development else ''}"
         for method, r in methods.items():
             forward, yaw = r.get("gains", (np.nan, np.nan))
             aligned = methods["Alignment alone + refine" if method.endswith(" + refine") else "Alignment alone"]["ate"]
-            click.echo(f"{label:>9s} {method:30s} {r['ate']:8.2f} {r['ate'] / best:6.2f} {r['ate'] / aligned:6.2f} "
-                       f"{r['ate'] / methods['StereoVO']['ate']:6.2f}  "
-                       f"{' / '.join(f'{v:.1f}' for v in r['trans_perc']):30s} {' / '.join(f'{v:.1f}' for v in r['yaw']):30s} "
-                       f"{forward:5.2f} {yaw:5.2f}")
+            click.echo(
+                f"{label:>9s} {method:30s} {r['ate']:8.2f} {r['ate'] / best:6.2f} {r['ate'] / aligned:6.2f} "
+                f"{r['ate'] / methods['StereoVO']['ate']:6.2f}  "
+                f"{' / '.join(f'{v:.1f}' for v in r['trans_perc']):30s} {' / '.join(f'{v:.1f}' for v in r['yaw']):30s} "
+                f"{forward:5.2f} {yaw:5.2f}"
+            )
 
 
 @click.command()
-@click.option("--seeds", default="41,43,45", show_default=True, help="Seeds (training traversal and KITTI drive: S; held out: S+1).")
+@click.option(
+    "--seeds",
+    default="41,43,45",
+    show_default=True,
+    help="Seeds (training traversal and KITTI drive: S; held out: S+1).",
+)
 @click.option("--development", default="", help="Seeds settings were chosen on (marked so in the table).")
 @click.option("--steps", default=500, show_default=True, help="Fine-tune steps on the training traversal.")
 @click.option("--recipe", default="quick", show_default=True, help="The fine-tune's recipe (data_catalog.yaml).")
 @click.option("--length", default=1000.0, show_default=True, help="Metres of the training traversal.")
 @click.option("--held-out-length", default=400.0, show_default=True, help="Metres of the held-out traversal.")
-@click.option("--kitti", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True,
-              help="benchmarks/learn.py's output: the KITTI models <mode>_<seed>.pt (trained, and saved there, when missing).")
+@click.option(
+    "--kitti",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("learn"),
+    show_default=True,
+    help="benchmarks/learn.py's output: the KITTI models <mode>_<seed>.pt (trained, and saved there, when missing).",
+)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("robotcar"), show_default=True)
-def benchmark(seeds: str, development: str, steps: int, recipe: str, length: float, held_out_length: float, kitti: Path,
-              threads: int, out: Path) -> None:
+def benchmark(
+    seeds: str,
+    development: str,
+    steps: int,
+    recipe: str,
+    length: float,
+    held_out_length: float,
+    kitti: Path,
+    threads: int,
+    out: Path,
+) -> None:
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     results = {}

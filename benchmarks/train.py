@@ -38,7 +38,6 @@ from deeplo.train import EpochSampler, TrainConfig, objective, with_targets
 from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 
-
 Batches = getattr(loaders, "Batches", None)  # a checkout measured with --compare may predate it
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared" / "data"
@@ -54,7 +53,10 @@ def generated_store(folder: Path, frames: int) -> str:
         repeated_sequence(SHARED, root, frames)
     else:
         write_kitti_sequence(root, "00", n_frames=frames, seed=0)
-    pipe(["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "2"], standalone_mode=False)
+    pipe(
+        ["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "2"],
+        standalone_mode=False,
+    )
     return url
 
 
@@ -68,10 +70,16 @@ def loader_rates(groups: list[tuple[str, str]], workers: list[int], batch_size: 
         for count in workers:
             rates[count], cpu_ms = loader_rate(data, kind, count, batch_size, seconds)
             cores = max(count, 1)
-            print(f"  loader, {count} worker {kind}, batch {batch_size}: {rates[count]:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
-                  f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)", flush=True)
+            print(
+                f"  loader, {count} worker {kind}, batch {batch_size}: {rates[count]:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
+                f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)",
+                flush=True,
+            )
         if len(rates) > 1:
-            print(f"  measured scaling, {kind}: " + ", ".join(f"{count}: {rate / rates[workers[0]]:.2f}x" for count, rate in rates.items()))
+            print(
+                f"  measured scaling, {kind}: "
+                + ", ".join(f"{count}: {rate / rates[workers[0]]:.2f}x" for count, rate in rates.items())
+            )
 
 
 def loader_rate(data: FramePairs, kind: str, workers: int, batch_size: int, seconds: float) -> tuple[float, float]:
@@ -81,7 +89,9 @@ def loader_rate(data: FramePairs, kind: str, workers: int, batch_size: int, seco
     if kind == "threads":
         loader = Batches(data, sampler, batch_size, workers=workers)
     else:
-        loader = DataLoader(data, batch_size=batch_size, sampler=sampler, num_workers=workers, persistent_workers=workers > 0)
+        loader = DataLoader(
+            data, batch_size=batch_size, sampler=sampler, num_workers=workers, persistent_workers=workers > 0
+        )
     next(iter(loader))  # start the workers, open the arrays
     pairs, started, epoch, used = 0, time.perf_counter(), 0, _cpu_seconds()
     while time.perf_counter() - started < seconds:
@@ -118,8 +128,14 @@ def step_seconds(model: DeepLO, batch: dict, mode: str, device: torch.device, st
     return statistics.median(times[1:])
 
 
-def inference_seconds(model: torch.nn.Module, frame_t: torch.Tensor, frame_t1: torch.Tensor, device: torch.device,
-                      repeats: int, warmup: int) -> float:
+def inference_seconds(
+    model: torch.nn.Module,
+    frame_t: torch.Tensor,
+    frame_t1: torch.Tensor,
+    device: torch.device,
+    repeats: int,
+    warmup: int,
+) -> float:
     """Median seconds of ``model``'s forward of the pair after ``warmup`` untimed ones (inference mode)."""
     times = []
     with torch.inference_mode():
@@ -152,20 +168,49 @@ def forward_seconds(model: DeepLO, batch: dict, device: torch.device, repeats: i
     return inference_seconds(model, frame_t, frame_t1, device, repeats, warmup=3)
 
 
-def infer_rates(spec: str, model: DeepLO, data: FramePairs, folder: Path, checkouts: dict[str, Path], rounds: int = 2) -> None:
+def infer_rates(
+    spec: str, model: DeepLO, data: FramePairs, folder: Path, checkouts: dict[str, Path], rounds: int = 2
+) -> None:
     """`pipe infer` frames/s of each checkout on ``spec`` (its own process, default settings), alternating."""
     checkpoint = folder / "mirrored.pt"
-    torch.save({"model": model.cpu().state_dict(), "architecture": model.config.as_dict(),
-                "projection": data.projection.as_dict(), "normals": data.normals.as_dict(),
-                "config": {"augmentation": {"mirror": True}}}, checkpoint)
+    torch.save(
+        {
+            "model": model.cpu().state_dict(),
+            "architecture": model.config.as_dict(),
+            "projection": data.projection.as_dict(),
+            "normals": data.normals.as_dict(),
+            "config": {"augmentation": {"mirror": True}},
+        },
+        checkpoint,
+    )
     for round_ in range(rounds):
         for label, code in checkouts.items():
-            result = subprocess.run([sys.executable, "-m", "pipelines.cli", "infer", "--checkpoint", str(checkpoint),
-                                     "--data", spec, "--out", str(folder / "infer"), "--device", "cpu"],
-                                    capture_output=True, text=True, cwd=code, env={**os.environ, "PYTHONPATH": str(code)})
+            result = subprocess.run(
+                [
+                    sys.executable,
+                    "-m",
+                    "pipelines.cli",
+                    "infer",
+                    "--checkpoint",
+                    str(checkpoint),
+                    "--data",
+                    spec,
+                    "--out",
+                    str(folder / "infer"),
+                    "--device",
+                    "cpu",
+                ],
+                capture_output=True,
+                text=True,
+                cwd=code,
+                env={**os.environ, "PYTHONPATH": str(code)},
+            )
             rate = re.search(r"([\d.]+) frames/s", result.stdout)
-            print(f"pipe infer, {label}, round {round_ + 1}: {rate.group(1) + ' frames/s' if rate else result.stdout[-500:] + result.stderr[-500:]}"
-                  f" (load {os.getloadavg()[0]:.1f})", flush=True)
+            print(
+                f"pipe infer, {label}, round {round_ + 1}: {rate.group(1) + ' frames/s' if rate else result.stdout[-500:] + result.stderr[-500:]}"
+                f" (load {os.getloadavg()[0]:.1f})",
+                flush=True,
+            )
 
 
 @click.command()
@@ -175,13 +220,31 @@ def infer_rates(spec: str, model: DeepLO, data: FramePairs, folder: Path, checko
 @click.option("--seconds", default=8.0, show_default=True, help="Reading time per loader measurement.")
 @click.option("--steps", default=5, show_default=True, help="Timed training steps per mode.")
 @click.option("--device", type=click.Choice(["cpu", "cuda"]), default="cpu", show_default=True)
-@click.option("--threads", default=1, show_default=True, help="Torch intra-op threads (with more threads than free cores, a 2nd thread made steps 10-60x slower).")
+@click.option(
+    "--threads",
+    default=1,
+    show_default=True,
+    help="Torch intra-op threads (with more threads than free cores, a 2nd thread made steps 10-60x slower).",
+)
 @click.option("--workers", "worker_counts", default="0,1,2", show_default=True, help="Loader worker counts to measure.")
-@click.option("--compare", type=click.Path(file_okay=False, exists=True, path_type=Path),
-              help="Another checkout (e.g. main): its loader on the same store, measured in the same run.")
+@click.option(
+    "--compare",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    help="Another checkout (e.g. main): its loader on the same store, measured in the same run.",
+)
 @click.option("--loader-only", is_flag=True, hidden=True)
-def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, steps: int, device: str, threads: int,
-              worker_counts: str, compare: Path | None, loader_only: bool) -> None:
+def benchmark(
+    spec: str | None,
+    frames: int,
+    batch_size: int,
+    seconds: float,
+    steps: int,
+    device: str,
+    threads: int,
+    worker_counts: str,
+    compare: Path | None,
+    loader_only: bool,
+) -> None:
     """Print loader, training-step and inference figures of the default DeepLO configuration."""
     torch_threads = torch.get_num_threads()  # torch's default, as `pipe infer` runs
     torch.set_num_threads(threads)
@@ -197,12 +260,29 @@ def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, st
         groups = parse_data(spec)
         data = FramePairs(groups)
         height, width = data.projection.height, data.projection.width
-        print(f"store: {len(data)} pairs of {height} x {width} maps, {torch.get_num_threads()} torch threads, device {device}")
+        print(
+            f"store: {len(data)} pairs of {height} x {width} maps, {torch.get_num_threads()} torch threads, device {device}"
+        )
         for label, code in {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})}.items():
             print(f"{label}:", flush=True)
-            subprocess.run([sys.executable, __file__, "--store", spec, "--loader-only", "--workers", worker_counts,
-                            "--batch-size", str(batch_size), "--seconds", str(seconds)],
-                           env={**os.environ, "PYTHONPATH": str(code)}, cwd=code, check=True)
+            subprocess.run(
+                [
+                    sys.executable,
+                    __file__,
+                    "--store",
+                    spec,
+                    "--loader-only",
+                    "--workers",
+                    worker_counts,
+                    "--batch-size",
+                    str(batch_size),
+                    "--seconds",
+                    str(seconds),
+                ],
+                env={**os.environ, "PYTHONPATH": str(code)},
+                cwd=code,
+                check=True,
+            )
         batch = next(iter(DataLoader(data, batch_size=batch_size, shuffle=True)))
         dev = torch.device(device)
         torch.manual_seed(0)
@@ -210,14 +290,24 @@ def benchmark(spec: str | None, frames: int, batch_size: int, seconds: float, st
         print(f"parameters: {count_parameters(model):,}")
         for mode in ("sup", "uns"):
             seconds_per_step = step_seconds(model, batch, mode, dev, steps, data.projection)
-            print(f"training step, {mode}, batch {batch_size}: {seconds_per_step * 1e3:8.1f} ms ({batch_size / seconds_per_step:.1f} pairs/s)")
+            print(
+                f"training step, {mode}, batch {batch_size}: {seconds_per_step * 1e3:8.1f} ms ({batch_size / seconds_per_step:.1f} pairs/s)"
+            )
         forward = forward_seconds(model, batch, dev, repeats=30)
         print(f"inference, batch 1: {forward * 1e3:8.2f} ms per pair ({1 / forward:.0f} Hz)")
         torch.set_num_threads(torch_threads)
         gflop, seconds = forward_flops(model, batch, dev)
-        print(f"inference, batch {batch_size} with mirror averaging, {torch_threads} torch threads: {gflop:.1f} GFLOP in "
-              f"{seconds * 1e3:.0f} ms ({gflop / seconds:.0f} GFLOP/s, {batch_size / seconds:.1f} pairs/s)")
-        infer_rates(spec, model, data, Path(folder), {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})})
+        print(
+            f"inference, batch {batch_size} with mirror averaging, {torch_threads} torch threads: {gflop:.1f} GFLOP in "
+            f"{seconds * 1e3:.0f} ms ({gflop / seconds:.0f} GFLOP/s, {batch_size / seconds:.1f} pairs/s)"
+        )
+        infer_rates(
+            spec,
+            model,
+            data,
+            Path(folder),
+            {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})},
+        )
 
 
 if __name__ == "__main__":

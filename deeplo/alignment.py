@@ -32,8 +32,12 @@ from deeplo.rotations import matrix_to_quaternion, yaw_matrix
 
 MOTION_STEP = 0.25  # metres between two forward steps of `best_motion`'s first search
 REFINEMENTS = (1.0, 0.2)  # `best_motion`'s refining grids: +-MOTION_STEP and +-1 column, then +-1/5 of those
-LEVEL_NORMAL = 0.7  # |z| of the normal beyond which a far point lies on a level surface (the road): no vote in `best_motion`
-MATCH_FLOOR = -80.0  # the moved match's exponent is clamped here: below about -87 CPU exp is ~10x slower, the match nil anyway
+LEVEL_NORMAL = (
+    0.7  # |z| of the normal beyond which a far point lies on a level surface (the road): no vote in `best_motion`
+)
+MATCH_FLOOR = (
+    -80.0
+)  # the moved match's exponent is clamped here: below about -87 CPU exp is ~10x slower, the match nil anyway
 NO_RANGE = -1e6  # what the moved match reads where frame t+1 holds no point: a range no point matches
 
 
@@ -64,7 +68,9 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
         if c.align_motion:
             turn, step = best_motion(frame_t, frame_t1, turns_tried(c), c.match_tolerance, c.align_far, steps_tried(c))
         else:
-            turn = best_shifts(range_image(frame_t), range_image(frame_t1), turns_tried(c), c.match_tolerance, c.align_far).to(frame_t.dtype)
+            turn = best_shifts(
+                range_image(frame_t), range_image(frame_t1), turns_tried(c), c.match_tolerance, c.align_far
+            ).to(frame_t.dtype)
             step = torch.zeros_like(turn)
         angle = turn * (2 * math.pi / frame_t.shape[-1])  # t+1's column c + k is t's column c
         rotation, translation = yaw_matrix(angle)[:, :3, :3], chord(step, angle)
@@ -111,7 +117,9 @@ def column_matches(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], t
     return matches
 
 
-def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float = 0.0) -> Tensor:
+def best_shifts(
+    range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float = 0.0
+) -> Tensor:
     """(B,) the shift of ``shifts`` at which `column_matches` sums highest over the image (ties: the smallest |shift|).
 
     ``far`` > 0: only frame t's pixels beyond ``far`` metres count, weighted by cos^2 of their azimuth (a 360 deg
@@ -128,8 +136,9 @@ def best_shifts(range_t: Tensor, range_t1: Tensor, shifts: tuple[int, ...], tole
     return torch.tensor(by_size, device=range_t.device)[score.argmax(dim=1)]
 
 
-def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float,
-                steps: tuple[float, ...]) -> tuple[Tensor, Tensor]:
+def best_motion(
+    frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float, steps: tuple[float, ...]
+) -> tuple[Tensor, Tensor]:
     """(B,) the turn (columns, fractional) and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
 
     As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H, W):
@@ -156,7 +165,9 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
     with torch.no_grad():
         weight = far_weights(range_image(frame_t), far) * (frame_t[:, 5].abs() <= LEVEL_NORMAL)
         far_points = FarPoints.of(frame_t, weight)
-        range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # horizontal ranges (0: empty; no point lies on the z axis)
+        range_t1 = (
+            frame_t1[:, :2].square().sum(dim=1).sqrt()
+        )  # horizontal ranges (0: empty; no point lies on the z axis)
         coarse = torch.tensor(steps, dtype=frame_t.dtype, device=frame_t.device).expand(batch, -1)
         score = whole_column_matches(far_points, range_t1, coarse, tuple(by_size), tolerance)  # (B, S, K)
         best = score.amax(dim=1).argmax(dim=1)
@@ -166,8 +177,11 @@ def best_motion(frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tole
         fifths = torch.arange(-5, 6, dtype=step.dtype, device=step.device) / 5
         for scale in REFINEMENTS:  # each a grid of 11 x 11 (step, turn) about the last best, 1/5 of its spacing apart
             side = (turn * (math.pi / width)).tan()  # the chord's sideways metres a metre forward
-            step, turn = _peak(step[:, None] + MOTION_STEP * scale * fifths, turn[:, None] + scale * fifths,
-                               lambda steps, turns: moved_matches(far_points, range_t1, steps, turns, tolerance, side, bearings))
+            step, turn = _peak(
+                step[:, None] + MOTION_STEP * scale * fifths,
+                turn[:, None] + scale * fifths,
+                lambda steps, turns: moved_matches(far_points, range_t1, steps, turns, tolerance, side, bearings),
+            )
     return turn, step
 
 
@@ -212,8 +226,15 @@ class FarPoints(NamedTuple):
         return cls(frame[pair, 0, row, column], frame[pair, 1, row, column], pair, row, weights)
 
 
-def moved_matches(far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: Tensor, tolerance: float,
-                  side: Tensor | None = None, bearings_t1: Tensor | None = None) -> Tensor:
+def moved_matches(
+    far_points: FarPoints,
+    range_t1: Tensor,
+    steps: Tensor,
+    shifts: Tensor,
+    tolerance: float,
+    side: Tensor | None = None,
+    bearings_t1: Tensor | None = None,
+) -> Tensor:
     """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
 
     ``range_t1`` (B, H, W) and the ranges compared are horizontal. ``shifts`` are in columns and may be fractional.
@@ -244,8 +265,9 @@ def moved_matches(far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts
     return score
 
 
-def whole_column_matches(far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: tuple[int, ...],
-                         tolerance: float) -> Tensor:
+def whole_column_matches(
+    far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: tuple[int, ...], tolerance: float
+) -> Tensor:
     """(B, S, K) `moved_matches` at whole-column ``shifts`` (K, the same for every pair), at pixels' centres. A point lies
     as far between two columns at each of them, so it reads one window of frame t+1 a step, not K values (3x faster)."""
     batch, height, width = range_t1.shape
@@ -281,8 +303,13 @@ def _readings(range_t1: Tensor, pad: int, bearings_t1: Tensor | None = None) -> 
     if bearings_t1 is not None:
         bearings = _wrapped(bearings_t1, pad, range_t1.shape[-1])
         extra = [bearings[..., :-1], 1.0 / (bearings[..., 1:] - bearings[..., :-1]).clamp_min(1e-3)]
-    return torch.stack([torch.cat([nearer_left.flatten(), nearer_right.flatten()]), slope.flatten().repeat(2),
-                        *(channel.flatten().repeat(2) for channel in extra)])
+    return torch.stack(
+        [
+            torch.cat([nearer_left.flatten(), nearer_right.flatten()]),
+            slope.flatten().repeat(2),
+            *(channel.flatten().repeat(2) for channel in extra),
+        ]
+    )
 
 
 def _row_starts(far_points: FarPoints, height: int, width: int, pad: int) -> Tensor:
@@ -324,7 +351,7 @@ def far_weights(range_t: Tensor, far: float) -> Tensor:
 def _wrapped(image: Tensor, pad: int, period: float = 0.0) -> Tensor:
     """(B, H, W + 2 pad) ``image`` with ``pad`` columns of its other end on either side (minus / plus ``period``)."""
     width = image.shape[-1]
-    return torch.cat([image[..., width - pad:] - period, image, image[..., :pad] + period], dim=-1)
+    return torch.cat([image[..., width - pad :] - period, image, image[..., :pad] + period], dim=-1)
 
 
 def _columns(points: Tensor) -> Tensor:

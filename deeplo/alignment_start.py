@@ -27,7 +27,9 @@ def alignment_start(vertex_t: np.ndarray, normal_t: np.ndarray, vertex_t1: np.nd
     from deeplo.alignment import alignment
     from deeplo.config import ModelConfig
 
-    config = ModelConfig(align=True, align_far=FAR, align_motion=max(MIN_REACH, math.ceil(reach)), align_columns=TURN_COLUMNS)
+    config = ModelConfig(
+        align=True, align_far=FAR, align_motion=max(MIN_REACH, math.ceil(reach)), align_columns=TURN_COLUMNS
+    )
     frame_t = torch.from_numpy(np.concatenate([vertex_t, normal_t]).astype(np.float32))[None]
     frame_t1 = torch.from_numpy(np.concatenate([vertex_t1, np.zeros_like(vertex_t1)]).astype(np.float32))[None]
     _, rotation, translation = alignment(frame_t, frame_t1, config)

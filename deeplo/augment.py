@@ -32,8 +32,9 @@ from deeplo.projection import ProjectionParams
 from deeplo.rotations import invert, yaw_matrix
 
 
-def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Augmentation,
-            generator: torch.Generator) -> dict[str, Tensor]:
+def augment(
+    batch: dict[str, Tensor], params: ProjectionParams, augmentation: Augmentation, generator: torch.Generator
+) -> dict[str, Tensor]:
     """A new batch with ``frame_t``, ``frame_t1`` and ``pose`` transformed per sample; other keys as they were."""
     frame_t, frame_t1, pose = batch["frame_t"], batch["frame_t1"], batch["pose"]
     n = len(pose)
@@ -43,7 +44,9 @@ def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Au
 
     if augmentation.reverse:
         swap = draw()
-        frame_t, frame_t1 = (torch.where(swap[:, None, None, None], a, b) for a, b in ((frame_t1, frame_t), (frame_t, frame_t1)))
+        frame_t, frame_t1 = (
+            torch.where(swap[:, None, None, None], a, b) for a, b in ((frame_t1, frame_t), (frame_t, frame_t1))
+        )
         pose = torch.where(swap[:, None, None], invert(pose), pose)
     if augmentation.mirror:
         flip = draw()
@@ -60,7 +63,9 @@ def augment(batch: dict[str, Tensor], params: ProjectionParams, augmentation: Au
         pose = pose @ turn.transpose(1, 2)
     if augmentation.scale > 0:
         reach = math.log1p(augmentation.scale)
-        factor = torch.where(draw(), torch.empty(n).uniform_(-reach, reach, generator=generator).exp().to(pose.device), 1.0)
+        factor = torch.where(
+            draw(), torch.empty(n).uniform_(-reach, reach, generator=generator).exp().to(pose.device), 1.0
+        )
         frame_t, frame_t1 = (scale_frames(f, factor) for f in (frame_t, frame_t1))
         pose = pose.clone()
         pose[:, :3, 3] *= factor[:, None].to(pose.dtype)
@@ -88,8 +93,9 @@ class MirrorAverage(nn.Module):
         return (t + t_mirrored) / 2, nn.functional.normalize(q + q_mirrored, dim=-1)
 
 
-def column_turns(limit_deg: float, params: ProjectionParams, n: int, generator: torch.Generator,
-                 like: Tensor) -> tuple[Tensor, Tensor]:
+def column_turns(
+    limit_deg: float, params: ProjectionParams, n: int, generator: torch.Generator, like: Tensor
+) -> tuple[Tensor, Tensor]:
     """``n`` column shifts uniform in +-``limit_deg`` (whole pixels) and their (n, 4, 4) turns about z, as ``like``."""
     limit = int(limit_deg / params.res_h)
     shift = torch.randint(-limit, limit + 1, (n,), generator=generator).to(like.device)

@@ -43,7 +43,6 @@ from deeplo.submaps import T_VEHICLE_ROBOT
 from deeplo.trajectories import GroupPoses, chain
 
 
-
 def identity(group: GroupPoses) -> np.ndarray:
     """Every pose the identity."""
     return np.tile(np.eye(4), (len(group), 1, 1))
@@ -79,8 +78,9 @@ def kiss_icp_available() -> bool:
     return True
 
 
-def kiss_icp(frames: Iterable[tuple[np.ndarray, np.ndarray]], threads: int = 0,
-             progress: Callable[[int], object] | None = None) -> np.ndarray:
+def kiss_icp(
+    frames: Iterable[tuple[np.ndarray, np.ndarray]], threads: int = 0, progress: Callable[[int], object] | None = None
+) -> np.ndarray:
     """KISS-ICP poses (N, 4, 4) of consecutive ``(points (M, 3), timestamps (M,) or (0,))`` frames, first = identity.
 
     The package's default configuration, as its ``OdometryPipeline`` loads it; ``threads`` 0: all cores (its default).
@@ -129,8 +129,9 @@ def recipe_model_config(recipe: str) -> ModelConfig:
     return ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__})
 
 
-def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
-                 progress: Callable[[int], object] | None = None) -> np.ndarray:
+def run_baseline(
+    name: str, group: GroupPoses, source: str | Path | None = None, progress: Callable[[int], object] | None = None
+) -> np.ndarray:
     """Trajectory of baseline ``name`` (one of `BASELINES`); ``progress`` is called with each scan KISS-ICP registers.
 
     ``kiss-icp`` reads the group's raw KITTI scans, ``stereo-vo`` its traversal's ``vo/vo.csv``, from
@@ -143,7 +144,9 @@ def run_baseline(name: str, group: GroupPoses, source: str | Path | None = None,
     if name not in BASELINES:
         raise ValueError(f"unknown baseline {name!r}; use one of {', '.join(BASELINES)}")
     if name == "alignment":
-        raise ValueError("the alignment baseline reads the store's maps: run it with deeplo.infer.infer_groups (pipe infer)")
+        raise ValueError(
+            "the alignment baseline reads the store's maps: run it with deeplo.infer.infer_groups (pipe infer)"
+        )
     source = group.source if source is None else source
     if source is None:
         raise ValueError(f"group {group.name}: the store records no raw folder for {name}; give it (--root)")

@@ -62,19 +62,30 @@ DATASET = {  # what every dataset section has, besides its list of sequences or 
 }
 SUBMAPS = leaves(SubmapParams)
 INS = {"max_gap_us": int, "good_statuses": [str]}
+
+
 class Some(dict):
     """A mapping schema whose keys may each be left out."""
 
 
 TRAINING = {name: Setting(SETTINGS[name], name) for name in RECIPE_KEYS}  # every setting of a run a recipe may set
-RECIPE = Some({**TRAINING, **{section: Some(TRAINING) for section in (*MODES, FINETUNE)}})  # per-mode, then fine-tune values win
+RECIPE = Some(
+    {**TRAINING, **{section: Some(TRAINING) for section in (*MODES, FINETUNE)}}
+)  # per-mode, then fine-tune values win
 TYPES = {str: str}  # a mapping with free keys: traversal -> the paper's traversal type (Long, Alternate, Short)
 SCHEMA: dict[str, Any] = {
     "kitti": {**DATASET, "sequences": [str]},
     "sample": {"out": str, "kitti_frames": int, "robotcar_length_m": NUMBER, "seed": int},
 }
 OPTIONAL: dict[str, Any] = {  # sections a catalog may leave out (their stage then refuses to run)
-    "oxford": {**DATASET, "traversals": [str], "types": TYPES, "extrinsics": OPTIONAL_STR, "submaps": SUBMAPS, "ins": INS},
+    "oxford": {
+        **DATASET,
+        "traversals": [str],
+        "types": TYPES,
+        "extrinsics": OPTIONAL_STR,
+        "submaps": SUBMAPS,
+        "ins": INS,
+    },
     "recipes": {str: RECIPE},  # `pipe train --recipe NAME`: named training settings
 }
 PATH_KEYS = ("raw_root", "url", "out", "extrinsics")
@@ -154,7 +165,9 @@ def _validate(value: Any, schema: Any, path: Path, where: str) -> None:
         for i, item in enumerate(value):
             _validate(item, schema[0], path, f"{where}[{i}]")
     elif not isinstance(value, schema) or (isinstance(value, bool) and schema is not bool):
-        names = " or ".join("null" if t is type(None) else t.__name__ for t in (schema if isinstance(schema, tuple) else (schema,)))
+        names = " or ".join(
+            "null" if t is type(None) else t.__name__ for t in (schema if isinstance(schema, tuple) else (schema,))
+        )
         raise CatalogError(f"{path}: {where} must be {names}, got {value!r}")
 
 
@@ -182,7 +195,9 @@ def _check_dataset_parameters(data: dict[str, Any], path: Path) -> None:
                 raise CatalogError(f"{path}: {name}.{where} names unknown entries {unknown}")
         shared = sorted(set(section["splits"]["train"]) & set(section["splits"]["test"])) if "splits" in section else []
         if shared:
-            raise CatalogError(f"{path}: {name}.splits.train and .test share {shared}: never train or choose on the test set")
+            raise CatalogError(
+                f"{path}: {name}.splits.train and .test share {shared}: never train or choose on the test set"
+            )
 
 
 def _resolve_paths(value: Any, base: Path) -> Any:

@@ -50,7 +50,9 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     try:
         trained = ModelConfig.recorded(checkpoint["architecture"]).as_dict()
     except (TypeError, ValueError) as error:
-        raise ValueError(f"{path}: not a deeplo checkpoint (architecture {checkpoint['architecture']!r}: {error})") from None
+        raise ValueError(
+            f"{path}: not a deeplo checkpoint (architecture {checkpoint['architecture']!r}: {error})"
+        ) from None
     architecture = architecture or ModelConfig(**trained)
     if exact and trained != architecture.as_dict():
         raise ValueError(f"{path}: checkpoint architecture {trained} differs from this run's {architecture.as_dict()}")
@@ -78,8 +80,10 @@ def read_verified(path: Path) -> dict[str, Any]:
     if not isinstance(checkpoint, dict):
         raise ValueError(f"{path}: not a deeplo checkpoint (holds a {type(checkpoint).__name__}, not a dict)")
     if DIGEST in checkpoint and checkpoint[DIGEST] != tensor_digest(checkpoint):
-        raise ValueError(f"{path}: its tensors differ from the digest it was written with (the file was changed or "
-                         "damaged on disk); use another copy of it")
+        raise ValueError(
+            f"{path}: its tensors differ from the digest it was written with (the file was changed or "
+            "damaged on disk); use another copy of it"
+        )
     return checkpoint
 
 
@@ -112,17 +116,33 @@ def _tensors(value: Any, name: str = "") -> Iterator[tuple[str, Tensor]]:
 
 def _check_finite(path: Path, weights: dict[str, Any]) -> None:
     """Refuse weights with a NaN or an infinity, naming the first few tensors that hold one."""
-    bad = [name for name, tensor in weights.items()
-           if isinstance(tensor, Tensor) and tensor.is_floating_point() and not torch.isfinite(tensor).all()]
+    bad = [
+        name
+        for name, tensor in weights.items()
+        if isinstance(tensor, Tensor) and tensor.is_floating_point() and not torch.isfinite(tensor).all()
+    ]
     if bad:
-        raise ValueError(f"{path}: weights not finite (NaN or infinity) in {', '.join(bad[:3])}"
-                         f"{f' and {len(bad) - 3} more' if len(bad) > 3 else ''}; use another checkpoint")
+        raise ValueError(
+            f"{path}: weights not finite (NaN or infinity) in {', '.join(bad[:3])}"
+            f"{f' and {len(bad) - 3} more' if len(bad) > 3 else ''}; use another checkpoint"
+        )
 
 
 def _read_checkpoint(path: Path) -> Any:
     """``torch.load(weights_only=True)``; whatever it cannot read is one line naming the file (never torch's advice)."""
-    unreadable = (pickle.UnpicklingError, RuntimeError, EOFError, zipfile.BadZipFile, OSError, ValueError, KeyError,
-                  IndexError, TypeError, AttributeError, ImportError)
+    unreadable = (
+        pickle.UnpicklingError,
+        RuntimeError,
+        EOFError,
+        zipfile.BadZipFile,
+        OSError,
+        ValueError,
+        KeyError,
+        IndexError,
+        TypeError,
+        AttributeError,
+        ImportError,
+    )
     try:
         with warnings.catch_warnings():  # e.g. "Detected pickle protocol 4" for a foreign pickle
             warnings.simplefilter("ignore")
@@ -151,29 +171,43 @@ def trained_with_mirroring(checkpoint: dict[str, Any]) -> bool:
     return bool(checkpoint.get("config", {}).get("augmentation", {}).get("mirror", False))
 
 
-def load_model(path: Path, device: str | torch.device = "cpu", mirror_average: bool | None = None) -> DeepLO | MirrorAverage:
+def load_model(
+    path: Path, device: str | torch.device = "cpu", mirror_average: bool | None = None
+) -> DeepLO | MirrorAverage:
     """The trained network of a checkpoint, in eval mode (`build_model`)."""
     return build_model(load_checkpoint(path), mirror_average).to(device)
 
 
-def check_maps(checkpoint: dict[str, Any], path: Path, projection: ProjectionParams, normals: NormalParams, where: str,
-               transfer: bool = False) -> None:
+def check_maps(
+    checkpoint: dict[str, Any],
+    path: Path,
+    projection: ProjectionParams,
+    normals: NormalParams,
+    where: str,
+    transfer: bool = False,
+) -> None:
     """Refuse maps (of ``where``) whose projection or normal parameters differ from those ``path`` was trained on.
 
     ``transfer`` (``init_from``): maps that differ only in their projection are the transfer to another sensor
     (KITTI -> RobotCar submaps); the change is stated and accepted, as the network is fully convolutional."""
     if "projection" not in checkpoint or "normals" not in checkpoint:
-        raise ValueError(f"{path}: the checkpoint records no projection and normal parameters, so it cannot be checked "
-                         f"against {where} (--allow-other-maps uses it anyway)")
+        raise ValueError(
+            f"{path}: the checkpoint records no projection and normal parameters, so it cannot be checked "
+            f"against {where} (--allow-other-maps uses it anyway)"
+        )
     given = {"projection": projection.as_dict(), "normals": normals.as_dict()}
     differ = [name for name in given if checkpoint[name] != given[name]]
     if transfer and differ == ["projection"]:
-        print(f"init_from: {path} was trained on projection {checkpoint['projection']}; {where} has projection "
-              f"{given['projection']}: its weights start the training on the new projection")
+        print(
+            f"init_from: {path} was trained on projection {checkpoint['projection']}; {where} has projection "
+            f"{given['projection']}: its weights start the training on the new projection"
+        )
     elif differ:
         theirs = " and ".join(f"{name} {given[name]}" for name in differ)
         trained = " and ".join(f"{name} {checkpoint[name]}" for name in differ)
-        raise ValueError(f"{where} has {theirs}, but {path} was trained on {trained} (--allow-other-maps uses it anyway)")
+        raise ValueError(
+            f"{where} has {theirs}, but {path} was trained on {trained} (--allow-other-maps uses it anyway)"
+        )
 
 
 def data_record(data: FramePairs) -> dict[str, Any]:
@@ -186,16 +220,20 @@ def data_record(data: FramePairs) -> dict[str, Any]:
     return {"projection": data.projection.as_dict(), "normals": data.normals.as_dict(), "fingerprint": groups}
 
 
-def training_state(model, balance, optimizer, generator, position: dict, config: TrainConfig,
-                   trained_on: dict[str, Any]) -> dict[str, Any]:
+def training_state(
+    model, balance, optimizer, generator, position: dict, config: TrainConfig, trained_on: dict[str, Any]
+) -> dict[str, Any]:
     """The checkpoint dict of a training run at ``position``: weights, optimiser, RNG states, config and data record."""
     return {
         "model": model.state_dict(),
         "loss_weights": balance.state_dict(),
         "optimizer": optimizer.state_dict(),
         **position,
-        "rng": {"torch": torch.get_rng_state(), "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-                "augment": generator.get_state()},
+        "rng": {
+            "torch": torch.get_rng_state(),
+            "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
+            "augment": generator.get_state(),
+        },
         "config": config.as_dict(),
         "architecture": config.model.as_dict(),
         **trained_on,
@@ -214,9 +252,11 @@ def save(state: dict[str, Any], path: Path) -> None:
     except (RuntimeError, OSError) as error:
         partial.unlink(missing_ok=True)
         needed, free = _tensor_bytes(state), shutil.disk_usage(path.parent).free
-        raise OSError(f"{path}: the checkpoint could not be written ({str(error).splitlines()[0][:80]}): it needs about "
-                      f"{needed / 1e6:.1f} MB free beside the last one until it replaces it, {free / 1e6:.1f} MB are free "
-                      f"in {path.parent}") from None
+        raise OSError(
+            f"{path}: the checkpoint could not be written ({str(error).splitlines()[0][:80]}): it needs about "
+            f"{needed / 1e6:.1f} MB free beside the last one until it replaces it, {free / 1e6:.1f} MB are free "
+            f"in {path.parent}"
+        ) from None
     os.replace(partial, path)
 
 

@@ -63,8 +63,10 @@ class FramePairs(Dataset):
             done, pose = (store.read_checked(url, name, group, array) for array in ("done", "pose"))
             missing = store.missing_chunks(group, np.flatnonzero(done))
             if missing:
-                raise store.StoreError(store.damage_text(url, name, missing) + " (zarr would read zeros); "
-                                       "rerun the stage that built the store to rewrite them")
+                raise store.StoreError(
+                    store.damage_text(url, name, missing) + " (zarr would read zeros); "
+                    "rerun the stage that built the store to rewrite them"
+                )
             for k in sorted(set(skips)):
                 t = np.flatnonzero(done[:-k] & done[k:]) if len(done) > k else np.zeros(0, np.int64)
                 pairs.append(np.column_stack([np.full(len(t), g), t, t + k]))
@@ -85,8 +87,16 @@ class FramePairs(Dataset):
     def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
         """Samples of a batch (what a `DataLoader` asks for): views of `batch`."""
         batch = self.batch(indices)
-        return [{"frame_t": batch["frame_t"][b], "frame_t1": batch["frame_t1"][b], "pose": batch["pose"][b],
-                 "has_gt": bool(batch["has_gt"][b]), "index": int(batch["index"][b])} for b in range(len(indices))]
+        return [
+            {
+                "frame_t": batch["frame_t"][b],
+                "frame_t1": batch["frame_t1"][b],
+                "pose": batch["pose"][b],
+                "has_gt": bool(batch["has_gt"][b]),
+                "index": int(batch["index"][b]),
+            }
+            for b in range(len(indices))
+        ]
 
     def batch(self, indices: Sequence[int], pin_memory: bool = False) -> dict[str, torch.Tensor]:
         """The collated batch of pairs ``indices``, each frame read once and its stored values (int16 quanta,
@@ -108,8 +118,13 @@ class FramePairs(Dataset):
                     target = flat[slot, channels].copy_(stored[where[slot] - ours[0]])
                     if reader.step != 1.0:
                         target.mul_(reader.step)
-        return {"frame_t": maps[0], "frame_t1": maps[1], "pose": torch.from_numpy(self.poses[index]),
-                "has_gt": torch.from_numpy(self.has_gt[index]), "index": torch.from_numpy(index)}
+        return {
+            "frame_t": maps[0],
+            "frame_t1": maps[1],
+            "pose": torch.from_numpy(self.poses[index]),
+            "has_gt": torch.from_numpy(self.has_gt[index]),
+            "index": torch.from_numpy(index),
+        }
 
     def _read(self, g: int, reader: store.FrameChunks, rows: list[int]) -> np.ndarray:
         """Stored values of ``rows`` of group ``g``; a chunk that is missing or does not decode is one
@@ -119,7 +134,9 @@ class FramePairs(Dataset):
             reader.read(rows, stored)
         except store.DamagedChunk as error:
             url, group = self.groups[g]
-            raise store.StoreError(f"{url}/{group}: {error.damage}; rerun the stage that built the store to rewrite it") from None
+            raise store.StoreError(
+                f"{url}/{group}: {error.damage}; rerun the stage that built the store to rewrite it"
+            ) from None
         return stored
 
     def _open(self) -> list[dict[str, store.FrameChunks]]:
@@ -131,8 +148,10 @@ class FramePairs(Dataset):
         with _OPENING:
             if self._pid != os.getpid():
                 with store.fast_codecs():
-                    self._arrays = [{name: store.FrameChunks(store.open_group(url, group)[name]) for name in store.MAP_ARRAYS}
-                                    for url, group in self.groups]
+                    self._arrays = [
+                        {name: store.FrameChunks(store.open_group(url, group)[name]) for name in store.MAP_ARRAYS}
+                        for url, group in self.groups
+                    ]
                 self._pid = os.getpid()
         return self._arrays
 
@@ -150,10 +169,19 @@ class Batches:
     maps in page-locked memory, for asynchronous copies to CUDA.
     """
 
-    def __init__(self, data: FramePairs, sampler: Iterable[int], batch_size: int, workers: int = 0,
-                 pin_memory: bool = False, prefetch: int = 2) -> None:
+    def __init__(
+        self,
+        data: FramePairs,
+        sampler: Iterable[int],
+        batch_size: int,
+        workers: int = 0,
+        pin_memory: bool = False,
+        prefetch: int = 2,
+    ) -> None:
         if batch_size < 1 or workers < 0 or prefetch < 1:
-            raise ValueError(f"batch size and prefetch must be positive and workers >= 0, got {batch_size}, {prefetch}, {workers}")
+            raise ValueError(
+                f"batch size and prefetch must be positive and workers >= 0, got {batch_size}, {prefetch}, {workers}"
+            )
         self.dataset, self.sampler, self.batch_size = data, sampler, batch_size
         self.workers, self.pin_memory, self.prefetch = workers, pin_memory, prefetch
 

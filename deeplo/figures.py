@@ -31,7 +31,9 @@ def plot_maps(path: str | Path, vertex: np.ndarray, normal: np.ndarray, title: s
     distance = np.linalg.norm(vertex, axis=0)
     figure = Figure(figsize=(14, 5), layout="constrained")
     range_axes, normal_axes = figure.subplots(2, 1)
-    image = range_axes.imshow(np.where(distance > 0, distance, np.nan), cmap="turbo", interpolation="nearest", aspect="auto")
+    image = range_axes.imshow(
+        np.where(distance > 0, distance, np.nan), cmap="turbo", interpolation="nearest", aspect="auto"
+    )
     range_axes.set(title="Vertex map (range)", ylabel="Row")
     normal_axes.imshow(normal_rgb(normal), interpolation="nearest", aspect="auto")
     normal_axes.set(title="Normal map ((n + 1) / 2 as RGB)", xlabel="Column (azimuth)", ylabel="Row")
@@ -61,8 +63,17 @@ def plot_landscape(
         offsets, loss = landscape.sweep(axis)
         axes.plot(offsets, loss, color="tab:blue", linewidth=1.2, label="L_icp + L_fov")
         lowest = np.argmin(loss)
-        axes.plot(offsets[lowest], loss[lowest], "o", markersize=9, markerfacecolor="none", markeredgecolor="k",
-                  markeredgewidth=1.5, label="minimum", zorder=3)
+        axes.plot(
+            offsets[lowest],
+            loss[lowest],
+            "o",
+            markersize=9,
+            markerfacecolor="none",
+            markeredgecolor="k",
+            markeredgewidth=1.5,
+            label="minimum",
+            zorder=3,
+        )
         for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES):
             axes.axvline(mark[k], linestyle=style, linewidth=1.4, label=label, color=colour)
         axes.set(xlabel=f"{axis} ({_UNITS[axis]})", ylabel="L_icp + L_fov")
@@ -74,12 +85,25 @@ def plot_landscape(
         image = axes.pcolormesh(a, b, loss, cmap="viridis", shading="nearest")
         figure.colorbar(image, ax=axes, label="L_icp + L_fov")
         row, column = np.unravel_index(np.nanargmin(loss), loss.shape)
-        axes.plot(a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5)
+        axes.plot(
+            a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5
+        )
         for (label, mark), colour in zip(marks.items(), _MARK_COLOURS):
-            axes.plot(mark[AXES.index(pair[0])], mark[AXES.index(pair[1])], "+", color=colour, markersize=12,
-                      markeredgewidth=2, label=label)
-        axes.set(xlabel=f"{pair[0]} ({_UNITS[pair[0]]})", ylabel=f"{pair[1]} ({_UNITS[pair[1]]})",
-                 xlim=_cell_edges(a), ylim=_cell_edges(b))
+            axes.plot(
+                mark[AXES.index(pair[0])],
+                mark[AXES.index(pair[1])],
+                "+",
+                color=colour,
+                markersize=12,
+                markeredgewidth=2,
+                label=label,
+            )
+        axes.set(
+            xlabel=f"{pair[0]} ({_UNITS[pair[0]]})",
+            ylabel=f"{pair[1]} ({_UNITS[pair[1]]})",
+            xlim=_cell_edges(a),
+            ylim=_cell_edges(b),
+        )
     figure.suptitle(title)
     return save_png(figure, path)
 
@@ -90,8 +114,14 @@ def _cell_edges(centres: np.ndarray) -> tuple[float, float]:
     return float(centres[0] - half), float(centres[-1] + half)
 
 
-def plot_point_map(path: str | Path, point_map: PointMap, colours: np.ndarray, positions: np.ndarray, title: str = "",
-                   colormap: str = "viridis") -> Path:
+def plot_point_map(
+    path: str | Path,
+    point_map: PointMap,
+    colours: np.ndarray,
+    positions: np.ndarray,
+    title: str = "",
+    colormap: str = "viridis",
+) -> Path:
     """Top view (x-y of the sensor frame) of the map, coloured by time (``colours`` from `time_colours` with
     ``colormap``, its colour bar below), with the trajectory ``positions`` (N, 3)."""
     figure = Figure(figsize=(9, 9.6), layout="constrained")
@@ -103,5 +133,7 @@ def plot_point_map(path: str | Path, point_map: PointMap, colours: np.ndarray, p
     axes.set(xlabel="x (m)", ylabel="y (m)", title=title, aspect="equal")
     axes.legend()
     scale = ScalarMappable(Normalize(float(point_map.time.min()), float(point_map.time.max())), colormap)
-    figure.colorbar(scale, ax=axes, orientation="horizontal", shrink=0.6, label="Scan (store row) a point was seen from")
+    figure.colorbar(
+        scale, ax=axes, orientation="horizontal", shrink=0.6, label="Scan (store row) a point was seen from"
+    )
     return save_png(figure, path)

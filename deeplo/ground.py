@@ -37,7 +37,9 @@ def ground_planes(frames: Tensor) -> tuple[Tensor, Tensor]:
     for band in BANDS:
         residual = z - (design @ plane[:, :, None])[..., 0]
         kept = (candidate & (residual.abs() < band)).to(z.dtype)
-        normal_matrix = torch.einsum("bni,bn,bnj->bij", design, kept, design) + 1e-6 * torch.eye(3, dtype=z.dtype, device=z.device)
+        normal_matrix = torch.einsum("bni,bn,bnj->bij", design, kept, design) + 1e-6 * torch.eye(
+            3, dtype=z.dtype, device=z.device
+        )
         plane = torch.linalg.solve(normal_matrix, torch.einsum("bni,bn->bi", design, kept * z))
     normal = torch.stack([-plane[:, 0], -plane[:, 1], torch.ones_like(height)], dim=1)
     length = normal.norm(dim=1)

@@ -22,10 +22,10 @@ from torch import nn
 
 from deeplo import store
 from deeplo.allocator import keep_freed_memory
+from deeplo.checkpoint import check_maps
 from deeplo.data import Batches, FramePairs
 from deeplo.devices import resolve_device
 from deeplo.fusion import fold_batch_norms
-from deeplo.checkpoint import check_maps
 from deeplo.refine import RefineParams, refine
 from deeplo.rotations import pose_matrix
 
@@ -50,7 +50,12 @@ def check_group(checkpoint: dict[str, Any], path: Path, url: str, group: str) ->
 
 @torch.no_grad()
 def predict_motions(
-    model: nn.Module, url: str, group: str, batch_size: int = 8, device: torch.device | str = "cpu", workers: int = 0,
+    model: nn.Module,
+    url: str,
+    group: str,
+    batch_size: int = 8,
+    device: torch.device | str = "cpu",
+    workers: int = 0,
     progress: Callable[[int], object] | None = None,
 ) -> Prediction:
     """``T_t_t+1`` of every consecutive pair of ``url/group`` (all frames must be done).
@@ -78,8 +83,13 @@ def predict_motions(
     return Prediction(np.concatenate(motions), time.perf_counter() - started)
 
 
-def refine_motions(url: str, group: str, motions: np.ndarray, params: RefineParams = RefineParams(),
-                   progress: Callable[[int], object] | None = None) -> np.ndarray:
+def refine_motions(
+    url: str,
+    group: str,
+    motions: np.ndarray,
+    params: RefineParams = RefineParams(),
+    progress: Callable[[int], object] | None = None,
+) -> np.ndarray:
     """``T_t_t+1`` of every consecutive pair of ``url/group`` refined from ``motions`` (N-1, 4, 4): the pair's ``L_icp``
     minimised (`deeplo.refine.refine`) on its own vertex and normal maps."""
     pairs = FramePairs([(url, group)], skips=(1,))
@@ -96,7 +106,9 @@ def refine_motions(url: str, group: str, motions: np.ndarray, params: RefinePara
 
 
 @torch.no_grad()
-def predict_pair(model: nn.Module, frame_t: np.ndarray, frame_t1: np.ndarray, device: torch.device | str = "cpu") -> np.ndarray:
+def predict_pair(
+    model: nn.Module, frame_t: np.ndarray, frame_t1: np.ndarray, device: torch.device | str = "cpu"
+) -> np.ndarray:
     """``T_t_t+1`` (4, 4) of one pair of (6, H, W) frames (vertex stacked on normal)."""
     model = model.to(device).eval()
     frames = (torch.from_numpy(np.ascontiguousarray(f, dtype=np.float32))[None] for f in (frame_t, frame_t1))
@@ -160,8 +172,9 @@ def infer_groups(
     for name in groups:
         group = group_poses(data, name)
         slow = model is not None or baseline == "kiss-icp"  # the others take no time to show
-        with tqdm(total=len(group) - (model is not None), unit="frame", desc=f"infer {name}", leave=False,
-                  disable=not slow) as bar:
+        with tqdm(
+            total=len(group) - (model is not None), unit="frame", desc=f"infer {name}", leave=False, disable=not slow
+        ) as bar:
             if model is not None:
                 prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
                 poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
@@ -175,8 +188,9 @@ def infer_groups(
             if not np.isfinite(poses).all():
                 raise ValueError(f"{data}:{name}: refining needs a pose of every frame ({how})")
             with tqdm(total=len(poses) - 1, unit="pair", desc=f"refine {name}", leave=False) as bar:
-                motions = refine_motions(data, name, relative(poses[:-1], poses[1:]), RefineParams(iterations=refine),
-                                         progress=bar.update)
+                motions = refine_motions(
+                    data, name, relative(poses[:-1], poses[1:]), RefineParams(iterations=refine), progress=bar.update
+                )
             poses, how = poses[0] @ chain(motions), f"{how}; refined, at most {refine} iterations a pair"
         paths = write_trajectory(out, group, poses)
         others = ", ".join(path.name for kind, path in paths.items() if kind != "txt")

@@ -69,8 +69,11 @@ class PoseInterpolator:
         self._keys = self._offsets(times)
         self._positions = poses[:, :3, 3].copy()
         self._slerp = Slerp(self._keys, Rotation.from_matrix(poses[:, :3, :3]))
-        self._good = (np.ones(len(times), dtype=bool) if status is None
-                      else np.isin(np.asarray(status, dtype=str), list(good_statuses)))
+        self._good = (
+            np.ones(len(times), dtype=bool)
+            if status is None
+            else np.isin(np.asarray(status, dtype=str), list(good_statuses))
+        )
 
     def _offsets(self, times: Sequence[float] | np.ndarray) -> np.ndarray:
         """Float microseconds since the first pose (exact for integer input)."""

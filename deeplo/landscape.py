@@ -27,7 +27,6 @@ from deeplo.losses import unsupervised_terms
 from deeplo.projection import ProjectionParams
 
 
-
 @dataclass(frozen=True)
 class Landscape:
     """Loss values at perturbations; ``kind`` tells which sweep or slice each row belongs to."""

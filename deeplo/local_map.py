@@ -48,7 +48,7 @@ class LocalMap:
         moved = np.empty((sum(len(points) for points, _ in self._scans), 3), np.float32)
         begin = 0
         for points, at in self._scans:
-            _move(points, view @ at, moved[begin:begin + len(points)])
+            _move(points, view @ at, moved[begin : begin + len(points)])
             begin += len(points)
         vertex, _ = project(moved, self.projection)
         return vertex, compute_normals(vertex, self.normals, self.projection.wraps)

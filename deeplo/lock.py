@@ -39,7 +39,9 @@ def _process_start(pid: int) -> float | None:
     """When process ``pid`` started (seconds since the epoch), from /proc; None where there is no /proc."""
     try:
         ticks = int(Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[19])  # field 22: starttime
-        boot = next(float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines() if line.startswith("btime"))
+        boot = next(
+            float(line.split()[1]) for line in Path("/proc/stat").read_text().splitlines() if line.startswith("btime")
+        )
     except (OSError, ValueError, IndexError, StopIteration):
         return None
     return boot + ticks / os.sysconf("SC_CLK_TCK")
@@ -70,10 +72,13 @@ def acquire(path: Path, what: str, notice: Callable[[str], None] = print) -> Non
             record = _holder(path)
             if record is not None and record["pid"] == os.getpid() and record.get("host") == socket.gethostname():
                 raise Locked(f"{what}: already locked by this process ({path})") from None
-            if record is not None and (record.get("host") != socket.gethostname()
-                                       or _alive(record["pid"], float(record.get("started", 0)))):
-                raise Locked(f"{what}: another writer holds it ({describe(record)}; lock {path}); "
-                             "wait for it to finish, or remove the lock if that process is gone") from None
+            if record is not None and (
+                record.get("host") != socket.gethostname() or _alive(record["pid"], float(record.get("started", 0)))
+            ):
+                raise Locked(
+                    f"{what}: another writer holds it ({describe(record)}; lock {path}); "
+                    "wait for it to finish, or remove the lock if that process is gone"
+                ) from None
             if record is None and time.time() - _mtime(path) < 10:  # being written this instant
                 time.sleep(0.2)
                 continue

@@ -133,7 +133,9 @@ class Association:
         return self.associated & ((self.offset * self.offset).sum(1) < max_distance**2)  # norm(dim=1) is 50x slower
 
 
-def associate(vertex_t: Tensor, normal_t: Tensor, points_t1: Tensor, pose: Tensor, params: ProjectionParams) -> Association:
+def associate(
+    vertex_t: Tensor, normal_t: Tensor, points_t1: Tensor, pose: Tensor, params: ProjectionParams
+) -> Association:
     """Projective data association of (B, 3, N) points of frame t+1 (zeros: no point) under ``pose = T_t_t1``."""
     moved = transform(pose, points_t1)  # v'_t = T_t_t1 v_t+1
     u, v = pixel_coordinates(moved, params)  # eq. 1

@@ -44,12 +44,19 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from deeplo.alignment import (alignment, column_matches, match_shifts, moved_by, range_image, steps_tried, turns_tried,
-                              validity)
+from deeplo.alignment import (
+    alignment,
+    column_matches,
+    match_shifts,
+    moved_by,
+    range_image,
+    steps_tried,
+    turns_tried,
+    validity,
+)
 from deeplo.augment import roll_columns, rotate_frames
 from deeplo.config import ModelConfig
 from deeplo.rotations import then_rotate, twist_about_z
-
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -121,8 +128,11 @@ class PoseNet(nn.Module):
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.trunk = nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
-        self.rotation_trunk = (nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
-                               if config.heads == "split" else None)
+        self.rotation_trunk = (
+            nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
+            if config.heads == "split"
+            else None
+        )
         self.translation = nn.Linear(config.hidden, 3)
         self.rotation = nn.Linear(config.hidden, 4)
         for head in (self.translation, self.rotation):  # start at the identity motion
@@ -156,7 +166,9 @@ class DeepLO(nn.Module):
             return self.predict(frame_t, frame_t1)
         shift, rotation, translation = alignment(frame_t, frame_t1, self.config)
         frame_t1 = rotate_frames(roll_columns(frame_t1, -shift), rotation)
-        if self.config.align_forward:  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
+        if (
+            self.config.align_forward
+        ):  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
             t, q = self.predict(moved_by(frame_t, translation), frame_t1)
             t = t + translation
         else:

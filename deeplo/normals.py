@@ -33,7 +33,9 @@ class NormalParams:
 
     window_rows: int = setting(5, "Rows of the neighbourhood window (odd).", low=1, high=31)
     window_cols: int = setting(7, "Columns of the neighbourhood window (odd).", low=1, high=31)
-    range_gate: float = setting(0.5, "Neighbours farther in range than this (m) are discarded.", low=0, low_open=True, high=100)
+    range_gate: float = setting(
+        0.5, "Neighbours farther in range than this (m) are discarded.", low=0, low_open=True, high=100
+    )
     min_neighbours: int = setting(6, "Fewest kept neighbours for a normal.", low=3, high=961)
 
     def __post_init__(self) -> None:
@@ -47,7 +49,9 @@ class NormalParams:
         return asdict(self)
 
 
-def compute_normals(vertex: np.ndarray, params: NormalParams, wraps: bool = True, out: np.ndarray | None = None) -> np.ndarray:
+def compute_normals(
+    vertex: np.ndarray, params: NormalParams, wraps: bool = True, out: np.ndarray | None = None
+) -> np.ndarray:
     """(3, H, W) float32 normal map of a (3, H, W) vertex map (into ``out`` when given, same shape and dtype)."""
     vertex = np.ascontiguousarray(vertex, dtype=np.float32)
     if out is None:
@@ -73,7 +77,9 @@ def _invariants(c00, c01, c02, c11, c12, c22):  # pragma: no cover - compiled
     trace = c00 + c11 + c22
     q = trace / 3.0
     a00, a11, a22 = c00 - q, c11 - q, c22 - q
-    isotropic = a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (c01 * c01 + c02 * c02 + c12 * c12) <= 1e-24 * max(trace * trace, 1e-30)
+    isotropic = a00 * a00 + a11 * a11 + a22 * a22 + 2.0 * (c01 * c01 + c02 * c02 + c12 * c12) <= 1e-24 * max(
+        trace * trace, 1e-30
+    )
     minors = c00 * c11 + c00 * c22 + c11 * c22 - c01 * c01 - c02 * c02 - c12 * c12
     det = c00 * (c11 * c22 - c12 * c12) - c01 * (c01 * c22 - c12 * c02) + c02 * (c01 * c12 - c11 * c02)
     return trace, minors, det, isotropic
@@ -208,7 +214,17 @@ def _solve_row(padded, r, half_cols, width, min_neighbours, sums, work, normal):
     `_smallest_eigenvector`'s steps, each over the whole row at once (``work``: `SCRATCH` float64 rows), so that the
     loops over pixels keep no branches and vectorise; each pixel's Newton steps stop where they would alone.
     """
-    c00, c01, c02, c11, c12, c22, trace, minors, det = work[0], work[1], work[2], work[3], work[4], work[5], work[6], work[7], work[8]
+    c00, c01, c02, c11, c12, c22, trace, minors, det = (
+        work[0],
+        work[1],
+        work[2],
+        work[3],
+        work[4],
+        work[5],
+        work[6],
+        work[7],
+        work[8],
+    )
     smallest, solvable, active = work[9], work[10], work[11]
     for c in range(width):  # the neighbours' covariance
         n = np.float64(sums[0, c])
@@ -217,7 +233,9 @@ def _solve_row(padded, r, half_cols, width, min_neighbours, sums, work, normal):
         c11[c], c12[c], c22[c] = sums[7, c] / n - my * my, sums[8, c] / n - my * mz, sums[9, c] / n - mz * mz
         trace[c], minors[c], det[c], isotropic = _invariants(c00[c], c01[c], c02[c], c11[c], c12[c], c22[c])
         smallest[c] = 0.0
-        solvable[c] = active[c] = 1.0 if padded[3, r, c + half_cols] > 0 and n >= min_neighbours and not isotropic else 0.0
+        solvable[c] = active[c] = (
+            1.0 if padded[3, r, c + half_cols] > 0 and n >= min_neighbours and not isotropic else 0.0
+        )
     for _ in range(NEWTON_STEPS):
         for c in range(width):
             step, done = _newton_step(smallest[c], trace[c], minors[c], det[c])
@@ -230,5 +248,6 @@ def _solve_row(padded, r, half_cols, width, min_neighbours, sums, work, normal):
         cx, cy, cz = padded[0, r, c + half_cols], padded[1, r, c + half_cols], padded[2, r, c + half_cols]
         nx, ny, nz = _eigenvector(c00[c], c01[c], c02[c], c11[c], c12[c], c22[c], trace[c], minors[c], smallest[c])
         flip = -1.0 if nx * cx + ny * cy + nz * cz > 0 else 1.0  # face the sensor at the origin
-        normal[0, r, c], normal[1, r, c], normal[2, r, c] = \
+        normal[0, r, c], normal[1, r, c], normal[2, r, c] = (
             (flip * nx, flip * ny, flip * nz) if solvable[c] > 0.0 else (0.0, 0.0, 0.0)
+        )

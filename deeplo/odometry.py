@@ -62,7 +62,9 @@ if TYPE_CHECKING:
 DEFAULT_REFINE = 10  # Gauss-Newton iterations at most; real KITTI pairs converge in about 7 from the previous motion
 DEFAULT_LOCAL_MAP = 5  # scans; on a generated training drive (make-sample --seed 11, 100 scans) the drift fell from
 # 2.2 % scan to scan to 0.63 / 0.31 / 0.23 / 0.14 % with 2 / 4 / 5 / 8 scans: 5 takes most of it for little rendering
-MAX_DECELERATION = 20.0  # m/s^2: a registration that stops faster (moves under STILL of the previous motion) is a stale scan
+MAX_DECELERATION = (
+    20.0  # m/s^2: a registration that stops faster (moves under STILL of the previous motion) is a stale scan
+)
 STILL = 0.1
 NOMINAL_PERIOD = 0.1  # s a scan where the timestamps do not tell (KITTI's 10 Hz)
 MIN_CONSTRAINT = 0.05  # `Registration.constraint` below it: poorly constrained; on real KITTI 00 pairs 0.12-0.25
@@ -70,7 +72,10 @@ MIN_CONSTRAINT = 0.05  # `Registration.constraint` below it: poorly constrained;
 RETRY_RESIDUAL, REFERENCE_FRAMES = 1.5, 10  # a mean |r| over 1.5x the median of the last 10 scans' is re-tried; on real
 # KITTI 00 pairs 2.7-4 cm registered, 6-9 cm from starts 2-5 m off
 STARTS = ("motion", "alignment")  # the network's or the previous motion; the alignment's (`deeplo.alignment_start`)
-EMPTY_SHARE, MIN_POINTS = 0.25, 100  # a scan with fewer valid pixels than this share of the previous scan's, or than these
+EMPTY_SHARE, MIN_POINTS = (
+    0.25,
+    100,
+)  # a scan with fewer valid pixels than this share of the previous scan's, or than these
 ANOMALIES = ("repeated", "still", "empty", "out of order")
 
 
@@ -165,8 +170,14 @@ class Odometry:
         """Run the compiled steps once on an empty scan, so that numba loads them (about 0.3 s, once a process)
         now rather than at the first scans, which would otherwise wait for them."""
         empty, _ = project(np.zeros((1, 3), np.float32), self.projection)
-        refine(empty, compute_normals(empty, self.normals, self.projection.wraps), empty, np.eye(4), self.projection,
-               self.refine_params)
+        refine(
+            empty,
+            compute_normals(empty, self.normals, self.projection.wraps),
+            empty,
+            np.eye(4),
+            self.projection,
+            self.refine_params,
+        )
 
     @property
     def poses(self) -> np.ndarray:
@@ -202,7 +213,11 @@ class Odometry:
         if repeated or empty:
             self.seconds["maps"] += time.perf_counter() - started
             return Scan(vertex, count, repeated, empty)
-        frame = np.concatenate([vertex, compute_normals(vertex, self.normals, self.projection.wraps)]) if self.model else None
+        frame = (
+            np.concatenate([vertex, compute_normals(vertex, self.normals, self.projection.wraps)])
+            if self.model
+            else None
+        )
         self.seconds["maps"] += time.perf_counter() - started
         self._previous = index, vertex, count, frame
         if frame is None or previous is None:
@@ -221,7 +236,9 @@ class Odometry:
             self.anomalies["out of order"].append(index)
         self._latest = max(self._latest, timestamp) if time_known else self._latest
         steps = self._steps(index, timestamp)
-        prediction = np.eye(4) if self._anchor is None else self._anchor[1] @ np.linalg.matrix_power(self._last_motion, steps)
+        prediction = (
+            np.eye(4) if self._anchor is None else self._anchor[1] @ np.linalg.matrix_power(self._last_motion, steps)
+        )
         problem = "repeated" if scan.repeated else "empty" if scan.empty else None
         if problem is None and self._anchor is not None:
             motion, check = self._motion(scan, steps)
@@ -269,15 +286,25 @@ class Odometry:
         if not self.refine_params.iterations:
             return guess, None
         motion, registration = self._refined(scan, guess)
-        iterations, retried = registration.iterations, self.retry and start != "alignment" and self._failed(registration)
+        iterations, retried = (
+            registration.iterations,
+            self.retry and start != "alignment" and self._failed(registration),
+        )
         if retried:
             other, again = self._refined(scan, self._alignment(scan, velocity))
             iterations += again.iterations
             if self._better(again, registration):
                 motion, registration, start = other, again, "alignment"
         self.iterations.append(iterations)
-        return motion, Check(start, retried, registration.constraint < MIN_CONSTRAINT, self._residual_high(registration),
-                             registration.residual, registration.inliers, registration.constraint)
+        return motion, Check(
+            start,
+            retried,
+            registration.constraint < MIN_CONSTRAINT,
+            self._residual_high(registration),
+            registration.residual,
+            registration.inliers,
+            registration.constraint,
+        )
 
     def _refined(self, scan: Scan, guess: np.ndarray) -> tuple[np.ndarray, Registration]:
         """The motion refined from ``guess`` against the local map rendered there, and its `Registration`."""
@@ -300,8 +327,11 @@ class Odometry:
 
     def _failed(self, registration: Registration) -> bool:
         """Whether a registration looks failed: poorly constrained, its residual high, or no pairs at all."""
-        return (registration.constraint < MIN_CONSTRAINT or self._residual_high(registration)
-                or not registration.residual < math.inf)
+        return (
+            registration.constraint < MIN_CONSTRAINT
+            or self._residual_high(registration)
+            or not registration.residual < math.inf
+        )
 
     def _better(self, registration: Registration, than: Registration) -> bool:
         """Whether a registration is to be kept over another: it does not look failed where the other does, or both or
@@ -318,7 +348,9 @@ class Odometry:
         would take over MAX_DECELERATION."""
         last = float(np.linalg.norm(self._last_motion[:3, 3]))
         period = self._period if math.isfinite(self._period) else NOMINAL_PERIOD
-        return steps >= 1 and last > MAX_DECELERATION * period**2 and np.linalg.norm(motion[:3, 3]) < STILL * last * steps
+        return (
+            steps >= 1 and last > MAX_DECELERATION * period**2 and np.linalg.norm(motion[:3, 3]) < STILL * last * steps
+        )
 
 
 def _load(path: Path, device: torch.device, mirror_average: bool | None):

@@ -40,10 +40,20 @@ def _frame(data: str, group: str, row: int) -> np.ndarray:
     return np.concatenate(store.read_frame(data, group, row))
 
 
-def landscape_figure(data: str, group: str, pair: int, out: Path, checkpoint: Path | None = None, around: str = "gt",
-                     extent: tuple[float, ...] = DEFAULT_RANGE, step: tuple[float, ...] = DEFAULT_STEP,
-                     slices: Sequence[tuple[str, str]] = DEFAULT_SLICES, slice_points: int = 41, max_distance: float = 1.0,
-                     device: str = "auto") -> tuple[dict, Path]:
+def landscape_figure(
+    data: str,
+    group: str,
+    pair: int,
+    out: Path,
+    checkpoint: Path | None = None,
+    around: str = "gt",
+    extent: tuple[float, ...] = DEFAULT_RANGE,
+    step: tuple[float, ...] = DEFAULT_STEP,
+    slices: Sequence[tuple[str, str]] = DEFAULT_SLICES,
+    slice_points: int = 41,
+    max_distance: float = 1.0,
+    device: str = "auto",
+) -> tuple[dict, Path]:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D ``slices`` around pair ``pair``'s pose, as
     ``out/landscape_<group>_<pair>.{png,csv,json}``; returns the JSON summary and the files' stem.
 
@@ -59,7 +69,9 @@ def landscape_figure(data: str, group: str, pair: int, out: Path, checkpoint: Pa
     node = store.open_group(data, group)
     poses = group_poses(data, group)
     if pair + 1 >= len(poses):
-        raise FigureArgumentError(f"group {group} has {len(poses)} frames; the last pair starts at {len(poses) - 2}", "--pair")
+        raise FigureArgumentError(
+            f"group {group} has {len(poses)} frames; the last pair starts at {len(poses) - 2}", "--pair"
+        )
     candidates = {"identity": np.eye(4), "gt": poses.relative_ground_truth()[pair]}
     if checkpoint is not None:
         torch_device = resolve_device(device)
@@ -69,19 +81,42 @@ def landscape_figure(data: str, group: str, pair: int, out: Path, checkpoint: Pa
     if not np.isfinite(centre).all():
         raise ValueError(f"pair {pair} of {group} has no ground truth; use --around identity or pred")
     perturbation, kind = perturbation_grid(extent, step, slices, slice_points)
-    (vertex, normal), (vertex_1,) = store.read_frame(data, group, pair), store.read_frame(data, group, pair + 1, ["vertex"])
-    landscape = loss_landscape(vertex, normal, vertex_1, centre,
-                               store.read_layout(node).projection, perturbation, kind, max_distance=max_distance)
-    marks = {name: perturbation_of(pose, centre) for name, pose in candidates.items()
-             if name != around and np.isfinite(pose).all()}
+    (vertex, normal), (vertex_1,) = (
+        store.read_frame(data, group, pair),
+        store.read_frame(data, group, pair + 1, ["vertex"]),
+    )
+    landscape = loss_landscape(
+        vertex,
+        normal,
+        vertex_1,
+        centre,
+        store.read_layout(node).projection,
+        perturbation,
+        kind,
+        max_distance=max_distance,
+    )
+    marks = {
+        name: perturbation_of(pose, centre)
+        for name, pose in candidates.items()
+        if name != around and np.isfinite(pose).all()
+    }
     out.mkdir(parents=True, exist_ok=True)
     stem = out / f"landscape_{group}_{pair:06d}"
     landscape.write_csv(stem.with_suffix(".csv"))
-    plot_landscape(stem.with_suffix(".png"), landscape, slices, marks,
-                   title=f"Unsupervised loss around the {around} pose, {group} pair {pair}-{pair + 1}")
+    plot_landscape(
+        stem.with_suffix(".png"),
+        landscape,
+        slices,
+        marks,
+        title=f"Unsupervised loss around the {around} pose, {group} pair {pair}-{pair + 1}",
+    )
     summary = {
-        "group": group, "pair": pair, "around": around, "centre": centre.tolist(),
-        "minimum": landscape.minima(), "marks": {name: dict(zip(AXES, mark.tolist())) for name, mark in marks.items()},
+        "group": group,
+        "pair": pair,
+        "around": around,
+        "centre": centre.tolist(),
+        "minimum": landscape.minima(),
+        "marks": {name: dict(zip(AXES, mark.tolist())) for name, mark in marks.items()},
         "evaluations": len(perturbation),
     }
     stem.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -100,8 +135,15 @@ def maps_figure(data: str, group: str, frame: int, out: Path) -> Path:
     return out
 
 
-def point_map_figure(pred: Path, data: str, group: str, out: Path, every: int | None = None, voxel: float = 0.2,
-                     max_points: int = 200_000) -> PointMapFiles:
+def point_map_figure(
+    pred: Path,
+    data: str,
+    group: str,
+    out: Path,
+    every: int | None = None,
+    voxel: float = 0.2,
+    max_points: int = 200_000,
+) -> PointMapFiles:
     """The point cloud of ``group`` accumulated along the KITTI-format trajectory ``pred`` (a file, or the folder of
     ``<group>.txt``), coloured by time: ``out/map_<group>.{ply,png}`` (Fig. 1). ``every``: every k-th scan (default:
     at most 200 scans); ``voxel`` (m) subsamples to at most ``max_points``."""
@@ -119,5 +161,11 @@ def point_map_figure(pred: Path, data: str, group: str, out: Path, every: int | 
     colours = time_colours(point_map.time)
     out.mkdir(parents=True, exist_ok=True)
     ply = write_ply(out / f"map_{group}.ply", point_map.points, colours)
-    png = plot_point_map(out / f"map_{group}.png", point_map, colours, world[rows, :3, 3], title=f"{pred.parent.name}/{pred.name} on {group}")
+    png = plot_point_map(
+        out / f"map_{group}.png",
+        point_map,
+        colours,
+        world[rows, :3, 3],
+        title=f"{pred.parent.name}/{pred.name} on {group}",
+    )
     return PointMapFiles(ply, png, len(point_map.points), len(rows[::every]))

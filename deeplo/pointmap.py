@@ -59,7 +59,9 @@ def time_colours(time: np.ndarray, colormap: str = "viridis") -> np.ndarray:
 def write_ply(path: str | Path, points: np.ndarray, colours: np.ndarray) -> Path:
     """Binary little-endian PLY of (P, 3) points (float32 x y z) and (P, 3) uint8 colours."""
     path = Path(path)
-    vertex = np.empty(len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    vertex = np.empty(
+        len(points), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
+    )
     for k, name in enumerate("xyz"):
         vertex[name] = points[:, k]
     for k, name in enumerate(("red", "green", "blue")):

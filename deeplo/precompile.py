@@ -15,11 +15,11 @@ SENSOR_HEIGHT = 1.73  # m, the simulated HDL-64E's above the road
 def compile_kernels() -> None:
     """Run every compiled step once on a few generated scans: scan simulation (ideal and KITTI-like sensors), the
     maps, their float16 encoding, registration against the local map."""
+    from deeplo.half import to_float16
+    from deeplo.normals import NormalParams
     from deeplo.odometry import Odometry
     from deeplo.projection import ProjectionParams
-    from deeplo.normals import NormalParams
     from deeplo.scan_maps import maps_with_stats
-    from deeplo.half import to_float16
     from deeplo.synth.kitti import SENSORS, simulate_hdl64
     from deeplo.synth.scene import build_street
 

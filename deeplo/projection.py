@@ -89,8 +89,9 @@ def pixel_coordinates(points: np.ndarray, params: ProjectionParams) -> tuple[np.
     return u, v
 
 
-def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None = None,
-            limit: float = np.inf) -> tuple[np.ndarray, ProjectionStats]:
+def project(
+    points: np.ndarray, params: ProjectionParams, out: np.ndarray | None = None, limit: float = np.inf
+) -> tuple[np.ndarray, ProjectionStats]:
     """Project (N, 3+) points to a (3, H, W) float32 vertex map, nearest point per pixel.
 
     Empty pixels hold (0, 0, 0). Points at the origin are ignored, and so are points with a coordinate
@@ -103,8 +104,9 @@ def project(points: np.ndarray, params: ProjectionParams, out: np.ndarray | None
     elif out.shape != shape or out.dtype != np.float32 or not out.flags.c_contiguous:
         raise ValueError(f"projection output must be a C-contiguous float32 array of shape {shape}")
     xyz = np.asarray(points, dtype=np.float32)
-    outside_v, outside_h, occupied, beyond = _scatter_nearest(xyz, *_constants(params), params.wraps,
-                                                              np.float32(min(limit, np.finfo(np.float32).max)), out)
+    outside_v, outside_h, occupied, beyond = _scatter_nearest(
+        xyz, *_constants(params), params.wraps, np.float32(min(limit, np.finfo(np.float32).max)), out
+    )
     return out, ProjectionStats(len(xyz), int(outside_v), int(outside_h), int(occupied), int(beyond))
 
 

@@ -147,9 +147,16 @@ def register(
     return Registration(pose, iteration, hessian, kept, points.shape[1], residual / kept if kept else math.nan)
 
 
-def normal_equations(vertex_t: np.ndarray, normal_t: np.ndarray, points: np.ndarray, pose: np.ndarray, constants: tuple,
-                     gate: float, params: RefineParams, pool: Executor | None = None
-                     ) -> tuple[np.ndarray, np.ndarray, int, float]:
+def normal_equations(
+    vertex_t: np.ndarray,
+    normal_t: np.ndarray,
+    points: np.ndarray,
+    pose: np.ndarray,
+    constants: tuple,
+    gate: float,
+    params: RefineParams,
+    pool: Executor | None = None,
+) -> tuple[np.ndarray, np.ndarray, int, float]:
     """``H = sum w J J^T`` (6, 6), ``g = sum w J r`` (6,), the number of kept pairs of (3, N) valid float32 points
     under ``pose`` (steps 1-2) and the sum of their ``|r|``, in CHUNKS of points (on ``pool``'s threads when given),
     summed in order."""
@@ -158,8 +165,19 @@ def normal_equations(vertex_t: np.ndarray, normal_t: np.ndarray, points: np.ndar
     bounds = np.linspace(0, points.shape[1], CHUNKS + 1).astype(np.int64)
 
     def chunk(k: int) -> np.ndarray:
-        return _accumulate(points, rotation, translation, vertex_t, normal_t, *constants, np.float32(gate * gate),
-                           np.float32(params.l1_floor), np.float32(params.plane_weight), bounds[k], bounds[k + 1])
+        return _accumulate(
+            points,
+            rotation,
+            translation,
+            vertex_t,
+            normal_t,
+            *constants,
+            np.float32(gate * gate),
+            np.float32(params.l1_floor),
+            np.float32(params.plane_weight),
+            bounds[k],
+            bounds[k + 1],
+        )
 
     sums = sum(pool.map(chunk, range(CHUNKS)) if pool else map(chunk, range(CHUNKS)))
     hessian = np.empty((6, 6))
@@ -180,8 +198,23 @@ CHUNKS = 4  # of points, summed in this order whatever the number of threads: th
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _accumulate(points, rotation, translation, vertex, normal, half_fov_h, fov_up, res_h, res_v, wraps, gate2, l1_floor,
-                plane_weight, begin, end):  # pragma: no cover - compiled
+def _accumulate(
+    points,
+    rotation,
+    translation,
+    vertex,
+    normal,
+    half_fov_h,
+    fov_up,
+    res_h,
+    res_v,
+    wraps,
+    gate2,
+    l1_floor,
+    plane_weight,
+    begin,
+    end,
+):  # pragma: no cover - compiled
     """Points ``begin:end``: transform, project (eq. 1), look up, gate, weight, and sum the pairs' normal equations."""
     height, width = vertex.shape[1], vertex.shape[2]
     sums = np.zeros(29)

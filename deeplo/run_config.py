@@ -34,15 +34,20 @@ def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[A
     """
     new, old = flat(config.as_dict()), flat(recorded.as_dict())
     ignored = {*RESUMABLE, "out", "resume"}
-    return {key: (new.get(key), old.get(key)) for key in sorted(new.keys() | old.keys())
-            if key not in ignored and new.get(key) != old.get(key)}
+    return {
+        key: (new.get(key), old.get(key))
+        for key in sorted(new.keys() | old.keys())
+        if key not in ignored and new.get(key) != old.get(key)
+    }
 
 
 def flat(values: dict[str, Any]) -> dict[str, Any]:
     """Nested settings (``model``, ``augmentation``) as ``model.<name>`` keys."""
     nested = ("model", "augmentation")
-    return {**{k: v for k, v in values.items() if k not in nested},
-            **{f"{part}.{k}": v for part in nested for k, v in values.get(part, {}).items()}}
+    return {
+        **{k: v for k, v in values.items() if k not in nested},
+        **{f"{part}.{k}": v for part in nested for k, v in values.get(part, {}).items()},
+    }
 
 
 def check_same_run(run_dir: Path, config: TrainConfig) -> None:
@@ -58,12 +63,16 @@ def check_checkpoint_run(checkpoint: dict[str, Any], run_dir: Path) -> None:
     the old run's)."""
     path, recorded = run_dir / "last.pt", load_run_config(run_dir)
     if not isinstance(checkpoint.get("config"), dict):
-        raise ValueError(f"{path}: the checkpoint records no run config, so it cannot be matched with {run_dir / 'config.json'}")
+        raise ValueError(
+            f"{path}: the checkpoint records no run config, so it cannot be matched with {run_dir / 'config.json'}"
+        )
     changes = run_changes(TrainConfig.from_dict(checkpoint["config"]), recorded)
     if changes:
         listed = ", ".join(f"{key} {new!r} (checkpoint {old!r})" for key, (new, old) in changes.items())
-        raise ValueError(f"{path} is not of the run {run_dir / 'config.json'} records: {listed}; "
-                         "start a new run (--overwrite) instead")
+        raise ValueError(
+            f"{path} is not of the run {run_dir / 'config.json'} records: {listed}; "
+            "start a new run (--overwrite) instead"
+        )
 
 
 def record_config(path: Path, config: TrainConfig) -> None:

@@ -20,8 +20,10 @@ def _tag(key: str) -> str:
 
 def _hparams(config: TrainConfig) -> dict[str, bool | int | float | str]:
     """The config as TensorBoard hparams: ``model.width``, ...; lists and None as JSON text."""
-    return {key: value if isinstance(value, bool | int | float | str) else json.dumps(value)
-            for key, value in flat(config.as_dict()).items()}
+    return {
+        key: value if isinstance(value, bool | int | float | str) else json.dumps(value)
+        for key, value in flat(config.as_dict()).items()
+    }
 
 
 def _logged_step(line: str) -> float:

@@ -8,15 +8,21 @@ from deeplo.normals import NormalParams, compute_normals
 from deeplo.projection import ProjectionParams, ProjectionStats, project
 
 
-def maps(points: np.ndarray, projection: ProjectionParams = ProjectionParams(),
-         normals: NormalParams = NormalParams()) -> tuple[np.ndarray, np.ndarray]:
+def maps(
+    points: np.ndarray, projection: ProjectionParams = ProjectionParams(), normals: NormalParams = NormalParams()
+) -> tuple[np.ndarray, np.ndarray]:
     """(3, H, W) float32 vertex and normal maps of an (N, 3+) point cloud (KITTI's parameters by default)."""
     vertex, normal, _ = maps_with_stats(points, projection, normals)
     return vertex, normal
 
 
-def maps_with_stats(points: np.ndarray, projection: ProjectionParams, normals: NormalParams, limit: float = np.inf,
-                    out: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
+def maps_with_stats(
+    points: np.ndarray,
+    projection: ProjectionParams,
+    normals: NormalParams,
+    limit: float = np.inf,
+    out: tuple[np.ndarray, np.ndarray] | None = None,
+) -> tuple[np.ndarray, np.ndarray, ProjectionStats]:
     """`maps` and what the projection did with the points (how many fell outside the image); points with a
     coordinate beyond +-``limit`` are left out (`project`). ``out``: the (vertex, normal) arrays to fill."""
     vertex, normal = out or (None, None)

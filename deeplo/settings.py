@@ -41,8 +41,17 @@ class Spec:
         return above and (self.high is None or value <= self.high)
 
 
-def setting(default: Any = MISSING, help: str = "", *, low: float | None = None, high: float | None = None,
-            low_open: bool = False, choices: tuple[str, ...] = (), recipe: bool = True, factory: Any = MISSING) -> Any:
+def setting(
+    default: Any = MISSING,
+    help: str = "",
+    *,
+    low: float | None = None,
+    high: float | None = None,
+    low_open: bool = False,
+    choices: tuple[str, ...] = (),
+    recipe: bool = True,
+    factory: Any = MISSING,
+) -> Any:
     """A dataclass field with its `Spec` (``factory``: a default factory instead of a default)."""
     metadata = {"spec": Spec(help, low, high, low_open, tuple(choices), recipe)}
     return field(default=default, default_factory=factory, metadata=metadata)
@@ -113,7 +122,9 @@ def _coerce(kind: Any, value: Any, rule: Spec, where: str) -> Any:
         if not isinstance(value, str):
             raise ValueError(f"{where} must be a string, got {value!r}")
         if rule.choices and value not in rule.choices:
-            raise ValueError(f"{where} must be one of {', '.join(rule.choices)}, got {value!r}{closest(value, rule.choices)}")
+            raise ValueError(
+                f"{where} must be one of {', '.join(rule.choices)}, got {value!r}{closest(value, rule.choices)}"
+            )
         return value
     if inner is int:
         if isinstance(value, bool) or not isinstance(value, int):

@@ -28,8 +28,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from deeplo.geometry import invert, transform_points
-from deeplo.settings import check, setting
 from deeplo.interpolation import PoseInterpolator
+from deeplo.settings import check, setting
 
 LoadScan = Callable[[int], np.ndarray]  # scan index -> (N, 3) points in the laser frame
 T_VEHICLE_ROBOT = np.diag([1.0, -1.0, -1.0, 1.0])  # Rx(pi): the z-up robot frame in the vehicle frame
@@ -55,8 +55,12 @@ class SubmapParams:
 
     def __post_init__(self) -> None:
         check(self)
-        if not (0 < self.spacing_min < self.spacing_max and self.spacing_sigma > 0 and self.half_length > 0
-                and self.min_scan_spacing >= 0):
+        if not (
+            0 < self.spacing_min < self.spacing_max
+            and self.spacing_sigma > 0
+            and self.half_length > 0
+            and self.min_scan_spacing >= 0
+        ):
             raise ValueError(f"invalid submap parameters: {self}")
 
     def spacing_distribution(self):
@@ -64,8 +68,12 @@ class SubmapParams:
         from scipy.stats import truncnorm  # 1.7 s to import: not for every stage that reads the catalog
 
         scale = self.spacing_sigma
-        return truncnorm((self.spacing_min - self.spacing_mean) / scale,
-                         (self.spacing_max - self.spacing_mean) / scale, loc=self.spacing_mean, scale=scale)
+        return truncnorm(
+            (self.spacing_min - self.spacing_mean) / scale,
+            (self.spacing_max - self.spacing_mean) / scale,
+            loc=self.spacing_mean,
+            scale=scale,
+        )
 
 
 @dataclass(frozen=True, eq=False)
@@ -146,10 +154,24 @@ def plan_submaps(
     last = np.searchsorted(s, s[centres] + params.half_length, side="right") - 1
     scan_used = np.zeros(len(scan_times), dtype=bool)
     scan_used[used] = True
-    dropped = {"outside_ins": int(query.outside.sum()), "ins_gap": int(query.gap.sum()),
-               "bad_ins_status": int((query.bad_status & ~query.gap).sum()), "at_rest": len(valid) - len(used)}
-    return SubmapPlan(scan_times, poses, path, scan_used, used[centres], used[first], used[last] + 1,
-                      T_VEHICLE_ROBOT @ np.asarray(T_vehicle_laser, dtype=np.float64), params, dropped)
+    dropped = {
+        "outside_ins": int(query.outside.sum()),
+        "ins_gap": int(query.gap.sum()),
+        "bad_ins_status": int((query.bad_status & ~query.gap).sum()),
+        "at_rest": len(valid) - len(used),
+    }
+    return SubmapPlan(
+        scan_times,
+        poses,
+        path,
+        scan_used,
+        used[centres],
+        used[first],
+        used[last] + 1,
+        T_VEHICLE_ROBOT @ np.asarray(T_vehicle_laser, dtype=np.float64),
+        params,
+        dropped,
+    )
 
 
 def _moving(s: np.ndarray, min_spacing: float) -> np.ndarray:
@@ -188,8 +210,7 @@ def _centres(s: np.ndarray, params: SubmapParams) -> np.ndarray:
     return np.asarray(centres, dtype=np.int64)
 
 
-def iter_submaps(plan: SubmapPlan, scan_loader: LoadScan, start: int = 0, stop: int | None = None
-                 ) -> Iterator[Submap]:
+def iter_submaps(plan: SubmapPlan, scan_loader: LoadScan, start: int = 0, stop: int | None = None) -> Iterator[Submap]:
     """Assemble submaps ``start .. stop-1`` of ``plan`` in order.
 
     Each scan of the block is read and transformed once, into the robot frame of the block's

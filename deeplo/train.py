@@ -114,7 +114,9 @@ def train(config: TrainConfig) -> dict[str, Any]:
     balance = LossBalance().to(device)
     optimizer = torch.optim.Adam(
         [{"params": model.parameters()}, {"params": balance.parameters(), "weight_decay": 0.0}],
-        lr=config.lr, betas=config.betas, weight_decay=config.weight_decay,
+        lr=config.lr,
+        betas=config.betas,
+        weight_decay=config.weight_decay,
     )
     lr_scales = (1.0, (config.loss_weight_lr or config.lr) / config.lr)  # the network's, the loss weights'
     position = {"step": 0, "epoch": 0, "batch": 0, "best": math.inf}
@@ -130,9 +132,15 @@ def train(config: TrainConfig) -> dict[str, Any]:
     elif config.init_from:
         start = checkpoint.load_checkpoint(Path(config.init_from), config.model, exact=False)
         if not config.allow_other_maps:
-            checkpoint.check_maps(start, Path(config.init_from), data.projection, data.normals, _groups_text(data.groups), transfer=True)
+            checkpoint.check_maps(
+                start, Path(config.init_from), data.projection, data.normals, _groups_text(data.groups), transfer=True
+            )
         model.load_state_dict(start["model"])
-    net = DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None) if world > 1 else model
+    net = (
+        DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        if world > 1
+        else model
+    )
 
     sampler = EpochSampler(len(data), config.batch_size, config.seed, rank, world)
     loader_options = {"batch_size": config.batch_size, "workers": config.workers, "pin_memory": device.type == "cuda"}
@@ -144,8 +152,10 @@ def train(config: TrainConfig) -> dict[str, Any]:
 
     step, metrics = position["step"], {}
     if config.max_steps == 0 and rank == 0:  # the untrained control: the network as initialised
-        checkpoint.save(checkpoint.training_state(model, balance, optimizer, generator, position, config, trained_on),
-                        run_dir / "last.pt")
+        checkpoint.save(
+            checkpoint.training_state(model, balance, optimizer, generator, position, config, trained_on),
+            run_dir / "last.pt",
+        )
     for epoch in range(position["epoch"], config.epochs):
         if config.max_steps is not None and step >= config.max_steps:
             break
@@ -153,10 +163,14 @@ def train(config: TrainConfig) -> dict[str, Any]:
         sampler.set_epoch(epoch, start)
         done = start
         net.train()
-        bar = tqdm(total=sampler.batches_per_epoch(), initial=start, desc=f"epoch {epoch}", unit="batch", disable=rank != 0)
+        bar = tqdm(
+            total=sampler.batches_per_epoch(), initial=start, desc=f"epoch {epoch}", unit="batch", disable=rank != 0
+        )
         clock, pairs = time.perf_counter(), 0
         for batch in loader:
-            batch = with_targets({key: value.to(device, non_blocking=True) for key, value in batch.items()}, step, config)
+            batch = with_targets(
+                {key: value.to(device, non_blocking=True) for key, value in batch.items()}, step, config
+            )
             if config.augmentation.active:
                 batch = augment(batch, data.projection, config.augmentation, generator)
             with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
@@ -228,6 +242,8 @@ class LearningRate:
         if c.schedule == "cosine":
             return c.lr * ramp * 0.5 * (1 + math.cos(math.pi * min(step / self.total, 1.0)))
         return c.lr * ramp * c.lr_gamma ** (step // self.batches_per_epoch // c.lr_step_epochs)
+
+
 # --- checks: nothing fails silently ----------------------------------------------------------
 
 
@@ -238,14 +254,17 @@ def _check_supervision(data: FramePairs, mode: str, rank: int) -> None:
         total = np.bincount(data.pairs[:, 0], minlength=len(data.groups))
         lacking = [f"{url}:{name} ({m} of {n} pairs)" for (url, name), m, n in zip(data.groups, missing, total) if m]
         if lacking:
-            raise ValueError(f"mode sup needs ground truth, which these groups lack: {', '.join(lacking)} (use mode uns or auto)")
+            raise ValueError(
+                f"mode sup needs ground truth, which these groups lack: {', '.join(lacking)} (use mode uns or auto)"
+            )
     elif mode == "auto" and rank == 0:
         supervised = int(data.has_gt.sum())
         print(f"auto: {supervised} pairs train supervised (ground truth), {len(data) - supervised} unsupervised (none)")
 
 
-def _check_finite(loss: Tensor, terms: dict[str, Tensor], batch: dict[str, Tensor], data: FramePairs, step: int, world: int,
-                  bar: tqdm) -> None:
+def _check_finite(
+    loss: Tensor, terms: dict[str, Tensor], batch: dict[str, Tensor], data: FramePairs, step: int, world: int, bar: tqdm
+) -> None:
     """Stop at a non-finite loss (on any rank) before it reaches the weights, naming the step, the terms and the pairs.
 
     The progress ``bar`` is closed first, so that the error starts a line of its own.
@@ -266,7 +285,9 @@ def _check_finite(loss: Tensor, terms: dict[str, Tensor], batch: dict[str, Tenso
 def _use_amp(amp: bool, device: torch.device, rank: int) -> bool:
     """bf16 autocast with ``amp`` on CUDA; elsewhere fp32, with a warning that ``amp`` is ignored."""
     if amp and device.type != "cuda" and rank == 0:
-        warnings.warn(f"amp is ignored on {device.type}: bfloat16 autocast runs on CUDA only (training in fp32)", stacklevel=3)
+        warnings.warn(
+            f"amp is ignored on {device.type}: bfloat16 autocast runs on CUDA only (training in fp32)", stacklevel=3
+        )
     return amp and device.type == "cuda"
 
 
@@ -306,7 +327,15 @@ def objective(
     if geometric.any():
         frame_t, frame_t1 = batch["frame_t"][geometric], batch["frame_t1"][geometric]
         pose = pose_matrix(t[geometric], q[geometric])
-        terms |= unsupervised_terms(frame_t[:, :3], frame_t[:, 3:], frame_t1[:, :3], pose, projection, config.max_distance,
-                                    truncate=config.icp_truncate, fov=config.fov_loss)
+        terms |= unsupervised_terms(
+            frame_t[:, :3],
+            frame_t[:, 3:],
+            frame_t1[:, :3],
+            pose,
+            projection,
+            config.max_distance,
+            truncate=config.icp_truncate,
+            fov=config.fov_loss,
+        )
     terms = {name: value.mean() for name, value in terms.items()}
     return balance(terms), terms

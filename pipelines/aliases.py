@@ -27,7 +27,9 @@ def old_spelling(old: str, new: str) -> Callable[[Target], Target]:
     """Decorator: ``old`` (an option, or a positional argument when it has no dashes) fills option ``new``."""
 
     def decorate(target: Target) -> Target:
-        params = target.params if isinstance(target, click.Command) else target.__dict__.setdefault("__click_params__", [])
+        params = (
+            target.params if isinstance(target, click.Command) else target.__dict__.setdefault("__click_params__", [])
+        )
         option = next(param for param in params if new in param.opts)
         params.append(_alias(old, option))
         return target

@@ -75,8 +75,11 @@ class LazyGroup(click.Group):
         except KeyboardInterrupt as interrupt:
             terminated = isinstance(interrupt, Terminated)
             _close_progress_bars()  # their last redraw comes before the line, not after it
-            click.echo(f"{ctx.invoked_subcommand}: {'terminated (SIGTERM)' if terminated else 'interrupted (Ctrl-C)'}; "
-                       f"{interrupt_note()}", err=True)
+            click.echo(
+                f"{ctx.invoked_subcommand}: {'terminated (SIGTERM)' if terminated else 'interrupted (Ctrl-C)'}; "
+                f"{interrupt_note()}",
+                err=True,
+            )
             raise click.exceptions.Exit(143 if terminated else 130) from None
 
     def list_commands(self, ctx: click.Context) -> list[str]:
@@ -90,8 +93,11 @@ class LazyGroup(click.Group):
 
     def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
         """The commands, each with the whole first sentence of its help (click's short help cuts it)."""
-        rows = [(name, first_sentence(command.help or "")) for name in self.list_commands(ctx)
-                if (command := self.get_command(ctx, name)) is not None and not command.hidden]
+        rows = [
+            (name, first_sentence(command.help or ""))
+            for name in self.list_commands(ctx)
+            if (command := self.get_command(ctx, name)) is not None and not command.hidden
+        ]
         if rows:
             with formatter.section("Commands"):
                 formatter.write_dl(rows)

@@ -17,10 +17,16 @@ WIDTH = 100  # the terminal width the help texts are wrapped for (fixed, so the 
 
 def render() -> str:
     """The Markdown reference of ``pipe`` and each of its sub-commands, in `pipe --help` order."""
-    root = click.Context(main, info_name="pipe", **{**main.context_settings, "terminal_width": WIDTH, "max_content_width": WIDTH})
-    lines = ["# Command-line reference", "",
-             "Generated from the `pipe` commands by `python -m pipelines.cli_docs > docs/cli.md`; "
-             "`pipe STAGE --help` prints the same.", ""]
+    root = click.Context(
+        main, info_name="pipe", **{**main.context_settings, "terminal_width": WIDTH, "max_content_width": WIDTH}
+    )
+    lines = [
+        "# Command-line reference",
+        "",
+        "Generated from the `pipe` commands by `python -m pipelines.cli_docs > docs/cli.md`; "
+        "`pipe STAGE --help` prints the same.",
+        "",
+    ]
     lines += command_section(main, root, "pipe")
     for name in main.list_commands(root):
         command = main.get_command(root, name)
@@ -36,7 +42,9 @@ def command_section(command: click.Command, ctx: click.Context, title: str) -> l
     rows = [f"| `{cell(names)}` | {cell(text)} |" for names, text in filter(None, records)]
     lines = [*lines, "| option | meaning |", "|---|---|", *rows, ""] if rows else lines
     renamed = ", ".join(f"`{old}` (now `{new}`)" for old, new in old_spellings(command))
-    return [*lines, f"Old spellings, still accepted for one release with a warning: {renamed}.", ""] if renamed else lines
+    return (
+        [*lines, f"Old spellings, still accepted for one release with a warning: {renamed}.", ""] if renamed else lines
+    )
 
 
 def cell(text: str) -> str:

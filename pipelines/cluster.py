@@ -30,7 +30,10 @@ def dask_options(function):
         help=f"Address of an existing Dask scheduler (tcp://host:8786; also ${SCHEDULER_ENV}). Default: a local cluster.",
     )(function)
     function = click.option(
-        "--dask-workers", "workers", type=click.IntRange(min=1), default=allowed_cores,
+        "--dask-workers",
+        "workers",
+        type=click.IntRange(min=1),
+        default=allowed_cores,
         show_default="one per core this process may use",
         help="Dask worker processes of the local cluster (one thread each).",
     )(function)
@@ -76,9 +79,13 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
     # worker logs off: a failed task reaches the client as one line (`deeplo.ingest.blocks`), not as a task dump
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _ctrl_c_deferred() as interrupted:
         stop_point("cluster")
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=_dashboard_address() if bokeh else ANY_PORT,
-                               silence_logs=logging.CRITICAL)
+        cluster = LocalCluster(
+            n_workers=workers,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=_dashboard_address() if bokeh else ANY_PORT,
+            silence_logs=logging.CRITICAL,
+        )
     if interrupted:
         cluster.close()
         raise KeyboardInterrupt
@@ -95,8 +102,9 @@ def _scheduler_client(address: str) -> Client:
         return Client(address, timeout=SCHEDULER_TIMEOUT)
     except (OSError, TimeoutError, ValueError) as error:
         reason = str(error).splitlines()[0] if str(error) else type(error).__name__
-        raise click.ClickException(f"--scheduler {address}: no Dask scheduler answers there within {SCHEDULER_TIMEOUT:g} s "
-                                   f"({reason[:120]})") from None
+        raise click.ClickException(
+            f"--scheduler {address}: no Dask scheduler answers there within {SCHEDULER_TIMEOUT:g} s ({reason[:120]})"
+        ) from None
 
 
 @contextlib.contextmanager

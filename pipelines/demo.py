@@ -77,7 +77,12 @@ class Demo:
     def __init__(self, ctx: click.Context, out: Path, size: str) -> None:
         self.ctx, self.out, self.size_name, self.size = ctx, out, size, SIZES[size]
         self.sample, self.kitti, self.oxford = out / "sample", str(out / "kitti.zarr"), str(out / "oxford.zarr")
-        self.runs, self.predictions, self.evaluations, self.figures = out / "runs", out / "predictions", out / "evaluation", out / "figures"
+        self.runs, self.predictions, self.evaluations, self.figures = (
+            out / "runs",
+            out / "predictions",
+            out / "evaluation",
+            out / "figures",
+        )
         self.timings: dict[str, float] = {}
         self.speeds: dict[str, dict[str, float | None]] = {"kitti": {}, "oxford": {}}
         self.methods: dict[str, dict[str, Path]] = {"kitti": {}, "oxford": {}}
@@ -88,10 +93,19 @@ class Demo:
         self._step("make sample data", self.make_sample)
         self._step("ingest KITTI", self.ingest_kitti)
         self._step("build Oxford submaps", self.build_oxford_submaps)
-        self._step("train supervised and unsupervised (KITTI)", lambda: self.train(
-            {f"kitti-{mode}": self.config(f"kitti-{mode}", mode, kitti_train, self.size.steps) for mode in ("sup", "uns")}
-            | {f"{dataset}-untrained": self.config(f"{dataset}-untrained", "sup", groups, 0)
-               for dataset, groups in (("kitti", kitti_train), ("oxford", oxford_train))}))
+        self._step(
+            "train supervised and unsupervised (KITTI)",
+            lambda: self.train(
+                {
+                    f"kitti-{mode}": self.config(f"kitti-{mode}", mode, kitti_train, self.size.steps)
+                    for mode in ("sup", "uns")
+                }
+                | {
+                    f"{dataset}-untrained": self.config(f"{dataset}-untrained", "sup", groups, 0)
+                    for dataset, groups in (("kitti", kitti_train), ("oxford", oxford_train))
+                }
+            ),
+        )
         self._step("fine-tune on Oxford (DeepLO-S, DeepLO-U)", lambda: self.finetune(oxford_train))
         self._step("infer", self.infer)
         self._step("evaluate", self.evaluate)
@@ -101,34 +115,66 @@ class Demo:
     # --- steps ---------------------------------------------------------------------------------
 
     def make_sample(self) -> None:
-        make_sample(self.sample, self.size.train_frames, self.size.held_out_frames, self.size.robotcar_length_m,
-                    self.size.robotcar_length_m, seed=0, notice=click.echo)
+        make_sample(
+            self.sample,
+            self.size.train_frames,
+            self.size.held_out_frames,
+            self.size.robotcar_length_m,
+            self.size.robotcar_length_m,
+            seed=0,
+            notice=click.echo,
+        )
 
     def ingest_kitti(self) -> None:
         from deeplo.catalog import layout
 
         section = options.catalog(self.ctx)["kitti"]
-        ingest_kitti(self.sample / "kitti", [TRAIN_SEQUENCE, HELD_OUT_SEQUENCE], self.kitti, layout(section), section["sensor"],
-                     workers=2)
+        ingest_kitti(
+            self.sample / "kitti",
+            [TRAIN_SEQUENCE, HELD_OUT_SEQUENCE],
+            self.kitti,
+            layout(section),
+            section["sensor"],
+            workers=2,
+        )
 
     def build_oxford_submaps(self) -> None:
-        build_submaps(options.catalog(self.ctx)["oxford"], self.sample / "robotcar", [ROBOTCAR_TRAVERSAL, HELD_OUT_TRAVERSAL],
-                      self.oxford, workers=2)
+        build_submaps(
+            options.catalog(self.ctx)["oxford"],
+            self.sample / "robotcar",
+            [ROBOTCAR_TRAVERSAL, HELD_OUT_TRAVERSAL],
+            self.oxford,
+            workers=2,
+        )
 
     def config(self, name: str, mode: str, groups: list[tuple[str, str]], steps: int, **options) -> TrainConfig:
         """`pipe train --recipe quick`'s settings for ``steps`` optimiser steps, without validation."""
-        recipe = config_values({**recipe_values(self.ctx, RECIPE, mode, "init_from" in options), "width": self.size.width})
-        return TrainConfig(train=groups, out=str(self.runs / name), mode=mode, recipe=RECIPE, epochs=10_000,
-                           max_steps=steps, batch_size=self.size.batch_size, workers=0, log_every=max(1, steps // 20),
-                           **recipe, **options)
+        recipe = config_values(
+            {**recipe_values(self.ctx, RECIPE, mode, "init_from" in options), "width": self.size.width}
+        )
+        return TrainConfig(
+            train=groups,
+            out=str(self.runs / name),
+            mode=mode,
+            recipe=RECIPE,
+            epochs=10_000,
+            max_steps=steps,
+            batch_size=self.size.batch_size,
+            workers=0,
+            log_every=max(1, steps // 20),
+            **recipe,
+            **options,
+        )
 
     def train(self, runs: dict[str, TrainConfig]) -> None:
         """The runs side by side, each in its own process on one thread (on 2 cores two such runs took 1.3x less
         time than one after the other on two threads each); one progress bar over the steps they have logged."""
         from tqdm import tqdm
 
-        with side_by_side(len(runs)) as pool, \
-                tqdm(total=sum(config.max_steps for config in runs.values()), unit="step", desc=" + ".join(runs)) as bar:
+        with (
+            side_by_side(len(runs)) as pool,
+            tqdm(total=sum(config.max_steps for config in runs.values()), unit="step", desc=" + ".join(runs)) as bar,
+        ):
             futures = {name: pool.submit(train_alone, config) for name, config in runs.items()}
             while not all(future.done() for future in futures.values()):
                 time.sleep(1.0)
@@ -138,30 +184,54 @@ class Demo:
 
     def finetune(self, groups: list[tuple[str, str]]) -> None:
         """The KITTI models on the training traversal: DeepLO-S on its INS poses, DeepLO-U without them."""
-        self.train({name: self.config(name, mode, groups, self.size.finetune_steps,
-                                      init_from=str(self.runs / f"kitti-{mode}" / "last.pt"))  # stated: KITTI's projection -> the submaps'
-                    for name, mode in (("oxford-sup", "sup"), ("oxford-uns", "uns"))})
+        self.train(
+            {
+                name: self.config(
+                    name, mode, groups, self.size.finetune_steps, init_from=str(self.runs / f"kitti-{mode}" / "last.pt")
+                )  # stated: KITTI's projection -> the submaps'
+                for name, mode in (("oxford-sup", "sup"), ("oxford-uns", "uns"))
+            }
+        )
 
     def infer(self) -> None:
         from deeplo.baselines import kiss_icp_available
         from deeplo.infer import infer_groups
 
-        controls = {ALIGNMENT: {"baseline": "alignment"}} | {method: {"baseline": baseline} for method, baseline in BASELINES.items()}
-        kitti = {"DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
-                 "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"},
-                 UNTRAINED: {"checkpoint": self.runs / "kitti-untrained" / "last.pt"}, **controls}
-        starts = {"DeepLO-S": {"checkpoint": self.runs / "oxford-sup" / "last.pt"},
-                  "DeepLO-U": {"checkpoint": self.runs / "oxford-uns" / "last.pt"},
-                  UNTRAINED: {"checkpoint": self.runs / "oxford-untrained" / "last.pt"}, **controls}
-        oxford = {"StereoVO": {"baseline": "stereo-vo"}, **starts,
-                  **{method + REFINED: source | {"refine": REFINE} for method, source in starts.items() if method != "Identity"}}
+        controls = {ALIGNMENT: {"baseline": "alignment"}} | {
+            method: {"baseline": baseline} for method, baseline in BASELINES.items()
+        }
+        kitti = {
+            "DeepLO (sup)": {"checkpoint": self.runs / "kitti-sup" / "last.pt"},
+            "DeepLO (uns)": {"checkpoint": self.runs / "kitti-uns" / "last.pt"},
+            UNTRAINED: {"checkpoint": self.runs / "kitti-untrained" / "last.pt"},
+            **controls,
+        }
+        starts = {
+            "DeepLO-S": {"checkpoint": self.runs / "oxford-sup" / "last.pt"},
+            "DeepLO-U": {"checkpoint": self.runs / "oxford-uns" / "last.pt"},
+            UNTRAINED: {"checkpoint": self.runs / "oxford-untrained" / "last.pt"},
+            **controls,
+        }
+        oxford = {
+            "StereoVO": {"baseline": "stereo-vo"},
+            **starts,
+            **{
+                method + REFINED: source | {"refine": REFINE}
+                for method, source in starts.items()
+                if method != "Identity"
+            },
+        }
         if kiss_icp_available():
             kitti["KISS-ICP"] = {"baseline": "kiss-icp"}
-        for dataset, data, group, runs in (("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti),
-                                           ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford)):
+        for dataset, data, group, runs in (
+            ("kitti", self.kitti, HELD_OUT_SEQUENCE, kitti),
+            ("oxford", self.oxford, HELD_OUT_TRAVERSAL, oxford),
+        ):
             for method, source in runs.items():
                 folder = self.predictions / dataset / slug(method)
-                speeds = infer_groups(data, [group], folder, batch_size=self.size.batch_size, notice=click.echo, **source)
+                speeds = infer_groups(
+                    data, [group], folder, batch_size=self.size.batch_size, notice=click.echo, **source
+                )
                 self.methods[dataset][method] = folder
                 self.speeds[dataset][method] = speeds[group]
 
@@ -169,9 +239,12 @@ class Demo:
         from deeplo.evaluate.methods import evaluate_methods
         from deeplo.evaluate.traversals import evaluate_traversals
 
-        evaluate_methods(self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3")
-        evaluate_traversals(self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford",
-                            alignment="se3")
+        evaluate_methods(
+            self.methods["kitti"], self.kitti, [HELD_OUT_SEQUENCE], self.evaluations / "kitti", alignment="se3"
+        )
+        evaluate_traversals(
+            self.methods["oxford"], self.oxford, [HELD_OUT_TRAVERSAL], self.evaluations / "oxford", alignment="se3"
+        )
 
     def make_figures(self) -> None:
         from deeplo.paper_figures import landscape_figure, maps_figure, point_map_figure
@@ -179,10 +252,16 @@ class Demo:
         middle = self.size.held_out_frames // 2
         click.echo(f"show: {maps_figure(self.kitti, HELD_OUT_SEQUENCE, middle, self.figures / 'kitti_maps.png')}")
         click.echo(f"show: {maps_figure(self.oxford, ROBOTCAR_TRAVERSAL, 0, self.figures / 'oxford_submap.png')}")
-        summary, stem = landscape_figure(self.kitti, HELD_OUT_SEQUENCE, middle, self.figures, self.runs / "kitti-sup" / "last.pt",
-                                         extent=figures.per_axis(self.size.landscape_range, DEFAULT_RANGE, "--range"),
-                                         step=figures.per_axis(self.size.landscape_step, DEFAULT_STEP, "--step"),
-                                         slice_points=self.size.slice_points)
+        summary, stem = landscape_figure(
+            self.kitti,
+            HELD_OUT_SEQUENCE,
+            middle,
+            self.figures,
+            self.runs / "kitti-sup" / "last.pt",
+            extent=figures.per_axis(self.size.landscape_range, DEFAULT_RANGE, "--range"),
+            step=figures.per_axis(self.size.landscape_step, DEFAULT_STEP, "--step"),
+            slice_points=self.size.slice_points,
+        )
         figures.say_landscape(summary, stem)
         prediction = self.methods["kitti"]["DeepLO (sup)"] / f"{HELD_OUT_SEQUENCE}.txt"
         figures.say_point_map(point_map_figure(prediction, self.kitti, HELD_OUT_SEQUENCE, self.figures))
@@ -194,6 +273,7 @@ class Demo:
         started = time.perf_counter()
         function()
         self.timings[name] = time.perf_counter() - started
+
 
 LOG = "train.log"
 
@@ -221,9 +301,20 @@ def _logged_step(run: Path) -> int:
 
 
 @click.command("demo", context_settings=options.STAGE_SETTINGS)
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("demo"), show_default=True, help="Output folder.")
-@click.option("--size", type=click.Choice(list(SIZES)), default="default", show_default=True,
-              help="default: about 6 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a smoke test of about a minute.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    default=Path("demo"),
+    show_default=True,
+    help="Output folder.",
+)
+@click.option(
+    "--size",
+    type=click.Choice(list(SIZES)),
+    default="default",
+    show_default=True,
+    help="default: about 6 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a smoke test of about a minute.",
+)
 @click.option("--small", is_flag=True, help="Same as --size small.")
 @threads_option
 @click.pass_context

@@ -27,7 +27,9 @@ def per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[f
     if len(values) == 2:
         values = [values[0]] * 3 + [values[1]] * 3
     if len(values) != 6 or min(values) <= 0:
-        raise click.BadParameter(f"give 6 positive values ({','.join(AXES)}) or 2 (translation m, rotation deg)", param_hint=name)
+        raise click.BadParameter(
+            f"give 6 positive values ({','.join(AXES)}) or 2 (translation m, rotation deg)", param_hint=name
+        )
     return tuple(values)
 
 
@@ -35,30 +37,67 @@ def parse_slices(text: str) -> list[tuple[str, str]]:
     """``dx:dy,dpitch:dyaw`` -> up to two pairs of axes."""
     pairs = [tuple(part.split(":")) for part in text.split(",") if part]
     if any(len(pair) != 2 or not set(pair) <= set(AXES) or pair[0] == pair[1] for pair in pairs) or len(pairs) > 2:
-        raise click.BadParameter(f"up to two slices like dx:dy,dpitch:dyaw (axes {', '.join(AXES)})", param_hint="--slices")
+        raise click.BadParameter(
+            f"up to two slices like dx:dy,dpitch:dyaw (axes {', '.join(AXES)})", param_hint="--slices"
+        )
     return pairs
 
 
 @click.command("loss-landscape", context_settings=options.STAGE_SETTINGS)
 @options.data_options(single=True)
 @click.option("--pair", type=click.IntRange(min=0), required=True, help="Store row t of the pair (t, t+1).")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, exists=True, path_type=Path),
-              help="Trained model: marks its prediction; needed for --around pred.")
-@click.option("--around", type=click.Choice(["gt", "identity", "pred"]), default="gt", show_default=True,
-              help="Centre pose of the perturbations.")
-@click.option("--range", "extent", help=f"Sweep half-width per axis: 6 values ({','.join(AXES)}; m, deg) or 2 (m, deg). "
-              f"Default: {','.join(map(str, DEFAULT_RANGE))}.")
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False, exists=True, path_type=Path),
+    help="Trained model: marks its prediction; needed for --around pred.",
+)
+@click.option(
+    "--around",
+    type=click.Choice(["gt", "identity", "pred"]),
+    default="gt",
+    show_default=True,
+    help="Centre pose of the perturbations.",
+)
+@click.option(
+    "--range",
+    "extent",
+    help=f"Sweep half-width per axis: 6 values ({','.join(AXES)}; m, deg) or 2 (m, deg). "
+    f"Default: {','.join(map(str, DEFAULT_RANGE))}.",
+)
 @click.option("--step", help=f"Sweep step per axis, the same way. Default: {','.join(map(str, DEFAULT_STEP))}.")
-@click.option("--slices", default=",".join(":".join(p) for p in DEFAULT_SLICES), show_default=True,
-              help="2-D slices over axis pairs ('' for none).")
-@click.option("--slice-points", type=click.IntRange(min=3), default=41, show_default=True, help="Points per axis of each slice.")
-@click.option("--max-distance", type=click.FloatRange(min=0, min_open=True), default=1.0, show_default=True,
-              help="ICP association gate (m).")
+@click.option(
+    "--slices",
+    default=",".join(":".join(p) for p in DEFAULT_SLICES),
+    show_default=True,
+    help="2-D slices over axis pairs ('' for none).",
+)
+@click.option(
+    "--slice-points", type=click.IntRange(min=3), default=41, show_default=True, help="Points per axis of each slice."
+)
+@click.option(
+    "--max-distance",
+    type=click.FloatRange(min=0, min_open=True),
+    default=1.0,
+    show_default=True,
+    help="ICP association gate (m).",
+)
 @options.device_option("the model")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @errors.one_line_errors
-def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoint: Path | None, around: str, extent: str | None,
-                           step: str | None, slices: str, slice_points: int, max_distance: float, device: str, out: Path) -> None:
+def loss_landscape_command(
+    data: str,
+    sequences: str | None,
+    pair: int,
+    checkpoint: Path | None,
+    around: str,
+    extent: str | None,
+    step: str | None,
+    slices: str,
+    slice_points: int,
+    max_distance: float,
+    device: str,
+    out: Path,
+) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
     from deeplo.paper_figures import landscape_figure
 
@@ -66,9 +105,20 @@ def loss_landscape_command(data: str, sequences: str | None, pair: int, checkpoi
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
     data, (group,) = options.data_groups(data, sequences, single=True)
     with figure_arguments():
-        summary, stem = landscape_figure(data, group, pair, out, checkpoint, around, per_axis(extent, DEFAULT_RANGE, "--range"),
-                                         per_axis(step, DEFAULT_STEP, "--step"), parse_slices(slices), slice_points,
-                                         max_distance, device)
+        summary, stem = landscape_figure(
+            data,
+            group,
+            pair,
+            out,
+            checkpoint,
+            around,
+            per_axis(extent, DEFAULT_RANGE, "--range"),
+            per_axis(step, DEFAULT_STEP, "--step"),
+            parse_slices(slices),
+            slice_points,
+            max_distance,
+            device,
+        )
     say_landscape(summary, stem)
 
 
@@ -87,17 +137,29 @@ def show_command(data: str, sequences: str | None, frame: int, out: Path) -> Non
 
 
 @click.command("map", context_settings=options.STAGE_SETTINGS)
-@click.option("--pred", type=click.Path(exists=True, path_type=Path), required=True,
-              help="Trajectory, KITTI format: DIR/<seq>.txt as infer writes it, or DIR (its <seq>.txt).")
+@click.option(
+    "--pred",
+    type=click.Path(exists=True, path_type=Path),
+    required=True,
+    help="Trajectory, KITTI format: DIR/<seq>.txt as infer writes it, or DIR (its <seq>.txt).",
+)
 @options.data_options(single=True)
 @click.option("--every", type=click.IntRange(min=1), help="Use every k-th scan. Default: at most 200 scans.")
-@click.option("--voxel", type=click.FloatRange(min=0, min_open=True), default=0.2, show_default=True,
-              help="Voxel size (m) of the subsampling.")
-@click.option("--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most.")
+@click.option(
+    "--voxel",
+    type=click.FloatRange(min=0, min_open=True),
+    default=0.2,
+    show_default=True,
+    help="Voxel size (m) of the subsampling.",
+)
+@click.option(
+    "--max-points", type=click.IntRange(min=1), default=200_000, show_default=True, help="Points in the PLY at most."
+)
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, help="Output folder.")
 @errors.one_line_errors
-def map_command(pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int,
-                out: Path) -> None:
+def map_command(
+    pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int, out: Path
+) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
     from deeplo.paper_figures import point_map_figure
 
@@ -108,7 +170,9 @@ def map_command(pred: Path, data: str, sequences: str | None, every: int | None,
 def say_landscape(summary: dict, stem: Path) -> None:
     """The line of a loss landscape written (`deeplo.paper_figures.landscape_figure`)."""
     minimum = ", ".join(f"{axis} {value:+.3g}" for axis, value in summary["minimum"].items())
-    click.echo(f"loss-landscape: {summary['evaluations']} poses; minimum per axis (m, deg): {minimum}; {stem}.png/.csv/.json")
+    click.echo(
+        f"loss-landscape: {summary['evaluations']} poses; minimum per axis (m, deg): {minimum}; {stem}.png/.csv/.json"
+    )
 
 
 def say_point_map(files: PointMapFiles) -> None:

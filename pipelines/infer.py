@@ -15,34 +15,75 @@ from pipelines.threads import threads_option
 @aliases.old_spelling("--raw-root", "--root")
 @aliases.old_spelling("--workers", "--loader-workers")
 @click.command("infer", context_settings=options.STAGE_SETTINGS)
-@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
-              help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
-                   "shipped with the package.")
-@click.option("--baseline", type=click.Choice(BASELINES),
-              help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
-                   "alignment: the motion the quick recipe's alignment reads from the maps, no network).")
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False, path_type=Path),
+    callback=options.checkpoint_option,
+    help="Trained model (RUN_DIR/last.pt, or best.pt of a run with validation groups); 'default': the checkpoint "
+    "shipped with the package.",
+)
+@click.option(
+    "--baseline",
+    type=click.Choice(BASELINES),
+    help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
+    "alignment: the motion the quick recipe's alignment reads from the maps, no network).",
+)
 @options.data_options
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, callback=options.outside_stores,
-              help="Output folder (never inside a store).")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    callback=options.outside_stores,
+    help="Output folder (never inside a store).",
+)
 @click.option("--batch-size", type=click.IntRange(min=1), default=8, show_default=True, help="Pairs per forward pass.")
 @options.device_option("the network")
-@click.option("--loader-workers", "workers", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Threads reading the pairs ahead of the network (0: each batch is read when it is needed; on two "
-                   "cores a reading thread slows torch's own).")
+@click.option(
+    "--loader-workers",
+    "workers",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Threads reading the pairs ahead of the network (0: each batch is read when it is needed; on two "
+    "cores a reading thread slows torch's own).",
+)
 @options.mirror_average_option
-@click.option("--allow-other-maps", is_flag=True,
-              help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).")
-@click.option("--root", "raw_root", type=click.Path(file_okay=False, exists=True, path_type=Path),
-              help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
-                   "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).")
-@click.option("--refine", type=click.IntRange(min=0), default=0, show_default=True,
-              help="Test-time refinement: at most this many Gauss-Newton iterations per pair on its own maps, starting "
-                   "from the network's (or the baseline's) motion (0: none).")
+@click.option(
+    "--allow-other-maps",
+    is_flag=True,
+    help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).",
+)
+@click.option(
+    "--root",
+    "raw_root",
+    type=click.Path(file_okay=False, exists=True, path_type=Path),
+    help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
+    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).",
+)
+@click.option(
+    "--refine",
+    type=click.IntRange(min=0),
+    default=0,
+    show_default=True,
+    help="Test-time refinement: at most this many Gauss-Newton iterations per pair on its own maps, starting "
+    "from the network's (or the baseline's) motion (0: none).",
+)
 @options.storage_options
 @threads_option
-def command(checkpoint: Path | None, baseline: str | None, data: str, sequences: str | None, out: Path, batch_size: int,
-            device: str, workers: int, mirror_average: bool | None, allow_other_maps: bool, raw_root: Path | None,
-            refine: int) -> None:
+def command(
+    checkpoint: Path | None,
+    baseline: str | None,
+    data: str,
+    sequences: str | None,
+    out: Path,
+    batch_size: int,
+    device: str,
+    workers: int,
+    mirror_average: bool | None,
+    allow_other_maps: bool,
+    raw_root: Path | None,
+    refine: int,
+) -> None:
     """Predict each consecutive pair's motion, chain them (first frame = identity), write DIR/<seq>.txt/.frames.txt/.tum/.npy.
 
     <seq>.txt is KITTI format, 12 numbers a line (evo and the devkit read it as it is); <seq>.frames.txt
@@ -56,7 +97,20 @@ def command(checkpoint: Path | None, baseline: str | None, data: str, sequences:
 
     url, groups = options.data_groups(data, sequences)
     try:
-        infer_groups(url, groups, out, checkpoint, baseline, batch_size, device, workers, allow_other_maps, raw_root,
-                     mirror_average, refine, notice=click.echo)
+        infer_groups(
+            url,
+            groups,
+            out,
+            checkpoint,
+            baseline,
+            batch_size,
+            device,
+            workers,
+            allow_other_maps,
+            raw_root,
+            mirror_average,
+            refine,
+            notice=click.echo,
+        )
     except (KeyError, ValueError, RuntimeError, OSError) as error:
         raise click.ClickException(one_line(error)) from None

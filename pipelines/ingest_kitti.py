@@ -18,30 +18,56 @@ if TYPE_CHECKING:
 
 
 @click.command("ingest-kitti", context_settings=options.STAGE_SETTINGS)
-@click.option("--root", type=click.Path(path_type=Path), help="KITTI `dataset` folder (sequences/, poses/). Default: catalog kitti.raw_root.")
+@click.option(
+    "--root",
+    type=click.Path(path_type=Path),
+    help="KITTI `dataset` folder (sequences/, poses/). Default: catalog kitti.raw_root.",
+)
 @click.option("--sequences", help="Sequences, e.g. 00,02-04. Default: catalog kitti.sequences.")
 @click.option("--out", help="Store path or fsspec URL. Default: catalog kitti.store.url.")
-@click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
+@click.option(
+    "--codec",
+    type=click.Choice(["quantized", "lossless"]),
+    help="Map encoding. Default: catalog kitti.store.codec.name.",
+)
 @cluster.dask_options
 @options.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
-def command(ctx: click.Context, root: Path | None, sequences: str | None, out: str | None, codec: str | None,
-            workers: int, scheduler: str | None, overwrite: bool) -> None:
+def command(
+    ctx: click.Context,
+    root: Path | None,
+    sequences: str | None,
+    out: str | None,
+    codec: str | None,
+    workers: int,
+    scheduler: str | None,
+    overwrite: bool,
+) -> None:
     """Project KITTI scans to vertex/normal maps and write them to STORE/<sequence>."""
     from deeplo.catalog import layout as catalog_layout
 
     section = options.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
-    names = section["sequences"] if sequences is None else options.parse_sequences(sequences, options.kitti_sequences(root))
+    names = (
+        section["sequences"] if sequences is None else options.parse_sequences(sequences, options.kitti_sequences(root))
+    )
     layout = catalog_layout(section)
     if codec:
         layout = replace(layout, codec=replace(layout.codec, name=codec))
     ingest_kitti(root, names, out or section["store"]["url"], layout, section["sensor"], workers, scheduler, overwrite)
 
 
-def ingest_kitti(root: Path, names: list[str], url: str, layout: GroupLayout, sensor: str, workers: int,
-                 scheduler: str | None = None, overwrite: bool = False) -> None:
+def ingest_kitti(
+    root: Path,
+    names: list[str],
+    url: str,
+    layout: GroupLayout,
+    sensor: str,
+    workers: int,
+    scheduler: str | None = None,
+    overwrite: bool = False,
+) -> None:
     """KITTI sequences ``names`` of the ``dataset`` folder ``root`` into the store ``url``, every input checked first."""
     from deeplo.formats import kitti
     from deeplo.ingest.kitti import kitti_block, kitti_groups
@@ -55,8 +81,16 @@ def ingest_kitti(root: Path, names: list[str], url: str, layout: GroupLayout, se
     ingest_scans("ingest-kitti", url, layout, groups, kitti_block, workers, scheduler, overwrite)
 
 
-def ingest_scans(stage: str, url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]],
-                 workers: int, scheduler: str | None, overwrite: bool) -> None:
+def ingest_scans(
+    stage: str,
+    url: str,
+    layout: GroupLayout,
+    groups: list[IngestGroup],
+    block: Callable[..., dict[str, int]],
+    workers: int,
+    scheduler: str | None,
+    overwrite: bool,
+) -> None:
     """`run_ingest` of scan groups, saying what it does and, per group, what it did."""
     from deeplo.ingest import frames_done
 
@@ -64,23 +98,45 @@ def ingest_scans(stage: str, url: str, layout: GroupLayout, groups: list[IngestG
 
     def announce(to_do: int) -> None:
         click.echo(f"{stage}: {total} scans in {len(groups)} sequence(s), {to_do} to do, into {url}")
-        errors.on_interrupt(lambda: f"{frames_done(url, groups)} of {total} frames are written and kept (marked done); "
-                                    "rerun the same command to resume")
+        errors.on_interrupt(
+            lambda: (
+                f"{frames_done(url, groups)} of {total} frames are written and kept (marked done); "
+                "rerun the same command to resume"
+            )
+        )
 
     runs = run_ingest(url, layout, groups, block, workers, scheduler, overwrite, announce)
     for group in groups:
         click.echo(_summary(url, group, runs.get(group.name), layout))
 
 
-def run_ingest(url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]], workers: int,
-               scheduler: str | None, overwrite: bool, announce: Callable[[int], None], unit: str = "scans") -> dict[str, GroupRun]:
+def run_ingest(
+    url: str,
+    layout: GroupLayout,
+    groups: list[IngestGroup],
+    block: Callable[..., dict[str, int]],
+    workers: int,
+    scheduler: str | None,
+    overwrite: bool,
+    announce: Callable[[int], None],
+    unit: str = "scans",
+) -> dict[str, GroupRun]:
     """`deeplo.ingest.ingest` on a Dask cluster of ``workers`` (or ``scheduler``'s); its refusals as one line."""
     from deeplo import lock
     from deeplo.ingest import IngestError, ingest
 
     try:
-        return ingest(url, layout, groups, block, lambda: cluster.dask_client(workers, scheduler), overwrite,
-                      notice=click.echo, announce=announce, unit=unit)
+        return ingest(
+            url,
+            layout,
+            groups,
+            block,
+            lambda: cluster.dask_client(workers, scheduler),
+            overwrite,
+            notice=click.echo,
+            announce=announce,
+            unit=unit,
+        )
     except (IngestError, lock.Locked) as error:
         raise click.ClickException(str(error)) from None
 
@@ -91,9 +147,14 @@ def _summary(url: str, planned: IngestGroup, run: GroupRun | None, layout: Group
 
     group = store.open_store(url, consolidated=False)[planned.name]
     sparse = store.sparse_frames(group)
-    listed = ", ".join(f"{index:06d}" for index in group["source_index"][:][sparse[:5]]) + (", ..." if len(sparse) > 5 else "")
-    empty = f"{len(sparse)} empty or near-empty frames (under {store.SPARSE_SHARE:.0%} of pixels filled: {listed})" if len(sparse) \
+    listed = ", ".join(f"{index:06d}" for index in group["source_index"][:][sparse[:5]]) + (
+        ", ..." if len(sparse) > 5 else ""
+    )
+    empty = (
+        f"{len(sparse)} empty or near-empty frames (under {store.SPARSE_SHARE:.0%} of pixels filled: {listed})"
+        if len(sparse)
         else "no empty frames"
+    )
     n = len(planned.frames)
     if run is None:
         return f"{planned.name}: {n} frames already done, nothing rewritten; {empty}"

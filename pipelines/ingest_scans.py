@@ -15,19 +15,39 @@ from pipelines import cluster, options
 
 
 @click.command("ingest-scans", context_settings=options.STAGE_SETTINGS)
-@click.option("--dataloader", required=True, help="KISS-ICP dataloader: kitti, kitti_raw, mulran, nclt, ncd, nuscenes, "
-                                                  "ouster, rosbag, mcap, generic, ... (needs the kiss extra).")
+@click.option(
+    "--dataloader",
+    required=True,
+    help="KISS-ICP dataloader: kitti, kitti_raw, mulran, nclt, ncd, nuscenes, "
+    "ouster, rosbag, mcap, generic, ... (needs the kiss extra).",
+)
 @click.option("--root", type=click.Path(exists=True, path_type=Path), required=True, help="What the dataloader reads.")
-@click.option("--sequences", help="Sequences of a multi-sequence dataset (kitti, kitti_raw, nuscenes, helipr), e.g. 00,01.")
+@click.option(
+    "--sequences", help="Sequences of a multi-sequence dataset (kitti, kitti_raw, nuscenes, helipr), e.g. 00,01."
+)
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording.")
 @click.option("--out", required=True, help="Store path or fsspec URL.")
-@click.option("--codec", type=click.Choice(["quantized", "lossless"]), help="Map encoding. Default: catalog kitti.store.codec.name.")
+@click.option(
+    "--codec",
+    type=click.Choice(["quantized", "lossless"]),
+    help="Map encoding. Default: catalog kitti.store.codec.name.",
+)
 @cluster.dask_options
 @options.storage_options
 @click.option("--overwrite", is_flag=True, help="Rebuild groups that exist, even when complete.")
 @click.pass_context
-def command(ctx: click.Context, dataloader: str, root: Path, sequences: str | None, topic: str | None, out: str,
-            codec: str | None, workers: int, scheduler: str | None, overwrite: bool) -> None:
+def command(
+    ctx: click.Context,
+    dataloader: str,
+    root: Path,
+    sequences: str | None,
+    topic: str | None,
+    out: str,
+    codec: str | None,
+    workers: int,
+    scheduler: str | None,
+    overwrite: bool,
+) -> None:
     """Project the scans of a recording to vertex/normal maps (the catalog's kitti parameters) into STORE/<sequence>."""
     from deeplo.catalog import layout as catalog_layout
     from deeplo.formats.scans import ScanReadError

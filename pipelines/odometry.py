@@ -48,7 +48,9 @@ def run(sequence: ScanSequence, odometry: Odometry) -> tuple[np.ndarray, float, 
                 upcoming = ahead.submit(prepared, k + 1)
             odometry.register(scan, float(sequence.timestamps[k]))
             bar.update()
-            bar.set_postfix_str(f"{bar.n / (time.perf_counter() - started):.1f} Hz", refresh=False)  # all steps, read included
+            bar.set_postfix_str(
+                f"{bar.n / (time.perf_counter() - started):.1f} Hz", refresh=False
+            )  # all steps, read included
     return odometry.poses, time.perf_counter() - started, reading[0]
 
 
@@ -61,6 +63,7 @@ def stage_line(odometry: Odometry, reading: float, scans: int) -> str:
 
 def counted(groups: dict[str, list[int]], frames: np.ndarray, shown: int = 10) -> str:
     """Each group's count and frame numbers (the first ``shown``), e.g. ``1 repeated (frame 3); 0 still``."""
+
     def kind(name: str, indices: list[int]) -> str:
         listed = ", ".join(str(frames[k]) for k in indices[:shown]) + (", ..." if len(indices) > shown else "")
         return f"{len(indices)} {name}" + (f" (frame{'s' * (len(indices) > 1)} {listed})" if indices else "")
@@ -98,8 +101,10 @@ def write_flags(path: Path, odometry: Odometry, frames: np.ndarray) -> None:
             start = "first" if index == 0 else "predicted" if index in anomalous else "unrefined"
             lines.append(f"{frame},{start},,,,,,")
         else:
-            lines.append(f"{frame},{check.start},{check.retried:d},{check.weak:d},{check.residual_high:d},"
-                         f"{check.residual:.5f},{check.inliers:.4f},{check.constraint:.4f}")
+            lines.append(
+                f"{frame},{check.start},{check.retried:d},{check.weak:d},{check.residual_high:d},"
+                f"{check.residual:.5f},{check.inliers:.4f},{check.constraint:.4f}"
+            )
     atomic.write_text(path, "\n".join(lines) + "\n")
 
 
@@ -125,8 +130,9 @@ def write_outputs(out: Path, sequence: ScanSequence, odometry: Odometry) -> dict
     return paths
 
 
-def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, topic: str | None,
-                   kitti_correction: bool = False) -> list[ScanSequence]:
+def open_sequences(
+    root: Path, names: list[str] | None, dataloader: str | None, topic: str | None, kitti_correction: bool = False
+) -> list[ScanSequence]:
     """The sequences to run, all validated before any scan is registered."""
     from deeplo.formats.scans import kitti_sequence
 
@@ -140,45 +146,98 @@ def open_sequences(root: Path, names: list[str] | None, dataloader: str | None, 
 
 
 @click.command("odometry", context_settings=options.STAGE_SETTINGS)
-@click.option("--root", type=click.Path(path_type=Path),
-              help="KITTI `dataset` folder (as for ingest-kitti), or what --dataloader reads. Default: catalog kitti.raw_root.")
-@click.option("--sequences", help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "
-                                  "with --dataloader only for multi-sequence datasets.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True, callback=options.outside_stores,
-              help="Output folder (never inside a store).")
-@click.option("--checkpoint", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
-              help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
-                   "package (trained on generated drives only). Default: none (the previous motion does).")
-@click.option("--refine", type=click.IntRange(min=0),
-              help="Gauss-Newton iterations of test-time refinement per scan, at most (0: the network's output as it "
-                   "is). Default: 10.")
-@click.option("--dataloader", help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
-                                   "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).")
+@click.option(
+    "--root",
+    type=click.Path(path_type=Path),
+    help="KITTI `dataset` folder (as for ingest-kitti), or what --dataloader reads. Default: catalog kitti.raw_root.",
+)
+@click.option(
+    "--sequences",
+    help="Sequences, e.g. 00,02-04. KITTI default: catalog kitti.sequences; "
+    "with --dataloader only for multi-sequence datasets.",
+)
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    required=True,
+    callback=options.outside_stores,
+    help="Output folder (never inside a store).",
+)
+@click.option(
+    "--checkpoint",
+    type=click.Path(dir_okay=False, path_type=Path),
+    callback=options.checkpoint_option,
+    help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
+    "package (trained on generated drives only). Default: none (the previous motion does).",
+)
+@click.option(
+    "--refine",
+    type=click.IntRange(min=0),
+    help="Gauss-Newton iterations of test-time refinement per scan, at most (0: the network's output as it "
+    "is). Default: 10.",
+)
+@click.option(
+    "--dataloader",
+    help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
+    "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).",
+)
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording (--dataloader).")
-@click.option("--local-map", type=click.IntRange(min=1),
-              help="Scans in the local map each scan is refined against, rendered from its guessed pose (1: the "
-                   "previous scan alone). Default: 5.")
-@click.option("--start", type=click.Choice(["motion", "alignment"]), default="motion", show_default=True,
-              help="Where each scan's refinement starts: motion: the network's prediction with --checkpoint, else the "
-                   "previous motion; alignment: the turn and step the maps' far points match best at (no network).")
-@click.option("--retry/--no-retry", default=True, show_default=True,
-              help="Refine again from the alignment's start where a registration looks failed (poorly constrained, or "
-                   "its residual 1.5x the recent median) and keep the better: what keeps track through stops, "
-                   "reversals, corners and scans far apart.")
-@click.option("--plane-weight", type=click.FloatRange(min=0),
-              help="Refinement weighs each pair by |n . v|^P, the distance of its plane from the sensor (0: the "
-                   "training loss's unweighted mean). Default: 0.5.")
-@click.option("--kitti-correction/--no-kitti-correction", default=None,
-              help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
-                   "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
-                   "scans as they are, and a network sees the maps it was trained on).")
+@click.option(
+    "--local-map",
+    type=click.IntRange(min=1),
+    help="Scans in the local map each scan is refined against, rendered from its guessed pose (1: the "
+    "previous scan alone). Default: 5.",
+)
+@click.option(
+    "--start",
+    type=click.Choice(["motion", "alignment"]),
+    default="motion",
+    show_default=True,
+    help="Where each scan's refinement starts: motion: the network's prediction with --checkpoint, else the "
+    "previous motion; alignment: the turn and step the maps' far points match best at (no network).",
+)
+@click.option(
+    "--retry/--no-retry",
+    default=True,
+    show_default=True,
+    help="Refine again from the alignment's start where a registration looks failed (poorly constrained, or "
+    "its residual 1.5x the recent median) and keep the better: what keeps track through stops, "
+    "reversals, corners and scans far apart.",
+)
+@click.option(
+    "--plane-weight",
+    type=click.FloatRange(min=0),
+    help="Refinement weighs each pair by |n . v|^P, the distance of its plane from the sensor (0: the "
+    "training loss's unweighted mean). Default: 0.5.",
+)
+@click.option(
+    "--kitti-correction/--no-kitti-correction",
+    default=None,
+    help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
+    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
+    "scans as they are, and a network sees the maps it was trained on).",
+)
 @options.mirror_average_option
 @options.device_option("the network")
 @threads_option
 @click.pass_context
-def command(ctx: click.Context, root: Path | None, sequences: str | None, out: Path, checkpoint: Path | None,
-            refine: int | None, local_map: int | None, dataloader: str | None, topic: str | None, start: str, retry: bool,
-            plane_weight: float | None, kitti_correction: bool | None, mirror_average: bool | None, device: str) -> None:
+def command(
+    ctx: click.Context,
+    root: Path | None,
+    sequences: str | None,
+    out: Path,
+    checkpoint: Path | None,
+    refine: int | None,
+    local_map: int | None,
+    dataloader: str | None,
+    topic: str | None,
+    start: str,
+    retry: bool,
+    plane_weight: float | None,
+    kitti_correction: bool | None,
+    mirror_average: bool | None,
+    device: str,
+) -> None:
     """Register the scans of each sequence one by one and write OUT/<seq>.txt, .tum, .frames.txt and .flags.csv.
 
     KITTI input is written in camera-0 coordinates (calib.txt's Tr), as the devkit and evo
@@ -197,16 +256,18 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
     from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
     from deeplo.refine import RefineParams
 
-
     section = options.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine
     local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
     plane_weight = RefineParams.plane_weight if plane_weight is None else plane_weight
     if checkpoint is None and refine == 0 and start == "motion":
-        raise click.UsageError("--refine 0 needs a --checkpoint or --start alignment (without either, refinement is the "
-                               "estimator)")
+        raise click.UsageError(
+            "--refine 0 needs a --checkpoint or --start alignment (without either, refinement is the estimator)"
+        )
     if dataloader is not None and (root is None or kitti_correction):
-        raise click.UsageError("--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)")
+        raise click.UsageError(
+            "--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)"
+        )
     kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
     if dataloader is None:
         root = root or Path(section["raw_root"])
@@ -215,8 +276,16 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
         names = None if sequences is None else options.parse_names(sequences, "--sequences")
     try:
         opened = open_sequences(root, names, dataloader, topic, kitti_correction)
-        odometry_options = {"checkpoint": checkpoint, "refine": refine, "local_map": local_map, "device": device,
-                            "mirror_average": mirror_average, "plane_weight": plane_weight, "start": start, "retry": retry}
+        odometry_options = {
+            "checkpoint": checkpoint,
+            "refine": refine,
+            "local_map": local_map,
+            "device": device,
+            "mirror_average": mirror_average,
+            "plane_weight": plane_weight,
+            "start": start,
+            "retry": retry,
+        }
         if checkpoint is None:
             maps = layout(section)
             odometry_options.update(projection=maps.projection, normals=maps.normals)
@@ -229,25 +298,44 @@ def command(ctx: click.Context, root: Path | None, sequences: str | None, out: P
             iterations += odometry.iterations
             for flag, indices in odometry.flags.items():
                 flagged[FLAG_NAMES[flag]] += len(indices)
-            click.echo(f"odometry: {sequence.name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
-                       f"-> {paths['txt']} (+ {', '.join(p.name for k, p in paths.items() if k != 'txt')})")
+            click.echo(
+                f"odometry: {sequence.name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
+                f"-> {paths['txt']} (+ {', '.join(p.name for k, p in paths.items() if k != 'txt')})"
+            )
             click.echo(f"odometry: {sequence.name}: {stage_line(odometry, reading, len(poses))}")
             click.echo(f"odometry: {sequence.name}: {anomaly_line(odometry, sequence.frames)}")
             click.echo(f"odometry: {sequence.name}: {flag_line(odometry, sequence.frames, paths['flags.csv'])}")
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     mean = sum(iterations) / max(len(iterations), 1)
-    click.echo(f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz, "
-               f"{mean:.2f} refinement iterations a scan on average, "
-               f"{', '.join(f'{count} {name}' for name, count in flagged.items())} "
-               f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry)})")
+    click.echo(
+        f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz, "
+        f"{mean:.2f} refinement iterations a scan on average, "
+        f"{', '.join(f'{count} {name}' for name, count in flagged.items())} "
+        f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry)})"
+    )
 
 
-def method(network: bool, refine: int, local_map: int, plane_weight: float, corrected: bool, start: str = "motion",
-           retry: bool = True) -> str:
+def method(
+    network: bool,
+    refine: int,
+    local_map: int,
+    plane_weight: float,
+    corrected: bool,
+    start: str = "motion",
+    retry: bool = True,
+) -> str:
     """What the summary line says was run, e.g. ``network + 10 refinement iterations at most per scan (local map of 5,
     plane weight 0.5) + re-tries from the alignment``."""
-    steps = (["network"] if network and start == "motion" else ["alignment"] if start == "alignment" else []) + (
-        [f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight {plane_weight:g})"]
-        if refine else []) + (["re-tries from the alignment"] if retry and refine and start == "motion" else [])
+    steps = (
+        (["network"] if network and start == "motion" else ["alignment"] if start == "alignment" else [])
+        + (
+            [
+                f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight {plane_weight:g})"
+            ]
+            if refine
+            else []
+        )
+        + (["re-tries from the alignment"] if retry and refine and start == "motion" else [])
+    )
     return " + ".join(steps) + ("; KITTI elevation correction" if corrected else "")

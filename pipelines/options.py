@@ -43,15 +43,25 @@ def parse_sequences(text: str, existing: Collection[str] | None = None) -> list[
         if int(last) < int(first):
             raise click.BadParameter(f"range {part!r} runs backwards", param_hint="--sequences")
         if existing is not None and match.group(2):
-            absent = next((f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)
-                           if f"{i:0{len(first)}d}" not in existing), None)  # found within len(existing) + 1 steps
+            absent = next(
+                (
+                    f"{i:0{len(first)}d}"
+                    for i in range(int(first), int(last) + 1)
+                    if f"{i:0{len(first)}d}" not in existing
+                ),
+                None,
+            )  # found within len(existing) + 1 steps
             if absent is not None:
-                raise click.BadParameter(f"{absent} of {part!r} is not there (there are {len(existing)}: "
-                                         f"{', '.join(sorted(existing)[:8])}{', ...' if len(existing) > 8 else ''})",
-                                         param_hint="--sequences")
+                raise click.BadParameter(
+                    f"{absent} of {part!r} is not there (there are {len(existing)}: "
+                    f"{', '.join(sorted(existing)[:8])}{', ...' if len(existing) > 8 else ''})",
+                    param_hint="--sequences",
+                )
         if int(last) - int(first) >= MAX_RANGE:
-            raise click.BadParameter(f"range {part!r} names {int(last) - int(first) + 1} sequences, more than "
-                                     f"{MAX_RANGE}", param_hint="--sequences")
+            raise click.BadParameter(
+                f"range {part!r} names {int(last) - int(first) + 1} sequences, more than {MAX_RANGE}",
+                param_hint="--sequences",
+            )
         names += [f"{i:0{len(first)}d}" for i in range(int(first), int(last) + 1)]
     if not names:
         raise click.BadParameter("no sequence given", param_hint="--sequences")
@@ -61,8 +71,13 @@ def parse_sequences(text: str, existing: Collection[str] | None = None) -> list[
 def parse_groups(text: str, existing: Collection[str] | None = None) -> list[str]:
     """Store groups: KITTI sequence numbers and ranges (``09,10``, ``00-02``) and other names (``2014-05-14-13-50-20``);
     ranges checked against the ``existing`` groups (`parse_sequences`)."""
-    return list(dict.fromkeys(name for part in parse_names(text) for name in
-                              (parse_sequences(part, existing) if re.fullmatch(r"\d+(-\d+)?", part) else [part])))
+    return list(
+        dict.fromkeys(
+            name
+            for part in parse_names(text)
+            for name in (parse_sequences(part, existing) if re.fullmatch(r"\d+(-\d+)?", part) else [part])
+        )
+    )
 
 
 def kitti_sequences(root: Path) -> set[str] | None:
@@ -76,14 +91,23 @@ def data_options(function=None, *, single: bool = False):
 
     Resolve them with `data_groups`. ``single``: the command takes one sequence.
     """
-    what = "Sequence (store group), e.g. 00" if single else "Sequences (store groups), e.g. 09,10, 00-02 or traversal names"
+    what = (
+        "Sequence (store group), e.g. 00"
+        if single
+        else "Sequences (store groups), e.g. 09,10, 00-02 or traversal names"
+    )
     default = "the store's only group" if single else "every group of the store"
 
     def decorate(command):
-        command = click.option("--sequences", metavar="SEQ" if single else "SEQ[,SEQ...]",
-                               help=f"{what}. Default: {default}.")(command)
-        return click.option("--data", required=True, metavar="STORE[:SEQ,...]",
-                            help="Store path or fsspec URL; STORE:09,10 is short for --data STORE --sequences 09,10.")(command)
+        command = click.option(
+            "--sequences", metavar="SEQ" if single else "SEQ[,SEQ...]", help=f"{what}. Default: {default}."
+        )(command)
+        return click.option(
+            "--data",
+            required=True,
+            metavar="STORE[:SEQ,...]",
+            help="Store path or fsspec URL; STORE:09,10 is short for --data STORE --sequences 09,10.",
+        )(command)
 
     return decorate if function is None else decorate(function)
 
@@ -118,9 +142,12 @@ def outside_stores(ctx: click.Context, param: click.Parameter, value: Path | Non
 
 def mirror_average_option(function):
     """``--mirror-average/--no-mirror-average`` of a command that runs a checkpoint (None: as it was trained)."""
-    return click.option("--mirror-average/--no-mirror-average", default=None,
-                        help="Average the network's prediction with that of the mirrored pair (exact, 2x the network's "
-                             "time). Default: when the checkpoint was trained with --mirror.")(function)
+    return click.option(
+        "--mirror-average/--no-mirror-average",
+        default=None,
+        help="Average the network's prediction with that of the mirrored pair (exact, 2x the network's "
+        "time). Default: when the checkpoint was trained with --mirror.",
+    )(function)
 
 
 def split_data(spec: str) -> tuple[str, str | None]:
@@ -131,8 +158,9 @@ def split_data(spec: str) -> tuple[str, str | None]:
     return url, names
 
 
-def data_groups(spec: str, sequences: str | None = None, single: bool = False,
-                stores_only: bool = True) -> tuple[str, list[str]]:
+def data_groups(
+    spec: str, sequences: str | None = None, single: bool = False, stores_only: bool = True
+) -> tuple[str, list[str]]:
     """The store and groups of ``--data STORE[:SEQ,...]`` and ``--sequences``; without either list, every group of the store.
 
     Groups a local store does not hold are refused; so is ``spec`` when it is no store, unless not ``stores_only``
@@ -206,9 +234,13 @@ def storage_options(function):
         use_storage_options(options)
 
     return click.option(
-        "--storage-options", envvar=STORAGE_ENV, expose_value=False, callback=apply, metavar="JSON",
-        help=f"s3:// stores: s3fs keyword arguments as JSON, e.g. '{{\"endpoint_url\": \"http://127.0.0.1:9000\"}}' "
-             f"(also ${STORAGE_ENV}; AWS_* variables work as usual).",
+        "--storage-options",
+        envvar=STORAGE_ENV,
+        expose_value=False,
+        callback=apply,
+        metavar="JSON",
+        help=f's3:// stores: s3fs keyword arguments as JSON, e.g. \'{{"endpoint_url": "http://127.0.0.1:9000"}}\' '
+        f"(also ${STORAGE_ENV}; AWS_* variables work as usual).",
     )(function)
 
 
@@ -234,5 +266,10 @@ DEVICE = Device()
 
 def device_option(what: str) -> Callable:
     """The ``--device`` of a command that runs ``what`` on torch."""
-    return click.option("--device", type=DEVICE, default="auto", show_default=True,
-                        help=f"Where {what} runs: auto (CUDA when present), cpu, cuda or cuda:N.")
+    return click.option(
+        "--device",
+        type=DEVICE,
+        default="auto",
+        show_default=True,
+        help=f"Where {what} runs: auto (CUDA when present), cpu, cuda or cuda:N.",
+    )

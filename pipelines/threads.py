@@ -6,8 +6,10 @@ import click
 
 from deeplo.threads import default_threads, use_threads
 
-HELP = ("CPU threads of torch, numba, OpenMP and BLAS (their waiting threads sleep). Default: the cores other work "
-        "leaves free (those this process may use, less the 1-minute load average).")
+HELP = (
+    "CPU threads of torch, numba, OpenMP and BLAS (their waiting threads sleep). Default: the cores other work "
+    "leaves free (those this process may use, less the 1-minute load average)."
+)
 
 
 def threads_option(function):
@@ -17,5 +19,12 @@ def threads_option(function):
         use_threads(value)
         return value
 
-    return click.option("--threads", type=click.IntRange(min=1), default=default_threads, callback=apply,
-                        expose_value=False, show_default="the free cores", help=HELP)(function)
+    return click.option(
+        "--threads",
+        type=click.IntRange(min=1),
+        default=default_threads,
+        callback=apply,
+        expose_value=False,
+        show_default="the free cores",
+        help=HELP,
+    )(function)

@@ -37,7 +37,9 @@ from pipelines import aliases, errors, options
 from pipelines.threads import threads_option
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
-AUGMENTATION_OPTIONS = tuple(f.name for f in settings.specified(Augmentation))  # reverse, mirror, yaw_deg, turn_deg, scale
+AUGMENTATION_OPTIONS = tuple(
+    f.name for f in settings.specified(Augmentation)
+)  # reverse, mirror, yaw_deg, turn_deg, scale
 MODEL_OPTIONS = tuple(f.name for f in settings.specified(ModelConfig))  # the network's settings
 FLAGS = {"workers": "--loader-workers"}  # settings whose option is not spelled as the field
 TYPES = {"device": options.DEVICE}  # settings whose option has a type of its own
@@ -110,20 +112,29 @@ def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[s
     return [(section["store"]["url"], group) for group in section["splits"][split]]
 
 
-def validation_groups(ctx: click.Context, specs: tuple[str, ...], train_groups: list[tuple[str, str]]) -> list[tuple[str, str]]:
+def validation_groups(
+    ctx: click.Context, specs: tuple[str, ...], train_groups: list[tuple[str, str]]
+) -> list[tuple[str, str]]:
     """The ``--val`` groups, refused when one is a training group or in the catalog's test split of its store's dataset."""
     groups = [g for spec in specs for g in parse_data(spec)]
     if not groups:
         return []
     training = {(_store_key(url), group) for url, group in train_groups}
-    datasets = {_store_key(section["store"]["url"]): (name, section["splits"]["test"])
-                for name, section in options.catalog(ctx).items() if isinstance(section, dict) and "splits" in section}
+    datasets = {
+        _store_key(section["store"]["url"]): (name, section["splits"]["test"])
+        for name, section in options.catalog(ctx).items()
+        if isinstance(section, dict) and "splits" in section
+    }
     for url, group in groups:
         if (_store_key(url), group) in training:
-            raise click.ClickException(f"--val {url}:{group} is also a training group: validate on groups you do not train on")
+            raise click.ClickException(
+                f"--val {url}:{group} is also a training group: validate on groups you do not train on"
+            )
         dataset, test = datasets.get(_store_key(url), (None, []))
         if group in test:
-            raise click.ClickException(f"--val {url}:{group} is in the catalog's {dataset} test split: never choose on the test set")
+            raise click.ClickException(
+                f"--val {url}:{group} is in the catalog's {dataset} test split: never choose on the test set"
+            )
     return groups
 
 
@@ -134,11 +145,16 @@ def recipe_values(ctx: click.Context, name: str, mode: str, finetune: bool = Fal
     if name not in recipes:
         if name == DEFAULT_RECIPE:
             return {}
-        raise click.ClickException(f"the catalog has no training recipe {name!r} (has {sorted(recipes) or 'none'})"
-                                   f"{settings.closest(name, recipes)}")
+        raise click.ClickException(
+            f"the catalog has no training recipe {name!r} (has {sorted(recipes) or 'none'})"
+            f"{settings.closest(name, recipes)}"
+        )
     recipe = recipes[name]
-    return {**{k: v for k, v in recipe.items() if k not in (*MODES, FINETUNE)}, **recipe.get(mode, {}),
-            **(recipe.get(FINETUNE, {}) if finetune else {})}
+    return {
+        **{k: v for k, v in recipe.items() if k not in (*MODES, FINETUNE)},
+        **recipe.get(mode, {}),
+        **(recipe.get(FINETUNE, {}) if finetune else {}),
+    }
 
 
 def with_recipe(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
@@ -163,9 +179,12 @@ def _store_key(url: str) -> str:
     return local.rstrip("/") if "://" in local else str(Path(local).resolve())
 
 
-def resumed_config(ctx: click.Context, params: dict[str, Any],
-                   train_groups: Callable[[], list[tuple[str, str]]],
-                   val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]]) -> TrainConfig:
+def resumed_config(
+    ctx: click.Context,
+    params: dict[str, Any],
+    train_groups: Callable[[], list[tuple[str, str]]],
+    val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]],
+) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
     from deeplo.run_config import load_run_config, run_changes
 
@@ -182,8 +201,13 @@ def resumed_config(ctx: click.Context, params: dict[str, Any],
     config = replace(recorded, **wanted, out=params["out"], resume=True)
     changes = run_changes(recorded, config)
     if changes:
-        differences = "; ".join(f"{_option(key, given)} {_show(new)} differs from the run's {_show(old)}" for key, (new, old) in changes.items())
-        raise click.ClickException(f"{differences} (--resume continues the run as recorded; only --epochs and --max-steps may change)")
+        differences = "; ".join(
+            f"{_option(key, given)} {_show(new)} differs from the run's {_show(old)}"
+            for key, (new, old) in changes.items()
+        )
+        raise click.ClickException(
+            f"{differences} (--resume continues the run as recorded; only --epochs and --max-steps may change)"
+        )
     return config
 
 
@@ -199,8 +223,10 @@ def check_finished(groups: list[tuple[str, str]]) -> None:
     for url, group in groups:
         done = store.read_checked(url, group, store.open_group(url, group), "done")
         if not done.all():
-            raise click.ClickException(f"{url}/{group}: {int(done.sum())} of {len(done)} frames done (its ingest did not "
-                                       "finish); rerun the ingest to finish the store before training on it")
+            raise click.ClickException(
+                f"{url}/{group}: {int(done.sum())} of {len(done)} frames done (its ingest did not "
+                "finish); rerun the ingest to finish the store before training on it"
+            )
 
 
 @contextlib.contextmanager
@@ -219,11 +245,15 @@ def held_run_folder(out: Path) -> Iterator[None]:
 
 def clear_run_folder(out: Path, overwrite: bool) -> None:
     """Before a new run writes anything: refuse a folder that holds a run, unless ``overwrite``, which removes its files."""
-    held = sorted(p for p in out.glob("*") if p.name in RUN_FILES or p.name.startswith("events.out.tfevents")
-                  or p.suffix == ".partial")
+    held = sorted(
+        p
+        for p in out.glob("*")
+        if p.name in RUN_FILES or p.name.startswith("events.out.tfevents") or p.suffix == ".partial"
+    )
     if held and not overwrite:
-        raise click.ClickException(f"{out}: holds a run ({', '.join(p.name for p in held)}); --resume continues it, "
-                                   "--overwrite replaces it")
+        raise click.ClickException(
+            f"{out}: holds a run ({', '.join(p.name for p in held)}); --resume continues it, --overwrite replaces it"
+        )
     for path in held:
         path.unlink()
 
@@ -254,28 +284,60 @@ def _show(value: Any) -> str:
 
 @aliases.old_spelling("--workers", "--loader-workers")
 @click.command("train", context_settings=options.STAGE_SETTINGS)
-@click.option("--data", "data", multiple=True, metavar="STORE[:SEQ,...]",
-              help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.")
-@click.option("--sequences", metavar="SEQ[,SEQ...]",
-              help="Training sequences (groups) of each --data store, e.g. 00-08; without --data, of the --dataset's catalog "
-                   "store. Default: every group of the store.")
-@click.option("--val", "val", multiple=True, metavar="STORE[:SEQ,...]",
-              help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.")
+@click.option(
+    "--data",
+    "data",
+    multiple=True,
+    metavar="STORE[:SEQ,...]",
+    help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.",
+)
+@click.option(
+    "--sequences",
+    metavar="SEQ[,SEQ...]",
+    help="Training sequences (groups) of each --data store, e.g. 00-08; without --data, of the --dataset's catalog "
+    "store. Default: every group of the store.",
+)
+@click.option(
+    "--val",
+    "val",
+    multiple=True,
+    metavar="STORE[:SEQ,...]",
+    help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.",
+)
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")
-@click.option("--out", type=click.Path(file_okay=False, path_type=Path), callback=options.outside_stores,
-              help="Run folder (config, metrics, checkpoints; never inside a store); one that holds a run needs --resume or "
-                   "--overwrite. Required unless --print-config.")
-@click.option("--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first.")
-@click.option("--init-from", type=click.Path(dir_okay=False, path_type=Path), callback=options.checkpoint_option,
-              help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.")
-@click.option("--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit.")
+@click.option(
+    "--out",
+    type=click.Path(file_okay=False, path_type=Path),
+    callback=options.outside_stores,
+    help="Run folder (config, metrics, checkpoints; never inside a store); one that holds a run needs --resume or "
+    "--overwrite. Required unless --print-config.",
+)
+@click.option(
+    "--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first."
+)
+@click.option(
+    "--init-from",
+    type=click.Path(dir_okay=False, path_type=Path),
+    callback=options.checkpoint_option,
+    help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.",
+)
+@click.option(
+    "--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit."
+)
 @setting_options
 @options.storage_options
 @threads_option
 @click.pass_context
-def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, val: tuple[str, ...], dataset: str, split: str,
-            **params) -> None:
+def command(
+    ctx: click.Context,
+    data: tuple[str, ...],
+    sequences: str | None,
+    val: tuple[str, ...],
+    dataset: str,
+    split: str,
+    **params,
+) -> None:
     """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
     print_config = params.pop("print_config")
     overwrite = params.pop("overwrite")
@@ -301,8 +363,9 @@ def command(ctx: click.Context, data: tuple[str, ...], sequences: str | None, va
                 config = resumed_config(ctx, params, train_groups, lambda groups: validation_groups(ctx, val, groups))
             else:
                 groups = train_groups()
-                config = TrainConfig(train=groups, val=validation_groups(ctx, val, groups),
-                                     **config_values(with_recipe(ctx, params)))
+                config = TrainConfig(
+                    train=groups, val=validation_groups(ctx, val, groups), **config_values(with_recipe(ctx, params))
+                )
             if print_config:
                 click.echo(json.dumps(config.as_dict(), indent=2))
                 return

@@ -13,8 +13,11 @@ import pytest
 import yaml
 
 TEST_DATA_ENV = "DEEPLO_TEST_DATA"
-SHARED_DATA = Path(os.environ.get(TEST_DATA_ENV) or os.environ.get("DEEPLO_SHARED_DATA")
-                   or Path(__file__).resolve().parents[2] / "shared" / "data")
+SHARED_DATA = Path(
+    os.environ.get(TEST_DATA_ENV)
+    or os.environ.get("DEEPLO_SHARED_DATA")
+    or Path(__file__).resolve().parents[2] / "shared" / "data"
+)
 REFERENCE_DATA = Path(__file__).resolve().parent / "data"
 REAL_KITTI = "kitti-odometry-seq00-frames000000-000005"
 REPO_CATALOG = Path(__file__).resolve().parents[1] / "data_catalog.yaml"

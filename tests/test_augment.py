@@ -6,7 +6,15 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.augment import Augmentation, MirrorAverage, augment, mirror_frames, roll_columns, rotate_frames, scale_frames
+from deeplo.augment import (
+    Augmentation,
+    MirrorAverage,
+    augment,
+    mirror_frames,
+    roll_columns,
+    rotate_frames,
+    scale_frames,
+)
 from deeplo.config import ModelConfig
 from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.formats.kitti import read_scan
@@ -39,7 +47,9 @@ def test_rolled_and_rotated_map_is_the_projection_of_the_turned_scan(real_points
     shift = torch.tensor([37])
     turn = yaw_matrix(-shift.double() * np.radians(KITTI.res_h))[0].numpy()
     expected = frame_of(real_points @ turn[:3, :3].T)
-    augmented = rotate_frames(roll_columns(frame_of(real_points), shift), yaw_matrix(-shift.double() * np.radians(0.5))[:, :3, :3])
+    augmented = rotate_frames(
+        roll_columns(frame_of(real_points), shift), yaw_matrix(-shift.double() * np.radians(0.5))[:, :3, :3]
+    )
     assert agreement(augmented, expected) > 0.995  # the rest: points on a pixel border, rounded the other way
 
 
@@ -77,19 +87,26 @@ def test_rolling_moves_column_c_to_c_plus_shift_and_wraps():
     assert rolled[1, 0, 0].tolist() == [1, 2, 3, 4, 5, 6, 7, 8, 9, 0]
 
 
-@pytest.mark.parametrize("augmentation", [Augmentation(mirror=True, yaw_deg=180.0), Augmentation(turn_deg=10.0)],
-                         ids=["mirror+yaw", "turn"])
+@pytest.mark.parametrize(
+    "augmentation", [Augmentation(mirror=True, yaw_deg=180.0), Augmentation(turn_deg=10.0)], ids=["mirror+yaw", "turn"]
+)
 def test_augmented_ground_truth_is_the_motion_between_the_augmented_frames(real_kitti_root, augmentation):
     """The ICP loss of the augmented pair at its augmented pose equals the original's at the true pose."""
     folder = real_kitti_root / "sequences" / "00" / "velodyne"
     points = read_scan(folder / "000000.bin").points[:, :3]
     truth = pose_from_euler([0.9, 0.1, 0.0], [0.0, 0.0, 2.0], degrees=True)  # frame t+1 seen from a moved sensor
     moved = (points - truth[:3, 3]) @ truth[:3, :3]  # the same scene in frame t+1: inv(T) p
-    batch = {"frame_t": frame_of(points).repeat(8, 1, 1, 1), "frame_t1": frame_of(moved).repeat(8, 1, 1, 1),
-             "pose": torch.from_numpy(truth).float()[None].repeat(8, 1, 1), "has_gt": torch.ones(8, dtype=torch.bool)}
+    batch = {
+        "frame_t": frame_of(points).repeat(8, 1, 1, 1),
+        "frame_t1": frame_of(moved).repeat(8, 1, 1, 1),
+        "pose": torch.from_numpy(truth).float()[None].repeat(8, 1, 1),
+        "has_gt": torch.ones(8, dtype=torch.bool),
+    }
 
     def icp(b: dict) -> torch.Tensor:
-        return unsupervised_terms(b["frame_t"][:, :3], b["frame_t"][:, 3:], b["frame_t1"][:, :3], b["pose"], KITTI)["icp"]
+        return unsupervised_terms(b["frame_t"][:, :3], b["frame_t"][:, 3:], b["frame_t1"][:, :3], b["pose"], KITTI)[
+            "icp"
+        ]
 
     augmented = augment(batch, KITTI, augmentation, torch.Generator().manual_seed(0))
     assert not torch.equal(augmented["pose"], batch["pose"])
@@ -117,15 +134,21 @@ def test_reverse_swaps_frames_and_inverts_the_pose():
     swapped = (out["frame_t"] == frames[1]).flatten(1).all(1)
     assert 10 < int(swapped.sum()) < 54
     assert torch.equal(out["frame_t1"][swapped], frames[0][swapped])
-    torch.testing.assert_close(out["pose"][swapped] @ pose[swapped], torch.eye(4).expand(int(swapped.sum()), 4, 4),
-                               atol=1e-5, rtol=0)
+    torch.testing.assert_close(
+        out["pose"][swapped] @ pose[swapped], torch.eye(4).expand(int(swapped.sum()), 4, 4), atol=1e-5, rtol=0
+    )
     assert torch.equal(out["pose"][~swapped], pose[~swapped]) and torch.equal(out["index"], batch["index"])
 
 
 def test_pairs_without_ground_truth_stay_without():
-    batch = {"frame_t": torch.zeros(4, 6, 52, 720), "frame_t1": torch.zeros(4, 6, 52, 720),
-             "pose": torch.full((4, 4, 4), float("nan"))}
-    assert torch.isnan(augment(batch, KITTI, Augmentation(True, True, 180.0, 5.0), torch.Generator().manual_seed(0))["pose"]).all()
+    batch = {
+        "frame_t": torch.zeros(4, 6, 52, 720),
+        "frame_t1": torch.zeros(4, 6, 52, 720),
+        "pose": torch.full((4, 4, 4), float("nan")),
+    }
+    assert torch.isnan(
+        augment(batch, KITTI, Augmentation(True, True, 180.0, 5.0), torch.Generator().manual_seed(0))["pose"]
+    ).all()
 
 
 def test_inverse_of_a_rigid_pose():
@@ -146,7 +169,10 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
     with torch.no_grad():
         pose = pose_matrix(*averaged(*frames))
         pose_of_mirror = pose_matrix(*averaged(*(mirror_frames(f) for f in frames)))
-        plain, plain_of_mirror = pose_matrix(*network(*frames)), pose_matrix(*network(*(mirror_frames(f) for f in frames)))
+        plain, plain_of_mirror = (
+            pose_matrix(*network(*frames)),
+            pose_matrix(*network(*(mirror_frames(f) for f in frames))),
+        )
     torch.testing.assert_close(pose_of_mirror, mirrored(pose), atol=1e-9, rtol=0)  # equivariant by construction
     assert (plain_of_mirror - mirrored(plain)).abs().max() > 1e-6  # which the untrained network is not
     torch.testing.assert_close(pose[:, :3, 3], (plain[:, :3, 3] + mirrored(plain_of_mirror)[:, :3, 3]) / 2)
@@ -156,18 +182,29 @@ def test_mirror_average_is_mirror_equivariant_and_averages_the_two_predictions()
     np.testing.assert_allclose(rotation_error(np.swapaxes(first, 1, 2) @ average), between / 2, rtol=1e-6)  # halfway
 
 
-@pytest.mark.parametrize("far, motion, forward", [(0.0, 0.0, False), (20.0, 0.0, False), (20.0, 3.0, False), (20.0, 3.0, True)],
-                         ids=["every pixel", "far ahead and behind", "far, moved by the best step", "and frame t moved by it"])
+@pytest.mark.parametrize(
+    "far, motion, forward",
+    [(0.0, 0.0, False), (20.0, 0.0, False), (20.0, 3.0, False), (20.0, 3.0, True)],
+    ids=["every pixel", "far ahead and behind", "far, moved by the best step", "and frame t moved by it"],
+)
 def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root, far, motion, forward):
     """With ``align`` the network sees the pair with the best turn taken out: turning frame t+1 by k more columns
     turns the predicted pose by exactly that, whatever the weights; a scan and itself turned come out at the turn
     before any training. With ``align_motion`` the match moves the sensor along the chord of the turn, half its angle
     sideways, which frame t+1 turned alone is not: its rotation still turns with it to 2e-4 (0.01 deg)."""
-    scans = [read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / f"{i:06d}.bin").points[:, :3] for i in (0, 2)]
-    frame_t, frame_t1 = (frame_of(points.astype(np.float64)).double() for points in scans)  # the turn: a fraction of a column
+    scans = [
+        read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / f"{i:06d}.bin").points[:, :3] for i in (0, 2)
+    ]
+    frame_t, frame_t1 = (
+        frame_of(points.astype(np.float64)).double() for points in scans
+    )  # the turn: a fraction of a column
     small = dict(width=8, feature=32, hidden=16)
     torch.manual_seed(0)
-    aligning = DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward)).double().eval()
+    aligning = (
+        DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward))
+        .double()
+        .eval()
+    )
     plain = DeepLO(ModelConfig(**small)).double().eval()
     shift = torch.tensor([-7])
     turn = yaw_matrix(-shift.double() * np.radians(KITTI.res_h))  # 3.5 deg

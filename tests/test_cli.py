@@ -29,10 +29,16 @@ print(json.dumps({"loaded": loaded, "heavy": heavy}))
 
 def test_importing_the_cli_and_every_command_imports_no_heavy_module():
     # a fresh interpreter: this test process has imported torch etc. long ago
-    bare = subprocess.run([sys.executable, "-c", "import sys, pipelines.cli; print(sorted(sys.modules))"],
-                          capture_output=True, text=True, check=True)
+    bare = subprocess.run(
+        [sys.executable, "-c", "import sys, pipelines.cli; print(sorted(sys.modules))"],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert not [m for m in json.loads(bare.stdout.replace("'", '"')) if m.split(".")[0] in HEAVY]
-    every = subprocess.run([sys.executable, "-c", LOAD_EVERY_COMMAND % (HEAVY,)], capture_output=True, text=True, check=True)
+    every = subprocess.run(
+        [sys.executable, "-c", LOAD_EVERY_COMMAND % (HEAVY,)], capture_output=True, text=True, check=True
+    )
     result = json.loads(every.stdout)
     assert result["heavy"] == [], f"a stage module imports {result['heavy']} at its top level"
     assert result["loaded"] == {name: name for name in COMMANDS}  # each registered name is that command
@@ -52,8 +58,21 @@ def test_an_unknown_command_is_a_usage_error():
     assert result.exit_code == 2 and "No such command" in result.output
 
 
-WORKFLOW = ["make-sample", "ingest-kitti", "ingest-scans", "build-oxford-submaps", "train", "infer", "odometry", "evaluate",
-            "loss-landscape", "show", "map", "verify", "demo"]
+WORKFLOW = [
+    "make-sample",
+    "ingest-kitti",
+    "ingest-scans",
+    "build-oxford-submaps",
+    "train",
+    "infer",
+    "odometry",
+    "evaluate",
+    "loss-landscape",
+    "show",
+    "map",
+    "verify",
+    "demo",
+]
 
 
 def commands() -> dict[str, click.Command]:
@@ -64,7 +83,9 @@ def commands() -> dict[str, click.Command]:
 def test_help_lists_the_commands_in_workflow_order_with_whole_first_sentences():
     output = CliRunner().invoke(main, ["--help"], terminal_width=100).output
     listing = output.split("Commands:", 1)[1]
-    assert [line.split()[0] for line in listing.splitlines() if line.startswith("  ") and not line.startswith("   ")] == WORKFLOW
+    assert [
+        line.split()[0] for line in listing.splitlines() if line.startswith("  ") and not line.startswith("   ")
+    ] == WORKFLOW
     flat = "".join(listing.split())  # the help wraps lines at spaces and hyphens
     for name, command in commands().items():
         sentence = " ".join(inspect.cleandoc(command.help).split("\n\n")[0].split())
@@ -73,13 +94,19 @@ def test_help_lists_the_commands_in_workflow_order_with_whole_first_sentences():
 
 
 def test_every_option_of_every_command_has_help_text():
-    missing = [f"{name} {param.opts[0]}" for name, command in commands().items() for param in command.params
-               if isinstance(param, click.Option) and not param.hidden and not (param.help or "").strip()]
+    missing = [
+        f"{name} {param.opts[0]}"
+        for name, command in commands().items()
+        for param in command.params
+        if isinstance(param, click.Option) and not param.hidden and not (param.help or "").strip()
+    ]
     assert missing == []
 
 
 def test_device_is_one_type_with_default_auto_in_every_command():
-    devices = {name: param for name, command in commands().items() for param in command.params if "--device" in param.opts}
+    devices = {
+        name: param for name, command in commands().items() for param in command.params if "--device" in param.opts
+    }
     assert set(devices) == {"train", "infer", "odometry", "loss-landscape"}
     for name, param in devices.items():
         assert param.type is DEVICE and param.default == "auto", name
@@ -98,14 +125,25 @@ def test_device_is_one_type_with_default_auto_in_every_command():
 
 
 def test_one_word_for_each_input_and_kind_of_worker():
-    spelled = {name: {opt for param in command.params if not getattr(param, "hidden", False) for opt in param.opts}
-               for name, command in commands().items()}
-    assert all("--workers" not in options and "--raw-root" not in options and "--traversals" not in options
-               for options in spelled.values())
+    spelled = {
+        name: {opt for param in command.params if not getattr(param, "hidden", False) for opt in param.opts}
+        for name, command in commands().items()
+    }
+    assert all(
+        "--workers" not in options and "--raw-root" not in options and "--traversals" not in options
+        for options in spelled.values()
+    )
     assert {name for name, options in spelled.items() if "--dask-workers" in options} == {
-        "ingest-kitti", "ingest-scans", "build-oxford-submaps"}
+        "ingest-kitti",
+        "ingest-scans",
+        "build-oxford-submaps",
+    }
     assert {name for name, options in spelled.items() if "--loader-workers" in options} == {"train", "infer"}
-    assert "--data" in spelled["verify"] and "--sequences" in spelled["build-oxford-submaps"] and "--root" in spelled["infer"]
+    assert (
+        "--data" in spelled["verify"]
+        and "--sequences" in spelled["build-oxford-submaps"]
+        and "--root" in spelled["infer"]
+    )
 
 
 def parsed(name: str, args: list[str]) -> dict:
@@ -113,20 +151,30 @@ def parsed(name: str, args: list[str]) -> dict:
     return commands()[name].make_context(name, list(args)).params
 
 
-@pytest.mark.parametrize("name, old, new, required", [
-    ("infer", ["--raw-root", "."], ["--root", "."], ["--data", "s.zarr", "--out", "o"]),
-    ("infer", ["--workers", "2"], ["--loader-workers", "2"], ["--data", "s.zarr", "--out", "o"]),
-    ("train", ["--workers", "3"], ["--loader-workers", "3"], []),
-    ("ingest-kitti", ["--workers", "2"], ["--dask-workers", "2"], []),
-    ("ingest-scans", ["--workers", "2"], ["--dask-workers", "2"], ["--dataloader", "kitti", "--root", ".", "--out", "s.zarr"]),
-    ("build-oxford-submaps", ["--workers", "2"], ["--dask-workers", "2"], []),
-    ("build-oxford-submaps", ["--traversals", "a,b"], ["--sequences", "a,b"], []),
-    ("verify", ["s.zarr"], ["--data", "s.zarr"], []),
-])
+@pytest.mark.parametrize(
+    "name, old, new, required",
+    [
+        ("infer", ["--raw-root", "."], ["--root", "."], ["--data", "s.zarr", "--out", "o"]),
+        ("infer", ["--workers", "2"], ["--loader-workers", "2"], ["--data", "s.zarr", "--out", "o"]),
+        ("train", ["--workers", "3"], ["--loader-workers", "3"], []),
+        ("ingest-kitti", ["--workers", "2"], ["--dask-workers", "2"], []),
+        (
+            "ingest-scans",
+            ["--workers", "2"],
+            ["--dask-workers", "2"],
+            ["--dataloader", "kitti", "--root", ".", "--out", "s.zarr"],
+        ),
+        ("build-oxford-submaps", ["--workers", "2"], ["--dask-workers", "2"], []),
+        ("build-oxford-submaps", ["--traversals", "a,b"], ["--sequences", "a,b"], []),
+        ("verify", ["s.zarr"], ["--data", "s.zarr"], []),
+    ],
+)
 def test_old_spellings_still_work_and_warn_once_naming_the_new_one(name, old, new, required, capsys):
     assert parsed(name, [*required, *new]) == parsed(name, [*required, *old])
-    assert capsys.readouterr().err == f"{name}: {old[0] if old[0].startswith('-') else 'STORE'} is now {new[0]}; " \
-                                      f"the old spelling goes in the next release\n"
+    assert (
+        capsys.readouterr().err == f"{name}: {old[0] if old[0].startswith('-') else 'STORE'} is now {new[0]}; "
+        f"the old spelling goes in the next release\n"
+    )
     with pytest.raises(click.UsageError, match="give it once"):
         parsed(name, [*required, *old, *new])
     with pytest.raises(click.UsageError, match="give it once"):
@@ -137,8 +185,16 @@ def test_old_spellings_still_work_and_warn_once_naming_the_new_one(name, old, ne
 def test_an_old_spelling_runs_the_command_as_the_new_one(tmp_path):
     store = tmp_path / "s.zarr"
     zarr.open_group(str(store), mode="w").create_group("00")
-    runs = {flag: CliRunner().invoke(main, ["train", "--data", f"{store}:00", flag, "3", "--print-config"])
-            for flag in ("--loader-workers", "--workers")}
-    assert runs["--workers"].stdout == runs["--loader-workers"].stdout and json.loads(runs["--workers"].stdout)["workers"] == 3
-    assert runs["--workers"].stderr == "train: --workers is now --loader-workers; the old spelling goes in the next release\n"
+    runs = {
+        flag: CliRunner().invoke(main, ["train", "--data", f"{store}:00", flag, "3", "--print-config"])
+        for flag in ("--loader-workers", "--workers")
+    }
+    assert (
+        runs["--workers"].stdout == runs["--loader-workers"].stdout
+        and json.loads(runs["--workers"].stdout)["workers"] == 3
+    )
+    assert (
+        runs["--workers"].stderr
+        == "train: --workers is now --loader-workers; the old spelling goes in the next release\n"
+    )
     assert runs["--loader-workers"].stderr == ""

@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import shared_dataset
 from deeplo.baselines import kiss_icp_available
 from deeplo.formats.clouds import cloud_folder, read_cloud
 from deeplo.formats.kiss import open_dataloader
 from deeplo.formats.scans import ScanReadError
-from conftest import shared_dataset
 
 REAL_FRAMES = "kitti-odometry-seq00-frames000011-000060"
 
@@ -26,9 +26,11 @@ def real_scans() -> list[np.ndarray]:
 
 def write_ply(path: Path, scan: np.ndarray, encoding: str) -> Path:
     """x, y, z float32 and an intensity (uchar), then a face element deeplo skips."""
-    header = (f"ply\nformat {encoding} 1.0\ncomment from KITTI\nelement vertex {len(scan)}\nproperty float x\n"
-              "property float y\nproperty float z\nproperty uchar intensity\nelement face 0\n"
-              "property list uchar int vertex_indices\nend_header\n")
+    header = (
+        f"ply\nformat {encoding} 1.0\ncomment from KITTI\nelement vertex {len(scan)}\nproperty float x\n"
+        "property float y\nproperty float z\nproperty uchar intensity\nelement face 0\n"
+        "property list uchar int vertex_indices\nend_header\n"
+    )
     order = "<" if encoding == "binary_little_endian" else ">"
     records = np.empty(len(scan), [("x", order + "f4"), ("y", order + "f4"), ("z", order + "f4"), ("i", "u1")])
     records["x"], records["y"], records["z"], records["i"] = *scan[:, :3].T, np.round(scan[:, 3] * 255)
@@ -117,15 +119,24 @@ def write_bag(path: Path, scans: list[np.ndarray]) -> Path:
 
     store = get_typestore(Stores.ROS2_HUMBLE)
     types = store.types
-    fields = [types["sensor_msgs/msg/PointField"](name=name, offset=4 * k, datatype=7, count=1)
-              for k, name in enumerate(("x", "y", "z", "intensity"))]
+    fields = [
+        types["sensor_msgs/msg/PointField"](name=name, offset=4 * k, datatype=7, count=1)
+        for k, name in enumerate(("x", "y", "z", "intensity"))
+    ]
     with Writer(path, version=8) as writer:
         connection = writer.add_connection("/velodyne_points", "sensor_msgs/msg/PointCloud2", typestore=store)
         for k, scan in enumerate(scans):
             stamp = types["builtin_interfaces/msg/Time"](sec=k // 10, nanosec=(k % 10) * 100_000_000)
             message = types["sensor_msgs/msg/PointCloud2"](
-                header=types["std_msgs/msg/Header"](stamp=stamp, frame_id="velodyne"), height=1, width=len(scan),
-                fields=fields, is_bigendian=False, point_step=16, row_step=16 * len(scan),
-                data=np.frombuffer(scan.astype("<f4").tobytes(), np.uint8), is_dense=True)
+                header=types["std_msgs/msg/Header"](stamp=stamp, frame_id="velodyne"),
+                height=1,
+                width=len(scan),
+                fields=fields,
+                is_bigendian=False,
+                point_step=16,
+                row_step=16 * len(scan),
+                data=np.frombuffer(scan.astype("<f4").tobytes(), np.uint8),
+                is_dense=True,
+            )
             writer.write(connection, k * 100_000_000, store.serialize_cdr(message, connection.msgtype))
     return path

@@ -11,9 +11,9 @@ import pytest
 import zarr
 
 from pipelines import cluster
+from pipelines.cli import main
 from pipelines.cluster import dask_client
 from pipelines.options import data_groups, split_data
-from pipelines.cli import main
 
 STORE_COMMANDS = ("train", "infer", "evaluate", "show", "map", "loss-landscape")
 
@@ -42,12 +42,15 @@ def test_data_and_sequences_resolve_alike(groups_store):
     assert split_data("s3://bucket/kitti.zarr:00,01") == ("s3://bucket/kitti.zarr", "00,01")
 
 
-@pytest.mark.parametrize(("spec", "sequences", "single", "message"), [
-    (":09", "10", False, "names sequences and --sequences 10 too"),
-    ("", None, True, "takes one sequence, got 09, 10, 2014-05-14-13-50-20"),
-    ("", "09,05-03", False, "range '05-03' runs backwards"),
-    ("", "09,11", False, "no group '11' \\(has \\['09', '10', '2014-05-14-13-50-20'\\]\\)"),
-])
+@pytest.mark.parametrize(
+    ("spec", "sequences", "single", "message"),
+    [
+        (":09", "10", False, "names sequences and --sequences 10 too"),
+        ("", None, True, "takes one sequence, got 09, 10, 2014-05-14-13-50-20"),
+        ("", "09,05-03", False, "range '05-03' runs backwards"),
+        ("", "09,11", False, "no group '11' \\(has \\['09', '10', '2014-05-14-13-50-20'\\]\\)"),
+    ],
+)
 def test_data_groups_refuses_in_one_line(groups_store, spec, sequences, single, message):
     with pytest.raises(click.ClickException, match=message):
         data_groups(groups_store + spec, sequences, single)
@@ -96,7 +99,9 @@ def test_without_bokeh_the_cluster_runs_and_says_there_is_no_dashboard(capsys, m
         with dask_client(1, None) as client:
             assert client.submit(sum, [1, 2]).result() == 3
     assert capsys.readouterr().out == "dask: no dashboard: bokeh is not installed (pip install 'bokeh>=3.1')\n"
-    assert "OMP_NUM_THREADS" not in os.environ  # the nannies' setting for their workers: a later torch would run on one thread
+    assert (
+        "OMP_NUM_THREADS" not in os.environ
+    )  # the nannies' setting for their workers: a later torch would run on one thread
 
 
 def test_local_workers_keep_freed_memory_and_run_no_profiler(monkeypatch):

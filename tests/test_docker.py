@@ -20,7 +20,9 @@ REPO = Path(__file__).resolve().parents[1]
 
 def instructions() -> list[tuple[str, str]]:
     """The Dockerfile's ``(INSTRUCTION, arguments)``, continuation lines joined, comments left out."""
-    text = "\n".join(line for line in (REPO / "Dockerfile").read_text().splitlines() if not line.lstrip().startswith("#"))
+    text = "\n".join(
+        line for line in (REPO / "Dockerfile").read_text().splitlines() if not line.lstrip().startswith("#")
+    )
     steps = [line.split(None, 1) for line in text.replace("\\\n", "").splitlines() if line.strip()]
     return [(step[0].upper(), step[1] if len(step) > 1 else "") for step in steps]
 
@@ -48,7 +50,7 @@ def test_the_image_runs_as_a_user_it_creates_in_the_mounted_folder():
     user = last("USER")
     assert user not in ("root", "0") and not user.startswith("0:")
     (created,) = [a for i, a in instructions() if i == "RUN" and "useradd" in a]
-    useradd = shlex.split(created[created.index("useradd"):].split("&&")[0])
+    useradd = shlex.split(created[created.index("useradd") :].split("&&")[0])
     assert useradd[-1] == user and useradd[useradd.index("--uid") + 1] != "0", useradd
     assert last("WORKDIR") == "/data"
     assert [i for i, _ in instructions()][-3:] == ["WORKDIR", "ENTRYPOINT", "CMD"]  # nothing runs as root after USER
@@ -66,7 +68,9 @@ def test_the_image_catalog_puts_every_default_path_under_data(tmp_path):
     data, app = tmp_path / "data", tmp_path / "app"  # the image's folders, here
     data.mkdir(), app.mkdir()
     shutil.copy(REPO / "data_catalog.yaml", data / "data_catalog.yaml")
-    subprocess.run([sys.executable, "-c", code, str(data / "data_catalog.yaml"), str(app / "data_catalog.yaml")], check=True)
+    subprocess.run(
+        [sys.executable, "-c", code, str(data / "data_catalog.yaml"), str(app / "data_catalog.yaml")], check=True
+    )
     resolved = load_catalog(app / "data_catalog.yaml")
     found = paths(resolved)
     assert len(found) >= 5, found  # kitti and oxford raw roots and stores, the sample folder
@@ -79,7 +83,9 @@ def test_the_image_catalog_puts_every_default_path_under_data(tmp_path):
 def test_the_entry_point_runs_pipe_and_warns_when_data_is_no_mount():
     command = json.loads(last("ENTRYPOINT")) + json.loads(last("CMD"))
     assert command[:2] == ["sh", "-c"] and command[3:] == ["pipe", "--help"]
-    result = subprocess.run(command, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120)
+    result = subprocess.run(
+        command, capture_output=True, text=True, env={**os.environ, "PYTHONPATH": str(REPO)}, timeout=120
+    )
     assert result.returncode == 0 and "Usage: pipe" in result.stdout, result.stderr
     if " /data " not in Path("/proc/self/mountinfo").read_text():
         assert result.stderr.startswith("deeplo: /data is not a mounted folder: outputs are lost with the container")

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import reference_data
 from deeplo.evaluate import (
     SegmentErrors,
     align_trajectory,
@@ -35,7 +36,6 @@ from deeplo.evaluate import (
     write_tum_poses,
 )
 from deeplo.geometry import make_pose, pose_from_euler
-from conftest import reference_data
 
 
 def random_poses(n: int, seed: int = 0) -> np.ndarray:
@@ -95,10 +95,12 @@ def test_read_kitti_takes_kitti_odom_eval_lines_and_checks_the_sidecar(tmp_path)
     np.testing.assert_array_equal(read_kitti_poses(tmp_path / "a.txt")[1], [4, 5, 9])
     (tmp_path / "a.frames.txt").write_text("4\n5\n9\n")
     np.testing.assert_array_equal(read_kitti_poses(tmp_path / "a.txt")[1], [4, 5, 9])
-    for text, message in (("4\n5\n8\n", "frame indices differ from those in a.txt"),
-                          ("4\n5\n", "2 frame indices for the 3 poses of a.txt"),
-                          ("4\nfive\n9\n", "a.frames.txt:2: not a frame index"),
-                          ("4\n4\n9\n", "a.frames.txt:2: frame index 4 is not a non-negative integer above the last")):
+    for text, message in (
+        ("4\n5\n8\n", "frame indices differ from those in a.txt"),
+        ("4\n5\n", "2 frame indices for the 3 poses of a.txt"),
+        ("4\nfive\n9\n", "a.frames.txt:2: not a frame index"),
+        ("4\n4\n9\n", "a.frames.txt:2: frame index 4 is not a non-negative integer above the last"),
+    ):
         (tmp_path / "a.frames.txt").write_text(text)
         with pytest.raises(ValueError, match=message) as error:
             read_kitti_poses(tmp_path / "a.txt")
@@ -322,8 +324,13 @@ def test_plots_write_png(tmp_path):
 # --- refusals: what cannot be scored is not scored -------------------------------------------
 
 
-def evaluate_cli(tmp_path: Path, prediction: np.ndarray, *extra: str, lines: list[str] | None = None,
-                 frames: np.ndarray | None = None):
+def evaluate_cli(
+    tmp_path: Path,
+    prediction: np.ndarray,
+    *extra: str,
+    lines: list[str] | None = None,
+    frames: np.ndarray | None = None,
+):
     """`pipe evaluate` of one prediction (of ``frames``) of sequence 00 against `smooth_trajectory(300)`."""
     from click.testing import CliRunner
 
@@ -335,7 +342,18 @@ def evaluate_cli(tmp_path: Path, prediction: np.ndarray, *extra: str, lines: lis
     write_kitti_poses(tmp_path / "pred" / "00.txt", prediction, frames)
     if lines is not None:
         (tmp_path / "pred" / "00.txt").write_text("\n".join(lines) + "\n")
-    args = ["evaluate", "--pred", tmp_path / "pred", "--data", tmp_path / "gt", "--sequences", "00", "--out", tmp_path / "e", *extra]
+    args = [
+        "evaluate",
+        "--pred",
+        tmp_path / "pred",
+        "--data",
+        tmp_path / "gt",
+        "--sequences",
+        "00",
+        "--out",
+        tmp_path / "e",
+        *extra,
+    ]
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
@@ -350,15 +368,20 @@ def test_a_prediction_with_other_frames_than_the_ground_truth_is_refused_unless_
     pred = tmp_path / "pred" / "00.txt"
     assert refused(evaluate_cli(tmp_path, truth[:200])) == (
         f"Error: {pred}: 200 poses, but the ground truth {tmp_path / 'gt'}/00 has 300 frames (200 shared); "
-        "--allow-partial scores the shared frames only")
+        "--allow-partial scores the shared frames only"
+    )
     longer = np.concatenate([truth, truth[-1:]])
     assert "301 poses, but the ground truth" in refused(evaluate_cli(tmp_path, longer))
     assert refused(evaluate_cli(tmp_path, truth[:200], "--allow-partial")) == (
         f"Error: {pred}: 200 poses for the 300 frames of {tmp_path / 'gt'}/00, and no 00.frames.txt beside it saying which "
-        "frames they are: refused (a trajectory without its frame list, or cut short)")
+        "frames they are: refused (a trajectory without its frame list, or cut short)"
+    )
     result = evaluate_cli(tmp_path, truth[:200], "--allow-partial", frames=np.arange(200))
     assert result.exit_code == 0, result.output
-    assert "Partial (--allow-partial): pred 00: 200 of 300 ground-truth frames scored" in (tmp_path / "e" / "table.md").read_text()
+    assert (
+        "Partial (--allow-partial): pred 00: 200 of 300 ground-truth frames scored"
+        in (tmp_path / "e" / "table.md").read_text()
+    )
     numbers = json.loads((tmp_path / "e" / "metrics.json").read_text())["methods"]["pred"]["sequences"]["00"]
     assert numbers["frames"] == 200 and numbers["partial"] == "200 of 300 ground-truth frames scored"
 
@@ -367,7 +390,8 @@ def test_non_finite_poses_are_refused_naming_file_and_line(tmp_path):
     lines = [" ".join(f"{v:.6e}" for v in pose[:3].ravel()) for pose in smooth_trajectory(300)]
     lines[41] = lines[41].replace(lines[41].split()[3], "nan", 1)
     assert refused(evaluate_cli(tmp_path, smooth_trajectory(300), "--align", "none", lines=lines)).startswith(
-        f"Error: {tmp_path / 'pred' / '00.txt'}:42: non-finite number (nan or inf)")
+        f"Error: {tmp_path / 'pred' / '00.txt'}:42: non-finite number (nan or inf)"
+    )
 
 
 def test_degenerate_alignments_are_refused():
@@ -379,13 +403,17 @@ def test_degenerate_alignments_are_refused():
     two[25:, 0, 3] = 1.0
     with pytest.raises(ValueError, match="cannot align se3: the ground truth has 2 distinct position"):
         align_trajectory(truth, two, "se3")
-    aligned, _, _ = align_trajectory(still, truth, "se3")  # a prediction standing still (the identity baseline) is placed
+    aligned, _, _ = align_trajectory(
+        still, truth, "se3"
+    )  # a prediction standing still (the identity baseline) is placed
     np.testing.assert_allclose(aligned[:, :3, 3], np.broadcast_to(truth[:, :3, 3].mean(axis=0), (50, 3)), atol=1e-9)
 
 
 def test_sim3_on_a_prediction_that_does_not_move_is_one_line_naming_the_file(tmp_path):
     line = refused(evaluate_cli(tmp_path, np.tile(np.eye(4), (300, 1, 1)), "--align", "sim3"))
-    assert line.startswith(f"Error: {tmp_path / 'pred' / '00.txt'}: cannot align sim3: the prediction has 1 distinct position")
+    assert line.startswith(
+        f"Error: {tmp_path / 'pred' / '00.txt'}: cannot align sim3: the prediction has 1 distinct position"
+    )
 
 
 def test_relative_error_legend_lies_outside_the_panels():
@@ -394,9 +422,18 @@ def test_relative_error_legend_lies_outside_the_panels():
     from deeplo.evaluate.rpg import SubtrajectoryErrors
 
     rng = np.random.default_rng(0)
-    errors = {method: {length: SubtrajectoryErrors(length, np.arange(20), np.arange(20) + 5,
-                                                   {"trans_perc": rng.uniform(0, 60, 20), "yaw": rng.uniform(0, 30, 20)})
-                       for length in (8.0, 16.0, 24.0)} for method in ("StereoVO", "DeepLO-S", "Constant velocity")}
+    errors = {
+        method: {
+            length: SubtrajectoryErrors(
+                length,
+                np.arange(20),
+                np.arange(20) + 5,
+                {"trans_perc": rng.uniform(0, 60, 20), "yaw": rng.uniform(0, 30, 20)},
+            )
+            for length in (8.0, 16.0, 24.0)
+        }
+        for method in ("StereoVO", "DeepLO-S", "Constant velocity")
+    }
     assert_legend_beside_the_axes(relative_errors_figure(errors), list(errors))
 
 
@@ -406,7 +443,7 @@ def test_trajectory_legend_lies_beside_the_axes():
 
     truth = np.tile(np.eye(4), (50, 1, 1))
     truth[:, 0, 3] = np.linspace(0.0, 250.0, 50)
-    truth[:, 1, 3] = -np.linspace(0.0, 100.0, 50) ** 2 / 100.0
+    truth[:, 1, 3] = -(np.linspace(0.0, 100.0, 50) ** 2) / 100.0
     methods = {f"method {k}": truth for k in range(10)}
     assert_legend_beside_the_axes(trajectories_figure(truth, methods, "xy"), ["Ground truth", "Start", *methods])
 
@@ -434,7 +471,9 @@ def test_short_sequences_plot_errors_over_fractions_of_their_length_and_no_poole
     assert len(curves["DeepLO"].by_length()) == 5 and "10-50 % of the" in note and "only 100 m fits" in note
     result = evaluate_cli(tmp_path, smooth_trajectory(300))
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "e" / "errors_vs_length_00.png").is_file() and not (tmp_path / "e" / "errors_vs_length.png").exists()
+    assert (tmp_path / "e" / "errors_vs_length_00.png").is_file() and not (
+        tmp_path / "e" / "errors_vs_length.png"
+    ).exists()
 
 
 def assert_legend_beside_the_axes(figure, labels: list[str]) -> None:
@@ -456,9 +495,13 @@ def test_a_path_shorter_than_the_devkit_segments_says_why_t_rel_is_empty_and_giv
     for name, poses in (("gt", truth), ("pred", pred)):
         (tmp_path / name).mkdir()
         write_kitti_poses(tmp_path / name / "00.txt", poses)
-    numbers = evaluate_methods({"pred": tmp_path / "pred"}, str(tmp_path / "gt"), ["00"], tmp_path / "e", alignment="none")
+    numbers = evaluate_methods(
+        {"pred": tmp_path / "pred"}, str(tmp_path / "gt"), ["00"], tmp_path / "e", alignment="none"
+    )
     end = numbers["methods"]["pred"]["sequences"]["00"]["end_point"]
     assert end["path_m"] == pytest.approx(47.0, abs=0.1) and end["drift_percent"] == pytest.approx(2.0, abs=0.01)
-    assert "00: its 47 m path is shorter than the devkit's shortest segment (100 m); ate_rpe.md gives its end-point" in (
-        tmp_path / "e" / "table.md").read_text()
+    assert (
+        "00: its 47 m path is shorter than the devkit's shortest segment (100 m); ate_rpe.md gives its end-point"
+        in (tmp_path / "e" / "table.md").read_text()
+    )
     assert "| 2.00 |" in (tmp_path / "e" / "ate_rpe.md").read_text()

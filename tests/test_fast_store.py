@@ -15,9 +15,9 @@ import zarr
 
 from deeplo import store
 from deeplo.formats import kitti
-from deeplo.scan_maps import maps as scan_maps
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
+from deeplo.scan_maps import maps as scan_maps
 from deeplo.store import FrameTable, GroupLayout, MapCodec
 
 FAST_WRITE = """
@@ -91,8 +91,12 @@ def test_chunks_written_without_zarr_are_the_bytes_zarr_writes(real_maps, tmp_pa
     with zarr.config.set({"array.write_empty_chunks": True}):
         for name in store.MAP_ARRAYS:
             group[name][:] = codec.on_grid(name, maps[name])
-    chunks = sorted(p.relative_to(tmp_path / "zarr.zarr") for name in store.MAP_ARRAYS
-                    for p in (tmp_path / "zarr.zarr/00" / name).glob("c/**/*") if p.is_file())
+    chunks = sorted(
+        p.relative_to(tmp_path / "zarr.zarr")
+        for name in store.MAP_ARRAYS
+        for p in (tmp_path / "zarr.zarr/00" / name).glob("c/**/*")
+        if p.is_file()
+    )
     assert len(chunks) == 2 * len(frames)
     for chunk in chunks:
         assert (tmp_path / "direct.zarr" / chunk).read_bytes() == (tmp_path / "zarr.zarr" / chunk).read_bytes(), chunk
@@ -103,7 +107,10 @@ def test_stored_bytes_of_a_local_store_are_what_zarr_counts(tmp_path):
     layout = GroupLayout(ProjectionParams(), NormalParams(), MapCodec(), frames_per_block=4)
     shape = (4, 3, layout.projection.height, layout.projection.width)
     rng = np.random.default_rng(0)
-    maps = {"vertex": rng.uniform(-50, 50, shape).astype(np.float32), "normal": rng.uniform(-1, 1, shape).astype(np.float32)}
+    maps = {
+        "vertex": rng.uniform(-50, 50, shape).astype(np.float32),
+        "normal": rng.uniform(-1, 1, shape).astype(np.float32),
+    }
     url = str(tmp_path / "bytes.zarr")
     store.prepare_group(url, "00", layout, FrameTable(np.tile(np.eye(4), (4, 1, 1)), np.arange(4.0), np.arange(4)), {})
     store.write_block(url, "00", 0, maps)
@@ -114,8 +121,10 @@ def test_stored_bytes_of_a_local_store_are_what_zarr_counts(tmp_path):
 def needs(holds: bool, internal: str) -> None:
     """Fail loudly, naming the zarr internal the direct chunk path (`deeplo.store.chunks`) relies on."""
     if not holds:
-        pytest.fail(f"zarr {zarr.__version__} moved or changed {internal}, which deeplo/store/chunks.py (and integrity.py) "
-                    "rely on: adapt them, or read every layout through zarr")
+        pytest.fail(
+            f"zarr {zarr.__version__} moved or changed {internal}, which deeplo/store/chunks.py (and integrity.py) "
+            "rely on: adapt them, or read every layout through zarr"
+        )
 
 
 def test_the_zarr_internals_of_the_direct_chunk_path_are_there(tmp_path):
@@ -138,23 +147,34 @@ def test_the_zarr_internals_of_the_direct_chunk_path_are_there(tmp_path):
         needs(str(getattr(store_path.store, "root", "")) == url, "LocalStore.root")
         needs(array.shards is None and array.chunks == (1, *array.shape[1:]), "Array.shards and Array.chunks")
         codecs = array.metadata.to_dict().get("codecs", [])
-        needs([codec.get("name") for codec in codecs][-3:] == ["bytes", "blosc", "crc32c"],
-              "the codec dict layout of ArrayV3Metadata.to_dict() (names)")
+        needs(
+            [codec.get("name") for codec in codecs][-3:] == ["bytes", "blosc", "crc32c"],
+            "the codec dict layout of ArrayV3Metadata.to_dict() (names)",
+        )
         needs(codecs[-3].get("configuration", {}).get("endian") == "little", "the bytes codec's configuration (endian)")
-        needs({"cname", "clevel", "blocksize", "shuffle", "typesize"} <= set(codecs[-2].get("configuration", {})),
-              "the blosc codec's configuration (cname, clevel, blocksize, shuffle, typesize)")
+        needs(
+            {"cname", "clevel", "blocksize", "shuffle", "typesize"} <= set(codecs[-2].get("configuration", {})),
+            "the blosc codec's configuration (cname, clevel, blocksize, shuffle, typesize)",
+        )
         if name == "vertex":
-            needs({"scale", "offset", "astype"} <= set(codecs[0].get("configuration", {})),
-                  "the fixedscaleoffset codec's configuration (scale, offset, astype)")
+            needs(
+                {"scale", "offset", "astype"} <= set(codecs[0].get("configuration", {})),
+                "the fixedscaleoffset codec's configuration (scale, offset, astype)",
+            )
         needs(store.FrameChunks(array).direct, "the layout FrameChunks reads itself")
 
 
 @pytest.mark.parametrize("sharded", [False, True], ids=["chunked", "sharded"])
-@pytest.mark.parametrize("codec", [MapCodec(), MapCodec(name="lossless"), MapCodec(compressor="zstd", level=3)],
-                         ids=["quantized", "lossless", "zstd"])
+@pytest.mark.parametrize(
+    "codec",
+    [MapCodec(), MapCodec(name="lossless"), MapCodec(compressor="zstd", level=3)],
+    ids=["quantized", "lossless", "zstd"],
+)
 def test_frame_chunks_read_the_values_zarr_reads(real_maps, tmp_path, codec, sharded):
     layout, frames, maps = real_maps
-    layout = GroupLayout(layout.projection, layout.normals, codec, frames_per_block=layout.frames_per_block, sharded=sharded)
+    layout = GroupLayout(
+        layout.projection, layout.normals, codec, frames_per_block=layout.frames_per_block, sharded=sharded
+    )
     url = str(tmp_path / "s.zarr")
     store.prepare_group(url, "00", layout, frames, {"dataset": "kitti"})
     store.write_block(url, "00", 0, maps)
@@ -165,6 +185,10 @@ def test_frame_chunks_read_the_values_zarr_reads(real_maps, tmp_path, codec, sha
         assert chunks.direct is not sharded, name
         stored = np.empty((len(rows), *chunks.shape), chunks.dtype)
         chunks.read(rows, stored)
-        values = (stored.astype(np.float32) * np.float32(chunks.step)).astype(group[name].dtype) if chunks.step != 1 else stored
+        values = (
+            (stored.astype(np.float32) * np.float32(chunks.step)).astype(group[name].dtype)
+            if chunks.step != 1
+            else stored
+        )
         expected = group[name].oindex[rows]
         assert values.dtype == expected.dtype and values.tobytes() == expected.tobytes(), name

@@ -49,8 +49,25 @@ def read_ply(path: Path) -> tuple[list[str], np.ndarray]:
 
 def test_landscape_minimum_is_at_the_ground_truth(sample_store, tmp_path):
     pair = 25  # moving at speed
-    run("loss-landscape", "--data", sample_store, "--sequences", "00", "--pair", pair, "--around", "gt",
-        "--range", "0.2,1.0", "--step", "0.01,0.05", "--slice-points", 7, "--out", tmp_path)
+    run(
+        "loss-landscape",
+        "--data",
+        sample_store,
+        "--sequences",
+        "00",
+        "--pair",
+        pair,
+        "--around",
+        "gt",
+        "--range",
+        "0.2,1.0",
+        "--step",
+        "0.01,0.05",
+        "--slice-points",
+        7,
+        "--out",
+        tmp_path,
+    )
     stem = tmp_path / f"landscape_00_{pair:06d}"
     rows = list(csv.DictReader(stem.with_suffix(".csv").open()))
     assert list(rows[0])[:7] == ["dx", "dy", "dz", "droll", "dpitch", "dyaw", "loss"]
@@ -68,8 +85,29 @@ def test_landscape_minimum_is_at_the_ground_truth(sample_store, tmp_path):
 def test_landscape_around_a_prediction(sample_store, tmp_path):
     config = ModelConfig(width=8, feature=32, hidden=16)
     torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict()}, tmp_path / "model.pt")
-    run("loss-landscape", "--data", sample_store, "--sequences", "00", "--pair", 3, "--checkpoint", tmp_path / "model.pt",
-        "--around", "pred", "--range", "0.1,0.5", "--step", "0.05,0.25", "--slices", "", "--device", "cpu", "--out", tmp_path)
+    run(
+        "loss-landscape",
+        "--data",
+        sample_store,
+        "--sequences",
+        "00",
+        "--pair",
+        3,
+        "--checkpoint",
+        tmp_path / "model.pt",
+        "--around",
+        "pred",
+        "--range",
+        "0.1,0.5",
+        "--step",
+        "0.05,0.25",
+        "--slices",
+        "",
+        "--device",
+        "cpu",
+        "--out",
+        tmp_path,
+    )
     summary = json.loads((tmp_path / "landscape_00_000003.json").read_text())
     assert summary["around"] == "pred" and set(summary["marks"]) == {"gt", "identity"}
 
@@ -82,8 +120,21 @@ def test_show_writes_png(sample_store, tmp_path):
 def test_map_writes_ply_and_png(sample_store, tmp_path):
     group = group_poses(sample_store, "00")
     write_trajectory(tmp_path / "gt", group, np.linalg.inv(group.ground_truth[0]) @ group.ground_truth)
-    run("map", "--pred", tmp_path / "gt", "--data", sample_store, "--sequences", "00", "--every", 3,  # DIR: its 00.txt
-        "--voxel", 0.3, "--out", tmp_path / "map")
+    run(
+        "map",
+        "--pred",
+        tmp_path / "gt",
+        "--data",
+        sample_store,
+        "--sequences",
+        "00",
+        "--every",
+        3,  # DIR: its 00.txt
+        "--voxel",
+        0.3,
+        "--out",
+        tmp_path / "map",
+    )
     header, vertices = read_ply(tmp_path / "map" / "map_00.ply")
     assert header[:2] == ["ply", "format binary_little_endian 1.0"]
     count = int(next(line for line in header if line.startswith("element vertex")).split()[-1])

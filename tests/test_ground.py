@@ -24,7 +24,9 @@ from pipelines.cli import main
 def street_frames(street_scans) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
     """The two street scans as (1, 6, H, W) frames and their motion (0.8 m; roll 0.3, pitch -0.2, yaw 1.5 deg)."""
     points_t, points_t1, truth = street_scans
-    frame_t, frame_t1 = (torch.from_numpy(np.concatenate(maps(points[:, :3])))[None] for points in (points_t, points_t1))
+    frame_t, frame_t1 = (
+        torch.from_numpy(np.concatenate(maps(points[:, :3])))[None] for points in (points_t, points_t1)
+    )
     return frame_t, frame_t1, truth
 
 
@@ -68,7 +70,9 @@ def test_the_levelled_alignment_reads_the_whole_rotation_of_the_motion(street_fr
     """With ``align_level`` the alignment alone reads roll and pitch from the road and yaw and x from the far scene
     (y is the chord's, the rest the network's); without it roll and pitch stay zero."""
     frame_t, frame_t1, truth = street_frames
-    config = ModelConfig(align=True, align_far=20.0, align_motion=3.0, align_columns=12, align_forward=True, align_level=True)
+    config = ModelConfig(
+        align=True, align_far=20.0, align_motion=3.0, align_columns=12, align_forward=True, align_level=True
+    )
     for level in (True, False):
         with torch.no_grad():
             t, q = MotionAlignment(ModelConfig(**{**config.as_dict(), "align_level": level}))(frame_t, frame_t1)
@@ -85,9 +89,13 @@ def test_levelling_takes_out_most_of_the_tilt_between_real_kitti_scans(tmp_path)
     """Real frames 41-60 of KITTI 00 (the real-scan tests' scored frames; the ground's settings were chosen on
     11-40): a real road is not one plane, but levelling still takes out most of the roll and pitch (measured: RMS
     0.123 / 0.131 deg of the true motion -> 0.049 / 0.025 deg of error)."""
-    root = link_frames([shared_dataset("kitti-odometry-seq00-frames000011-000060")], "00", range(41, 61), tmp_path / "scored")
+    root = link_frames(
+        [shared_dataset("kitti-odometry-seq00-frames000011-000060")], "00", range(41, 61), tmp_path / "scored"
+    )
     url = str(tmp_path / "scored.zarr")
-    result = CliRunner().invoke(main, ["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "1"])
+    result = CliRunner().invoke(
+        main, ["ingest-kitti", "--root", str(root), "--sequences", "00", "--out", url, "--dask-workers", "1"]
+    )
     assert result.exit_code == 0, result.output
     pairs = FramePairs([(url, "00")])
     batch, truth = pairs.batch(list(range(len(pairs)))), torch.from_numpy(pairs.poses.astype(np.float64))
@@ -104,8 +112,17 @@ def test_with_levelling_the_network_turns_the_pair_about_the_vertical_alone(stre
     """The network's roll and pitch (here 1 and 0.5 deg from its rotation head's bias) are dropped where the ground gives
     them: the pose's roll and pitch are the levelled alignment's, its yaw the alignment's and the network's 0.2 deg."""
     frame_t, frame_t1, _ = street_frames
-    config = ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0, align_columns=12,
-                         align_forward=True, align_level=True)
+    config = ModelConfig(
+        width=8,
+        feature=32,
+        hidden=16,
+        align=True,
+        align_far=20.0,
+        align_motion=3.0,
+        align_columns=12,
+        align_forward=True,
+        align_level=True,
+    )
     network_turn = Rotation.from_euler("xyz", [1.0, 0.5, 0.2], degrees=True).as_quat(scalar_first=True)
     angles = {}
     for level in (True, False):
@@ -115,10 +132,14 @@ def test_with_levelling_the_network_turns_the_pair_about_the_vertical_alone(stre
             model.pose_net.rotation.bias.copy_(torch.from_numpy(network_turn))
             _, q = model(frame_t, frame_t1)
             _, q_alone = MotionAlignment(model.config)(frame_t, frame_t1)
-        angles[level] = [Rotation.from_quat(x[0].double().numpy(), scalar_first=True).as_euler("xyz", degrees=True)
-                         for x in (q, q_alone)]
+        angles[level] = [
+            Rotation.from_quat(x[0].double().numpy(), scalar_first=True).as_euler("xyz", degrees=True)
+            for x in (q, q_alone)
+        ]
     pose, alone = angles[True]
     np.testing.assert_allclose(pose[:2], alone[:2], atol=1e-4)
     assert abs(pose[2] - alone[2] - 0.2) < 0.005  # the twist of those Euler angles: 0.2 deg less roll x pitch / 2
     pose, alone = angles[False]
-    np.testing.assert_allclose(pose[:2], [1.0, 0.5], atol=0.05)  # without levelling: the network's (composed with the turn)
+    np.testing.assert_allclose(
+        pose[:2], [1.0, 0.5], atol=0.05
+    )  # without levelling: the network's (composed with the turn)

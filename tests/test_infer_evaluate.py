@@ -16,6 +16,7 @@ import torch
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
+from conftest import reference_data, shared_dataset
 from deeplo import store
 from deeplo.baselines import constant_velocity, identity, kiss_icp_available, motion_alignment, run_baseline
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
@@ -31,7 +32,6 @@ from deeplo.synth.trajectory import vehicle_path
 from deeplo.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
 from pipelines import evaluate, infer, options
 from pipelines.cli import main
-from conftest import reference_data, shared_dataset
 
 for stage in (evaluate, infer):  # until pipelines/cli.py registers them
     if stage.command.name not in main.commands:
@@ -74,14 +74,29 @@ def pose_store(path: Path, groups: dict[str, int], kitti: bool = True, source_in
 def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):
     data = reference_data("kitti-odom-eval")
     out = tmp_path / "eval"
-    args = ("evaluate", "--pred", data / "result" / "example_0", "--data", data / "gt_poses", "--sequences", "09,10",
-            "--align", "sim3", "--out", out)
-    assert refusal(*args) == (f"Error: {data / 'result/example_0/09.txt'}: 1589 poses, but the ground truth "
-                              f"{data / 'gt_poses'}/09 has 1591 frames (1589 shared); --allow-partial scores the shared frames only")
+    args = (
+        "evaluate",
+        "--pred",
+        data / "result" / "example_0",
+        "--data",
+        data / "gt_poses",
+        "--sequences",
+        "09,10",
+        "--align",
+        "sim3",
+        "--out",
+        out,
+    )
+    assert refusal(*args) == (
+        f"Error: {data / 'result/example_0/09.txt'}: 1589 poses, but the ground truth "
+        f"{data / 'gt_poses'}/09 has 1591 frames (1589 shared); --allow-partial scores the shared frames only"
+    )
     run(*args, "--allow-partial")  # the example skips frames, as kitti-odom-eval allows
     numbers = json.loads((out / "metrics.json").read_text())["methods"]["example_0"]["sequences"]
-    published = {"09": (2.884112511407129, 0.24905618674615418, 8.38661922878607, 0.34341307706920193),
-                 "10": (3.297839536933298, 0.3045899519453301, 6.630158107185018, 0.04735256371856307)}
+    published = {
+        "09": (2.884112511407129, 0.24905618674615418, 8.38661922878607, 0.34341307706920193),
+        "10": (3.297839536933298, 0.3045899519453301, 6.630158107185018, 0.04735256371856307),
+    }
     for sequence, (t_rel, r_rel, ate, rpe) in published.items():
         n = numbers[sequence]
         assert n["t_rel"] == pytest.approx(t_rel, rel=5e-4)
@@ -93,7 +108,12 @@ def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):
     assert "Partial (--allow-partial): example_0 09: 1589 of 1591 ground-truth frames scored" in table
     assert numbers["09"]["partial"] == "1589 of 1591 ground-truth frames scored"
     assert (out / "table.csv").read_text().startswith("Method,09 t_rel,09 r_rel,10 t_rel")
-    for name in ("trajectories_09.png", "errors_vs_length_10.png", "errors_vs_length.png", "frame_errors_09_example_0.png"):
+    for name in (
+        "trajectories_09.png",
+        "errors_vs_length_10.png",
+        "errors_vs_length.png",
+        "frame_errors_09_example_0.png",
+    ):
         assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
@@ -163,7 +183,19 @@ def test_perfect_predictor_scores_zero(tmp_path):
         write_kitti_poses(tmp_path / "poses" / f"{name}.txt", group.to_output(group.ground_truth))
     for gt in (url, tmp_path / "poses"):  # a store and a KITTI poses folder
         out = tmp_path / "eval" / Path(gt).name
-        run("evaluate", "--pred", tmp_path / "perfect", "--data", gt, "--sequences", "09,10", "--align", "none", "--out", out)
+        run(
+            "evaluate",
+            "--pred",
+            tmp_path / "perfect",
+            "--data",
+            gt,
+            "--sequences",
+            "09,10",
+            "--align",
+            "none",
+            "--out",
+            out,
+        )
         entry = json.loads((out / "metrics.json").read_text())["methods"]["perfect"]
         assert entry["overall"]["segments"] > 0
         assert entry["overall"]["t_rel"] == pytest.approx(0.0, abs=1e-9)
@@ -193,10 +225,23 @@ def test_stereo_vo_is_the_vo_in_the_robot_frame_and_never_extrapolated(tmp_path)
     stereo = group.ground_truth[20:71] @ T_VEHICLE_ROBOT  # the stereo camera (vehicle) frame, over rows 20..70 only
     motion = relative(stereo[:-1], stereo[1:])
     times = np.rint(group.timestamp[20:71] * 1e6).astype(np.int64)
-    robotcar.write_vo(tmp_path / "raw" / name / "vo" / "vo.csv",
-                      robotcar.VoData(times[1:], times[:-1], motion[:, :3, 3], euler_from_pose(motion)))
-    result = run("infer", "--baseline", "stereo-vo", "--data", url, "--sequences", name, "--out", tmp_path / "vo",
-                 "--root", tmp_path / "raw")
+    robotcar.write_vo(
+        tmp_path / "raw" / name / "vo" / "vo.csv",
+        robotcar.VoData(times[1:], times[:-1], motion[:, :3, 3], euler_from_pose(motion)),
+    )
+    result = run(
+        "infer",
+        "--baseline",
+        "stereo-vo",
+        "--data",
+        url,
+        "--sequences",
+        name,
+        "--out",
+        tmp_path / "vo",
+        "--root",
+        tmp_path / "raw",
+    )
     assert "49 frames outside its data, left out" in result.output
     poses = np.load(tmp_path / "vo" / f"{name}.npy")
     assert np.isnan(poses[:20]).all() and np.isnan(poses[71:]).all()
@@ -208,7 +253,9 @@ def test_stereo_vo_is_the_vo_in_the_robot_frame_and_never_extrapolated(tmp_path)
 
 
 def test_evo_reads_the_trajectory_files_as_they_are(tmp_path):
-    file_interface = pytest.importorskip("evo.tools.file_interface", reason="evo (optional test dependency) not installed")
+    file_interface = pytest.importorskip(
+        "evo.tools.file_interface", reason="evo (optional test dependency) not installed"
+    )
     url = pose_store(tmp_path / "kitti.zarr", {"00": 50}, source_index=np.arange(11, 61))  # a partial KITTI sequence
     group = group_poses(url, "00")
     poses = np.linalg.inv(group.ground_truth[0]) @ group.ground_truth
@@ -239,10 +286,19 @@ def sample_store(tmp_path_factory) -> str:
     return url
 
 
-def save_checkpoint(path: Path, model: DeepLO, config: ModelConfig, projection: ProjectionParams, normals: NormalParams) -> Path:
+def save_checkpoint(
+    path: Path, model: DeepLO, config: ModelConfig, projection: ProjectionParams, normals: NormalParams
+) -> Path:
     """A checkpoint as the trainer writes it, as far as inference reads it."""
-    torch.save({"model": model.state_dict(), "architecture": config.as_dict(), "projection": projection.as_dict(),
-                "normals": normals.as_dict()}, path)
+    torch.save(
+        {
+            "model": model.state_dict(),
+            "architecture": config.as_dict(),
+            "projection": projection.as_dict(),
+            "normals": normals.as_dict(),
+        },
+        path,
+    )
     return path
 
 
@@ -252,8 +308,21 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
     model = DeepLO(config)
     layout = store.read_layout(store.open_group(sample_store, "00"))
     save_checkpoint(tmp_path / "model.pt", model, config, layout.projection, layout.normals)
-    result = run("infer", "--checkpoint", tmp_path / "model.pt", "--data", sample_store, "--sequences", "00,01",
-                 "--out", tmp_path / "pred", "--batch-size", 4, "--device", "cpu")
+    result = run(
+        "infer",
+        "--checkpoint",
+        tmp_path / "model.pt",
+        "--data",
+        sample_store,
+        "--sequences",
+        "00,01",
+        "--out",
+        tmp_path / "pred",
+        "--batch-size",
+        4,
+        "--device",
+        "cpu",
+    )
     assert "frames/s" in result.output and "infer 00:" in result.output  # the summary and the progress bar
     for name, n in (("00", 12), ("01", 6)):
         group = group_poses(sample_store, name)
@@ -267,8 +336,23 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
         np.testing.assert_allclose(relative(poses[-2], poses[-1])[:3, 3], t[0].double().numpy(), atol=1e-5)
         np.testing.assert_allclose(read_trajectory(tmp_path / "pred" / f"{name}.txt", group)[0], poses, atol=1e-9)
     run("infer", "--baseline", "identity", "--data", sample_store, "--sequences", "01", "--out", tmp_path / "identity")
-    run("evaluate", "--pred", tmp_path / "pred", "--method", "DeepLO", "--pred", tmp_path / "identity", "--method", "identity",
-        "--data", sample_store, "--sequences", "01", "--out", tmp_path / "eval")
+    run(
+        "evaluate",
+        "--pred",
+        tmp_path / "pred",
+        "--method",
+        "DeepLO",
+        "--pred",
+        tmp_path / "identity",
+        "--method",
+        "identity",
+        "--data",
+        sample_store,
+        "--sequences",
+        "01",
+        "--out",
+        tmp_path / "eval",
+    )
     assert "| identity |" in (tmp_path / "eval" / "table.md").read_text()
 
 
@@ -283,15 +367,38 @@ def test_infer_refine_takes_a_guess_to_the_true_motion(sample_store, tmp_path):
     refined = refine_motions(sample_store, "00", guess, RefineParams(iterations=20))
     errors = np.linalg.norm(relative(truth, refined)[:, :3, 3], axis=1)
     assert np.median(errors) < 0.02, errors
-    result = run("infer", "--baseline", "identity", "--refine", 2, "--data", sample_store, "--sequences", "01", "--out", tmp_path / "refined")
+    result = run(
+        "infer",
+        "--baseline",
+        "identity",
+        "--refine",
+        2,
+        "--data",
+        sample_store,
+        "--sequences",
+        "01",
+        "--out",
+        tmp_path / "refined",
+    )
     assert "(identity; refined, at most 2 iterations a pair)" in result.output
 
 
 def test_alignment_baseline_chains_the_alignments_motions(sample_store, tmp_path):
     """`pipe infer --baseline alignment`: each pair's motion is the quick recipe's alignment alone on the pair's maps
     (its accuracy: tests/test_model.py)."""
-    result = run("infer", "--baseline", "alignment", "--data", sample_store, "--sequences", "01", "--out", tmp_path / "pred",
-                 "--device", "cpu")
+    result = run(
+        "infer",
+        "--baseline",
+        "alignment",
+        "--data",
+        sample_store,
+        "--sequences",
+        "01",
+        "--out",
+        tmp_path / "pred",
+        "--device",
+        "cpu",
+    )
     assert "(alignment, " in result.output and "frames/s on cpu" in result.output
     poses = np.load(tmp_path / "pred" / "01.npy")
     node = store.open_group(sample_store, "01")
@@ -300,7 +407,9 @@ def test_alignment_baseline_chains_the_alignments_motions(sample_store, tmp_path
         t, q = motion_alignment()(*frames)
     motion = relative(poses[-2], poses[-1])
     np.testing.assert_allclose(motion[:3, 3], t[0].double().numpy(), atol=1e-6)
-    np.testing.assert_allclose(motion[:3, :3], Rotation.from_quat(q[0].double().numpy(), scalar_first=True).as_matrix(), atol=1e-6)
+    np.testing.assert_allclose(
+        motion[:3, :3], Rotation.from_quat(q[0].double().numpy(), scalar_first=True).as_matrix(), atol=1e-6
+    )
     with pytest.raises(ValueError, match="reads the store's maps"):
         run_baseline("alignment", group_poses(sample_store, "01"))
 
@@ -310,10 +419,23 @@ def test_infer_refuses_maps_of_other_parameters_and_foreign_checkpoints(sample_s
     layout = store.read_layout(store.open_group(sample_store, "01"))
     coarse = ProjectionParams(res_h=1.0, res_v=1.0)
     checkpoint = save_checkpoint(tmp_path / "coarse.pt", DeepLO(config), config, coarse, layout.normals)
-    args = ("infer", "--checkpoint", checkpoint, "--data", sample_store, "--sequences", "01", "--out", tmp_path / "pred",
-            "--device", "cpu")
-    assert refusal(*args) == (f"Error: {sample_store}:01 has projection {layout.projection.as_dict()}, "
-                              f"but {checkpoint} was trained on projection {coarse.as_dict()} (--allow-other-maps uses it anyway)")
+    args = (
+        "infer",
+        "--checkpoint",
+        checkpoint,
+        "--data",
+        sample_store,
+        "--sequences",
+        "01",
+        "--out",
+        tmp_path / "pred",
+        "--device",
+        "cpu",
+    )
+    assert refusal(*args) == (
+        f"Error: {sample_store}:01 has projection {layout.projection.as_dict()}, "
+        f"but {checkpoint} was trained on projection {coarse.as_dict()} (--allow-other-maps uses it anyway)"
+    )
     assert not (tmp_path / "pred").exists()  # refused before anything is written
     run(*args, "--allow-other-maps")
     assert np.load(tmp_path / "pred" / "01.npy").shape == (6, 4, 4)
@@ -333,8 +455,14 @@ def test_kiss_icp_baseline_gives_kiss_icp_pipelines_poses_on_real_kitti():
 
     root = shared_dataset("kitti-odometry-seq00-frames000011-000060")  # 50 real scans, frames 11-60
     sequence = kitti.open_sequence(root, "00")
-    group = GroupPoses("00", sequence.poses_velo, sequence.timestamps, sequence.scan_indices, sequence.velo_to_cam,
-                       str(root / "sequences" / "00"))
+    group = GroupPoses(
+        "00",
+        sequence.poses_velo,
+        sequence.timestamps,
+        sequence.scan_indices,
+        sequence.velo_to_cam,
+        str(root / "sequences" / "00"),
+    )
     ours = run_baseline("kiss-icp", group)
     theirs = OdometryPipeline(KITTIOdometryDataset(root, "00"))  # what kiss_icp_pipeline --dataloader kitti runs
     theirs._run_pipeline()  # the registration loop of run(), without its result files

@@ -17,19 +17,16 @@ import pytest
 from click.testing import CliRunner
 from distributed import Client, LocalCluster
 
+from conftest import REPO_CATALOG, changed_catalog
 from deeplo import store as store_module
-from deeplo.catalog import CatalogError, load_catalog
-from deeplo.catalog import layout as catalog_layout
+from deeplo.catalog import CatalogError, layout as catalog_layout, load_catalog
 from deeplo.formats import kitti
+from deeplo.ingest.kitti import kitti_block as ingest_block
 from deeplo.scan_maps import maps
 from deeplo.store import FrameTable, open_group, open_store, read_layout
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 from pipelines.options import parse_sequences
-from deeplo.ingest.kitti import kitti_block as ingest_block
-
-from conftest import REPO_CATALOG, changed_catalog
-
 
 
 def make_catalog(tmp_path: Path, **store_changes) -> Path:
@@ -37,12 +34,27 @@ def make_catalog(tmp_path: Path, **store_changes) -> Path:
 
 
 def ingest(catalog: Path, root: Path, store: Path | str, *extra: str, sequences: str = "00"):
-    args = ["--catalog", str(catalog), "ingest-kitti", "--root", str(root), "--sequences", sequences, "--out", str(store), *extra]
+    args = [
+        "--catalog",
+        str(catalog),
+        "ingest-kitti",
+        "--root",
+        str(root),
+        "--sequences",
+        sequences,
+        "--out",
+        str(store),
+        *extra,
+    ]
     return CliRunner().invoke(main, args, catch_exceptions=False)
 
 
 def tree_digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -140,7 +152,9 @@ def test_an_existing_scheduler_is_used_by_address(generated_root, small_shards, 
     np.testing.assert_array_equal(read_group(store)["vertex"], read_group(one_worker_store)["vertex"])
 
 
-def test_interrupted_ingest_resumes_and_a_finished_one_rewrites_nothing(generated_root, small_shards, one_worker_store, tmp_path):
+def test_interrupted_ingest_resumes_and_a_finished_one_rewrites_nothing(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
     store = tmp_path / "resumed.zarr"
     shutil.copytree(one_worker_store, store)
     target = open_store(str(store), mode="r+", consolidated=False)["00"]
@@ -224,7 +238,9 @@ def missing_sequence(root: Path) -> Path:
         (missing_sequence, "sequence folder not found"),
     ],
 )
-def test_bad_input_is_one_clear_error_and_the_store_is_untouched(corrupt, problem, generated_root, small_shards, one_worker_store, tmp_path):
+def test_bad_input_is_one_clear_error_and_the_store_is_untouched(
+    corrupt, problem, generated_root, small_shards, one_worker_store, tmp_path
+):
     root = copy_dataset(generated_root, tmp_path)
     culprit = corrupt(root)
     store = tmp_path / "kept.zarr"
@@ -261,7 +277,10 @@ def test_sequence_lists_parse_and_bad_ones_are_refused():
     ("change", "message"),
     [
         (lambda d: d["kitti"].update(colour="red"), "unknown key 'kitti.colour'"),
-        (lambda d: d["kitti"]["projection"].update(res_h="half"), "kitti.projection.res_h must be a number, got 'half'"),
+        (
+            lambda d: d["kitti"]["projection"].update(res_h="half"),
+            "kitti.projection.res_h must be a number, got 'half'",
+        ),
         (lambda d: d["kitti"]["store"].pop("url"), "missing key 'kitti.store.url'"),
         (lambda d: d["kitti"]["projection"].update(width=700), "disagree with the field of view"),
         (lambda d: d["kitti"]["splits"].update(test=["42"]), "unknown entries ['42']"),
@@ -279,7 +298,9 @@ def test_catalog_is_validated_on_load(change, message, tmp_path):
 # --- changed inputs, odd scans, unwritable outputs --------------------------------------------
 
 
-def test_changed_inputs_are_refused_naming_them_unless_overwrite(generated_root, small_shards, one_worker_store, tmp_path):
+def test_changed_inputs_are_refused_naming_them_unless_overwrite(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
     root = copy_dataset(generated_root, tmp_path)
     store = tmp_path / "built.zarr"
     assert ingest(small_shards, root, store, "--dask-workers", "1").exit_code == 0
@@ -293,7 +314,8 @@ def test_changed_inputs_are_refused_naming_them_unless_overwrite(generated_root,
     assert result.exit_code == 1
     assert result.output.strip().splitlines()[-1] == (
         f"Error: {store}/00: inputs changed since the group was built: poses/00.txt, "
-        "sequences/00/velodyne (scan sizes or modification times); rerun with --overwrite to rebuild it")
+        "sequences/00/velodyne (scan sizes or modification times); rerun with --overwrite to rebuild it"
+    )
     result = ingest(small_shards, root, store, "--dask-workers", "1", "--overwrite")
     assert result.exit_code == 0, result.output
     np.testing.assert_allclose(read_group(store)["pose"][3], kitti.open_sequence(root, "00").poses_velo[3], atol=1e-12)
@@ -314,7 +336,9 @@ def test_empty_and_near_empty_scans_are_counted_and_flagged(generated_root, smal
     assert "2 empty or near-empty frames" in ingest(small_shards, root, store, "--dask-workers", "1").output
 
 
-def test_points_beyond_the_codec_and_huge_coordinates_are_dropped_and_counted_without_warnings(generated_root, tmp_path):
+def test_points_beyond_the_codec_and_huge_coordinates_are_dropped_and_counted_without_warnings(
+    generated_root, tmp_path
+):
     root = copy_dataset(generated_root, tmp_path)
     path = root / "sequences/00/velodyne/000002.bin"
     points = np.fromfile(path, np.float32).reshape(-1, 4)
@@ -342,7 +366,9 @@ def test_an_error_inside_a_dask_task_is_one_line_naming_the_scan(generated_root,
     scan.mkdir()  # passes the size check (a folder's size is a multiple of 16) and fails on the worker
     result = ingest(small_shards, root, tmp_path / "s.zarr", "--dask-workers", "1")
     assert result.exit_code == 1 and "Traceback" not in result.output and "Compute Failed" not in result.output
-    assert result.output.strip().splitlines()[-1] == f"Error: {tmp_path / 's.zarr'}/00 frames 8-11: {scan}: Is a directory"
+    assert (
+        result.output.strip().splitlines()[-1] == f"Error: {tmp_path / 's.zarr'}/00 frames 8-11: {scan}: Is a directory"
+    )
 
 
 def test_unusable_outputs_are_one_line(generated_root, small_shards, tmp_path):
@@ -351,9 +377,11 @@ def test_unusable_outputs_are_one_line(generated_root, small_shards, tmp_path):
     mine = tmp_path / "mine"
     mine.mkdir()
     (mine / "thesis.tex").write_text("keep me")
-    cases = {afile: f"{afile}: is a file, not a store folder",
-             afile / "kitti.zarr": f"{afile / 'kitti.zarr'}: cannot be created, {afile} is a file",
-             mine: f"{mine}: a non-empty folder that is not a zarr store; give a new or empty folder"}
+    cases = {
+        afile: f"{afile}: is a file, not a store folder",
+        afile / "kitti.zarr": f"{afile / 'kitti.zarr'}: cannot be created, {afile} is a file",
+        mine: f"{mine}: a non-empty folder that is not a zarr store; give a new or empty folder",
+    }
     for out, message in cases.items():
         result = ingest(small_shards, generated_root, out, "--dask-workers", "1")
         assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == f"Error: {message}"
@@ -370,7 +398,10 @@ def test_a_read_only_folder_is_one_line(generated_root, small_shards, tmp_path):
     finally:
         locked.chmod(0o755)
     assert result.exit_code == 1
-    assert result.output.strip().splitlines()[-1] == f"Error: {locked / 'kitti.zarr'}: cannot be created, no permission to write in {locked}"
+    assert (
+        result.output.strip().splitlines()[-1]
+        == f"Error: {locked / 'kitti.zarr'}: cannot be created, no permission to write in {locked}"
+    )
 
 
 # --- the fault suite: kill -9, then the rerun gives the same bytes -------------------------------
@@ -378,10 +409,28 @@ def test_a_read_only_folder_is_one_line(generated_root, small_shards, tmp_path):
 
 def ingest_process(catalog: Path, root: Path, store: Path, *extra: str) -> subprocess.Popen:
     """`pipe ingest-kitti` in its own process group (so kill -9 reaches its scheduler and workers too)."""
-    args = [sys.executable, "-m", "pipelines.cli", "--catalog", str(catalog), "ingest-kitti", "--root", str(root),
-            "--sequences", "00", "--out", str(store), *extra]
-    return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])})
+    args = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "--catalog",
+        str(catalog),
+        "ingest-kitti",
+        "--root",
+        str(root),
+        "--sequences",
+        "00",
+        "--out",
+        str(store),
+        *extra,
+    ]
+    return subprocess.Popen(
+        args,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+    )
 
 
 def wait_for(condition, process: subprocess.Popen, seconds: float = 120) -> None:
@@ -392,7 +441,9 @@ def wait_for(condition, process: subprocess.Popen, seconds: float = 120) -> None
         time.sleep(0.02)
 
 
-def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(generated_root, small_shards, one_worker_store, tmp_path):
+def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
     store = tmp_path / "killed.zarr"
     process = ingest_process(small_shards, generated_root, store, "--dask-workers", "1")
     wait_for(lambda: (store / "00/done/c/1").is_file(), process)  # two of five blocks marked done
@@ -404,11 +455,14 @@ def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(generated_root
     assert tree_digest(store) == tree_digest(one_worker_store)
 
 
-def test_kill_9_of_one_dask_worker_and_the_ingest_still_writes_the_same_bytes(generated_root, small_shards, one_worker_store,
-                                                                             tmp_path):
+def test_kill_9_of_one_dask_worker_and_the_ingest_still_writes_the_same_bytes(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
     store = tmp_path / "worker_killed.zarr"
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
-            Client(cluster) as client:
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
         process = ingest_process(small_shards, generated_root, store, "--scheduler", cluster.scheduler_address)
         wait_for(lambda: (store / "00/done/c/0").is_file(), process)
         victim = next(iter(client.run(os.getpid).values()))

@@ -12,13 +12,12 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
+from conftest import changed_catalog
 from deeplo import store
 from deeplo.data import FramePairs
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
-
-from conftest import changed_catalog
 
 TINY = ModelConfig(width=8, feature=32, hidden=16)
 
@@ -36,7 +35,11 @@ def error_line(result) -> str:
 
 
 def tree_digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 @pytest.fixture(scope="module")
@@ -47,12 +50,21 @@ def built(tmp_path_factory):
     write_kitti_sequence(root, "00", n_frames=8, seed=5)
     catalog = changed_catalog(lambda data: data["kitti"]["store"].update(frames_per_block=4), folder, "catalog.yaml")
     url = folder / "kitti.zarr"
-    result = invoke("--catalog", catalog, "ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1)
+    result = invoke(
+        "--catalog", catalog, "ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1
+    )
     assert result.exit_code == 0, result.output
     layout = store.read_layout(store.open_group(str(url), "00"))
     checkpoint = folder / "model.pt"
-    torch.save({"model": DeepLO(TINY).state_dict(), "architecture": TINY.as_dict(),
-                "projection": layout.projection.as_dict(), "normals": layout.normals.as_dict()}, checkpoint)
+    torch.save(
+        {
+            "model": DeepLO(TINY).state_dict(),
+            "architecture": TINY.as_dict(),
+            "projection": layout.projection.as_dict(),
+            "normals": layout.normals.as_dict(),
+        },
+        checkpoint,
+    )
     return {"root": root, "catalog": catalog, "url": url, "checkpoint": checkpoint}
 
 
@@ -64,8 +76,20 @@ def damaged_copy(built, tmp_path) -> Path:
 
 
 def reingest(built, url: Path, *extra):
-    return invoke("--catalog", built["catalog"], "ingest-kitti", "--root", built["root"], "--sequences", "00", "--out", url,
-                  "--dask-workers", 1, *extra)
+    return invoke(
+        "--catalog",
+        built["catalog"],
+        "ingest-kitti",
+        "--root",
+        built["root"],
+        "--sequences",
+        "00",
+        "--out",
+        url,
+        "--dask-workers",
+        1,
+        *extra,
+    )
 
 
 def test_map_chunks_carry_a_crc32c_checksum_and_the_store_verifies(built):
@@ -73,7 +97,9 @@ def test_map_chunks_carry_a_crc32c_checksum_and_the_store_verifies(built):
     for name in store.MAP_ARRAYS:
         assert "crc32c" in [codec.to_dict()["name"] for codec in group[name].compressors]
     result = invoke("verify", "--data", built["url"])
-    assert result.exit_code == 0 and "8 done frames of 8, every chunk of every array present and intact" in result.output
+    assert (
+        result.exit_code == 0 and "8 done frames of 8, every chunk of every array present and intact" in result.output
+    )
 
 
 def test_a_deleted_chunk_is_found_by_verify_readers_and_the_rerun(built, damaged_copy, tmp_path):
@@ -81,13 +107,45 @@ def test_a_deleted_chunk_is_found_by_verify_readers_and_the_rerun(built, damaged
     (damaged_copy / "00/vertex/c/5/0/0/0").unlink()
     result = invoke("verify", "--data", damaged_copy, "--sequences", "00")
     assert result.exit_code == 1 and f"{damaged_copy}/00: frame 5 vertex: chunk missing" in result.output
-    with pytest.raises(store.StoreError, match=r"00: 1 damaged map chunk\(s\) of done frames: frame 5 vertex: chunk missing"):
+    with pytest.raises(
+        store.StoreError, match=r"00: 1 damaged map chunk\(s\) of done frames: frame 5 vertex: chunk missing"
+    ):
         FramePairs([(str(damaged_copy), "00")])
-    line = error_line(invoke("train", "--data", f"{damaged_copy}:00", "--out", tmp_path / "run", "--mode", "sup",
-                             "--max-steps", 1, "--loader-workers", 0, "--device", "cpu", "--width", 8))
+    line = error_line(
+        invoke(
+            "train",
+            "--data",
+            f"{damaged_copy}:00",
+            "--out",
+            tmp_path / "run",
+            "--mode",
+            "sup",
+            "--max-steps",
+            1,
+            "--loader-workers",
+            0,
+            "--device",
+            "cpu",
+            "--width",
+            8,
+        )
+    )
     assert f"{damaged_copy}/00" in line and "frame 5 vertex: chunk missing" in line
-    line = error_line(invoke("infer", "--checkpoint", built["checkpoint"], "--data", damaged_copy, "--sequences", "00",
-                             "--out", tmp_path / "pred", "--device", "cpu"))
+    line = error_line(
+        invoke(
+            "infer",
+            "--checkpoint",
+            built["checkpoint"],
+            "--data",
+            damaged_copy,
+            "--sequences",
+            "00",
+            "--out",
+            tmp_path / "pred",
+            "--device",
+            "cpu",
+        )
+    )
     assert f"{damaged_copy}/00" in line and "frame 5 vertex: chunk missing" in line
     result = reingest(built, damaged_copy)
     assert result.exit_code == 0, result.output
@@ -105,10 +163,27 @@ def test_a_truncated_chunk_is_found_by_verify_readers_and_the_rerun(built, damag
     pairs = FramePairs([(str(damaged_copy), "00")])
     with pytest.raises(store.StoreError, match="00: frame 2 normal: chunk does not decode"):
         next(iter(DataLoader(pairs, batch_size=8, num_workers=0)))
-    line = error_line(invoke("infer", "--checkpoint", built["checkpoint"], "--data", damaged_copy, "--sequences", "00",
-                             "--out", tmp_path / "pred", "--device", "cpu", "--loader-workers", 1))  # read on a loader thread
-    assert line == (f"Error: {damaged_copy}/00: frame 2 normal: chunk does not decode (crc32c checksum mismatch); "
-                    "rerun the stage that built the store to rewrite it")
+    line = error_line(
+        invoke(
+            "infer",
+            "--checkpoint",
+            built["checkpoint"],
+            "--data",
+            damaged_copy,
+            "--sequences",
+            "00",
+            "--out",
+            tmp_path / "pred",
+            "--device",
+            "cpu",
+            "--loader-workers",
+            1,
+        )
+    )  # read on a loader thread
+    assert line == (
+        f"Error: {damaged_copy}/00: frame 2 normal: chunk does not decode (crc32c checksum mismatch); "
+        "rerun the stage that built the store to rewrite it"
+    )
     result = reingest(built, damaged_copy)
     assert result.exit_code == 0 and "frame 2 normal: chunk does not decode" in result.output
     assert tree_digest(damaged_copy) == before
@@ -124,15 +199,29 @@ def test_missing_stores_and_groups_are_one_line_in_every_command(built, tmp_path
         "evaluate": ("evaluate", "--pred", tmp_path, "--data", missing, "--sequences", "00", "--out", tmp_path / "e"),
         "show": ("show", "--data", missing, "--sequences", "00", "--out", tmp_path / "s.png"),
         "map": ("map", "--pred", checkpoint, "--data", missing, "--sequences", "00", "--out", tmp_path / "m"),
-        "loss-landscape": ("loss-landscape", "--data", missing, "--sequences", "00", "--pair", 0, "--out", tmp_path / "l"),
+        "loss-landscape": (
+            "loss-landscape",
+            "--data",
+            missing,
+            "--sequences",
+            "00",
+            "--pair",
+            0,
+            "--out",
+            tmp_path / "l",
+        ),
     }
     for name, args in commands.items():
         assert error_line(invoke(*args)) == f"Error: {missing}: no zarr store there", name
     no_group = f"Error: {url}: no group '42' (has ['00'])"
     assert error_line(invoke("verify", "--data", url, "--sequences", "42")) == no_group
     assert error_line(invoke("show", "--data", url, "--sequences", "42", "--out", tmp_path / "s.png")) == no_group
-    assert error_line(invoke("infer", "--checkpoint", checkpoint, "--data", url, "--sequences", "42",
-                             "--out", tmp_path / "p")) == no_group
+    assert (
+        error_line(
+            invoke("infer", "--checkpoint", checkpoint, "--data", url, "--sequences", "42", "--out", tmp_path / "p")
+        )
+        == no_group
+    )
     assert error_line(invoke("train", "--data", f"{url}:42", "--out", tmp_path / "r")) == no_group
 
 
@@ -143,8 +232,11 @@ def test_without_a_file_system_package_a_url_says_what_to_install(monkeypatch):
         raise ImportError(f"no {scheme}")
 
     monkeypatch.setattr(fsspec, "get_filesystem_class", unknown)
-    with pytest.raises(store.StoreError, match=r"s3://bucket/k.zarr: s3:// stores need a package that is not installed: "
-                                               r"pip install 'deeplo\[s3\]'"):
+    with pytest.raises(
+        store.StoreError,
+        match=r"s3://bucket/k.zarr: s3:// stores need a package that is not installed: "
+        r"pip install 'deeplo\[s3\]'",
+    ):
         store.open_store("s3://bucket/k.zarr")
     assert error_line(invoke("verify", "--data", "s3://bucket/k.zarr")).endswith("pip install 'deeplo[s3]'")
 
@@ -152,30 +244,83 @@ def test_without_a_file_system_package_a_url_says_what_to_install(monkeypatch):
 def test_empty_or_truncated_checkpoints_are_one_line_with_the_path(built, tmp_path):
     data = f"{built['url']}:00"
     run = tmp_path / "run"
-    assert invoke("train", "--data", data, "--out", run, "--mode", "sup", "--max-steps", 1, "--batch-size", 2,
-                  "--loader-workers", 0, "--device", "cpu", "--width", 8).exit_code == 0
+    assert (
+        invoke(
+            "train",
+            "--data",
+            data,
+            "--out",
+            run,
+            "--mode",
+            "sup",
+            "--max-steps",
+            1,
+            "--batch-size",
+            2,
+            "--loader-workers",
+            0,
+            "--device",
+            "cpu",
+            "--width",
+            8,
+        ).exit_code
+        == 0
+    )
     empty = tmp_path / "empty.pt"
     empty.write_bytes(b"")
     truncated = run / "last.pt"
     truncated.write_bytes(truncated.read_bytes()[:-1000])
     unreadable = "not a deeplo checkpoint (cannot be read: empty, truncated, corrupt or another kind of file"
     assert error_line(invoke("train", "--data", data, "--out", run, "--resume", "--max-steps", 2)).startswith(
-        f"Error: {truncated}: {unreadable}")
-    assert error_line(invoke("loss-landscape", "--data", built["url"], "--sequences", "00", "--pair", 0, "--checkpoint", empty,
-                             "--out", tmp_path / "l")).startswith(f"Error: {empty}: {unreadable}")
-    assert error_line(invoke("infer", "--checkpoint", empty, "--data", built["url"], "--sequences", "00",
-                             "--out", tmp_path / "p")).startswith(f"Error: {empty}: {unreadable}")
+        f"Error: {truncated}: {unreadable}"
+    )
+    assert error_line(
+        invoke(
+            "loss-landscape",
+            "--data",
+            built["url"],
+            "--sequences",
+            "00",
+            "--pair",
+            0,
+            "--checkpoint",
+            empty,
+            "--out",
+            tmp_path / "l",
+        )
+    ).startswith(f"Error: {empty}: {unreadable}")
+    assert error_line(
+        invoke("infer", "--checkpoint", empty, "--data", built["url"], "--sequences", "00", "--out", tmp_path / "p")
+    ).startswith(f"Error: {empty}: {unreadable}")
 
 
 def test_outputs_under_a_file_are_one_line_in_every_command(built, tmp_path):
     afile = tmp_path / "afile"
     afile.write_text("x")
     url = built["url"]
-    assert invoke("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", tmp_path / "p").exit_code == 0
+    assert (
+        invoke("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", tmp_path / "p").exit_code
+        == 0
+    )
     commands = {
         "infer": ("infer", "--baseline", "identity", "--data", url, "--sequences", "00", "--out", afile / "p"),
-        "train": ("train", "--data", f"{url}:00", "--out", afile / "run", "--max-steps", 1, "--batch-size", 2,
-                  "--loader-workers", 0, "--device", "cpu", "--width", 8),
+        "train": (
+            "train",
+            "--data",
+            f"{url}:00",
+            "--out",
+            afile / "run",
+            "--max-steps",
+            1,
+            "--batch-size",
+            2,
+            "--loader-workers",
+            0,
+            "--device",
+            "cpu",
+            "--width",
+            8,
+        ),
         "evaluate": ("evaluate", "--pred", tmp_path / "p", "--data", url, "--sequences", "00", "--out", afile / "e"),
         "show": ("show", "--data", url, "--sequences", "00", "--out", afile / "s.png"),
     }
@@ -188,8 +333,21 @@ def test_the_figures_name_a_damaged_frame(built, damaged_copy, tmp_path):
     (damaged_copy / "00/vertex/c/4/0/0/0").unlink()
     chunk = damaged_copy / "00/normal/c/1/0/0/0"
     chunk.write_bytes(chunk.read_bytes()[:-50])
-    assert error_line(invoke("show", "--data", damaged_copy, "--sequences", "00", "--frame", 4, "--out", tmp_path / "s.png")) == (
-        f"Error: {damaged_copy}/00: frame 4 vertex: chunk missing (zarr would read zeros)")
-    assert error_line(invoke("loss-landscape", "--data", damaged_copy, "--sequences", "00", "--pair", 1, "--around", "identity",
-                             "--out", tmp_path / "l")) == (
-        f"Error: {damaged_copy}/00: frame 1 normal: chunk does not decode (crc32c checksum mismatch)")
+    assert error_line(
+        invoke("show", "--data", damaged_copy, "--sequences", "00", "--frame", 4, "--out", tmp_path / "s.png")
+    ) == (f"Error: {damaged_copy}/00: frame 4 vertex: chunk missing (zarr would read zeros)")
+    assert error_line(
+        invoke(
+            "loss-landscape",
+            "--data",
+            damaged_copy,
+            "--sequences",
+            "00",
+            "--pair",
+            1,
+            "--around",
+            "identity",
+            "--out",
+            tmp_path / "l",
+        )
+    ) == (f"Error: {damaged_copy}/00: frame 1 normal: chunk does not decode (crc32c checksum mismatch)")

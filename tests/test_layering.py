@@ -11,8 +11,14 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 
 # torch itself imports tqdm and torch.nn.parallel.distributed, so these are deeplo's own training and plotting modules
-NOT_FOR_INFERENCE = ("matplotlib", "deeplo.train", "deeplo.distributed", "deeplo.validation", "deeplo.run_log",
-                     "deeplo.evaluate.plots")
+NOT_FOR_INFERENCE = (
+    "matplotlib",
+    "deeplo.train",
+    "deeplo.distributed",
+    "deeplo.validation",
+    "deeplo.run_log",
+    "deeplo.evaluate.plots",
+)
 
 
 def test_importing_inference_loads_no_training_or_plotting_code():
@@ -25,7 +31,12 @@ def test_the_library_never_imports_the_command_line():
     arrows = []
     for path in sorted((REPO / "deeplo").rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text())):
-            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
-                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            names = (
+                [a.name for a in node.names]
+                if isinstance(node, ast.Import)
+                else [node.module or ""]
+                if isinstance(node, ast.ImportFrom)
+                else []
+            )
             arrows += [f"{path.relative_to(REPO)}: {name}" for name in names if name.split(".")[0] == "pipelines"]
     assert arrows == []

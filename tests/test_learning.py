@@ -32,13 +32,56 @@ def pipe(*args) -> None:
 
 @pytest.mark.slow
 def test_training_reads_the_forward_motion_better_than_untrained_and_mean(tmp_path):
-    pipe("make-sample", "--out", tmp_path / "sample", "--frames", 200, "--held-out-frames", 220, "--robotcar-length", 0,
-         "--held-out-robotcar-length", 0, "--seed", 0)
+    pipe(
+        "make-sample",
+        "--out",
+        tmp_path / "sample",
+        "--frames",
+        200,
+        "--held-out-frames",
+        220,
+        "--robotcar-length",
+        0,
+        "--held-out-robotcar-length",
+        0,
+        "--seed",
+        0,
+    )
     url = str(tmp_path / "kitti.zarr")
-    pipe("ingest-kitti", "--root", tmp_path / "sample" / "kitti", "--sequences", "00,01", "--out", url, "--dask-workers", 1)
+    pipe(
+        "ingest-kitti",
+        "--root",
+        tmp_path / "sample" / "kitti",
+        "--sequences",
+        "00,01",
+        "--out",
+        url,
+        "--dask-workers",
+        1,
+    )
     for name, steps in (("untrained", 0), ("trained", STEPS)):
-        pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", steps, "--batch-size", 8, "--device", "cpu",
-             "--seed", 1, "--recipe", "quick", *NO_ALIGNMENT, "--loader-workers", 0, "--out", tmp_path / name)
+        pipe(
+            "train",
+            "--data",
+            f"{url}:00",
+            "--mode",
+            "sup",
+            "--max-steps",
+            steps,
+            "--batch-size",
+            8,
+            "--device",
+            "cpu",
+            "--seed",
+            1,
+            "--recipe",
+            "quick",
+            *NO_ALIGNMENT,
+            "--loader-workers",
+            0,
+            "--out",
+            tmp_path / name,
+        )
 
     held_out = FramePairs([(url, "01")])
 
@@ -46,8 +89,10 @@ def test_training_reads_the_forward_motion_better_than_untrained_and_mean(tmp_pa
         metrics = pair_metrics(held_out, dict(enumerate(motions)))
         return np.array([metrics["val_t_err"], metrics["val_r_err"]])
 
-    trained, untrained = (errors(predict_motions(load_model(tmp_path / name / "last.pt"), url, "01").motions)
-                          for name in ("trained", "untrained"))
+    trained, untrained = (
+        errors(predict_motions(load_model(tmp_path / name / "last.pt"), url, "01").motions)
+        for name in ("trained", "untrained")
+    )
     steady = constant_velocity(group_poses(url, "01"))[1]  # 01's mean ground-truth motion, in hindsight
     best = np.minimum(errors([steady] * len(held_out)), errors([np.eye(4)] * len(held_out)))
     # measured (seed 0, development data; docs/results.md): translation 0.50x the better baseline and 0.19x untrained;

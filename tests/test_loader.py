@@ -14,9 +14,9 @@ from torch.utils.data import DataLoader
 from deeplo import store
 from deeplo.data import Batches, FramePairs
 from deeplo.formats import kitti
-from deeplo.scan_maps import maps as scan_maps
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
+from deeplo.scan_maps import maps as scan_maps
 from deeplo.store import FrameTable, GroupLayout, MapCodec
 
 WORKERS_AFTER_MAIN_READS = """
@@ -35,9 +35,13 @@ print("ok", len(data))
 
 
 def write_store(url: str, maps: list, frames: FrameTable, **layout_options) -> str:
-    layout = GroupLayout(ProjectionParams(), NormalParams(), **{"codec": MapCodec(), "frames_per_block": 6, **layout_options})
+    layout = GroupLayout(
+        ProjectionParams(), NormalParams(), **{"codec": MapCodec(), "frames_per_block": 6, **layout_options}
+    )
     store.prepare_group(url, "00", layout, frames, {})
-    store.write_block(url, "00", 0, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])})
+    store.write_block(
+        url, "00", 0, {"vertex": np.stack([m[0] for m in maps]), "normal": np.stack([m[1] for m in maps])}
+    )
     store.finalize(url)
     return url
 
@@ -69,19 +73,33 @@ def test_a_batch_holds_each_frame_read_once_as_zarr_reads_it(real_store, monkeyp
     data = FramePairs([(real_store, "00")], skips=(1, 2))
     reads = []
     original = store.FrameChunks.read
-    monkeypatch.setattr(store.FrameChunks, "read", lambda self, rows, out: (reads.append((self.name, list(rows))), original(self, rows, out)))
+    monkeypatch.setattr(
+        store.FrameChunks,
+        "read",
+        lambda self, rows, out: (reads.append((self.name, list(rows))), original(self, rows, out)),
+    )
     batch = data.batch([0, 5, 1])  # pairs (0, 1), (0, 2), (1, 2): frames 0, 1, 2 twice each
     assert reads == [("vertex", [0, 1, 2]), ("normal", [0, 1, 2])]
     assert all(reader.direct for reader in data._open()[0].values())  # the layout deeplo writes is read without zarr
-    assert batch["frame_t"].shape == (3, 6, data.projection.height, data.projection.width) and batch["frame_t"].dtype == torch.float32
+    assert (
+        batch["frame_t"].shape == (3, 6, data.projection.height, data.projection.width)
+        and batch["frame_t"].dtype == torch.float32
+    )
     assert_holds_the_stored_frames(data, batch, store.open_group(real_store, "00"))
 
 
-@pytest.mark.parametrize(("options", "direct"), [
-    ({"sharded": True}, {"vertex": False, "normal": False}),
-    ({"codec": MapCodec(vertex_step=0.003)}, {"vertex": False, "normal": True}),  # float32 of stored * step would not be exact
-    ({"codec": MapCodec(name="lossless")}, {"vertex": True, "normal": True}),
-], ids=["sharded", "step-not-a-power-of-two", "lossless"])
+@pytest.mark.parametrize(
+    ("options", "direct"),
+    [
+        ({"sharded": True}, {"vertex": False, "normal": False}),
+        (
+            {"codec": MapCodec(vertex_step=0.003)},
+            {"vertex": False, "normal": True},
+        ),  # float32 of stored * step would not be exact
+        ({"codec": MapCodec(name="lossless")}, {"vertex": True, "normal": True}),
+    ],
+    ids=["sharded", "step-not-a-power-of-two", "lossless"],
+)
 def test_other_layouts_read_the_same_values_as_zarr(real_maps, tmp_path, options, direct):
     url = write_store(str(tmp_path / "other.zarr"), *real_maps, **options)
     data = FramePairs([(url, "00")], skips=(1, 3))
@@ -115,15 +133,19 @@ def test_a_damaged_chunk_read_on_a_thread_is_one_error_naming_its_frame(real_map
         if damage == "blosc header":  # with a checksum that matches: a writer's bug, not a disk's
             content[-4:] = google_crc32c.value(bytes(content[:-4])).to_bytes(4, "little")
         chunk.write_bytes(content)
-    problem = {"flipped byte": r"chunk does not decode \(crc32c checksum mismatch\)", "deleted": "chunk missing",
-               "blosc header": r"chunk does not decode \(blosc frame"}[damage]
+    problem = {
+        "flipped byte": r"chunk does not decode \(crc32c checksum mismatch\)",
+        "deleted": "chunk missing",
+        "blosc header": r"chunk does not decode \(blosc frame",
+    }[damage]
     with pytest.raises(store.StoreError, match=rf"^{url}/00: frame 3 vertex: {problem}.*rerun the stage"):
         list(Batches(data, range(len(data)), batch_size=2, workers=2))
 
 
 def test_workers_read_the_same_frames_after_the_main_process_has_read(real_store):
     # zarrs' thread pool must not run in a process that forks loader workers: they would hang
-    result = subprocess.run([sys.executable, "-c", WORKERS_AFTER_MAIN_READS, real_store],
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [sys.executable, "-c", WORKERS_AFTER_MAIN_READS, real_store], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr[-2000:]
     assert result.stdout.startswith("ok 5")

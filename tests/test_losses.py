@@ -12,8 +12,7 @@ from deeplo.formats.kitti import read_scan
 from deeplo.geometry import make_pose, pose_from_euler
 from deeplo.losses import LossBalance, pixel_coordinates, supervised_terms, unsupervised_terms
 from deeplo.normals import NormalParams, compute_normals
-from deeplo.projection import ProjectionParams, project
-from deeplo.projection import pixel_coordinates as numpy_pixel_coordinates
+from deeplo.projection import ProjectionParams, pixel_coordinates as numpy_pixel_coordinates, project
 from deeplo.rotations import euler_to_matrix, matrix_to_euler, matrix_to_quaternion, pose_matrix, quaternion_to_matrix
 
 KITTI = ProjectionParams()
@@ -44,7 +43,9 @@ def icp_loss(pair: dict, poses: torch.Tensor, truncate: bool = True, chunk: int 
     return torch.cat(out).numpy()
 
 
-def axis_sweep(pair: dict, pose: np.ndarray, axis: int, span: float, n: int = 21, **options) -> tuple[np.ndarray, np.ndarray]:
+def axis_sweep(
+    pair: dict, pose: np.ndarray, axis: int, span: float, n: int = 21, **options
+) -> tuple[np.ndarray, np.ndarray]:
     grid = np.linspace(-span, span, n)
     offsets = np.zeros((n, 6))
     offsets[:, axis] = grid
@@ -104,7 +105,9 @@ def test_supervised_loss_is_zero_at_truth(rotation):
 
 def test_supervised_euler_loss_wraps_at_180_degrees():
     truth = torch.from_numpy(pose_from_euler(np.zeros(3), [0.0, 0.0, 179.5], degrees=True))[None]
-    guess = torch.from_numpy(Rotation.from_euler("xyz", [0.0, 0.0, -179.5], degrees=True).as_quat(scalar_first=True))[None]
+    guess = torch.from_numpy(Rotation.from_euler("xyz", [0.0, 0.0, -179.5], degrees=True).as_quat(scalar_first=True))[
+        None
+    ]
     assert supervised_terms(torch.zeros(1, 3, dtype=torch.float64), guess, truth)["r"].item() == pytest.approx(1.0)
 
 
@@ -288,7 +291,9 @@ def test_real_scans_loss_has_a_single_basin_at_the_icp_pose(real_pair):
         offsets[:, a], offsets[:, b] = (g.ravel() for g in np.meshgrid(grid * span_a, grid * span_b, indexing="ij"))
         loss = icp_loss(real_pair, perturbed(icp, offsets)).reshape(11, 11)
         padded = np.pad(loss, 1, constant_values=np.inf)
-        neighbours = np.min([np.roll(np.roll(padded, i, 0), j, 1) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j], axis=0)
+        neighbours = np.min(
+            [np.roll(np.roll(padded, i, 0), j, 1) for i in (-1, 0, 1) for j in (-1, 0, 1) if i or j], axis=0
+        )
         assert (loss < neighbours[1:-1, 1:-1]).sum() == 1, f"{AXES[a]}-{AXES[b]}: more than one local minimum"
 
 

@@ -7,13 +7,20 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from deeplo.alignment import (
+    FarPoints,
+    MotionAlignment,
+    best_motion,
+    best_shifts,
+    column_matches,
+    moved_matches,
+    whole_column_matches,
+)
 from deeplo.fusion import fold_batch_norms
+from deeplo.model import DeepLO, FeatureNet, ModelConfig, count_parameters
 from deeplo.scan_maps import maps
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.alignment import (FarPoints, MotionAlignment, best_motion, best_shifts, column_matches, moved_matches,
-                              whole_column_matches)
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, count_parameters
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
 
@@ -37,7 +44,9 @@ def test_outputs_translation_and_unit_quaternion_starting_near_identity():
     assert t.shape == (2, 3) and q.shape == (2, 4)
     torch.testing.assert_close(q.norm(dim=1), torch.ones(2))
     assert t.abs().max() < 0.1  # metres
-    assert torch.rad2deg(2 * torch.acos(q[:, 0].abs().clamp(max=1))).max() < 3.0  # rotation angle (random 10 m vertices: far busier input than a scan)
+    assert (
+        torch.rad2deg(2 * torch.acos(q[:, 0].abs().clamp(max=1))).max() < 3.0
+    )  # rotation angle (random 10 m vertices: far busier input than a scan)
 
 
 def test_paper_size_model_counts_parameters():
@@ -65,7 +74,9 @@ def test_validity_channels_see_empty_pixels():
     model = DeepLO(SMALL)
     vertex_in = 6 + 3 + 2 + len(model.shifts)  # both frames, their change, both validity masks, the column matches
     assert model.vertex_net.stem[0].in_channels == vertex_in
-    assert model.normal_net.stem[0].in_channels == 6 + 3 + 2 + vertex_in  # split heads: NormalNet sees VertexNet's input too
+    assert (
+        model.normal_net.stem[0].in_channels == 6 + 3 + 2 + vertex_in
+    )  # split heads: NormalNet sees VertexNet's input too
     no_validity = DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False))
     assert no_validity.normal_net.stem[0].in_channels == 9 + 9 + len(model.shifts)
 
@@ -76,7 +87,9 @@ def test_both_subnetworks_and_both_heads_get_gradients():
     (t.sum() + q[:, 1:].sum()).backward()
     for name in ("vertex_net", "normal_net", "pose_net.translation", "pose_net.rotation"):
         grads = [p.grad for n, p in model.named_parameters() if n.startswith(name)]
-        assert all(g is not None and torch.isfinite(g).all() for g in grads) and any(g.abs().sum() > 0 for g in grads), name
+        assert all(g is not None and torch.isfinite(g).all() for g in grads) and any(
+            g.abs().sum() > 0 for g in grads
+        ), name
 
 
 def test_partial_field_of_view_without_wrapping_runs_on_any_width():
@@ -129,8 +142,12 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
     width, turn, slide = 720, -2, 5
     generator = torch.Generator().manual_seed(0)
     columns = torch.arange(width)
-    beside = ((columns >= 60) & (columns < 300)) | ((columns >= 420) & (columns < 660))  # azimuth 30-150 deg either side
-    range_t = torch.where(beside, 5.0, 30.0) + torch.rand(1, 8, width, generator=generator) * torch.where(beside, 1.0, 30.0)
+    beside = ((columns >= 60) & (columns < 300)) | (
+        (columns >= 420) & (columns < 660)
+    )  # azimuth 30-150 deg either side
+    range_t = torch.where(beside, 5.0, 30.0) + torch.rand(1, 8, width, generator=generator) * torch.where(
+        beside, 1.0, 30.0
+    )
     range_t1 = torch.zeros_like(range_t)
     for moved, shift in ((~beside, turn), (beside, slide)):  # frame t's column c is frame t+1's column c + shift
         range_t1[..., (columns[moved] + shift) % width] = range_t[..., moved]
@@ -139,7 +156,9 @@ def test_far_alignment_reads_the_turn_where_near_walls_slide():
     assert int(best_shifts(range_t, range_t1, shifts, tolerance=0.02, far=20.0)) == turn
 
 
-def moved_match_by_hand(far_points: FarPoints, range_t1: np.ndarray, step: float, shift: float, tolerance: float) -> np.ndarray:
+def moved_match_by_hand(
+    far_points: FarPoints, range_t1: np.ndarray, step: float, shift: float, tolerance: float
+) -> np.ndarray:
     """(B,) `moved_matches`' score at one step and shift, point by point: frame t+1's range interpolated between the two
     columns about the point's moved bearing where both hold a point, else the nearer column's; no match where empty."""
     batch, _, width = range_t1.shape
@@ -169,19 +188,28 @@ def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_it_is_
     steps, shifts = torch.tensor([[-1.0, 0.0, 1.5]] * 2), (0, -1, 1, -7, 7)
     whole = whole_column_matches(far_points, range_t1, steps, shifts, 0.05)
     fractional = moved_matches(far_points, range_t1, steps, torch.tensor([[0.0, -1.0, 1.0, -7.0, 7.0]] * 2), 0.05)
-    by_hand = np.stack([[moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in shifts]
-                        for step in (-1.0, 0.0, 1.5)]).transpose(2, 0, 1)  # (B, S, K)
+    by_hand = np.stack(
+        [
+            [moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in shifts]
+            for step in (-1.0, 0.0, 1.5)
+        ]
+    ).transpose(2, 0, 1)  # (B, S, K)
     assert by_hand.min() > 0.1
     np.testing.assert_allclose(whole.numpy(), by_hand, rtol=1e-4)
     np.testing.assert_allclose(fractional.numpy(), by_hand, rtol=1e-4)
     between = moved_matches(far_points, range_t1, steps, torch.tensor([[0.3, 2.6]] * 2), 0.05)
-    expected = [[moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in (0.3, 2.6)]
-                for step in (-1.0, 0.0, 1.5)]
+    expected = [
+        [moved_match_by_hand(far_points, range_t1.numpy(), step, shift, 0.05) for shift in (0.3, 2.6)]
+        for step in (-1.0, 0.0, 1.5)
+    ]
     np.testing.assert_allclose(between.numpy(), np.transpose(expected, (2, 0, 1)), rtol=1e-4)
     nothing = whole_column_matches(far_points, torch.zeros_like(range_t1), steps, shifts, 0.05)
     assert float(nothing.max()) < 1e-30
     in_float64 = best_motion(frame_t.double(), frame_t1.double(), shifts, 0.05, 5.0, (-1.0, 0.0, 1.0))
-    torch.testing.assert_close(torch.stack(in_float64).float(), torch.stack(best_motion(frame_t, frame_t1, shifts, 0.05, 5.0, (-1.0, 0.0, 1.0))))
+    torch.testing.assert_close(
+        torch.stack(in_float64).float(),
+        torch.stack(best_motion(frame_t, frame_t1, shifts, 0.05, 5.0, (-1.0, 0.0, 1.0))),
+    )
 
 
 def test_moved_alignment_reads_the_turn_on_a_curve():
@@ -200,8 +228,10 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
         return pose
 
     rng = np.random.default_rng(1)
-    frame_t, frame_t1 = (torch.from_numpy(np.concatenate(maps(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3])))[None]
-                         for s in (0.0, step))
+    frame_t, frame_t1 = (
+        torch.from_numpy(np.concatenate(maps(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3])))[None]
+        for s in (0.0, step)
+    )
     shifts, turn = tuple(range(-12, 13)), np.degrees(step / radius) / 0.5
     steps = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0)).steps
     assert steps[0] == -3.0 and steps[-1] == 3.0 and len(steps) == 25
@@ -210,13 +240,25 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
     assert abs(float(moved) - turn) < 0.1 and plain <= 1, float(moved)  # 5.73 columns
     truth = radius * np.sin(step / radius)  # the step along frame t's x (1.4997 m)
     assert abs(float(forward) - truth) < 0.01, float(forward)
-    forward_aligned = DeepLO(ModelConfig(width=8, feature=32, hidden=16, align=True, align_far=20.0, align_motion=3.0,
-                                         align_columns=12, align_forward=True)).eval()
+    forward_aligned = DeepLO(
+        ModelConfig(
+            width=8,
+            feature=32,
+            hidden=16,
+            align=True,
+            align_far=20.0,
+            align_motion=3.0,
+            align_columns=12,
+            align_forward=True,
+        )
+    ).eval()
     torch.nn.init.zeros_(forward_aligned.pose_net.translation.weight)  # the network's own translation: none
     with torch.no_grad():
         t, _ = forward_aligned(frame_t, frame_t1)
     sideways = float(forward) * np.tan(np.radians(float(moved) * 0.5) / 2)  # the chord of the turn: half its angle
-    torch.testing.assert_close(t[0], torch.tensor([float(forward), sideways, 0.0], dtype=t.dtype))  # the pose's translation is the chord's
+    torch.testing.assert_close(
+        t[0], torch.tensor([float(forward), sideways, 0.0], dtype=t.dtype)
+    )  # the pose's translation is the chord's
     assert abs(sideways - radius * (1 - np.cos(step / radius))) < 0.005  # 0.0375 m
     alone = MotionAlignment(forward_aligned.config)  # the same, no network: the alignment baseline
     with torch.no_grad():
@@ -229,8 +271,9 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
 
 
 def test_input_channels_follow_the_configuration():
-    plain = DeepLO(ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0,
-                               heads="shared"))  # the paper's network
+    plain = DeepLO(
+        ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0, heads="shared")
+    )  # the paper's network
     full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
     assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
     assert full.vertex_net.stem[0].in_channels == 11 + 5 and full.normal_net.stem[0].in_channels == 11 + 11 + 5
@@ -245,7 +288,10 @@ def test_split_heads_train_each_subnetwork_for_one_head():
     """heads="split": only the translation trains VertexNet, only the rotation NormalNet (shared: both train both)."""
     model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="split"))
     assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels + 11  # it sees every input
-    for head, fed, unfed in ((lambda t, q: t.sum(), "vertex_net", "normal_net"), (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net")):
+    for head, fed, unfed in (
+        (lambda t, q: t.sum(), "vertex_net", "normal_net"),
+        (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net"),
+    ):
         model.zero_grad(set_to_none=True)
         head(*model(*frames())).backward()
         grads = {n: p.grad for n, p in model.named_parameters()}

@@ -145,10 +145,16 @@ def test_the_row_at_once_solve_gives_the_one_pixel_solve_bit_for_bit(real_kitti_
             expected = np.zeros(3)
             if padded[3, r, c + half_cols] > 0 and n >= NORMALS.min_neighbours:
                 mx, my, mz = (np.float64(sums[k, c]) / n for k in (1, 2, 3))
-                expected = np.array(_smallest_eigenvector(
-                    np.float64(sums[4, c]) / n - mx * mx, np.float64(sums[5, c]) / n - mx * my,
-                    np.float64(sums[6, c]) / n - mx * mz, np.float64(sums[7, c]) / n - my * my,
-                    np.float64(sums[8, c]) / n - my * mz, np.float64(sums[9, c]) / n - mz * mz))
+                expected = np.array(
+                    _smallest_eigenvector(
+                        np.float64(sums[4, c]) / n - mx * mx,
+                        np.float64(sums[5, c]) / n - mx * my,
+                        np.float64(sums[6, c]) / n - mx * mz,
+                        np.float64(sums[7, c]) / n - my * my,
+                        np.float64(sums[8, c]) / n - my * mz,
+                        np.float64(sums[9, c]) / n - mz * mz,
+                    )
+                )
                 expected *= -1.0 if expected @ centre > 0 else 1.0
                 solved += bool(expected.any())
             assert normal[:, r, c].tobytes() == expected.astype(np.float32).tobytes(), (r, c)

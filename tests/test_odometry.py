@@ -17,13 +17,13 @@ import deeplo
 from deeplo import Odometry
 from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
 from deeplo.formats import kitti
-from deeplo.infer import predict_pair
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.local_map import LocalMap
-from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
 from deeplo.geometry import invert, pose_from_euler
+from deeplo.infer import predict_pair
+from deeplo.local_map import LocalMap
 from deeplo.losses import unsupervised_terms
+from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams, compute_normals
+from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
 from deeplo.projection import ProjectionParams, project
 from deeplo.refine import RefineParams, refine
 from deeplo.store import PARAMETER_KEYS, open_group
@@ -42,7 +42,9 @@ def one_torch_thread():
 
 def test_import_deeplo_is_cheap_and_maps_needs_no_store():
     code = "import sys, deeplo; print(sorted({'torch', 'numba', 'zarr'} & set(sys.modules)))"
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    assert (
+        subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip() == "[]"
+    )
     rng = np.random.default_rng(0)
     points = np.column_stack([rng.uniform(-30, 30, (5000, 2)), rng.uniform(-2, 1, 5000)]).astype(np.float32)
     projection = ProjectionParams(fov_h=180.0, res_h=1.0)
@@ -67,7 +69,9 @@ def generated_pair(street_scans) -> dict:
 def pose_error(truth: np.ndarray, estimate: np.ndarray) -> tuple[float, float]:
     """Translation (m) and rotation (deg) of ``inv(truth) @ estimate``."""
     difference = invert(truth) @ estimate
-    return float(np.linalg.norm(difference[:3, 3])), float(np.degrees(Rotation.from_matrix(difference[:3, :3]).magnitude()))
+    return float(np.linalg.norm(difference[:3, 3])), float(
+        np.degrees(Rotation.from_matrix(difference[:3, :3]).magnitude())
+    )
 
 
 def icp_loss(pair: dict, pose: np.ndarray) -> float:
@@ -80,8 +84,10 @@ def test_refinement_recovers_a_known_motion_from_half_a_metre_and_two_degrees_of
     truth, rng = generated_pair["truth"], np.random.default_rng(1)
     maps_of_pair = [generated_pair[k] for k in ("vertex_t", "normal_t", "vertex_t1")]
     for _ in range(4):  # random directions of the offset, each 0.5 m and 2 deg
-        offset = [direction / np.linalg.norm(direction) * size for direction, size in ((rng.normal(size=3), 0.5),
-                                                                                        (rng.normal(size=3), 2.0))]
+        offset = [
+            direction / np.linalg.norm(direction) * size
+            for direction, size in ((rng.normal(size=3), 0.5), (rng.normal(size=3), 2.0))
+        ]
         start = truth @ pose_from_euler(offset[0], offset[1], degrees=True)
         assert pose_error(truth, start)[0] > 0.49
         refined, _ = refine(*maps_of_pair, start, ProjectionParams(), RefineParams(iterations=20))
@@ -89,7 +95,11 @@ def test_refinement_recovers_a_known_motion_from_half_a_metre_and_two_degrees_of
         assert translation < 0.01 and rotation < 0.05, (translation, rotation)
         # it minimises the training loss itself, down to the truth's (which jumps by ~3% under mm-sized moves:
         # projective association is piecewise constant)
-        assert icp_loss(generated_pair, refined) < 1.05 * icp_loss(generated_pair, truth) < 0.2 * icp_loss(generated_pair, start)
+        assert (
+            icp_loss(generated_pair, refined)
+            < 1.05 * icp_loss(generated_pair, truth)
+            < 0.2 * icp_loss(generated_pair, start)
+        )
 
 
 @pytest.mark.parametrize("plane_weight", [0.0, RefineParams.plane_weight])
@@ -98,23 +108,36 @@ def test_the_solvers_normal_equations_are_those_of_the_losss_association(generat
     from concurrent.futures import ThreadPoolExecutor
 
     from deeplo.losses import associate
-    from deeplo.refine import normal_equations
     from deeplo.projection import _constants
+    from deeplo.refine import normal_equations
 
     params, projection = RefineParams(plane_weight=plane_weight), ProjectionParams()
     points = generated_pair["vertex_t1"].reshape(3, -1)
     points = np.ascontiguousarray(points[:, np.abs(points).sum(0) > 0])
     pose = generated_pair["truth"] @ pose_from_euler([0.3, -0.1, 0.05], [0.5, 0.2, -1.0], degrees=True)
     for gate in (params.initial_distance, params.max_distance):
-        pairs = associate(*(torch.from_numpy(generated_pair[k])[None] for k in ("vertex_t", "normal_t")),
-                          torch.from_numpy(points)[None], torch.from_numpy(pose)[None].float(), projection)
+        pairs = associate(
+            *(torch.from_numpy(generated_pair[k])[None] for k in ("vertex_t", "normal_t")),
+            torch.from_numpy(points)[None],
+            torch.from_numpy(pose)[None].float(),
+            projection,
+        )
         kept = pairs.kept(gate)[0]
-        normal, moved, residual = (value[0][..., kept].double() for value in (pairs.normal, pairs.moved, pairs.residual))
+        normal, moved, residual = (
+            value[0][..., kept].double() for value in (pairs.normal, pairs.moved, pairs.residual)
+        )
         jacobian = torch.cat([normal, torch.linalg.cross(moved, normal, dim=0)])
         weight = (normal * moved).sum(0).abs() ** plane_weight / residual.abs().clamp_min(params.l1_floor)
         expected = ((jacobian * weight) @ jacobian.T).numpy(), ((jacobian * weight) @ residual).numpy()
-        equations = (generated_pair["vertex_t"], generated_pair["normal_t"], points, pose,
-                     (*_constants(projection), projection.wraps), gate, params)
+        equations = (
+            generated_pair["vertex_t"],
+            generated_pair["normal_t"],
+            points,
+            pose,
+            (*_constants(projection), projection.wraps),
+            gate,
+            params,
+        )
         with ThreadPoolExecutor(2) as pool:
             results = [normal_equations(*equations), normal_equations(*equations, pool)]
         (hessian, gradient, count, absolute), again = results
@@ -148,7 +171,9 @@ def test_a_turn_of_a_fraction_of_a_pixel_is_the_objectives_minimum_from_either_s
     pose_t = pose_from_euler([0.0, 0.0, 1.73], [0.0, 0.0, 0.0])
     truth = pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, 0.2], degrees=True)
     rng = np.random.default_rng(0)
-    (vertex_t, normal_t), (vertex_t1, _) = (deeplo.maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth))
+    (vertex_t, normal_t), (vertex_t1, _) = (
+        deeplo.maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth)
+    )
 
     def turn(start_deg: float, params: RefineParams) -> float:
         start = pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, start_deg], degrees=True)
@@ -208,14 +233,18 @@ def rotation_errors_on_a_generated_drive(folder: Path, seed: int, **options) -> 
 
 
 def test_the_local_map_halves_the_heading_drift_of_scan_to_scan_on_a_generated_drive(tmp_path):
-    (pair_1, end_1), (pair_map, end_map) = (rotation_errors_on_a_generated_drive(tmp_path / str(frames), 2, local_map=frames)
-                                            for frames in (1, DEFAULT_LOCAL_MAP))
+    (pair_1, end_1), (pair_map, end_map) = (
+        rotation_errors_on_a_generated_drive(tmp_path / str(frames), 2, local_map=frames)
+        for frames in (1, DEFAULT_LOCAL_MAP)
+    )
     assert pair_map < 0.7 * pair_1 and end_map < 0.6 * end_1, (pair_1, end_1, pair_map, end_map)  # 0.0047 / 0.0078 deg
 
 
 def test_the_plane_weight_halves_the_rotation_error_per_pair_of_the_unweighted_objective(tmp_path):
-    (unweighted, _), (weighted, _) = (rotation_errors_on_a_generated_drive(tmp_path / str(weight), 0, plane_weight=weight)
-                                      for weight in (0.0, RefineParams.plane_weight))
+    (unweighted, _), (weighted, _) = (
+        rotation_errors_on_a_generated_drive(tmp_path / str(weight), 0, plane_weight=weight)
+        for weight in (0.0, RefineParams.plane_weight)
+    )
     assert weighted < 0.6 * unweighted, (weighted, unweighted)  # measured 0.0043 against 0.0095 deg
     with pytest.raises(ValueError, match="plane_weight"):
         RefineParams(plane_weight=-1.0)
@@ -241,8 +270,12 @@ def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_tak
     assert "odometry: 6 frames in" in result.output and " Hz" in result.output
     sequence = kitti.open_sequence(real_kitti_root, "00")
     odometry = Odometry()
-    returned = np.array([odometry.register_frame(kitti.correct_elevation(kitti.read_scan(p).points), t)  # the default
-                         for p, t in zip(sequence.scan_paths, sequence.timestamps)])
+    returned = np.array(
+        [
+            odometry.register_frame(kitti.correct_elevation(kitti.read_scan(p).points), t)  # the default
+            for p, t in zip(sequence.scan_paths, sequence.timestamps)
+        ]
+    )
     np.testing.assert_array_equal(returned, odometry.poses)
     expected = kitti.velo_to_cam(odometry.poses, sequence.velo_to_cam)  # camera 0, as the devkit wants
     lines = (tmp_path / "00.txt").read_text().splitlines()
@@ -257,15 +290,34 @@ def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_tak
     # the motion is that of the car: about 0.8 m forward a frame (camera z) at the start of KITTI 00
     assert 0.3 < np.linalg.norm(poses[-1][:3, 3]) / 5 < 1.5
     evo = pytest.importorskip("evo.tools.file_interface", reason="evo (optional test dependency) is not installed")
-    np.testing.assert_allclose(np.array(evo.read_kitti_poses_file(str(tmp_path / "00.txt")).poses_se3), expected, atol=1e-12)
+    np.testing.assert_allclose(
+        np.array(evo.read_kitti_poses_file(str(tmp_path / "00.txt")).poses_se3), expected, atol=1e-12
+    )
     np.testing.assert_allclose(evo.read_tum_trajectory_file(str(tmp_path / "00.tum")).timestamps, times)
 
 
 def test_cli_without_a_checkpoint_never_imports_torch(real_kitti_root, tmp_path):
-    code = ("import sys; from pipelines.cli import main; main(sys.argv[1:], standalone_mode=False); "
-            "print('torch' in sys.modules)")
-    result = subprocess.run([sys.executable, "-c", code, "odometry", "--root", str(real_kitti_root), "--sequences", "00",
-                             "--out", str(tmp_path)], capture_output=True, text=True, check=True)
+    code = (
+        "import sys; from pipelines.cli import main; main(sys.argv[1:], standalone_mode=False); "
+        "print('torch' in sys.modules)"
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            code,
+            "odometry",
+            "--root",
+            str(real_kitti_root),
+            "--sequences",
+            "00",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     assert result.stdout.strip().splitlines()[-1] == "False" and (tmp_path / "00.txt").is_file()
 
 
@@ -286,8 +338,15 @@ def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_i
     torch.manual_seed(0)
     config = ModelConfig(width=8, blocks=(1, 1), feature=32, hidden=16, groups=4)
     path = tmp_path / "tiny.pt"
-    torch.save({"model": DeepLO(config).state_dict(), "architecture": config.as_dict(),
-                "projection": ProjectionParams().as_dict(), "normals": NormalParams().as_dict()}, path)
+    torch.save(
+        {
+            "model": DeepLO(config).state_dict(),
+            "architecture": config.as_dict(),
+            "projection": ProjectionParams().as_dict(),
+            "normals": NormalParams().as_dict(),
+        },
+        path,
+    )
     clouds = [generated_pair["vertex_t"].reshape(3, -1).T, generated_pair["vertex_t1"].reshape(3, -1).T]
     network = Odometry(checkpoint=path, refine=0)
     for cloud in clouds:
@@ -297,7 +356,11 @@ def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_i
     refined = Odometry(checkpoint=path, refine=20)
     for cloud in clouds:
         refined.register_frame(cloud)
-    assert pose_error(generated_pair["truth"], refined.poses[1])[0] < 0.01 < pose_error(generated_pair["truth"], network.poses[1])[0]
+    assert (
+        pose_error(generated_pair["truth"], refined.poses[1])[0]
+        < 0.01
+        < pose_error(generated_pair["truth"], network.poses[1])[0]
+    )
     with pytest.raises(ValueError, match="was trained on"):
         Odometry(checkpoint=path, projection=ProjectionParams(fov_up=3.0))
 
@@ -308,7 +371,11 @@ def test_bad_input_is_one_line_naming_the_file(real_kitti_root, tmp_path):
     (velodyne / "000003.bin").unlink()
     (velodyne / "000003.bin").mkdir()  # passes the size check, cannot be read: found only mid-stream
     result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
-    assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == f"Error: {velodyne / '000003.bin'}: cannot be read (Is a directory)"
+    assert (
+        result.exit_code == 1
+        and result.output.strip().splitlines()[-1]
+        == f"Error: {velodyne / '000003.bin'}: cannot be read (Is a directory)"
+    )
     assert not (tmp_path / "out" / "00.txt").exists()
     (velodyne / "000003.bin").rmdir()
     (velodyne / "000003.bin").write_bytes(b"\0" * 17)
@@ -342,8 +409,10 @@ def test_a_repeated_scan_is_reported_and_the_poses_after_it_are_as_without_it(re
     shutil.copy(velodyne / "000002.bin", velodyne / "000003.bin")
     result = pipe("odometry", "--root", root, "--sequences", "00", "--out", tmp_path / "out")
     assert result.exit_code == 0, result.output
-    assert ("odometry: 00: input: 1 repeated (frame 3); 0 still; 0 empty; 0 out of order; those frames have the "
-            "predicted pose") in result.output
+    assert (
+        "odometry: 00: input: 1 repeated (frame 3); 0 still; 0 empty; 0 out of order; those frames have the "
+        "predicted pose"
+    ) in result.output
     poses, _ = read_kitti_poses(tmp_path / "out" / "00.txt")
     clean = kitti.velo_to_cam(real_scans[2], kitti.open_sequence(real_kitti_root, "00").velo_to_cam)
     moved = np.linalg.norm(poses[:, :3, 3] - clean[:, :3, 3], axis=1)  # 0, 0, 0, 0.02 (predicted), 0.003, 0.002 m
@@ -364,33 +433,50 @@ def test_broken_scans_are_reported_and_the_trajectory_stays_on_course(real_scans
         scans[2], scans[3], timestamps[[2, 3]] = scans[3], scans[2], timestamps[[3, 2]]
         clean = clean[[0, 1, 3, 2, 4, 5]]
     odometry = registered(scans, timestamps)
-    assert odometry.anomalies == {kind: [3] if kind == broken else [] for kind in ("repeated", "still", "empty", "out of order")}
+    assert odometry.anomalies == {
+        kind: [3] if kind == broken else [] for kind in ("repeated", "still", "empty", "out of order")
+    }
     moved = np.linalg.norm(odometry.poses[:, :3, 3] - clean[:, :3, 3], axis=1)
     assert moved[3] < (0.01 if broken == "out of order" else 0.05) and moved[4:].max() < 0.01, moved
 
 
 def test_refine_and_local_map_defaults_are_the_libraries():
     help_text = " ".join(pipe("odometry", "--help").output.split())
-    assert f"iterations of test-time refinement per scan, at most (0: the network's output as it is). Default: {DEFAULT_REFINE}." in help_text
+    assert (
+        f"iterations of test-time refinement per scan, at most (0: the network's output as it is). Default: {DEFAULT_REFINE}."
+        in help_text
+    )
     assert f"(1: the previous scan alone). Default: {DEFAULT_LOCAL_MAP}." in help_text
     assert f"unweighted mean). Default: {RefineParams.plane_weight}." in help_text
 
 
 def test_dataloader_without_the_kiss_extra_says_what_to_install(real_kitti_root, tmp_path, monkeypatch):
     monkeypatch.setitem(sys.modules, "kiss_icp.datasets", None)  # as if kiss-icp were not installed
-    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path)
+    result = pipe(
+        "odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path
+    )
     assert result.exit_code == 1 and result.output.strip() == (
-        "Error: --dataloader reads scans through KISS-ICP's dataloaders: pip install 'deeplo[kiss]'")
+        "Error: --dataloader reads scans through KISS-ICP's dataloaders: pip install 'deeplo[kiss]'"
+    )
 
 
 def test_dataloader_reads_through_kiss_icp(real_kitti_root, tmp_path):
     pytest.importorskip("kiss_icp.datasets", reason="kiss-icp (the kiss extra) is not installed")
-    result = pipe("odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "kiss")
+    result = pipe(
+        "odometry", "--dataloader", "kitti", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "kiss"
+    )
     assert result.exit_code == 0, result.output
-    through_kiss, _ = read_kitti_poses(tmp_path / "kiss" / "00.txt")  # camera 0 too (the dataloader's apply_calibration)
+    through_kiss, _ = read_kitti_poses(
+        tmp_path / "kiss" / "00.txt"
+    )  # camera 0 too (the dataloader's apply_calibration)
     for correction, tolerance in ((True, 1e-3), (False, 0.1)):  # KISS-ICP corrects KITTI's elevation by 0.205 deg
         options = ["--kitti-correction" if correction else "--no-kitti-correction"]
-        assert pipe("odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours", *options).exit_code == 0
+        assert (
+            pipe(
+                "odometry", "--root", real_kitti_root, "--sequences", "00", "--out", tmp_path / "ours", *options
+            ).exit_code
+            == 0
+        )
         ours, _ = read_kitti_poses(tmp_path / "ours" / "00.txt")
         assert np.abs(through_kiss[:, :3, 3] - ours[:, :3, 3]).max() < tolerance
     folder = tmp_path / "generic"
@@ -410,19 +496,41 @@ def test_ingest_scans_writes_the_store_ingest_kitti_writes_and_train_runs_on_it(
     root = tmp_path / "dataset"
     write_kitti_sequence(root, "00", n_frames=6, seed=3)
     url, reference = str(tmp_path / "scans.zarr"), str(tmp_path / "kitti.zarr")
-    result = pipe("ingest-scans", "--dataloader", "kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1)
+    result = pipe(
+        "ingest-scans", "--dataloader", "kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1
+    )
     assert result.exit_code == 0, result.output
-    assert pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", reference, "--dask-workers", 1).exit_code == 0
+    assert (
+        pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", reference, "--dask-workers", 1).exit_code
+        == 0
+    )
     ours, theirs = open_group(url, "00"), open_group(reference, "00")
-    assert {k: v for k, v in ours.attrs.items() if k in PARAMETER_KEYS} == {k: v for k, v in theirs.attrs.items() if k in PARAMETER_KEYS}
+    assert {k: v for k, v in ours.attrs.items() if k in PARAMETER_KEYS} == {
+        k: v for k, v in theirs.attrs.items() if k in PARAMETER_KEYS
+    }
     np.testing.assert_allclose(ours["pose"][:], theirs["pose"][:], atol=1e-6)  # the dataloader's ground truth
     np.testing.assert_allclose(ours["timestamp"][:], theirs["timestamp"][:])
     assert ours["done"][:].all() and ours.attrs["dataloader"] == "kitti"
     # the maps are those of the dataloader's scans (KISS-ICP corrects KITTI's elevation by 0.2 deg): close, not equal
     assert 0 < np.median(np.abs(ours["vertex"][2] - theirs["vertex"][2])) < 0.05
     run = tmp_path / "run"
-    result = pipe("train", "--data", f"{url}:00", "--mode", "sup", "--max-steps", 1, "--batch-size", 2, "--loader-workers", 0,
-                  "--device", "cpu", "--out", run)
+    result = pipe(
+        "train",
+        "--data",
+        f"{url}:00",
+        "--mode",
+        "sup",
+        "--max-steps",
+        1,
+        "--batch-size",
+        2,
+        "--loader-workers",
+        0,
+        "--device",
+        "cpu",
+        "--out",
+        run,
+    )
     assert result.exit_code == 0, result.output
     assert (run / "last.pt").is_file()
     folder = tmp_path / "generic"  # no ground truth: NaN poses; a bad dataloader name is one line

@@ -64,8 +64,12 @@ def road_scan(rng: np.random.Generator) -> np.ndarray:
     """A scan of a level road alone, 1 cm of range noise: nothing pins the forward motion or the turn down."""
     elevation = np.radians(np.linspace(-24.0, -2.0, 45))[:, None]
     azimuth = np.radians(np.arange(0.0, 360.0, 0.4))[None, :]
-    direction = np.stack(np.broadcast_arrays(np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth),
-                                             np.sin(elevation)), axis=-1).reshape(-1, 3)
+    direction = np.stack(
+        np.broadcast_arrays(
+            np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)
+        ),
+        axis=-1,
+    ).reshape(-1, 3)
     ranges = -1.73 / direction[:, 2] + rng.normal(0.0, 0.01, len(direction))
     return (direction * ranges[:, None])[ranges < 60.0].astype(np.float32)
 
@@ -81,9 +85,14 @@ def test_the_flags_side_file_lists_every_scan_and_the_summary_counts_it(real_far
     from deeplo.formats.kitti_subset import link_frames
 
     root = link_frames([shared_dataset(REAL_FAR)], "00", range(11, 61, 4), tmp_path / "dataset")
-    result = CliRunner().invoke(main, ["odometry", "--root", str(root), "--sequences", "00", "--out", str(tmp_path / "out")])
+    result = CliRunner().invoke(
+        main, ["odometry", "--root", str(root), "--sequences", "00", "--out", str(tmp_path / "out")]
+    )
     assert result.exit_code == 0, result.output
-    assert "odometry: 00: unsure: 1 re-tried (frame 15); 0 poorly constrained; 0 high residual -> 00.flags.csv" in result.output
+    assert (
+        "odometry: 00: unsure: 1 re-tried (frame 15); 0 poorly constrained; 0 high residual -> 00.flags.csv"
+        in result.output
+    )
     assert "scan on average, 1 re-tried, 0 poorly constrained, 0 high residual (" in result.output
     lines = (tmp_path / "out" / "00.flags.csv").read_text().splitlines()
     assert lines[0] == "frame,start,retried,weak,residual_high,residual_m,inliers,constraint"
@@ -91,5 +100,7 @@ def test_the_flags_side_file_lists_every_scan_and_the_summary_counts_it(real_far
     assert [int(row[0]) for row in rows] == list(range(11, 61, 4)) and rows[0][1:] == ["first"] + [""] * 6
     assert rows[1][:5] == ["15", "alignment", "1", "0", "0"]  # the first pair: no motion to start from
     assert all(row[1] == "velocity" and row[2:5] == ["0", "0", "0"] for row in rows[2:])
-    assert all(0.01 < float(row[5]) < 0.06 and 0.3 < float(row[6]) <= 1 and 0.05 < float(row[7]) < 1 for row in rows[1:])
+    assert all(
+        0.01 < float(row[5]) < 0.06 and 0.3 < float(row[6]) <= 1 and 0.05 < float(row[7]) < 1 for row in rows[1:]
+    )
     assert FLAGS == ("retried", "weak", "residual_high")

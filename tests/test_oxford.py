@@ -3,8 +3,8 @@
 from __future__ import annotations
 
 import hashlib
-import os
 import json
+import os
 import re
 import shutil
 from pathlib import Path
@@ -15,22 +15,20 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 import deeplo
-from deeplo.catalog import layout as catalog_layout
-from deeplo.catalog import CatalogError, load_catalog
+from conftest import REPO_CATALOG, changed_catalog
+from deeplo.catalog import CatalogError, layout as catalog_layout, load_catalog
 from deeplo.formats import robotcar
 from deeplo.geometry import invert
+from deeplo.ingest.oxford import plan_traversal
 from deeplo.interpolation import PoseInterpolator
-from deeplo.scan_maps import maps
 from deeplo.projection import project
+from deeplo.scan_maps import maps
 from deeplo.store import open_group, open_store
 from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps
 from deeplo.synth import robotcar as synth
 from deeplo.synth.trajectory import SENSOR_HEIGHT
 from deeplo.trajectories import group_poses
-from deeplo.ingest.oxford import plan_traversal
 from pipelines.cli import main
-
-from conftest import REPO_CATALOG, changed_catalog
 
 SHIPPED_EXTRINSICS = Path(deeplo.__file__).parent / "resources" / "robotcar_extrinsics"
 NAME = "2014-05-14-13-50-20"
@@ -39,6 +37,7 @@ ARRAYS = ("vertex", "normal", "pose", "timestamp", "source_index", "done")
 
 def make_catalog(folder: Path, seed: int = 0) -> Path:
     """The repository catalog with 20 m submaps and 8-submap blocks, so that the stage runs are short."""
+
     def shorten(data: dict) -> None:
         data["oxford"]["submaps"].update(half_length=10, seed=seed)
         data["oxford"]["store"]["frames_per_block"] = 8
@@ -47,13 +46,27 @@ def make_catalog(folder: Path, seed: int = 0) -> Path:
 
 
 def build(catalog: Path, root: Path, store: Path, *extra: str):
-    args = ["--catalog", str(catalog), "build-oxford-submaps", "--root", str(root), "--sequences", NAME,
-            "--out", str(store), *extra]
+    args = [
+        "--catalog",
+        str(catalog),
+        "build-oxford-submaps",
+        "--root",
+        str(root),
+        "--sequences",
+        NAME,
+        "--out",
+        str(store),
+        *extra,
+    ]
     return CliRunner().invoke(main, args, catch_exceptions=False)
 
 
 def tree_digest(folder: Path) -> dict[str, str]:
-    return {str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest() for p in sorted(folder.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 def read_group(store: Path) -> dict[str, np.ndarray]:
@@ -130,14 +143,31 @@ def test_generated_traversal_is_native_and_deterministic(generated, tmp_path):
 
 def test_make_sample_writes_a_held_out_traversal_with_its_own_seed(tmp_path):
     def make(out: Path, *extra: str):
-        args = ["make-sample", "--out", str(out), "--frames", "2", "--held-out-frames", "0", "--robotcar-length", "30", *extra]
+        args = [
+            "make-sample",
+            "--out",
+            str(out),
+            "--frames",
+            "2",
+            "--held-out-frames",
+            "0",
+            "--robotcar-length",
+            "30",
+            *extra,
+        ]
         return CliRunner().invoke(main, args, catch_exceptions=False)
 
     assert make(tmp_path / "a").exit_code == 0
     first, held_out = (tmp_path / "a" / "robotcar" / name for name in (NAME, "2014-06-25-16-22-15"))
     for folder in (first, held_out):
-        assert len(robotcar.read_vo(folder / "vo" / "vo.csv")) > 20 and len(robotcar.read_ins(folder / "gps" / "ins.csv")) > 100
-    assert robotcar.read_ins(held_out / "gps" / "ins.csv").xyz[-1, 0] != robotcar.read_ins(first / "gps" / "ins.csv").xyz[-1, 0]
+        assert (
+            len(robotcar.read_vo(folder / "vo" / "vo.csv")) > 20
+            and len(robotcar.read_ins(folder / "gps" / "ins.csv")) > 100
+        )
+    assert (
+        robotcar.read_ins(held_out / "gps" / "ins.csv").xyz[-1, 0]
+        != robotcar.read_ins(first / "gps" / "ins.csv").xyz[-1, 0]
+    )
     assert make(tmp_path / "b", "--held-out-robotcar-length", "0").exit_code == 0
     assert not (tmp_path / "b" / "robotcar" / "2014-06-25-16-22-15").exists()
 
@@ -208,8 +238,11 @@ def test_stage_writes_submaps_times_indices_and_attributes(root, catalog, one_wo
     dropped = plan.dropped
     summary = re.search(rf"{NAME}: \d+ submaps in .*", output).group(0)  # (after the progress bar's last \r)
     assert f"{len(plan)} submaps in " in summary and "submaps/s" in summary and "MB/submap" in summary
-    assert (f"{len(plan.scan_times)} scans: {plan.scan_used.sum()} used, {sum(dropped.values())} dropped" in summary
-            and f"{dropped['at_rest']} at rest" in summary and dropped["at_rest"] > 0)  # the creeping start
+    assert (
+        f"{len(plan.scan_times)} scans: {plan.scan_used.sum()} used, {sum(dropped.values())} dropped" in summary
+        and f"{dropped['at_rest']} at rest" in summary
+        and dropped["at_rest"] > 0
+    )  # the creeping start
     share = float(re.search(r"([\d.]+)% of points inside the FOV", summary).group(1))
     assert 70.0 < share <= 100.0  # 20 m submaps: more points close below the car than at 80 m
 
@@ -250,8 +283,12 @@ def test_other_submap_parameters_are_refused_unless_overwrite(root, catalog, one
     extrinsics = tmp_path / "extrinsics"
     shutil.copytree(SHIPPED_EXTRINSICS, extrinsics)
     values = (extrinsics / "lms_front.txt").read_text().split()
-    (extrinsics / "lms_front.txt").write_text(" ".join([values[0], values[1], str(float(values[2]) + 0.01), *values[3:]]))
-    result = build(catalog, root, store, "--dask-workers", "1", "--extrinsics", str(extrinsics))  # same submaps, moved laser
+    (extrinsics / "lms_front.txt").write_text(
+        " ".join([values[0], values[1], str(float(values[2]) + 0.01), *values[3:]])
+    )
+    result = build(
+        catalog, root, store, "--dask-workers", "1", "--extrinsics", str(extrinsics)
+    )  # same submaps, moved laser
     assert result.exit_code != 0 and "different extrinsics" in result.output and "--overwrite" in result.output
     reseeded = make_catalog(tmp_path, seed=1)  # other submap centres
     result = build(reseeded, root, store, "--dask-workers", "1")
@@ -274,7 +311,8 @@ def test_changed_inputs_are_refused_and_a_damaged_chunk_is_rewritten(root, catal
         os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == (
         f"Error: {store}/{NAME}: inputs changed since the group was built: lms_front (scan sizes or modification times); "
-        "rerun with --overwrite to rebuild it")
+        "rerun with --overwrite to rebuild it"
+    )
     (store / NAME / "normal" / "c" / "3" / "0" / "0" / "0").unlink()
     result = build(catalog, root, store, "--dask-workers", "1")
     assert result.exit_code == 0 and "frame 3 normal: chunk missing; rewriting their blocks" in result.output
@@ -384,8 +422,14 @@ def test_scans_without_a_valid_ins_pose_are_dropped_and_counted(root, catalog, t
         (lambda d: d["oxford"].update(extrinsics=3), "oxford.extrinsics must be str or null"),
         (lambda d: d["oxford"].pop("traversals"), "missing key 'oxford.traversals'"),
         (lambda d: d["oxford"]["submaps"].update(spacing_min=2.5), "invalid submap parameters"),
-        (lambda d: d["oxford"]["ins"].update(good_statuses="INS_SOLUTION_GOOD"), "oxford.ins.good_statuses must be a list"),
-        (lambda d: d["oxford"]["splits"].update(test=["2020-01-01-00-00-00"]), "unknown entries ['2020-01-01-00-00-00']"),
+        (
+            lambda d: d["oxford"]["ins"].update(good_statuses="INS_SOLUTION_GOOD"),
+            "oxford.ins.good_statuses must be a list",
+        ),
+        (
+            lambda d: d["oxford"]["splits"].update(test=["2020-01-01-00-00-00"]),
+            "unknown entries ['2020-01-01-00-00-00']",
+        ),
         (lambda d: d["oxford"]["types"].update({"2020-01-01-00-00-00": "Long"}), "oxford.types names unknown entries"),
         (lambda d: d["oxford"]["types"].update({NAME: 3}), f"oxford.types.{NAME} must be str"),
         (lambda d: d["oxford"].pop("types"), "missing key 'oxford.types'"),
@@ -427,8 +471,21 @@ def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path)
     heading = np.degrees(Rotation.from_matrix(np.swapaxes(poses[:, :3, :3], 1, 2) @ truth[:, :3, :3]).magnitude())
     assert heading.max() < 1.0
 
-    result = run("evaluate", "--protocol", "oxford", "--pred", tmp_path / "vo", "--method", "StereoVO", "--data", store,
-                 "--sequences", NAME, "--out", tmp_path / "eval")
+    result = run(
+        "evaluate",
+        "--protocol",
+        "oxford",
+        "--pred",
+        tmp_path / "vo",
+        "--method",
+        "StereoVO",
+        "--data",
+        store,
+        "--sequences",
+        NAME,
+        "--out",
+        tmp_path / "eval",
+    )
     assert result.exit_code == 0, result.output
     numbers = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][NAME]
     vo = numbers["methods"]["StereoVO"]
@@ -437,7 +494,10 @@ def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path)
     for errors in vo["relative_errors"].values():
         assert errors["trans_perc"]["num_samples"] > 10
         assert 0.0 < errors["trans_perc"]["median"] < 5.0 and errors["yaw"]["median"] < 1.0
-    assert f"| {NAME} | Alternate | {vo['absolute_errors']['trans_m']['rmse']:.2f} |" in (tmp_path / "eval" / "table.md").read_text()
+    assert (
+        f"| {NAME} | Alternate | {vo['absolute_errors']['trans_m']['rmse']:.2f} |"
+        in (tmp_path / "eval" / "table.md").read_text()
+    )
 
     # --raw-root reads another copy; a bad row there is one line naming file and line
     copy = tmp_path / "raw" / NAME / "vo"
@@ -445,6 +505,20 @@ def test_stereo_vo_baseline_end_to_end(generated, catalog, one_worker, tmp_path)
     lines = (generated.path / "vo" / "vo.csv").read_text().splitlines()
     lines[4] = lines[4].replace(",", ",,", 1)
     (copy / "vo.csv").write_text("\n".join(lines) + "\n")
-    result = CliRunner().invoke(main, ["infer", "--baseline", "stereo-vo", "--data", str(store), "--sequences", NAME,
-                                       "--out", str(tmp_path / "x"), "--root", str(tmp_path / "raw")])
+    result = CliRunner().invoke(
+        main,
+        [
+            "infer",
+            "--baseline",
+            "stereo-vo",
+            "--data",
+            str(store),
+            "--sequences",
+            NAME,
+            "--out",
+            str(tmp_path / "x"),
+            "--root",
+            str(tmp_path / "raw"),
+        ],
+    )
     assert result.exit_code == 1 and result.output == f"Error: {copy / 'vo.csv'}:5: expected 8 fields, got 9\n"

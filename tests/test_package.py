@@ -41,8 +41,21 @@ def build_wheel(out: Path) -> Path:
         else:
             shutil.copy2(REPO / name, source / name)
     offline = int(importlib.metadata.version("setuptools").split(".")[0]) >= 77  # pyproject's build requirement
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--quiet", "--no-deps", "--wheel-dir", str(out / "dist"),
-                    *(["--no-build-isolation", "--no-index"] if offline else []), str(source)], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--quiet",
+            "--no-deps",
+            "--wheel-dir",
+            str(out / "dist"),
+            *(["--no-build-isolation", "--no-index"] if offline else []),
+            str(source),
+        ],
+        check=True,
+    )
     (wheel,) = (out / "dist").glob("deeplo-*.whl")
     return wheel
 
@@ -51,8 +64,12 @@ def fresh_venv(folder: Path) -> Path:
     """A venv without deeplo that sees this environment's other packages (nothing is downloaded); its bin folder."""
     subprocess.run([sys.executable, "-m", "venv", "--without-pip", str(folder)], check=True)
     python = folder / "bin" / "python"
-    purelib = subprocess.run([python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             check=True, capture_output=True, text=True).stdout.strip()
+    purelib = subprocess.run(
+        [python, "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout.strip()
     ours = dict.fromkeys(sysconfig.get_paths()[key] for key in ("purelib", "platlib"))
     Path(purelib, "environment.pth").write_text("".join(f"import site; site.addsitedir({path!r})\n" for path in ours))
     return folder / "bin"
@@ -65,8 +82,22 @@ def test_the_wheel_runs_outside_the_checkout(tmp_path):
         kernels = {Path(name).name.split("-")[0] for name in archive.namelist() if name.endswith(".nbi")}
     assert {"normals._normals_kernel", "projection._scatter_nearest", "refine._accumulate"} <= kernels  # compiled
     bin_folder = fresh_venv(tmp_path / "venv")
-    subprocess.run([sys.executable, "-m", "pip", "--python", str(bin_folder / "python"), "install", "--quiet",
-                    "--no-deps", "--no-index", "--force-reinstall", str(wheel)], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "--python",
+            str(bin_folder / "python"),
+            "install",
+            "--quiet",
+            "--no-deps",
+            "--no-index",
+            "--force-reinstall",
+            str(wheel),
+        ],
+        check=True,
+    )
     empty = tmp_path / "empty"
     empty.mkdir()
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "DEEPLO_CATALOG")}
@@ -76,8 +107,14 @@ def test_the_wheel_runs_outside_the_checkout(tmp_path):
         assert result.returncode == 0, result.stderr
         return result.stdout
 
-    where = subprocess.run([bin_folder / "python", "-c", "import deeplo; print(deeplo.__file__)"], cwd=empty, env=env,
-                           check=True, capture_output=True, text=True).stdout
+    where = subprocess.run(
+        [bin_folder / "python", "-c", "import deeplo; print(deeplo.__file__)"],
+        cwd=empty,
+        env=env,
+        check=True,
+        capture_output=True,
+        text=True,
+    ).stdout
     assert Path(where).is_relative_to(tmp_path / "venv")
     assert "--sequences" in pipe("ingest-kitti", "--help")
     pipe("make-sample", "--frames", "3", "--held-out-frames", "0", "--robotcar-length", "0")

@@ -38,7 +38,9 @@ def test_known_directions_land_in_known_pixels(direction, row, column):
 
 
 def test_points_outside_the_vertical_fov_are_dropped_and_counted():
-    points = np.array([[10, 0, 10 * np.tan(np.radians(2.5))], [10, 0, -10 * np.tan(np.radians(24.5))], [10, 0, 0]], np.float32)
+    points = np.array(
+        [[10, 0, 10 * np.tan(np.radians(2.5))], [10, 0, -10 * np.tan(np.radians(24.5))], [10, 0, 0]], np.float32
+    )
     vertex, stats = project(points, PARAMS)
     assert stats.outside_vertical == 2
     assert stats.share_outside_vertical == pytest.approx(2 / 3)

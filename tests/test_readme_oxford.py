@@ -9,8 +9,8 @@ from pathlib import Path
 
 from click.testing import CliRunner
 
-from pipelines.cli import main
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
+from pipelines.cli import main
 
 README = Path(__file__).resolve().parents[1] / "README.md"
 NAMES = {"TRAIN": "00", "LONG": ROBOTCAR_TRAVERSAL, "TESTS": HELD_OUT_TRAVERSAL}  # the generated sample's
@@ -41,13 +41,40 @@ def oxford_commands() -> list[list[str]]:
 
 def test_readme_oxford_sequence_runs_as_written(tmp_path, monkeypatch):
     commands = oxford_commands()
-    assert [c[0] for c in commands] == ["ingest-kitti", "train", "train", "build-oxford-submaps", "train", "train",
-                                        "infer", "infer", "infer", "infer", "evaluate"]
+    assert [c[0] for c in commands] == [
+        "ingest-kitti",
+        "train",
+        "train",
+        "build-oxford-submaps",
+        "train",
+        "train",
+        "infer",
+        "infer",
+        "infer",
+        "infer",
+        "evaluate",
+    ]
     assert all("--allow-other-maps" not in c for c in commands)
     monkeypatch.chdir(tmp_path)
     runner = CliRunner()
-    result = runner.invoke(main, ["make-sample", "--out", "sample", "--frames", 6, "--held-out-frames", 0,
-                                  "--robotcar-length", 100, "--held-out-robotcar-length", 100, "--seed", 2])
+    result = runner.invoke(
+        main,
+        [
+            "make-sample",
+            "--out",
+            "sample",
+            "--frames",
+            6,
+            "--held-out-frames",
+            0,
+            "--robotcar-length",
+            100,
+            "--held-out-robotcar-length",
+            100,
+            "--seed",
+            2,
+        ],
+    )
     assert result.exit_code == 0, result.output
     Path("data/kitti").mkdir(parents=True)
     Path("sample/kitti").rename("data/kitti/dataset")
@@ -56,5 +83,8 @@ def test_readme_oxford_sequence_runs_as_written(tmp_path, monkeypatch):
         result = runner.invoke(main, [str(a) for a in command + (BUDGET if command[0] == "train" else [])])
         assert result.exit_code == 0, f"pipe {shlex.join(command)}:\n{result.output[-2000:]}"
         if "--init-from" in command:
-            assert "init_from: " in result.output and "its weights start the training on the new projection" in result.output
+            assert (
+                "init_from: " in result.output
+                and "its weights start the training on the new projection" in result.output
+            )
     assert f"| {HELD_OUT_TRAVERSAL} |" in Path("eval/oxford/table.md").read_text()

@@ -8,19 +8,18 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 from click.testing import CliRunner
 
 from conftest import shared_dataset
 from deeplo.baselines import constant_velocity
+from deeplo.checkpoint import load_checkpoint, load_model
 from deeplo.data import FramePairs
 from deeplo.formats.kitti_subset import link_frames
 from deeplo.geometry import relative
 from deeplo.infer import predict_motions
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.trajectories import group_poses
-from deeplo.checkpoint import load_checkpoint, load_model
 from deeplo.validation import pair_metrics
 from deeplo.weights import shipped_checkpoint
 from pipelines.cli import main
@@ -41,8 +40,19 @@ def test_the_shipped_checkpoint_is_small_trained_on_generated_data_and_odometry_
     assert "pipe make-sample" in provenance and "pipe train" in provenance  # on generated drives only
     assert "projection" in load_checkpoint(path)
     write_kitti_sequence(tmp_path / "dataset", "00", n_frames=4, seed=2)
-    result = pipe("odometry", "--root", tmp_path / "dataset", "--sequences", "00", "--out", tmp_path / "out",
-                  "--checkpoint", "default", "--refine", 0)
+    result = pipe(
+        "odometry",
+        "--root",
+        tmp_path / "dataset",
+        "--sequences",
+        "00",
+        "--out",
+        tmp_path / "out",
+        "--checkpoint",
+        "default",
+        "--refine",
+        0,
+    )
     assert result.exit_code == 0, result.output
     assert len((tmp_path / "out" / "00.txt").read_text().splitlines()) == 4
     result = pipe("odometry", "--root", tmp_path / "dataset", "--out", tmp_path / "x", "--checkpoint", "nope.pt")
@@ -50,12 +60,16 @@ def test_the_shipped_checkpoint_is_small_trained_on_generated_data_and_odometry_
 
 
 def _error(url: str, checkpoint: Path) -> tuple[float, float]:
-    metrics = pair_metrics(FramePairs([(url, "00")]), dict(enumerate(predict_motions(load_model(checkpoint), url, "00").motions)))
+    metrics = pair_metrics(
+        FramePairs([(url, "00")]), dict(enumerate(predict_motions(load_model(checkpoint), url, "00").motions))
+    )
     return metrics["val_t_err"], metrics["val_r_err"]
 
 
 @pytest.mark.slow
-def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_adapting_levelled_halves_the_rotation_error(tmp_path):
+def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_adapting_levelled_halves_the_rotation_error(
+    tmp_path,
+):
     """On real frames 41-60, which they never saw, the shipped weights' translation error a pair is level with constant
     velocity's (measured: 0.0231 against 0.0230 m); 30 label-free steps on real frames 11-25, the `quick` recipe
     levelling the pairs on their ground, more than halve the rotation error (0.147 -> 0.056 deg; without levelling
@@ -65,13 +79,43 @@ def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_a
     for name, frames in (("adapt", range(11, 26)), ("scored", range(41, 61))):
         root = link_frames(sources, "00", frames, tmp_path / name)
         urls[name] = str(tmp_path / f"{name}.zarr")
-        assert pipe("ingest-kitti", "--root", root, "--sequences", "00", "--out", urls[name], "--dask-workers", 1).exit_code == 0
-    result = pipe("train", "--data", f"{urls['adapt']}:00", "--mode", "uns", "--init-from", shipped_checkpoint("default"),
-                  "--out", tmp_path / "run", "--max-steps", 30, "--batch-size", 8, "--device", "cpu", "--seed", 1,
-                  "--recipe", "quick", "--loader-workers", 0)
+        assert (
+            pipe(
+                "ingest-kitti", "--root", root, "--sequences", "00", "--out", urls[name], "--dask-workers", 1
+            ).exit_code
+            == 0
+        )
+    result = pipe(
+        "train",
+        "--data",
+        f"{urls['adapt']}:00",
+        "--mode",
+        "uns",
+        "--init-from",
+        shipped_checkpoint("default"),
+        "--out",
+        tmp_path / "run",
+        "--max-steps",
+        30,
+        "--batch-size",
+        8,
+        "--device",
+        "cpu",
+        "--seed",
+        1,
+        "--recipe",
+        "quick",
+        "--loader-workers",
+        0,
+    )
     assert result.exit_code == 0, result.output[-2000:]
-    before, after = _error(urls["scored"], shipped_checkpoint("default")), _error(urls["scored"], tmp_path / "run" / "last.pt")
+    before, after = (
+        _error(urls["scored"], shipped_checkpoint("default")),
+        _error(urls["scored"], tmp_path / "run" / "last.pt"),
+    )
     poses = constant_velocity(group_poses(urls["scored"], "00"))
-    guess = pair_metrics(FramePairs([(urls["scored"], "00")]), dict(enumerate(relative(poses[:-1], poses[1:]))))["val_t_err"]
+    guess = pair_metrics(FramePairs([(urls["scored"], "00")]), dict(enumerate(relative(poses[:-1], poses[1:]))))[
+        "val_t_err"
+    ]
     assert before[0] < 1.1 * guess, (before, guess)
     assert after[0] < 1.1 * before[0] and after[1] < 0.5 * before[1], (before, after)

@@ -102,8 +102,19 @@ def test_invalid_times_outside_gap_and_bad_status():
     status[300] = "INS_BAD_GPS_AGREEMENT"
     good_row = times[keep][299]
     interpolator = PoseInterpolator(times[keep], poses[keep], status, max_gap_us=100_000)
-    queries = np.array([times[0] - 1, times[-1] + 1, times[105], times[99], times[110],
-                        good_row, good_row + 5_000, good_row + 25_000, times[50] + 10_000])
+    queries = np.array(
+        [
+            times[0] - 1,
+            times[-1] + 1,
+            times[105],
+            times[99],
+            times[110],
+            good_row,
+            good_row + 5_000,
+            good_row + 25_000,
+            times[50] + 10_000,
+        ]
+    )
     result = interpolator(queries)
     np.testing.assert_array_equal(result.outside, [1, 1, 0, 0, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(result.gap, [0, 0, 1, 0, 0, 0, 0, 0, 0])
@@ -114,8 +125,13 @@ def test_invalid_times_outside_gap_and_bad_status():
     nan_query = interpolator(np.array([np.nan, float(times[50])]))
     np.testing.assert_array_equal(nan_query.valid, [False, True])
     assert np.isfinite(nan_query.poses).all()
-    lenient = PoseInterpolator(times[keep], poses[keep], status, max_gap_us=300_000,
-                               good_statuses={"INS_SOLUTION_GOOD", "INS_BAD_GPS_AGREEMENT"})
+    lenient = PoseInterpolator(
+        times[keep],
+        poses[keep],
+        status,
+        max_gap_us=300_000,
+        good_statuses={"INS_SOLUTION_GOOD", "INS_BAD_GPS_AGREEMENT"},
+    )
     assert lenient(queries).counts["valid"] == 7
 
 
@@ -226,7 +242,9 @@ def test_vo_chains_as_the_sdk_and_interpolates_without_extrapolating(tmp_path: P
     np.testing.assert_array_equal(query.valid, [False, True, True, True, True, False])
     np.testing.assert_allclose(query.poses[[0, 1, 3]], np.array(expected)[[0, 10, 40]], atol=1e-12)
     halfway = (middle - times[10]) / (times[11] - times[10])
-    np.testing.assert_allclose(query.poses[2][:3, 3], (1 - halfway) * expected[10][:3, 3] + halfway * expected[11][:3, 3])
+    np.testing.assert_allclose(
+        query.poses[2][:3, 3], (1 - halfway) * expected[10][:3, 3] + halfway * expected[11][:3, 3]
+    )
 
 
 # --------------------------------------------------------------------------------- planning
@@ -262,8 +280,9 @@ def test_plan_spacing_follows_truncated_normal(long_road):
     assert not np.array_equal(other.centre_scan[:100], plan.centre_scan[:100])
 
     interpolated = ins(plan.centre_times)
-    np.testing.assert_allclose(plan.centre_poses, interpolated.poses @ invert(T_vehicle_ins) @ T_VEHICLE_ROBOT,
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        plan.centre_poses, interpolated.poses @ invert(T_vehicle_ins) @ T_VEHICLE_ROBOT, atol=1e-9
+    )
     truth = pose_from_euler(*winding((plan.centre_times - T0) / 1e6)) @ invert(T_vehicle_ins) @ T_VEHICLE_ROBOT
     assert np.abs(plan.centre_poses[:, :3, 3] - truth[:, :3, 3]).max() < 1e-3
 
@@ -271,8 +290,13 @@ def test_plan_spacing_follows_truncated_normal(long_road):
 def test_block_reads_each_scan_once_and_matches_single_submaps():
     times, poses = ins_samples(straight, 12.0)
     scan_times = times[:-1] + 7_000
-    plan = plan_submaps(scan_times, PoseInterpolator(times, poses), robotcar.load_extrinsics("ins"),
-                        robotcar.load_extrinsics("lms_front"), SubmapParams(half_length=20.0))
+    plan = plan_submaps(
+        scan_times,
+        PoseInterpolator(times, poses),
+        robotcar.load_extrinsics("ins"),
+        robotcar.load_extrinsics("lms_front"),
+        SubmapParams(half_length=20.0),
+    )
     reads = Counter()
 
     def loader(index: int) -> np.ndarray:
@@ -329,9 +353,13 @@ def test_assembled_wall_submap_is_planar(tmp_path: Path):
     write_wall_traversal(tmp_path / "2014-05-14-13-50-20")
     traversal = robotcar.Traversal(tmp_path / "2014-05-14-13-50-20")
     scan_times, ins = traversal.timestamps("lms_front"), traversal.ins()
-    plan = plan_submaps(scan_times, PoseInterpolator(ins.timestamps, ins.poses(), ins.status),
-                        robotcar.load_extrinsics("ins"), robotcar.load_extrinsics("lms_front"),
-                        SubmapParams(half_length=20.0))
+    plan = plan_submaps(
+        scan_times,
+        PoseInterpolator(ins.timestamps, ins.poses(), ins.status),
+        robotcar.load_extrinsics("ins"),
+        robotcar.load_extrinsics("lms_front"),
+        SubmapParams(half_length=20.0),
+    )
     submap = assemble_submap(plan, len(plan) // 2, traversal.scan_loader("lms_front", scan_times))
     points = submap.points
     assert len(points) > 10_000 and np.ptp(points[:, 0]) > 35.0

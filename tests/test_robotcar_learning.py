@@ -26,23 +26,79 @@ def pipe(*args) -> None:
 
 
 @pytest.mark.slow
-def test_a_short_label_free_fine_tune_of_the_shipped_weights_beats_constant_velocity_on_another_seeds_traversal(tmp_path):
-    pipe("make-sample", "--out", tmp_path / "sample", "--frames", 2, "--held-out-frames", 0, "--robotcar-length", 300,
-         "--held-out-robotcar-length", 150, "--seed", 3)
+def test_a_short_label_free_fine_tune_of_the_shipped_weights_beats_constant_velocity_on_another_seeds_traversal(
+    tmp_path,
+):
+    pipe(
+        "make-sample",
+        "--out",
+        tmp_path / "sample",
+        "--frames",
+        2,
+        "--held-out-frames",
+        0,
+        "--robotcar-length",
+        300,
+        "--held-out-robotcar-length",
+        150,
+        "--seed",
+        3,
+    )
     url = str(tmp_path / "oxford.zarr")
-    pipe("build-oxford-submaps", "--root", tmp_path / "sample" / "robotcar", "--sequences",
-         f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}", "--out", url, "--dask-workers", 1)
-    pipe("train", "--data", f"{url}:{ROBOTCAR_TRAVERSAL}", "--mode", "uns", "--init-from", "default", "--max-steps", STEPS,
-         "--batch-size", 8, "--device", "cpu", "--seed", 1, "--recipe", "quick", "--loader-workers", 0, "--out", tmp_path / "run")
+    pipe(
+        "build-oxford-submaps",
+        "--root",
+        tmp_path / "sample" / "robotcar",
+        "--sequences",
+        f"{ROBOTCAR_TRAVERSAL},{HELD_OUT_TRAVERSAL}",
+        "--out",
+        url,
+        "--dask-workers",
+        1,
+    )
+    pipe(
+        "train",
+        "--data",
+        f"{url}:{ROBOTCAR_TRAVERSAL}",
+        "--mode",
+        "uns",
+        "--init-from",
+        "default",
+        "--max-steps",
+        STEPS,
+        "--batch-size",
+        8,
+        "--device",
+        "cpu",
+        "--seed",
+        1,
+        "--recipe",
+        "quick",
+        "--loader-workers",
+        0,
+        "--out",
+        tmp_path / "run",
+    )
     data = f"{url}:{HELD_OUT_TRAVERSAL}"
-    sources = {"DeepLO-U": ["--checkpoint", tmp_path / "run" / "last.pt"],
-               "DeepLO-U + refine": ["--checkpoint", tmp_path / "run" / "last.pt", "--refine", 10],
-               "StereoVO": ["--baseline", "stereo-vo"], "Identity": ["--baseline", "identity"],
-               "Constant velocity": ["--baseline", "constant-velocity"]}
+    sources = {
+        "DeepLO-U": ["--checkpoint", tmp_path / "run" / "last.pt"],
+        "DeepLO-U + refine": ["--checkpoint", tmp_path / "run" / "last.pt", "--refine", 10],
+        "StereoVO": ["--baseline", "stereo-vo"],
+        "Identity": ["--baseline", "identity"],
+        "Constant velocity": ["--baseline", "constant-velocity"],
+    }
     for method, source in sources.items():
         pipe("infer", "--data", data, "--out", tmp_path / method.replace(" ", ""), "--device", "cpu", *source)
-    pipe("evaluate", "--protocol", "oxford", "--data", data, "--out", tmp_path / "eval",
-         *[arg for method in sources for arg in ("--pred", tmp_path / method.replace(" ", ""), "--method", method)])
+    pipe(
+        "evaluate",
+        "--protocol",
+        "oxford",
+        "--data",
+        data,
+        "--out",
+        tmp_path / "eval",
+        *[arg for method in sources for arg in ("--pred", tmp_path / method.replace(" ", ""), "--method", method)],
+    )
     methods = json.loads((tmp_path / "eval" / "metrics.json").read_text())["traversals"][HELD_OUT_TRAVERSAL]["methods"]
     ate = {method: numbers["absolute_errors"]["trans_m"]["rmse"] for method, numbers in methods.items()}
     # seed 3 is development data: the thresholds were set on it

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from conftest import reference_data
 from deeplo.evaluate import associate, evaluate_trajectory, read_tum_poses, write_tum_poses
 from deeplo.geometry import pose_from_euler
 from deeplo.synth.trajectory import vehicle_path
 from pipelines.cli import main
-from conftest import reference_data
 
 EUROC = "rpg-trajectory-evaluation-euroc-V1_02"
 
@@ -25,10 +25,13 @@ EUROC = "rpg-trajectory-evaluation-euroc-V1_02"
 @pytest.fixture(scope="module")
 def euroc() -> dict:
     folder = reference_data(EUROC)
-    return {"estimate": read_tum_poses(folder / "stamped_traj_estimate.txt"),
-            "truth": read_tum_poses(folder / "stamped_groundtruth.txt"),
-            "expected": json.loads((folder / "expected.json").read_text()),
-            "segments": json.loads((folder / "segments_se3.json").read_text()), "folder": folder}
+    return {
+        "estimate": read_tum_poses(folder / "stamped_traj_estimate.txt"),
+        "truth": read_tum_poses(folder / "stamped_groundtruth.txt"),
+        "expected": json.loads((folder / "expected.json").read_text()),
+        "segments": json.loads((folder / "segments_se3.json").read_text()),
+        "folder": folder,
+    }
 
 
 def assert_numbers(expected, actual, where: str = "") -> int:
@@ -48,11 +51,27 @@ def assert_numbers(expected, actual, where: str = "") -> int:
 @pytest.mark.parametrize("case", [0, 1, 2], ids=["posyaw", "se3", "sim3"])
 def test_reproduces_every_reference_number(euroc, case):
     expected = euroc["expected"]["cases"][case]
-    result = evaluate_trajectory(*euroc["estimate"], *euroc["truth"], expected["align_type"], expected["align_num_frames"],
-                                 max_difference=euroc["expected"]["parameters"]["assoc_max_diff_s"]).to_dict()
-    keys = ("absolute_errors", "relative_errors", "alignment", "align_type", "align_num_frames", "boxplot_percentages",
-            "num_est_poses_file", "num_gt_poses_raw", "num_matched_poses", "subtraj_lengths_m",
-            "traj_length_raw_gt_m", "traj_length_matched_gt_m")
+    result = evaluate_trajectory(
+        *euroc["estimate"],
+        *euroc["truth"],
+        expected["align_type"],
+        expected["align_num_frames"],
+        max_difference=euroc["expected"]["parameters"]["assoc_max_diff_s"],
+    ).to_dict()
+    keys = (
+        "absolute_errors",
+        "relative_errors",
+        "alignment",
+        "align_type",
+        "align_num_frames",
+        "boxplot_percentages",
+        "num_est_poses_file",
+        "num_gt_poses_raw",
+        "num_matched_poses",
+        "subtraj_lengths_m",
+        "traj_length_raw_gt_m",
+        "traj_length_matched_gt_m",
+    )
     count = sum(assert_numbers(expected[key], result[key], key) for key in keys if key != "align_type")
     assert result["align_type"] == expected["align_type"]
     for length, metrics in expected["boxplot_matplotlib_whis1.5"].items():  # quartiles and 1.5 IQR whiskers
@@ -66,15 +85,36 @@ def test_reproduces_the_reference_sub_trajectories(euroc):
         errors = result.relative[float(length)]
         np.testing.assert_array_equal(errors.start, segments["start_idx"])
         np.testing.assert_array_equal(errors.end, segments["end_idx"])
-        for theirs, ours in (("trans_m", "trans"), ("trans_perc", "trans_perc"), ("yaw_deg", "yaw"), ("rot_deg", "rot")):
+        for theirs, ours in (
+            ("trans_m", "trans"),
+            ("trans_perc", "trans_perc"),
+            ("yaw_deg", "yaw"),
+            ("rot_deg", "rot"),
+        ):
             np.testing.assert_allclose(errors.errors[ours], segments[theirs], rtol=1e-6)
 
 
 def test_cli_reads_tum_files_and_writes_table_ii(euroc, tmp_path):
     folder, expected = euroc["folder"], euroc["expected"]["cases"][1]
-    result = CliRunner().invoke(main, ["evaluate", "--protocol", "oxford", "--pred", str(folder / "stamped_traj_estimate.txt"),
-                                       "--method", "VIO", "--data", str(folder / "stamped_groundtruth.txt"),
-                                       "--sequences", "V1_02", "--out", str(tmp_path)], catch_exceptions=False)
+    result = CliRunner().invoke(
+        main,
+        [
+            "evaluate",
+            "--protocol",
+            "oxford",
+            "--pred",
+            str(folder / "stamped_traj_estimate.txt"),
+            "--method",
+            "VIO",
+            "--data",
+            str(folder / "stamped_groundtruth.txt"),
+            "--sequences",
+            "V1_02",
+            "--out",
+            str(tmp_path),
+        ],
+        catch_exceptions=False,
+    )
     assert result.exit_code == 0, result.output
     numbers = json.loads((tmp_path / "metrics.json").read_text())["traversals"]["V1_02"]["methods"]["VIO"]
     assert_numbers(expected["absolute_errors"], numbers["absolute_errors"])
@@ -93,7 +133,9 @@ def test_cli_reads_tum_files_and_writes_table_ii(euroc, tmp_path):
 
 def straight_line(n: int = 400, step: float = 0.5, rate: float = 10.0) -> tuple[np.ndarray, np.ndarray]:
     """Stamps (s) and poses driving along x in ``step`` m steps, heading along x."""
-    return 1_400_000_000.0 + np.arange(n) / rate, pose_from_euler(np.outer(np.arange(n) * step, [1.0, 0.0, 0.0]), np.zeros((n, 3)))
+    return 1_400_000_000.0 + np.arange(n) / rate, pose_from_euler(
+        np.outer(np.arange(n) * step, [1.0, 0.0, 0.0]), np.zeros((n, 3))
+    )
 
 
 @pytest.mark.parametrize("alignment", ["none", "se3", "sim3", "posyaw"])
@@ -101,7 +143,11 @@ def test_perfect_estimate_scores_zero(alignment):
     truth = vehicle_path(600, seed=3, rate_hz=10.0)
     times = 100.0 + np.arange(600) / 10.0
     rows = np.arange(0, 600, 3)  # the estimate at a third of the rate, in another world frame
-    world = pose_from_euler([5.0, -3.0, 1.0], [0.0, 0.0, 0.7]) if alignment == "posyaw" else pose_from_euler([5.0, -3.0, 1.0], [0.1, -0.2, 0.7])
+    world = (
+        pose_from_euler([5.0, -3.0, 1.0], [0.0, 0.0, 0.7])
+        if alignment == "posyaw"
+        else pose_from_euler([5.0, -3.0, 1.0], [0.1, -0.2, 0.7])
+    )
     estimate = np.linalg.inv(world) @ truth[rows] if alignment != "none" else truth[rows]
     result = evaluate_trajectory(times[rows], estimate, times, truth, alignment)
     assert len(result.times) == len(rows) and len(result.relative) == 5
@@ -151,8 +197,12 @@ def test_constant_yaw_rate_error_gives_that_heading_error():
 
 def reference_associate(first, second, offset, max_difference):
     """The reference's associate, as it is written (all pairs, closest first)."""
-    pairs = sorted((abs(a - (b + offset)), i, j) for i, a in enumerate(first) for j, b in enumerate(second)
-                   if abs(a - (b + offset)) < max_difference)
+    pairs = sorted(
+        (abs(a - (b + offset)), i, j)
+        for i, a in enumerate(first)
+        for j, b in enumerate(second)
+        if abs(a - (b + offset)) < max_difference
+    )
     free_first, free_second, matches = set(range(len(first))), set(range(len(second))), []
     for _, i, j in pairs:
         if i in free_first and j in free_second:
@@ -210,7 +260,19 @@ def test_tum_round_trip_and_bad_lines(tmp_path):
     lines = text.splitlines()
     lines[3] = lines[3].rsplit(" ", 1)[0]  # 7 numbers on line 4
     (tmp_path / "bad.tum").write_text("\n".join(lines) + "\n")
-    result = CliRunner().invoke(main, ["evaluate", "--protocol", "oxford", "--pred", str(tmp_path / "bad.tum"),
-                                       "--data", str(tmp_path / "a.tum"), "--out", str(tmp_path / "eval")])
+    result = CliRunner().invoke(
+        main,
+        [
+            "evaluate",
+            "--protocol",
+            "oxford",
+            "--pred",
+            str(tmp_path / "bad.tum"),
+            "--data",
+            str(tmp_path / "a.tum"),
+            "--out",
+            str(tmp_path / "eval"),
+        ],
+    )
     assert result.exit_code == 1 and result.output.startswith(f"Error: {tmp_path / 'bad.tum'}:4: expected 8 numbers")
     assert len(result.output.strip().splitlines()) == 1

@@ -18,10 +18,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
+from conftest import changed_catalog
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
-
-from conftest import changed_catalog
 
 s3fs = pytest.importorskip("s3fs", reason="the s3 extra (s3fs) is not installed")
 pytest.importorskip("moto.server", reason="moto[server] is not installed")
@@ -42,8 +41,12 @@ def s3_server():
     """A moto S3 server on 127.0.0.1 for this module (at most 30 s to come up), with one bucket."""
     port = free_port()
     endpoint = f"http://127.0.0.1:{port}"
-    server = subprocess.Popen([sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env={**os.environ, **CREDENTIALS})
+    server = subprocess.Popen(
+        [sys.executable, "-m", "moto.server", "-H", "127.0.0.1", "-p", str(port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, **CREDENTIALS},
+    )
     try:
         deadline = time.monotonic() + 30
         while True:
@@ -76,20 +79,68 @@ def test_ingest_train_infer_on_s3_match_a_local_run(s3_server, tmp_path, monkeyp
     storage = json.dumps({"endpoint_url": s3_server, "key": "testing", "secret": "testing"})
     root = tmp_path / "dataset"
     write_kitti_sequence(root, "00", n_frames=6, seed=2)
-    catalog = changed_catalog(lambda data: data["kitti"]["store"].update(frames_per_block=2, sharded=True), tmp_path, "c.yaml")
+    catalog = changed_catalog(
+        lambda data: data["kitti"]["store"].update(frames_per_block=2, sharded=True), tmp_path, "c.yaml"
+    )
     stores = {"local": str(tmp_path / "kitti.zarr"), "s3": f"s3://{BUCKET}/kitti.zarr"}
     weights = {}
     for kind, url in stores.items():
         options = storage if kind == "s3" else None
-        invoke("--catalog", catalog, "ingest-kitti", "--root", root, "--sequences", "00", "--out", url, "--dask-workers", 1,
-               storage=options)
+        invoke(
+            "--catalog",
+            catalog,
+            "ingest-kitti",
+            "--root",
+            root,
+            "--sequences",
+            "00",
+            "--out",
+            url,
+            "--dask-workers",
+            1,
+            storage=options,
+        )
         assert "intact" in invoke("verify", "--data", url, storage=options).output
         run = tmp_path / f"run_{kind}"
-        invoke("train", "--data", f"{url}:00", "--out", run, "--mode", "sup", "--max-steps", 2, "--batch-size", 2,
-               "--loader-workers", 1, "--device", "cpu", "--width", 8, "--seed", 3, storage=options)
+        invoke(
+            "train",
+            "--data",
+            f"{url}:00",
+            "--out",
+            run,
+            "--mode",
+            "sup",
+            "--max-steps",
+            2,
+            "--batch-size",
+            2,
+            "--loader-workers",
+            1,
+            "--device",
+            "cpu",
+            "--width",
+            8,
+            "--seed",
+            3,
+            storage=options,
+        )
         weights[kind] = torch.load(run / "last.pt", weights_only=True)["model"]
-        invoke("infer", "--checkpoint", run / "last.pt", "--data", url, "--sequences", "00", "--out", tmp_path / f"pred_{kind}",
-               "--device", "cpu", "--loader-workers", 1, storage=options)
+        invoke(
+            "infer",
+            "--checkpoint",
+            run / "last.pt",
+            "--data",
+            url,
+            "--sequences",
+            "00",
+            "--out",
+            tmp_path / f"pred_{kind}",
+            "--device",
+            "cpu",
+            "--loader-workers",
+            1,
+            storage=options,
+        )
 
     fs = s3fs.S3FileSystem(endpoint_url=s3_server, key="testing", secret="testing")
     local = Path(stores["local"])

@@ -13,8 +13,8 @@ from deeplo.geometry import euler_from_pose
 from deeplo.projection import ProjectionParams, project
 from deeplo.synth import scene as sc
 from deeplo.synth.kitti import SENSORS, Sensor, simulate_hdl64, velo_to_cam0, write_kitti_sequence
-from deeplo.synth.trajectory import SENSOR_HEIGHT, vehicle_path
 from deeplo.synth.sample import SENSOR_NAMES
+from deeplo.synth.trajectory import SENSOR_HEIGHT, vehicle_path
 
 
 @pytest.fixture(scope="module")
@@ -154,12 +154,17 @@ def test_write_kitti_sequence(tmp_path):
     for f in files:  # same seed: byte-identical; other seed: different
         if "/00/" in str(f) or str(f).endswith("00.txt"):
             assert (tmp_path / "a" / f).read_bytes() == (tmp_path / "b" / f).read_bytes()
-    assert (seq / "velodyne" / "000001.bin").read_bytes() != (tmp_path / "a/sequences/01/velodyne/000001.bin").read_bytes()
+    assert (seq / "velodyne" / "000001.bin").read_bytes() != (
+        tmp_path / "a/sequences/01/velodyne/000001.bin"
+    ).read_bytes()
 
     scan = np.fromfile(seq / "velodyne" / "000000.bin", dtype="<f4")
     assert scan.size % 4 == 0 and 100_000 <= scan.size // 4 <= 130_000
 
-    calib = {k: np.array(v.split(), float) for k, v in (line.split(":", 1) for line in (seq / "calib.txt").read_text().splitlines())}
+    calib = {
+        k: np.array(v.split(), float)
+        for k, v in (line.split(":", 1) for line in (seq / "calib.txt").read_text().splitlines())
+    }
     assert list(calib) == ["P0", "P1", "P2", "P3", "Tr"] and all(v.size == 12 for v in calib.values())
     assert calib["P0"][0] == 718.856
     assert (seq / "calib.txt").read_text().startswith("P0: 7.188560000000e+02 0.000000000000e+00 ")

@@ -19,27 +19,26 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
+from conftest import REPO_CATALOG, changed_catalog
 from deeplo import store
-from deeplo.catalog import CatalogError, load_catalog
-from deeplo.data import FramePairs
 from deeplo.augment import MirrorAverage
+from deeplo.catalog import CatalogError, load_catalog
+from deeplo.checkpoint import load_checkpoint, load_model, with_digest
 from deeplo.config import Augmentation
+from deeplo.data import FramePairs
 from deeplo.geometry import pose_from_euler, relative
-from deeplo.losses import unsupervised_terms
-from deeplo.scan_maps import maps
+from deeplo.losses import LossBalance, unsupervised_terms
 from deeplo.model import DeepLO, ModelConfig
 from deeplo.normals import NormalParams
 from deeplo.projection import ProjectionParams
 from deeplo.rotations import pose_matrix
+from deeplo.scan_maps import maps
 from deeplo.store import FrameTable, GroupLayout, MapCodec
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.losses import LossBalance
-from deeplo.checkpoint import load_checkpoint, load_model, with_digest
 from deeplo.train import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
 from deeplo.validation import evaluate, pair_metrics
 from pipelines.train import command, parse_data
-from conftest import REPO_CATALOG, changed_catalog
 
 SMALL = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=2.0, res_v=2.0)  # 13 x 180
 TINY = ModelConfig(width=8, feature=128, hidden=128)
@@ -58,8 +57,15 @@ def random_drive(n: int, seed: int) -> np.ndarray:
     return np.array(poses)
 
 
-def write_group(url: str, group: str, poses: np.ndarray, projection: ProjectionParams, seed: int, gt: bool = True,
-                normals: NormalParams = NormalParams()) -> None:
+def write_group(
+    url: str,
+    group: str,
+    poses: np.ndarray,
+    projection: ProjectionParams,
+    seed: int,
+    gt: bool = True,
+    normals: NormalParams = NormalParams(),
+) -> None:
     """Simulated HDL-64E scans along ``poses`` as one store group (ground truth NaN unless ``gt``)."""
     scene = build_street(poses[:, :2, 3], seed)
     rng = np.random.default_rng(seed)
@@ -68,7 +74,9 @@ def write_group(url: str, group: str, poses: np.ndarray, projection: ProjectionP
     frames = FrameTable(poses if gt else np.full_like(poses, np.nan), np.arange(n) / 10.0, np.arange(n))
     store.prepare_group(url, group, layout, frames, {"dataset": "synthetic", "sensor": "hdl64e"})
     scans = [maps(simulate_hdl64(scene, pose, rng), layout.projection, layout.normals) for pose in poses]
-    store.write_block(url, group, 0, {"vertex": np.stack([m[0] for m in scans]), "normal": np.stack([m[1] for m in scans])})
+    store.write_block(
+        url, group, 0, {"vertex": np.stack([m[0] for m in scans]), "normal": np.stack([m[1] for m in scans])}
+    )
     store.finalize(url)
 
 
@@ -176,22 +184,34 @@ def test_supervised_overfits_sixteen_pairs(pairs_store, tmp_path):
     train(config(pairs_store, tmp_path / "sup", max_steps=360, lr=1e-3, val=[]))
     after = pair_errors(load_model(tmp_path / "sup" / "last.pt"), pairs_store)
     assert after["val_t_err"] < before["val_t_err"] / 10, (before, after)
-    assert after["val_r_err"] < before["val_r_err"] / 5, (before, after)  # 1.6 -> 0.18-0.19 deg in 360 steps, whichever heads
+    assert after["val_r_err"] < before["val_r_err"] / 5, (
+        before,
+        after,
+    )  # 1.6 -> 0.18-0.19 deg in 360 steps, whichever heads
 
 
 def test_a_network_trained_with_mirroring_predicts_as_the_average_with_the_mirrored_pair(pairs_store, tmp_path):
     for mirror in (False, True):
-        train(config(pairs_store, tmp_path / str(mirror), max_steps=1, val=[], augmentation=Augmentation(mirror=mirror)))
+        train(
+            config(pairs_store, tmp_path / str(mirror), max_steps=1, val=[], augmentation=Augmentation(mirror=mirror))
+        )
     assert isinstance(load_model(tmp_path / "False" / "last.pt"), DeepLO)
     averaged = load_model(tmp_path / "True" / "last.pt")
-    assert isinstance(averaged, MirrorAverage) and isinstance(load_model(tmp_path / "True" / "last.pt", mirror_average=False), DeepLO)
-    plain_weights, averaged_weights = load_model(tmp_path / "True" / "last.pt", mirror_average=False).state_dict(), averaged.network.state_dict()
+    assert isinstance(averaged, MirrorAverage) and isinstance(
+        load_model(tmp_path / "True" / "last.pt", mirror_average=False), DeepLO
+    )
+    plain_weights, averaged_weights = (
+        load_model(tmp_path / "True" / "last.pt", mirror_average=False).state_dict(),
+        averaged.network.state_dict(),
+    )
     assert all(torch.equal(value, averaged_weights[name]) for name, value in plain_weights.items())
 
 
 def test_tensorboard_groups_the_tags_and_records_the_config_as_hparams(pairs_store, tmp_path):
-    accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator",
-                                      reason="the optional tensorboard package is not installed")
+    accumulator = pytest.importorskip(
+        "tensorboard.backend.event_processing.event_accumulator",
+        reason="the optional tensorboard package is not installed",
+    )
     train(config(pairs_store, tmp_path / "run", mode="auto", epochs=1, val=[(pairs_store, "held")]))
     events = accumulator.EventAccumulator(str(tmp_path / "run"))
     events.Reload()
@@ -219,7 +239,10 @@ def mean_icp(url: str, model: DeepLO | None = None) -> float:
 def test_unsupervised_training_lowers_the_icp_term(pairs_store, tmp_path):
     run = tmp_path / "uns"
     warm = train(config(pairs_store, run, mode="uns", max_steps=20, val=[]))  # the 1 m forward start only
-    start, start_errors = mean_icp(pairs_store, load_model(run / "last.pt")), pair_errors(load_model(run / "last.pt"), pairs_store)
+    start, start_errors = (
+        mean_icp(pairs_store, load_model(run / "last.pt")),
+        pair_errors(load_model(run / "last.pt"), pairs_store),
+    )
     train(config(pairs_store, run, mode="uns", max_steps=270, resume=True, val=[]))
     end, truth = mean_icp(pairs_store, load_model(run / "last.pt")), mean_icp(pairs_store)
     end_errors = pair_errors(load_model(run / "last.pt"), pairs_store)
@@ -263,8 +286,24 @@ def error_line(result) -> str:
 
 def test_resume_continues_the_recorded_run_and_refuses_other_settings(pairs_store, tmp_path):
     out = tmp_path / "run"
-    first = train_cli("--data", f"{pairs_store}:00", "--out", out, "--mode", "sup", "--batch-size", 4, "--lr", 2e-3,
-                      "--width", 8, "--max-steps", 2, "--seed", 3)
+    first = train_cli(
+        "--data",
+        f"{pairs_store}:00",
+        "--out",
+        out,
+        "--mode",
+        "sup",
+        "--batch-size",
+        4,
+        "--lr",
+        2e-3,
+        "--width",
+        8,
+        "--max-steps",
+        2,
+        "--seed",
+        3,
+    )
     assert first.exit_code == 0, first.output
     recorded = (out / "config.json").read_bytes()
     refused = {
@@ -272,7 +311,12 @@ def test_resume_continues_the_recorded_run_and_refuses_other_settings(pairs_stor
         ("--batch-size", 8): "--batch-size 8 differs from the run's 4",
         ("--width", 16): "--width 16 differs from the run's 8",
         ("--data", f"{pairs_store}:held"): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
-        ("--data", pairs_store, "--sequences", "held"): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
+        (
+            "--data",
+            pairs_store,
+            "--sequences",
+            "held",
+        ): f"--data {pairs_store}:held differs from the run's {pairs_store}:00",
         ("--val", f"{pairs_store}:held"): f"--val {pairs_store}:held differs from the run's none",
     }
     for option, message in refused.items():
@@ -299,24 +343,47 @@ def replace_config(out: Path, **changes) -> TrainConfig:
 
 
 def test_supervised_training_refuses_pairs_without_ground_truth(pairs_store, tmp_path):
-    with pytest.raises(ValueError, match=r"mode sup needs ground truth, which these groups lack: .*:nogt \(8 of 8 pairs\)"):
+    with pytest.raises(
+        ValueError, match=r"mode sup needs ground truth, which these groups lack: .*:nogt \(8 of 8 pairs\)"
+    ):
         train(config(pairs_store, tmp_path / "sup", groups=("00", "nogt"), mode="sup", max_steps=1))
     assert not (tmp_path / "sup").exists()  # refused before the first step
     line = error_line(train_cli("--data", f"{pairs_store}:00,nogt", "--out", tmp_path / "cli", "--width", 8))
-    assert line == f"Error: mode sup needs ground truth, which these groups lack: {pairs_store}:nogt (8 of 8 pairs) (use mode uns or auto)"
+    assert (
+        line
+        == f"Error: mode sup needs ground truth, which these groups lack: {pairs_store}:nogt (8 of 8 pairs) (use mode uns or auto)"
+    )
 
 
 def test_a_non_finite_loss_stops_training_and_keeps_last_pt(pairs_store, tmp_path):
-    seed = next(s for s in range(10) if torch.randperm(NAN_FRAME, generator=torch.Generator().manual_seed(s))[0] != NAN_FRAME - 1)
+    seed = next(
+        s
+        for s in range(10)
+        if torch.randperm(NAN_FRAME, generator=torch.Generator().manual_seed(s))[0] != NAN_FRAME - 1
+    )
     order = torch.randperm(NAN_FRAME, generator=torch.Generator().manual_seed(seed)).tolist()
     poisoned_step = order.index(NAN_FRAME - 1) + 1  # batch size 1: pair i is (i, i+1)
     out = tmp_path / "run"
-    first = train_cli("--data", f"{pairs_store}:nanmap", "--out", out, "--batch-size", 1, "--width", 8, "--max-steps", 1,
-                      "--seed", seed)
+    first = train_cli(
+        "--data",
+        f"{pairs_store}:nanmap",
+        "--out",
+        out,
+        "--batch-size",
+        1,
+        "--width",
+        8,
+        "--max-steps",
+        1,
+        "--seed",
+        seed,
+    )
     assert first.exit_code == 0, first.output
     saved = (out / "last.pt").read_bytes()
     line = error_line(train_cli("--out", out, "--resume", "--max-steps", NAN_FRAME))
-    assert line.startswith(f"Error: step {poisoned_step}: non-finite loss in t, r on pairs (group, t, t+k) (nanmap, 7, 8)"), line
+    assert line.startswith(
+        f"Error: step {poisoned_step}: non-finite loss in t, r on pairs (group, t, t+k) (nanmap, 7, 8)"
+    ), line
     assert (out / "last.pt").read_bytes() == saved
 
 
@@ -334,28 +401,46 @@ def test_init_from_states_a_change_of_projection_and_refuses_other_normals(pairs
     write_group(other, "00", random_drive(3, seed=3), coarse, seed=3)
     capsys.readouterr()
     result = train(config(other, tmp_path / "b", max_steps=1, init_from=str(last), val=[]))  # the transfer: no flag
-    assert f"init_from: {last} was trained on projection {SMALL.as_dict()}; {other}:00 has projection {coarse.as_dict()}" in capsys.readouterr().out
+    assert (
+        f"init_from: {last} was trained on projection {SMALL.as_dict()}; {other}:00 has projection {coarse.as_dict()}"
+        in capsys.readouterr().out
+    )
     assert result["step"] == 1 and load_checkpoint(tmp_path / "b" / "last.pt")["projection"] == coarse.as_dict()
     unusual = str(tmp_path / "unusual.zarr")
     write_group(unusual, "00", random_drive(3, seed=3), coarse, seed=3, normals=NormalParams(window_rows=3))
     with pytest.raises(ValueError) as refused:
         train(config(unusual, tmp_path / "c", max_steps=1, init_from=str(last), val=[]))
-    assert str(refused.value).startswith(f"{unusual}:00 has projection {coarse.as_dict()} and normals "
-                                         f"{NormalParams(window_rows=3).as_dict()}, but {last} was trained on projection")
+    assert str(refused.value).startswith(
+        f"{unusual}:00 has projection {coarse.as_dict()} and normals "
+        f"{NormalParams(window_rows=3).as_dict()}, but {last} was trained on projection"
+    )
     result = train(config(unusual, tmp_path / "c", max_steps=1, init_from=str(last), val=[], allow_other_maps=True))
-    assert result["step"] == 1 and load_checkpoint(tmp_path / "c" / "last.pt")["normals"] == NormalParams(window_rows=3).as_dict()
+    assert (
+        result["step"] == 1
+        and load_checkpoint(tmp_path / "c" / "last.pt")["normals"] == NormalParams(window_rows=3).as_dict()
+    )
 
 
 def foreign_files(folder: Path, checkpoint: Path) -> dict[str, Path]:
     """Files that are not deeplo checkpoints, by kind."""
     good = checkpoint.read_bytes()
-    files = {"empty": b"", "truncated": good[: len(good) // 2], "random": np.random.default_rng(0).bytes(4096),
-             "text": b"hello world\n", "pickle": pickle.dumps({"model": 1, "architecture": 2})}
+    files = {
+        "empty": b"",
+        "truncated": good[: len(good) // 2],
+        "random": np.random.default_rng(0).bytes(4096),
+        "text": b"hello world\n",
+        "pickle": pickle.dumps({"model": 1, "architecture": 2}),
+    }
     paths = {}
     for name, data in files.items():
         paths[name] = folder / f"{name}.pt"
         paths[name].write_bytes(data)
-    saved = {"tensor": torch.zeros(3), "list": [1, 2], "keyless": {"weights": torch.zeros(3)}, "odd": {"model": 1, "architecture": 2}}
+    saved = {
+        "tensor": torch.zeros(3),
+        "list": [1, 2],
+        "keyless": {"weights": torch.zeros(3)},
+        "odd": {"model": 1, "architecture": 2},
+    }
     for name, value in saved.items():
         paths[name] = folder / f"{name}.pt"
         torch.save(value, paths[name])
@@ -370,7 +455,9 @@ def test_unreadable_or_foreign_checkpoints_are_one_line_naming_the_file(pairs_st
         message = str(error.value)
         assert message.startswith(f"{path}: not a deeplo checkpoint") and "\n" not in message, (kind, message)
         assert "weights_only" not in message, kind
-    line = error_line(train_cli("--data", f"{pairs_store}:00", "--out", tmp_path / "b", "--init-from", tmp_path / "random.pt"))
+    line = error_line(
+        train_cli("--data", f"{pairs_store}:00", "--out", tmp_path / "b", "--init-from", tmp_path / "random.pt")
+    )
     assert line.startswith(f"Error: {tmp_path / 'random.pt'}: not a deeplo checkpoint")
 
 
@@ -378,7 +465,15 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
     train(config(pairs_store, tmp_path / "a", max_steps=2))
     last = tmp_path / "a" / "last.pt"
     with pytest.raises(ValueError, match="do not fit"):
-        train(config(pairs_store, tmp_path / "b", max_steps=1, init_from=str(last), model=ModelConfig(width=16, feature=128, hidden=128)))
+        train(
+            config(
+                pairs_store,
+                tmp_path / "b",
+                max_steps=1,
+                init_from=str(last),
+                model=ModelConfig(width=16, feature=128, hidden=128),
+            )
+        )
     with pytest.raises(ValueError, match="differs"):
         load_checkpoint(last, ModelConfig(width=8, feature=128, hidden=128, vertex_scale=5.0))
 
@@ -394,7 +489,9 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
     assert result["step"] == 1
     transferred = load_checkpoint(tmp_path / "c" / "last.pt")
     for name, value in load_checkpoint(last)["model"].items():
-        if "running_" not in name and "num_batches_tracked" not in name:  # BatchNorm statistics move with any forward pass
+        if (
+            "running_" not in name and "num_batches_tracked" not in name
+        ):  # BatchNorm statistics move with any forward pass
             torch.testing.assert_close(transferred["model"][name], value, atol=1e-8, rtol=0)
 
 
@@ -417,15 +514,25 @@ def test_pipe_train_writes_the_run_folder(pairs_store, tmp_path):
     checkpoint = load_checkpoint(out / "last.pt")
     assert checkpoint["step"] == 4 and checkpoint["architecture"] == resolved["model"]
     assert checkpoint["projection"] == SMALL.as_dict() and checkpoint["normals"] == NormalParams().as_dict()
-    assert checkpoint["fingerprint"] == [{"url": pairs_store, "group": "00", "projection": SMALL.as_dict(),
-                                          "normals": NormalParams().as_dict(), "codec": MapCodec(name="lossless").as_dict()}]
+    assert checkpoint["fingerprint"] == [
+        {
+            "url": pairs_store,
+            "group": "00",
+            "projection": SMALL.as_dict(),
+            "normals": NormalParams().as_dict(),
+            "codec": MapCodec(name="lossless").as_dict(),
+        }
+    ]
 
 
 def test_data_specs_name_groups_or_the_whole_store(pairs_store):
     assert parse_data(f"{pairs_store}:00") == [(pairs_store, "00")]
     assert parse_data(pairs_store) == [(pairs_store, g) for g in ("00", "held", "nanmap", "nogt")]
     assert parse_data(pairs_store, "00,held") == [(pairs_store, "00"), (pairs_store, "held")]
-    assert parse_data("s3://bucket/kitti.zarr:00,01") == [("s3://bucket/kitti.zarr", "00"), ("s3://bucket/kitti.zarr", "01")]
+    assert parse_data("s3://bucket/kitti.zarr:00,01") == [
+        ("s3://bucket/kitti.zarr", "00"),
+        ("s3://bucket/kitti.zarr", "01"),
+    ]
 
 
 def test_torchrun_with_two_cpu_processes(pairs_store, tmp_path):
@@ -455,7 +562,9 @@ def test_validation_metrics_chain_consecutive_pairs_for_the_kitti_metric():
     assert "val_t_rel" not in pair_metrics(data, {i: longer for i in range(0, n, 2)})  # no consecutive run
 
 
-def test_pipe_train_takes_the_catalog_splits_and_never_validates_on_test_or_training_groups(pairs_store, tmp_path, monkeypatch):
+def test_pipe_train_takes_the_catalog_splits_and_never_validates_on_test_or_training_groups(
+    pairs_store, tmp_path, monkeypatch
+):
     from pipelines.cli import main
 
     def point_at_the_store(catalog):
@@ -466,7 +575,19 @@ def test_pipe_train_takes_the_catalog_splits_and_never_validates_on_test_or_trai
     path = changed_catalog(point_at_the_store, tmp_path, "catalog.yaml")
     monkeypatch.setitem(main.commands, "train", command)
     out = tmp_path / "run"
-    args = ["--catalog", str(path), "train", "--out", str(out), "--max-steps", "1", "--loader-workers", "0", "--width", "8"]
+    args = [
+        "--catalog",
+        str(path),
+        "train",
+        "--out",
+        str(out),
+        "--max-steps",
+        "1",
+        "--loader-workers",
+        "0",
+        "--width",
+        "8",
+    ]
     result = CliRunner().invoke(main, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     resolved = json.loads((out / "config.json").read_text())
@@ -497,9 +618,15 @@ def test_catalog_splits_are_disjoint(tmp_path):
 
 def random_pairs(has_gt: bool) -> dict[str, torch.Tensor]:
     """A batch of two pairs of random frames at the identity pose."""
-    frames = torch.from_numpy(np.random.default_rng(0).normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32))
-    return {"frame_t": frames[:, 0], "frame_t1": frames[:, 1], "pose": torch.eye(4).repeat(2, 1, 1),
-            "has_gt": torch.tensor([has_gt, has_gt])}
+    frames = torch.from_numpy(
+        np.random.default_rng(0).normal(size=(2, 2, 6, SMALL.height, SMALL.width)).astype(np.float32)
+    )
+    return {
+        "frame_t": frames[:, 0],
+        "frame_t1": frames[:, 1],
+        "pose": torch.eye(4).repeat(2, 1, 1),
+        "has_gt": torch.tensor([has_gt, has_gt]),
+    }
 
 
 @pytest.mark.parametrize(("init_from", "expected"), [(None, {"t", "r"}), ("pretrained.pt", {"icp", "fov"})])
@@ -517,18 +644,35 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
     from pipelines.cli import main
 
     def change(catalog):
-        catalog["recipes"]["fast"] = {"lr": 2e-3, "schedule": "cosine", "skip": 2, "mirror": True, "align": True,
-                                     "loss_weight_lr": 1e-2, "uns": {"skip": 1}}
+        catalog["recipes"]["fast"] = {
+            "lr": 2e-3,
+            "schedule": "cosine",
+            "skip": 2,
+            "mirror": True,
+            "align": True,
+            "loss_weight_lr": 1e-2,
+            "uns": {"skip": 1},
+        }
 
     path = changed_catalog(change, tmp_path)
     common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--loader-workers", "0",
               "--width", "8", "--device", "cpu"]  # fmt: skip
-    runs = {"sup": ["--recipe", "fast", "--lr", "5e-4"], "uns": ["--recipe", "fast", "--mode", "uns", "--no-align"], "plain": []}
+    runs = {
+        "sup": ["--recipe", "fast", "--lr", "5e-4"],
+        "uns": ["--recipe", "fast", "--mode", "uns", "--no-align"],
+        "plain": [],
+    }
     for name, extra in runs.items():
         result = CliRunner().invoke(main, [*common, "--out", str(tmp_path / name), *extra])
         assert result.exit_code == 0, result.output
     sup, uns, plain = (json.loads((tmp_path / name / "config.json").read_text()) for name in runs)
-    assert (sup["recipe"], sup["lr"], sup["schedule"], sup["skip"], sup["augmentation"]["mirror"]) == ("fast", 5e-4, "cosine", 2, True)
+    assert (sup["recipe"], sup["lr"], sup["schedule"], sup["skip"], sup["augmentation"]["mirror"]) == (
+        "fast",
+        5e-4,
+        "cosine",
+        2,
+        True,
+    )
     assert (uns["lr"], uns["skip"]) == (2e-3, 1)  # the recipe's per-mode value wins over its common one
     assert (sup["model"]["align"], uns["model"]["align"], plain["model"]["align"]) == (True, False, False)
     assert (sup["loss_weight_lr"], plain["loss_weight_lr"]) == (1e-2, None)
@@ -538,7 +682,9 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
     assert plain["model"] == {**ModelConfig().as_dict(), "width": 8}
     unknown = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "x"), "--recipe", "nope"])
     assert unknown.exit_code != 0 and "no training recipe 'nope'" in error_line(unknown)
-    resumed = CliRunner().invoke(main, [*common, "--out", str(tmp_path / "sup"), "--resume", "--max-steps", "2", "--no-mirror"])
+    resumed = CliRunner().invoke(
+        main, [*common, "--out", str(tmp_path / "sup"), "--resume", "--max-steps", "2", "--no-mirror"]
+    )
     assert resumed.exit_code != 0 and "--mirror False differs from the run's True" in error_line(resumed)
 
 
@@ -558,12 +704,47 @@ def test_every_setting_is_an_option_and_a_recipe_key_from_one_declaration(tmp_pa
 
     options = {p.name for p in command.params}
     assert set(SETTINGS) <= options and set(ModelConfig.__dataclass_fields__) <= set(RECIPE_KEYS)
-    assert {"icp_truncate", "fov_loss", "rotation_loss", "max_distance", "heads", "validity", "difference", "match_columns",
-            "norm", "wrap", "align", "align_far"} <= set(RECIPE_KEYS)
-    flags = print_config("--heads", "shared", "--no-validity", "--match-columns", "0", "--norm", "group", "--groups", "4",
-                         "--no-wrap", "--no-icp-truncate", "--fov-loss", "step", "--blocks", "2,1", "--betas", "0.8,0.9")
-    assert (flags["model"]["heads"], flags["model"]["validity"], flags["model"]["match_columns"], flags["model"]["norm"],
-            flags["model"]["wrap"], flags["model"]["blocks"]) == ("shared", False, 0, "group", False, [2, 1])
+    assert {
+        "icp_truncate",
+        "fov_loss",
+        "rotation_loss",
+        "max_distance",
+        "heads",
+        "validity",
+        "difference",
+        "match_columns",
+        "norm",
+        "wrap",
+        "align",
+        "align_far",
+    } <= set(RECIPE_KEYS)
+    flags = print_config(
+        "--heads",
+        "shared",
+        "--no-validity",
+        "--match-columns",
+        "0",
+        "--norm",
+        "group",
+        "--groups",
+        "4",
+        "--no-wrap",
+        "--no-icp-truncate",
+        "--fov-loss",
+        "step",
+        "--blocks",
+        "2,1",
+        "--betas",
+        "0.8,0.9",
+    )
+    assert (
+        flags["model"]["heads"],
+        flags["model"]["validity"],
+        flags["model"]["match_columns"],
+        flags["model"]["norm"],
+        flags["model"]["wrap"],
+        flags["model"]["blocks"],
+    ) == ("shared", False, 0, "group", False, [2, 1])
     assert (flags["icp_truncate"], flags["fov_loss"], flags["betas"]) == (False, "step", [0.8, 0.9])
 
     def recipe(values):
@@ -571,12 +752,14 @@ def test_every_setting_is_an_option_and_a_recipe_key_from_one_declaration(tmp_pa
 
     resolved = print_config("--recipe", "mine", catalog=recipe({"align_far": 20, "lr": 1, "uns": {"heads": "shared"}}))
     assert resolved["model"]["align_far"] == 20.0 and resolved["lr"] == 1.0 and resolved["model"]["heads"] == "split"
-    for values, message in (({"align_fra": 20}, "unknown key 'recipes.mine.align_fra' (did you mean 'align_far'?)"),
-                            ({"heads": "splt"}, "recipes.mine.heads must be one of shared, split, got 'splt' (did you mean 'split'?)"),
-                            ({"sup": {"lr": "fast"}}, "recipes.mine.sup.lr must be a number, got 'fast'"),
-                            ({"max_distance": float("nan")}, "recipes.mine.max_distance must be a finite number"),
-                            ({"skip": 0}, "recipes.mine.skip must be in [1, 1000], got 0"),
-                            ({"seed": 3}, "unknown key 'recipes.mine.seed'")):
+    for values, message in (
+        ({"align_fra": 20}, "unknown key 'recipes.mine.align_fra' (did you mean 'align_far'?)"),
+        ({"heads": "splt"}, "recipes.mine.heads must be one of shared, split, got 'splt' (did you mean 'split'?)"),
+        ({"sup": {"lr": "fast"}}, "recipes.mine.sup.lr must be a number, got 'fast'"),
+        ({"max_distance": float("nan")}, "recipes.mine.max_distance must be a finite number"),
+        ({"skip": 0}, "recipes.mine.skip must be in [1, 1000], got 0"),
+        ({"seed": 3}, "unknown key 'recipes.mine.seed'"),
+    ):
         with pytest.raises(CatalogError, match="recipe.yaml") as error:
             load_catalog(recipe(values))
         assert message in str(error.value), str(error.value)
@@ -584,7 +767,12 @@ def test_every_setting_is_an_option_and_a_recipe_key_from_one_declaration(tmp_pa
 
 def test_print_config_shows_the_resolved_settings_and_trains_nothing(tmp_path):
     resolved = print_config("--recipe", "quick", "--mode", "uns", "--out", str(tmp_path / "run"))
-    assert (resolved["recipe"], resolved["mode"], resolved["out"], resolved["schedule"]) == ("quick", "uns", str(tmp_path / "run"), "cosine")
+    assert (resolved["recipe"], resolved["mode"], resolved["out"], resolved["schedule"]) == (
+        "quick",
+        "uns",
+        str(tmp_path / "run"),
+        "cosine",
+    )
     assert resolved["train"][0][1] == "00" and not (tmp_path / "run").exists()
     assert TrainConfig.from_dict(resolved).as_dict() == resolved
 
@@ -596,8 +784,13 @@ def test_a_recipes_finetune_values_apply_to_runs_from_a_checkpoint(tmp_path):
     checkpoint.write_bytes(b"")  # --print-config reads no weights
     assert print_config("--recipe", "quick")["lr_warmup_steps"] == 50
     assert print_config("--recipe", "quick", "--init-from", str(checkpoint))["lr_warmup_steps"] == 0
-    assert print_config("--recipe", "quick", "--init-from", str(checkpoint), "--lr-warmup-steps", "7")["lr_warmup_steps"] == 7
-    broken = changed_catalog(lambda d: d["recipes"].update(mine={"finetune": {"lr_warmup_step": 0}}), tmp_path, "recipe.yaml")
+    assert (
+        print_config("--recipe", "quick", "--init-from", str(checkpoint), "--lr-warmup-steps", "7")["lr_warmup_steps"]
+        == 7
+    )
+    broken = changed_catalog(
+        lambda d: d["recipes"].update(mine={"finetune": {"lr_warmup_step": 0}}), tmp_path, "recipe.yaml"
+    )
     with pytest.raises(CatalogError, match="recipes.mine.finetune.lr_warmup_step"):
         load_catalog(broken)
 
@@ -608,18 +801,51 @@ def test_the_paper_recipe_is_the_papers_method():
     for mode in ("sup", "uns"):
         paper = print_config("--recipe", "paper", "--mode", mode)
         model = ModelConfig(**paper["model"])
-        assert model == ModelConfig(validity=False, difference=False, match_columns=0, heads="shared", norm="batch",
-                                    wrap=False, align=False, align_far=0.0)
+        assert model == ModelConfig(
+            validity=False,
+            difference=False,
+            match_columns=0,
+            heads="shared",
+            norm="batch",
+            wrap=False,
+            align=False,
+            align_far=0.0,
+        )
         losses = ("rotation_loss", "icp_truncate", "fov_loss", "max_distance", "geometry", "warmup_steps", "skip")
-        assert {key: paper[key] for key in losses} == {"rotation_loss": "euler", "icp_truncate": False, "fov_loss": "step",
-                                                       "max_distance": 1.0, "geometry": False, "warmup_steps": 20, "skip": 1}
-        optimiser = ("lr", "betas", "weight_decay", "schedule", "lr_step_epochs", "lr_gamma", "lr_warmup_steps", "loss_weight_lr")
-        assert {key: paper[key] for key in optimiser} == {"lr": 1e-4, "betas": [0.9, 0.99], "weight_decay": 1e-5, "schedule": "step",
-                                                          "lr_step_epochs": 20, "lr_gamma": 0.5, "lr_warmup_steps": 0,
-                                                          "loss_weight_lr": None}
+        assert {key: paper[key] for key in losses} == {
+            "rotation_loss": "euler",
+            "icp_truncate": False,
+            "fov_loss": "step",
+            "max_distance": 1.0,
+            "geometry": False,
+            "warmup_steps": 20,
+            "skip": 1,
+        }
+        optimiser = (
+            "lr",
+            "betas",
+            "weight_decay",
+            "schedule",
+            "lr_step_epochs",
+            "lr_gamma",
+            "lr_warmup_steps",
+            "loss_weight_lr",
+        )
+        assert {key: paper[key] for key in optimiser} == {
+            "lr": 1e-4,
+            "betas": [0.9, 0.99],
+            "weight_decay": 1e-5,
+            "schedule": "step",
+            "lr_step_epochs": 20,
+            "lr_gamma": 0.5,
+            "lr_warmup_steps": 0,
+            "loss_weight_lr": None,
+        }
         assert not Augmentation(**paper["augmentation"]).active and not paper["amp"]
     network = DeepLO(model)
-    assert network.vertex_net.stem[0].in_channels == network.normal_net.stem[0].in_channels == 6  # two 3-channel maps each
+    assert (
+        network.vertex_net.stem[0].in_channels == network.normal_net.stem[0].in_channels == 6
+    )  # two 3-channel maps each
     assert network.pose_net.rotation_trunk is None and not network.shifts
     assert print_config("--recipe", "paper", "--heads", "split")["model"]["heads"] == "split"  # flags still override
 
@@ -631,10 +857,18 @@ def test_the_objective_takes_the_configs_icp_mean_and_field_of_view_form(truncat
     t, q = torch.tensor([[0.3, 0.0, 0.0]]).repeat(2, 1), torch.tensor([[1.0, 0, 0, 0]]).repeat(2, 1)
     _, terms = objective(t, q, with_targets(batch, 0, config), config, LossBalance(), SMALL)
     frame_t, frame_t1 = batch["frame_t"], batch["frame_t1"]
-    expected = {name: unsupervised_terms(frame_t[:, :3], frame_t[:, 3:], frame_t1[:, :3], pose_matrix(t, q), SMALL, 0.5,
-                                         truncate=truncate, fov=fov)
-                for name, (truncate, fov) in {"config": (truncate, fov), "other": (not truncate, "step" if fov == "gated" else "gated")}.items()}
-    assert {k: v.item() for k, v in terms.items()} == pytest.approx({k: v.mean().item() for k, v in expected["config"].items()})
+    expected = {
+        name: unsupervised_terms(
+            frame_t[:, :3], frame_t[:, 3:], frame_t1[:, :3], pose_matrix(t, q), SMALL, 0.5, truncate=truncate, fov=fov
+        )
+        for name, (truncate, fov) in {
+            "config": (truncate, fov),
+            "other": (not truncate, "step" if fov == "gated" else "gated"),
+        }.items()
+    }
+    assert {k: v.item() for k, v in terms.items()} == pytest.approx(
+        {k: v.mean().item() for k, v in expected["config"].items()}
+    )
     assert terms["icp"].item() != pytest.approx(expected["other"]["icp"].mean().item())
     assert terms["fov"].item() != pytest.approx(expected["other"]["fov"].mean().item())
 
@@ -643,7 +877,9 @@ def test_learning_rate_schedules():
     paper = LearningRate(TrainConfig(train=[], lr=1e-4), batches_per_epoch=10)
     assert [paper(s) for s in (0, 199, 200, 400)] == pytest.approx([1e-4, 1e-4, 5e-5, 2.5e-5])  # x0.5 every 20 epochs
     quick = LearningRate(TrainConfig(train=[], lr=1e-3, schedule="cosine", lr_warmup_steps=10, max_steps=100), 7)
-    assert quick(0) == pytest.approx(1e-4 * 0.5 * (1 + np.cos(0))) and quick(9) == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 0.09)))
+    assert quick(0) == pytest.approx(1e-4 * 0.5 * (1 + np.cos(0))) and quick(9) == pytest.approx(
+        1e-3 * 0.5 * (1 + np.cos(np.pi * 0.09))
+    )
     assert quick(50) == pytest.approx(5e-4) and quick(100) == pytest.approx(0.0)
 
 
@@ -661,9 +897,33 @@ def test_the_loss_weights_learn_at_their_own_rate(pairs_store, tmp_path):
 
 
 def train_process(url: str, out: Path, *extra: str) -> subprocess.Popen:
-    args = [sys.executable, "-m", "pipelines.cli", "train", "--data", f"{url}:00", "--out", str(out), "--mode", "sup",
-            "--epochs", "12", "--batch-size", "4", "--loader-workers", "0", "--device", "cpu", "--width", "8", "--log-every", "1",
-            "--seed", "5", *extra]
+    args = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "train",
+        "--data",
+        f"{url}:00",
+        "--out",
+        str(out),
+        "--mode",
+        "sup",
+        "--epochs",
+        "12",
+        "--batch-size",
+        "4",
+        "--loader-workers",
+        "0",
+        "--device",
+        "cpu",
+        "--width",
+        "8",
+        "--log-every",
+        "1",
+        "--seed",
+        "5",
+        *extra,
+    ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
 

@@ -80,16 +80,21 @@ def align_trajectory(
         return np.array(prediction, dtype=np.float64), np.eye(4), 1.0
     n = len(prediction) if frames == -1 else frames
     if not 1 <= n <= len(prediction) or (method == "sim3" and n < 2):
-        raise ValueError(f"cannot align {method} on {frames} of {len(prediction)} frames "
-                         f"(-1 for all, else 1..{len(prediction)}; sim3 needs 2 or more)")
+        raise ValueError(
+            f"cannot align {method} on {frames} of {len(prediction)} frames "
+            f"(-1 for all, else 1..{len(prediction)}; sim3 needs 2 or more)"
+        )
     source, target = prediction[:n], reference[:n]
     if n > 1:
         _check_spread(method, source[:, :3, 3], target[:, :3, 3])
     scale = 1.0
     if n == 1:  # the first poses: rotation (posyaw: its yaw) and translation
         source_rotation, target_rotation = source[0, :3, :3], target[0, :3, :3]
-        rotation = (rot_z(best_yaw(source_rotation @ target_rotation.T)) if method == "posyaw"
-                    else target_rotation @ source_rotation.T)
+        rotation = (
+            rot_z(best_yaw(source_rotation @ target_rotation.T))
+            if method == "posyaw"
+            else target_rotation @ source_rotation.T
+        )
         transform = make_pose(rotation, target[0, :3, 3] - rotation @ source[0, :3, 3])
     elif method == "posyaw":
         transform = yaw_umeyama(source[:, :3, 3], target[:, :3, 3])
@@ -110,9 +115,11 @@ def _check_spread(method: str, source: np.ndarray, target: np.ndarray) -> None:
     for name, positions in checked:
         distinct = len(np.unique(np.round(positions, 9), axis=0))
         if distinct < needed:
-            raise ValueError(f"cannot align {method}: the {name} has {distinct} distinct position(s) in the {len(positions)} "
-                             f"frames aligned on, {needed} or more needed (a trajectory that does not move has no "
-                             f"{'scale' if name == 'prediction' else 'alignment'})")
+            raise ValueError(
+                f"cannot align {method}: the {name} has {distinct} distinct position(s) in the {len(positions)} "
+                f"frames aligned on, {needed} or more needed (a trajectory that does not move has no "
+                f"{'scale' if name == 'prediction' else 'alignment'})"
+            )
 
 
 def _point_sets(source: np.ndarray, target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -33,9 +33,7 @@ def trajectory_distances(poses: np.ndarray) -> np.ndarray:
     return np.concatenate([[0.0], np.cumsum(steps)])
 
 
-def error_poses(
-    gt_first: np.ndarray, gt_last: np.ndarray, pred_first: np.ndarray, pred_last: np.ndarray
-) -> np.ndarray:
+def error_poses(gt_first: np.ndarray, gt_last: np.ndarray, pred_first: np.ndarray, pred_last: np.ndarray) -> np.ndarray:
     """Error pose(s) ``inv(inv(P_f) P_l) @ inv(G_f) G_l``.
 
     General matrix inverses, as the devkit: KITTI files hold rotations orthonormal only to

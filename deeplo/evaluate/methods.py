@@ -63,8 +63,16 @@ def evaluate_methods(
     A prediction must have a pose for every ground-truth frame and no other (ValueError naming both counts);
     ``allow_partial`` scores the frames they share instead, and the tables say so.
     """
-    from deeplo.evaluate import (SegmentErrors, end_point_drift, evaluate_sequence, plot_errors_vs_length, read_kitti_poses,
-                                 table_csv, table_markdown, table_row)
+    from deeplo.evaluate import (
+        SegmentErrors,
+        end_point_drift,
+        evaluate_sequence,
+        plot_errors_vs_length,
+        read_kitti_poses,
+        table_csv,
+        table_markdown,
+        table_row,
+    )
     from deeplo.trajectories import frame_rows
 
     out.mkdir(parents=True, exist_ok=True)
@@ -76,7 +84,9 @@ def evaluate_methods(
         for method, folder in predictions.items():
             path = folder / f"{sequence}.txt"
             prediction, frames = read_kitti_poses(path)
-            prediction, frames, note = _common_frames(path, prediction, frames, reference_frames, f"{gt}/{sequence}", allow_partial)
+            prediction, frames, note = _common_frames(
+                path, prediction, frames, reference_frames, f"{gt}/{sequence}", allow_partial
+            )
             if note:
                 partial[method][sequence] = note
             rows = frame_rows(reference_frames, frames, str(path))
@@ -87,14 +97,23 @@ def evaluate_methods(
             drifts[method][sequence] = end_point_drift(reference[rows], prediction)
         _plot_sequence(out, sequence, plane, {m: e[sequence] for m, e in evaluations.items()})
     if len(sequences) > 1:
-        pooled = {m: SegmentErrors.concatenate(e.segments for e in by_sequence.values())
-                  for m, by_sequence in evaluations.items()}
-        plot_errors_vs_length(out / "errors_vs_length.png", pooled, title=f"Sequences {', '.join(sequences)}, pooled",
-                              note="" if any(map(len, pooled.values())) else "No sequence is long enough for a 100 m segment")
+        pooled = {
+            m: SegmentErrors.concatenate(e.segments for e in by_sequence.values())
+            for m, by_sequence in evaluations.items()
+        }
+        plot_errors_vs_length(
+            out / "errors_vs_length.png",
+            pooled,
+            title=f"Sequences {', '.join(sequences)}, pooled",
+            note="" if any(map(len, pooled.values())) else "No sequence is long enough for a 100 m segment",
+        )
     rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
     columns = [*sequences, OVERALL]
-    notes = "".join(f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
-                    for method, by_sequence in partial.items() for sequence, note in by_sequence.items())
+    notes = "".join(
+        f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
+        for method, by_sequence in partial.items()
+        for sequence, note in by_sequence.items()
+    )
     notes += "".join(f"\n{note}\n" for note in _empty_metric_notes(evaluations, sequences))
     (out / "table.md").write_text(table_markdown(rows, columns) + notes)
     (out / "table.csv").write_text(table_csv(rows, columns))
@@ -105,8 +124,10 @@ def evaluate_methods(
         "methods": {
             method: {
                 "prediction": str(predictions[method]),
-                "sequences": {s: {**_numbers(e, rpe_delta), "end_point": drifts[method][s], "partial": partial[method].get(s)}
-                              for s, e in by_sequence.items()},
+                "sequences": {
+                    s: {**_numbers(e, rpe_delta), "end_point": drifts[method][s], "partial": partial[method].get(s)}
+                    for s, e in by_sequence.items()
+                },
                 OVERALL: _pooled(by_sequence.values()),
             }
             for method, by_sequence in evaluations.items()
@@ -117,8 +138,14 @@ def evaluate_methods(
     return numbers
 
 
-def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, reference_frames: np.ndarray, reference: str,
-                   allow_partial: bool) -> tuple[np.ndarray, np.ndarray, str | None]:
+def _common_frames(
+    path: Path,
+    prediction: np.ndarray,
+    frames: np.ndarray,
+    reference_frames: np.ndarray,
+    reference: str,
+    allow_partial: bool,
+) -> tuple[np.ndarray, np.ndarray, str | None]:
     """The prediction's poses and frames when they are the ground truth's; with ``allow_partial`` those they share,
     and a note saying how many of how many. Else a ValueError naming both counts."""
     import numpy as np
@@ -129,41 +156,75 @@ def _common_frames(path: Path, prediction: np.ndarray, frames: np.ndarray, refer
     if len(frames) == len(reference_frames) and shared.all():
         return prediction, frames, None
     if allow_partial and not frames_path(path).is_file() and np.array_equal(frames, np.arange(len(frames))):
-        raise ValueError(f"{path}: {len(frames)} poses for the {len(reference_frames)} frames of {reference}, and no "
-                         f"{frames_path(path).name} beside it saying which frames they are: refused (a trajectory "
-                         "without its frame list, or cut short)")
+        raise ValueError(
+            f"{path}: {len(frames)} poses for the {len(reference_frames)} frames of {reference}, and no "
+            f"{frames_path(path).name} beside it saying which frames they are: refused (a trajectory "
+            "without its frame list, or cut short)"
+        )
     if not allow_partial:
-        raise ValueError(f"{path}: {len(frames)} poses, but the ground truth {reference} has {len(reference_frames)} frames "
-                         f"({int(shared.sum())} shared); --allow-partial scores the shared frames only")
+        raise ValueError(
+            f"{path}: {len(frames)} poses, but the ground truth {reference} has {len(reference_frames)} frames "
+            f"({int(shared.sum())} shared); --allow-partial scores the shared frames only"
+        )
     if shared.sum() < 2:
-        raise ValueError(f"{path}: {int(shared.sum())} of its {len(frames)} frames are ground-truth frames of {reference}; "
-                         "scoring needs 2 or more")
-    return prediction[shared], frames[shared], f"{int(shared.sum())} of {len(reference_frames)} ground-truth frames scored"
+        raise ValueError(
+            f"{path}: {int(shared.sum())} of its {len(frames)} frames are ground-truth frames of {reference}; "
+            "scoring needs 2 or more"
+        )
+    return (
+        prediction[shared],
+        frames[shared],
+        f"{int(shared.sum())} of {len(reference_frames)} ground-truth frames scored",
+    )
 
 
 def ate_rpe_markdown(numbers: dict, sequences: Sequence[str]) -> str:
     """ATE RMSE, RPE (mean / RMSE) and end-point drift per method and sequence, as Markdown."""
     delta = f"{numbers['rpe_delta_m']:g} m"
-    header = ["Method", "Seq", "ATE RMSE (m)", "RPE 1 frame t mean / RMSE (m)", "RPE 1 frame r mean / RMSE (deg)",
-              f"RPE {delta} t mean / RMSE (m)", f"RPE {delta} r mean / RMSE (deg)", "End-point error (m) / path (m)",
-              "End-point drift (%)"]
+    header = [
+        "Method",
+        "Seq",
+        "ATE RMSE (m)",
+        "RPE 1 frame t mean / RMSE (m)",
+        "RPE 1 frame r mean / RMSE (deg)",
+        f"RPE {delta} t mean / RMSE (m)",
+        f"RPE {delta} r mean / RMSE (deg)",
+        "End-point error (m) / path (m)",
+        "End-point drift (%)",
+    ]
     lines = [header, ["---", "---"] + ["---:"] * (len(header) - 2)]
     for method, entry in numbers["methods"].items():
         for sequence in sequences:
             n = entry["sequences"][sequence]
-            pairs = [n["rpe"]["translation"], n["rpe"]["rotation"], n["rpe_distance"]["translation"], n["rpe_distance"]["rotation"]]
+            pairs = [
+                n["rpe"]["translation"],
+                n["rpe"]["rotation"],
+                n["rpe_distance"]["translation"],
+                n["rpe_distance"]["rotation"],
+            ]
             end = n["end_point"]
-            lines.append([method, sequence, cell("%.4f", n["ate"]["rmse"]),
-                          *(f"{cell('%.4f', p['mean'])} / {cell('%.4f', p['rmse'])}" for p in pairs),
-                          f"{end['error_m']:.3f} / {end['path_m']:.1f}", cell("%.2f", end["drift_percent"])])
+            lines.append(
+                [
+                    method,
+                    sequence,
+                    cell("%.4f", n["ate"]["rmse"]),
+                    *(f"{cell('%.4f', p['mean'])} / {cell('%.4f', p['rmse'])}" for p in pairs),
+                    f"{end['error_m']:.3f} / {end['path_m']:.1f}",
+                    cell("%.2f", end["drift_percent"]),
+                ]
+            )
     table = "\n".join("| " + " | ".join(line) + " |" for line in lines) + "\n"
     if any("n/a" in line for line in table.splitlines()[2:]):
-        table += (f"\nn/a: nothing to measure, e.g. no two frames {delta} of path apart on a path shorter than that "
-                  "(null in metrics.json).\n")
+        table += (
+            f"\nn/a: nothing to measure, e.g. no two frames {delta} of path apart on a path shorter than that "
+            "(null in metrics.json).\n"
+        )
     return table
 
 
-def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]) -> list[str]:
+def _empty_metric_notes(
+    evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]
+) -> list[str]:
     """Why a sequence has no devkit segments (no t_rel, r_rel), and where its drift is."""
     from deeplo.evaluate import SEGMENT_LENGTHS, trajectory_distances
 
@@ -172,8 +233,10 @@ def _empty_metric_notes(evaluations: Mapping[str, Mapping[str, SequenceEvaluatio
         scored = [by_sequence[sequence] for by_sequence in evaluations.values()]
         if scored and not any(len(e.segments) for e in scored):
             path = float(trajectory_distances(scored[0].ground_truth)[-1])
-            notes.append(f"{sequence}: its {path:.0f} m path is shorter than the devkit's shortest segment "
-                         f"({SEGMENT_LENGTHS[0]:g} m); ate_rpe.md gives its end-point drift.")
+            notes.append(
+                f"{sequence}: its {path:.0f} m path is shorter than the devkit's shortest segment "
+                f"({SEGMENT_LENGTHS[0]:g} m); ate_rpe.md gives its end-point drift."
+            )
     return notes
 
 
@@ -206,17 +269,24 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
     from deeplo.evaluate import plot_errors_vs_length, plot_frame_errors, plot_trajectories
 
     reference = next(iter(evaluations.values())).ground_truth
-    plot_trajectories(out / f"trajectories_{sequence}.png", reference,
-                      {m: e.prediction for m, e in evaluations.items()}, plane=plane, title=f"Sequence {sequence}")
+    plot_trajectories(
+        out / f"trajectories_{sequence}.png",
+        reference,
+        {m: e.prediction for m, e in evaluations.items()},
+        plane=plane,
+        title=f"Sequence {sequence}",
+    )
     curves, note = length_curves(evaluations)
     plot_errors_vs_length(out / f"errors_vs_length_{sequence}.png", curves, title=f"Sequence {sequence}", note=note)
     for method, e in evaluations.items():
         starts = e.frames[e.rpe.first]
         plot_frame_errors(
             out / f"frame_errors_{sequence}_{slug(method)}.png",
-            {"Position error (m)": (e.frames, e.position_errors),
-             "RPE translation (m)": (starts, e.rpe.translation),
-             "RPE rotation (deg)": (starts, e.rpe.rotation)},
+            {
+                "Position error (m)": (e.frames, e.position_errors),
+                "RPE translation (m)": (starts, e.rpe.translation),
+                "RPE rotation (deg)": (starts, e.rpe.rotation),
+            },
             title=f"{method}, sequence {sequence}",
         )
 
@@ -233,6 +303,10 @@ def length_curves(evaluations: Mapping[str, SequenceEvaluation]) -> tuple[dict[s
     path = float(trajectory_distances(next(iter(evaluations.values())).ground_truth)[-1])
     lengths = subtrajectory_lengths(path)
     fits = "only 100 m fits" if any(map(len, devkit.values())) else "none fits"
-    note = (f"Segments of {lengths[0]:g}-{lengths[-1]:g} m (10-50 % of the {path:.0f} m path): of the devkit's 100-800 m, "
-            f"{fits} it")
-    return {method: segment_errors(e.ground_truth, e.prediction, lengths=lengths) for method, e in evaluations.items()}, note
+    note = (
+        f"Segments of {lengths[0]:g}-{lengths[-1]:g} m (10-50 % of the {path:.0f} m path): of the devkit's 100-800 m, "
+        f"{fits} it"
+    )
+    return {
+        method: segment_errors(e.ground_truth, e.prediction, lengths=lengths) for method, e in evaluations.items()
+    }, note

@@ -36,8 +36,9 @@ def plot_trajectories(
     return save_png(trajectories_figure(ground_truth, predictions, plane, title), path)
 
 
-def trajectories_figure(ground_truth: np.ndarray, predictions: Mapping[str, np.ndarray], plane: str = "xz",
-                        title: str = "") -> Figure:
+def trajectories_figure(
+    ground_truth: np.ndarray, predictions: Mapping[str, np.ndarray], plane: str = "xz", title: str = ""
+) -> Figure:
     """Top view of the ground truth and predicted poses (N, 4, 4) on ``plane``: the ground truth a thick grey line
     under the others, each method a colour and line style of its own, a method that hardly moves (identity) a
     marker, the canvas shaped like the paths and the legend below it, covering no path.
@@ -88,8 +89,9 @@ def _canvas_size(tracks: Sequence[np.ndarray], side: float = 9.0) -> tuple[float
     return (side, side * aspect + 0.6) if aspect <= 1.0 else (side / aspect + 0.8, side)
 
 
-def plot_errors_vs_length(path: str | Path, segments: Mapping[str, SegmentErrors], title: str = "",
-                          note: str = "") -> Path:
+def plot_errors_vs_length(
+    path: str | Path, segments: Mapping[str, SegmentErrors], title: str = "", note: str = ""
+) -> Path:
     """`errors_vs_length_figure` as a PNG."""
     return save_png(errors_vs_length_figure(segments, title, note), path)
 
@@ -108,8 +110,10 @@ def errors_vs_length_figure(segments: Mapping[str, SegmentErrors], title: str = 
     translation_axes.set(xlabel="Path length (m)", ylabel="Translation error (%)")
     rotation_axes.set(xlabel="Path length (m)", ylabel="Rotation error (deg/100 m)")
     empty = not any(len(errors) for errors in segments.values())
-    largest = {label: max([part.t_rel for part in errors.by_length().values()], default=0.0)
-               for label, errors in segments.items()}
+    largest = {
+        label: max([part.t_rel for part in errors.by_length().values()], default=0.0)
+        for label, errors in segments.items()
+    }
     log = bool(off_scale(largest)) and min(largest.values()) > 0
     for axes in (translation_axes, rotation_axes):
         if log:
@@ -127,9 +131,7 @@ def errors_vs_length_figure(segments: Mapping[str, SegmentErrors], title: str = 
     return figure
 
 
-def plot_frame_errors(
-    path: str | Path, errors: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = ""
-) -> Path:
+def plot_frame_errors(path: str | Path, errors: Mapping[str, tuple[np.ndarray, np.ndarray]], title: str = "") -> Path:
     """Per-frame errors, one panel per ``label: (frames, values)`` (label is the y label, e.g. ``"ATE (m)"``)."""
     figure = Figure(figsize=(10, 2.5 * len(errors)))
     panels = np.atleast_1d(figure.subplots(len(errors), 1, sharex=True))
@@ -142,7 +144,9 @@ def plot_frame_errors(
     return save_png(figure, path)
 
 
-def plot_relative_errors(path: str | Path, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], title: str = "") -> Path:
+def plot_relative_errors(
+    path: str | Path, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], title: str = ""
+) -> Path:
     """`relative_errors_figure` as a PNG."""
     return save_png(relative_errors_figure(errors, title), path)
 
@@ -158,8 +162,10 @@ def relative_errors_figure(errors: Mapping[str, Mapping[float, SubtrajectoryErro
     palette = matplotlib.colormaps["tab10" if len(errors) <= 10 else "tab20"].colors  # a colour of its own each
     colours = {method: palette[k % len(palette)] for k, method in enumerate(errors)}
     rows = [list(errors)]
-    largest = {method: max((float(np.median(e.errors["trans_perc"])) for e in by_length.values() if len(e.start)),
-                           default=0.0) for method, by_length in errors.items()}
+    largest = {
+        method: max((float(np.median(e.errors["trans_perc"])) for e in by_length.values() if len(e.start)), default=0.0)
+        for method, by_length in errors.items()
+    }
     compared = [method for method in errors if method not in off_scale(largest)]
     if len(compared) < len(errors) and compared:
         rows = [compared, list(errors)]
@@ -173,14 +179,22 @@ def relative_errors_figure(errors: Mapping[str, Mapping[float, SubtrajectoryErro
     if len(rows) > 1:
         panels[0, 0].set_title("Compared methods")
         panels[1, 0].set_title("All methods (log scale)")
-    handles = [panels[0, 0].plot([], [], "s", color=colour, alpha=0.6, label=method)[0] for method, colour in colours.items()]
+    handles = [
+        panels[0, 0].plot([], [], "s", color=colour, alpha=0.6, label=method)[0] for method, colour in colours.items()
+    ]
     figure.legend(handles=handles, loc="outside lower center", ncols=min(len(errors), 6))
     figure.suptitle(title)
     return figure
 
 
-def _boxes(axes, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], lengths: Sequence[float], metric: str,
-           colours: Mapping[str, tuple[float, ...]], log: bool = False) -> None:
+def _boxes(
+    axes,
+    errors: Mapping[str, Mapping[float, SubtrajectoryErrors]],
+    lengths: Sequence[float],
+    metric: str,
+    colours: Mapping[str, tuple[float, ...]],
+    log: bool = False,
+) -> None:
     """One box per method and length of ``metric`` on ``axes``, the methods side by side at each length; ``log``: a
     log axis, else a linear one from 0."""
     width = 0.8 / max(len(errors), 1)
@@ -188,9 +202,16 @@ def _boxes(axes, errors: Mapping[str, Mapping[float, SubtrajectoryErrors]], leng
         shown = [i for i, length in enumerate(lengths) if _has_errors(by_length, length)]
         values = [by_length[lengths[i]].errors[metric] for i in shown]
         if values:
-            axes.boxplot(values, positions=[i - 0.4 + width * (k + 0.5) for i in shown], widths=width * 0.85,
-                         whis=(0, 100), showfliers=False, patch_artist=True,
-                         boxprops={"facecolor": colours[method], "alpha": 0.6}, medianprops={"color": "k"})
+            axes.boxplot(
+                values,
+                positions=[i - 0.4 + width * (k + 0.5) for i in shown],
+                widths=width * 0.85,
+                whis=(0, 100),
+                showfliers=False,
+                patch_artist=True,
+                boxprops={"facecolor": colours[method], "alpha": 0.6},
+                medianprops={"color": "k"},
+            )
     axes.set_xticks(range(len(lengths)), [f"{length:g}" for length in lengths])
     axes.set(xlabel="Distance travelled (m)", xlim=(-0.6, len(lengths) - 0.4))
     if log:

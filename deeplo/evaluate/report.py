@@ -17,8 +17,10 @@ from deeplo.evaluate.alignment import Alignment, align_trajectory
 from deeplo.evaluate.ate_rpe import RelativeErrors, error_stats, position_errors, relative_errors
 from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
 
-NO_SEGMENT = ("n/a: no segment of the devkit's lengths (100 to 800 m) fits in the trajectory, so the devkit metric has "
-              "no value there (null in metrics.json)")
+NO_SEGMENT = (
+    "n/a: no segment of the devkit's lengths (100 to 800 m) fits in the trajectory, so the devkit metric has "
+    "no value there (null in metrics.json)"
+)
 
 TableRows = Mapping[str, Mapping[str, tuple[float, float]]]  # method -> column -> (t_rel, r_rel)
 AteRows = Mapping[str, Mapping[str, float]]  # method -> traversal -> ATE RMSE (m)

@@ -60,8 +60,9 @@ MAX_DISTANCE_FRACTION = 0.2  # a sub-trajectory's length may be off by less than
 RELATIVE_METRICS = ("trans", "trans_perc", "yaw", "gravity", "rot", "rot_deg_per_m")
 
 
-def associate(first: np.ndarray, second: np.ndarray, offset: float = 0.0,
-              max_difference: float = MAX_DIFFERENCE_S) -> tuple[np.ndarray, np.ndarray]:
+def associate(
+    first: np.ndarray, second: np.ndarray, offset: float = 0.0, max_difference: float = MAX_DIFFERENCE_S
+) -> tuple[np.ndarray, np.ndarray]:
     """One-to-one matches ``(rows of first, rows of second)`` of two stamp arrays (s), sorted by the first.
 
     ``a`` and ``b`` match when ``|a - (b + offset)| < max_difference``; the closest pairs are taken
@@ -95,7 +96,11 @@ def compute_statistics(values: np.ndarray) -> dict[str, float | int]:
     if not values.size:
         return {**stats, **dict.fromkeys(("q1", "q3", "whislo", "whishi"), math.nan), "n_fliers": 0}
     box = cbook.boxplot_stats(values, whis=1.5)[0]
-    return {**stats, **{key: float(box[key]) for key in ("q1", "q3", "whislo", "whishi")}, "n_fliers": len(box["fliers"])}
+    return {
+        **stats,
+        **{key: float(box[key]) for key in ("q1", "q3", "whislo", "whishi")},
+        "n_fliers": len(box["fliers"]),
+    }
 
 
 def subtrajectory_lengths(length: float, percentages: Sequence[float] = DEFAULT_PERCENTAGES) -> list[float]:
@@ -131,8 +136,9 @@ class SubtrajectoryErrors:
         return {name: compute_statistics(self.errors[name]) for name in RELATIVE_METRICS}
 
 
-def subtrajectory_errors(ground_truth: np.ndarray, estimate: np.ndarray, length: float, scale: float = 1.0
-                    ) -> SubtrajectoryErrors:
+def subtrajectory_errors(
+    ground_truth: np.ndarray, estimate: np.ndarray, length: float, scale: float = 1.0
+) -> SubtrajectoryErrors:
     """Errors of the sub-trajectories of ``length`` metres of matched poses (N, 4, 4), each aligned by its first state."""
     start, end = subtrajectory_ends(trajectory_distances(ground_truth), length, MAX_DISTANCE_FRACTION * length)
     if len(start) < 2:
@@ -149,9 +155,14 @@ def subtrajectory_errors(ground_truth: np.ndarray, estimate: np.ndarray, length:
     pitch = np.arctan2(-r[:, 2, 0], np.hypot(r[:, 0, 0], r[:, 1, 0]))
     roll = np.arctan2(r[:, 2, 1], r[:, 2, 2])
     rot = np.degrees(rotation_angle(error))
-    errors = {"trans": trans, "trans_perc": trans / length * 100.0,
-              "yaw": np.degrees(np.abs(np.arctan2(r[:, 1, 0], r[:, 0, 0]))),
-              "gravity": np.degrees(np.hypot(pitch, roll)), "rot": rot, "rot_deg_per_m": rot / length}
+    errors = {
+        "trans": trans,
+        "trans_perc": trans / length * 100.0,
+        "yaw": np.degrees(np.abs(np.arctan2(r[:, 1, 0], r[:, 0, 0]))),
+        "gravity": np.degrees(np.hypot(pitch, roll)),
+        "rot": rot,
+        "rot_deg_per_m": rot / length,
+    }
     return SubtrajectoryErrors(length, start, end, errors)
 
 
@@ -183,7 +194,11 @@ class TrajectoryEvaluation:
         return {
             "align_type": self.alignment,
             "align_num_frames": self.align_frames,
-            "alignment": {"R": self.transform[:3, :3].tolist(), "t": self.transform[:3, 3].tolist(), "scale": self.scale},
+            "alignment": {
+                "R": self.transform[:3, :3].tolist(),
+                "t": self.transform[:3, 3].tolist(),
+                "scale": self.scale,
+            },
             "num_est_poses_file": self.num_estimate_poses,
             "num_gt_poses_raw": self.num_ground_truth_poses,
             "num_matched_poses": len(self.times),
@@ -202,9 +217,11 @@ def absolute_errors(ground_truth: np.ndarray, aligned: np.ndarray) -> dict[str, 
     rotation = aligned[:, :3, :3] @ np.swapaxes(ground_truth[:, :3, :3], 1, 2)
     true_norm, aligned_norm = (np.linalg.norm(p[:, :3, 3], axis=1) for p in (ground_truth, aligned))
     away = true_norm > 0
-    return {"trans_m": np.sqrt(np.sum(difference**2, axis=1)),
-            "rot_deg": np.degrees(rotation_angle(rotation)),
-            "scale_perc": np.abs(aligned_norm[away] / true_norm[away] - 1.0) * 100.0}
+    return {
+        "trans_m": np.sqrt(np.sum(difference**2, axis=1)),
+        "rot_deg": np.degrees(rotation_angle(rotation)),
+        "scale_perc": np.abs(aligned_norm[away] / true_norm[away] - 1.0) * 100.0,
+    }
 
 
 def evaluate_trajectory(
@@ -225,17 +242,27 @@ def evaluate_trajectory(
     """
     rows, truth_rows = associate(estimate_times, ground_truth_times, offset, max_difference)
     if len(rows) < 2:
-        raise ValueError(f"only {len(rows)} of {len(estimate_times)} estimate stamps match a ground-truth stamp "
-                         f"within {max_difference:g} s (offset {offset:g} s); need 2 or more")
+        raise ValueError(
+            f"only {len(rows)} of {len(estimate_times)} estimate stamps match a ground-truth stamp "
+            f"within {max_difference:g} s (offset {offset:g} s); need 2 or more"
+        )
     matched_truth, matched = ground_truth[truth_rows], estimate[rows]
     aligned, transform, scale = align_trajectory(matched, matched_truth, alignment, align_frames)
     length = float(trajectory_distances(ground_truth)[-1])
     chosen = list(lengths) if lengths is not None else subtrajectory_lengths(length, percentages)
     return TrajectoryEvaluation(
-        times=np.asarray(estimate_times)[rows], ground_truth=matched_truth, estimate=matched, aligned=aligned,
-        alignment=alignment, align_frames=align_frames, transform=transform, scale=scale,
+        times=np.asarray(estimate_times)[rows],
+        ground_truth=matched_truth,
+        estimate=matched,
+        aligned=aligned,
+        alignment=alignment,
+        align_frames=align_frames,
+        transform=transform,
+        scale=scale,
         absolute=absolute_errors(matched_truth, aligned),
         relative={float(L): subtrajectory_errors(matched_truth, matched, float(L), scale) for L in chosen},
-        num_estimate_poses=len(estimate), num_ground_truth_poses=len(ground_truth), ground_truth_length=length,
+        num_estimate_poses=len(estimate),
+        num_ground_truth_poses=len(ground_truth),
+        ground_truth_length=length,
         percentages=None if lengths is not None else tuple(percentages),
     )

@@ -19,8 +19,15 @@ from deeplo import atomic
 from deeplo.formats.kitti import cam_to_velo, read_poses, velo_to_cam
 from deeplo.geometry import make_pose
 
-__all__ = ["cam_to_velo", "frames_path", "read_kitti_poses", "read_tum_poses", "velo_to_cam", "write_kitti_poses",
-           "write_tum_poses"]
+__all__ = [
+    "cam_to_velo",
+    "frames_path",
+    "read_kitti_poses",
+    "read_tum_poses",
+    "velo_to_cam",
+    "write_kitti_poses",
+    "write_tum_poses",
+]
 
 _NUMBER = "%.16e"  # 17 significant digits: float64 round-trips exactly
 

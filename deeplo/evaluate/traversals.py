@@ -32,9 +32,9 @@ from deeplo.evaluate import (
     plot_trajectories,
     read_tum_poses,
 )
-from deeplo.trajectories import group_poses
 from deeplo.evaluate.report import strict_json
 from deeplo.names import slug
+from deeplo.trajectories import group_poses
 
 
 @dataclass(frozen=True)
@@ -91,26 +91,40 @@ def evaluate_traversals(
             file = path if path.is_file() else path / f"{name}.tum"
             estimate = read_tum_poses(file)
             try:
-                evaluations[method] = evaluate_trajectory(*estimate, truth.times, truth.poses, alignment,
-                                                          align_frames, max_difference, offset, lengths)
+                evaluations[method] = evaluate_trajectory(
+                    *estimate, truth.times, truth.poses, alignment, align_frames, max_difference, offset, lengths
+                )
             except ValueError as error:
                 raise ValueError(f"{file}: {error}") from None
             ate[method][name] = evaluations[method].ate
         kinds[name] = truth.kind
-        traversals[name] = {"type": truth.kind, "ground_truth_poses": len(truth.times),
-                            "methods": {method: e.to_dict() for method, e in evaluations.items()}}
+        traversals[name] = {
+            "type": truth.kind,
+            "ground_truth_poses": len(truth.times),
+            "methods": {method: e.to_dict() for method, e in evaluations.items()},
+        }
         _plot_traversal(out, name, truth, evaluations)
     numbers = {
-        "protocol": "oxford", "ground_truth": str(gt), "alignment": alignment, "align_num_frames": align_frames,
-        "assoc_max_diff_s": max_difference, "assoc_offset_s": offset,
-        "predictions": {method: str(path) for method, path in predictions.items()}, "traversals": traversals,
+        "protocol": "oxford",
+        "ground_truth": str(gt),
+        "alignment": alignment,
+        "align_num_frames": align_frames,
+        "assoc_max_diff_s": max_difference,
+        "assoc_offset_s": offset,
+        "predictions": {method: str(path) for method, path in predictions.items()},
+        "traversals": traversals,
     }
     (out / "metrics.json").write_text(strict_json(numbers))
     (out / "table.md").write_text(f"ATE RMSE (m) after {alignment} alignment\n\n" + ate_table_markdown(kinds, ate))
     (out / "table.csv").write_text(ate_table_csv(kinds, ate))
-    table = {"alignment": alignment, "columns": ["Traversal", "Type", *ate],
-             "rows": [{"traversal": name, "type": kind, "ate_rmse_m": {m: ate[m][name] for m in ate}}
-                      for name, kind in kinds.items()]}
+    table = {
+        "alignment": alignment,
+        "columns": ["Traversal", "Type", *ate],
+        "rows": [
+            {"traversal": name, "type": kind, "ate_rmse_m": {m: ate[m][name] for m in ate}}
+            for name, kind in kinds.items()
+        ],
+    }
     (out / "table.json").write_text(strict_json(table))
     return numbers
 
@@ -118,7 +132,15 @@ def evaluate_traversals(
 def _plot_traversal(out: Path, name: str, truth: GroundTruth, evaluations: Mapping[str, TrajectoryEvaluation]) -> None:
     """Top view of the aligned estimates and the relative error box plots of one traversal."""
     title = f"{name} ({truth.kind})" if truth.kind else name
-    plot_trajectories(out / f"trajectories_{slug(name)}.png", truth.poses,
-                      {method: e.aligned for method, e in evaluations.items()}, plane=truth.plane, title=title)
-    plot_relative_errors(out / f"relative_errors_{slug(name)}.png",
-                         {method: e.relative for method, e in evaluations.items()}, title=title)
+    plot_trajectories(
+        out / f"trajectories_{slug(name)}.png",
+        truth.poses,
+        {method: e.aligned for method, e in evaluations.items()},
+        plane=truth.plane,
+        title=title,
+    )
+    plot_relative_errors(
+        out / f"relative_errors_{slug(name)}.png",
+        {method: e.relative for method, e in evaluations.items()},
+        title=title,
+    )

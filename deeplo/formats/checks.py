@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-ROTATION_TOLERANCE = 1e-3  # largest |R^T R - I| entry and |det R - 1| of a rotation read from a file (6 digits print ~1e-6)
+ROTATION_TOLERANCE = (
+    1e-3  # largest |R^T R - I| entry and |det R - 1| of a rotation read from a file (6 digits print ~1e-6)
+)
 
 
 def rotation_problem(rotation: np.ndarray) -> str | None:
@@ -16,8 +18,10 @@ def rotation_problem(rotation: np.ndarray) -> str | None:
         return f"rotation is singular (determinant {determinant:.3g})"
     deviation = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
     if deviation > ROTATION_TOLERANCE:
-        return (f"rotation is not orthonormal (R^T R differs from I by {deviation:.3g}, more than {ROTATION_TOLERANCE:g}; "
-                f"determinant {determinant:.3g})")
+        return (
+            f"rotation is not orthonormal (R^T R differs from I by {deviation:.3g}, more than {ROTATION_TOLERANCE:g}; "
+            f"determinant {determinant:.3g})"
+        )
     if abs(determinant - 1) > ROTATION_TOLERANCE:
         return f"rotation has determinant {determinant:.3g}, not +1 (a reflection)"
     return None

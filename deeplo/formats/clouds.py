@@ -18,9 +18,24 @@ import numpy as np
 from deeplo.formats.scans import ScanReadError, ScanSequence
 
 CLOUD_SUFFIXES = (".bin", ".ply", ".pcd")
-PLY_TYPES = {"char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2", "ushort": "u2",
-             "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4", "float": "f4", "float32": "f4",
-             "double": "f8", "float64": "f8"}
+PLY_TYPES = {
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 PLY_ORDER = {"binary_little_endian": "<", "binary_big_endian": ">", "ascii": None}
 PCD_INSTALL = "pip install 'deeplo[kiss]'"
 
@@ -48,8 +63,14 @@ def cloud_folder(root: str | Path) -> ScanSequence:
         raise ScanReadError(f"{root}: no {', '.join(CLOUD_SUFFIXES)} files in it")
     files = tuple(p for p in files if p.suffix.lower() == files[0].suffix.lower())
     count = len(files)
-    return ScanSequence(root.name, str(root), np.arange(count), np.full(count, np.nan), np.full((count, 4, 4), np.nan),
-                        _FileReader(files))
+    return ScanSequence(
+        root.name,
+        str(root),
+        np.arange(count),
+        np.full(count, np.nan),
+        np.full((count, 4, 4), np.nan),
+        _FileReader(files),
+    )
 
 
 @dataclass(frozen=True)
@@ -87,7 +108,9 @@ def _read_ply(path: Path) -> np.ndarray:
         vertex = np.loadtxt(rows, dtype=np.float64, ndmin=2)[:, [dtype.names.index(axis) for axis in "xyz"]]
     else:
         if len(body) < count * dtype.itemsize:
-            raise ScanReadError(f"{path}: {count} vertices of {dtype.itemsize} bytes announced, {len(body)} bytes follow")
+            raise ScanReadError(
+                f"{path}: {count} vertices of {dtype.itemsize} bytes announced, {len(body)} bytes follow"
+            )
         records = np.frombuffer(body, dtype=dtype, count=count)
         vertex = np.column_stack([records[axis].astype(np.float64) for axis in "xyz"])
     return vertex.reshape(-1, 3)
@@ -104,8 +127,12 @@ def _ply_vertex_layout(path: Path, header: list[str]) -> tuple[str, int, np.dtyp
         raise ScanReadError(f"{path}: the first PLY element is not 'vertex'")
     following = (elements[1:] + [len(fields)])[0]
     properties = [f for f in fields[elements[0] + 1 : following] if f[0] == "property"]
-    if any(f[1] == "list" or f[1] not in PLY_TYPES for f in properties) or not {"x", "y", "z"} <= {f[-1] for f in properties}:
-        raise ScanReadError(f"{path}: the PLY vertex needs scalar x, y and z properties, has {[' '.join(f[1:]) for f in properties]}")
+    if any(f[1] == "list" or f[1] not in PLY_TYPES for f in properties) or not {"x", "y", "z"} <= {
+        f[-1] for f in properties
+    }:
+        raise ScanReadError(
+            f"{path}: the PLY vertex needs scalar x, y and z properties, has {[' '.join(f[1:]) for f in properties]}"
+        )
     order = PLY_ORDER[formats[0]] or "="
     dtype = np.dtype([(f[2], order + PLY_TYPES[f[1]]) for f in properties])
     return formats[0], int(fields[elements[0]][2]), dtype

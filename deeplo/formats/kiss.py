@@ -51,14 +51,22 @@ def open_dataloader(name: str, root: Path, sequence: str | None = None, topic: s
     try:
         dataset = dataset_factory(name, Path(root), sequence=sequence, topic=topic)
     except (OSError, ValueError, KeyError, IndexError, AssertionError, TypeError) as error:
-        raise ScanReadError(f"{root}: KISS-ICP's {name} dataloader cannot open it ({type(error).__name__}: {error})") from None
+        raise ScanReadError(
+            f"{root}: KISS-ICP's {name} dataloader cannot open it ({type(error).__name__}: {error})"
+        ) from None
     count = len(dataset)
     if not count:
         raise ScanReadError(f"{root}: KISS-ICP's {name} dataloader finds no scans there")
     label = sequence if sequence is not None else getattr(dataset, "sequence_id", Path(root).name)
-    return ScanSequence(str(label), str(root), np.arange(count), _timestamps(dataset, count),
-                        _ground_truth(dataset, count), _KissReader(dataset, name, str(root)),
-                        getattr(dataset, "apply_calibration", None))
+    return ScanSequence(
+        str(label),
+        str(root),
+        np.arange(count),
+        _timestamps(dataset, count),
+        _ground_truth(dataset, count),
+        _KissReader(dataset, name, str(root)),
+        getattr(dataset, "apply_calibration", None),
+    )
 
 
 @dataclass(frozen=True)
@@ -75,8 +83,9 @@ class _KissReader:
         try:
             frame = self.dataset[k]
         except Exception as error:  # noqa: BLE001 - any dataloader failure is one line naming the scan
-            raise ScanReadError(f"{where}: KISS-ICP's {self.name} dataloader cannot read it "
-                                f"({type(error).__name__}: {error})") from None
+            raise ScanReadError(
+                f"{where}: KISS-ICP's {self.name} dataloader cannot read it ({type(error).__name__}: {error})"
+            ) from None
         points = np.asarray(frame[0] if isinstance(frame, tuple) else frame)
         if points.ndim != 2 or points.shape[1] < 3:
             raise ScanReadError(f"{where}: expected (N, 3) points, got shape {points.shape}")

@@ -52,7 +52,9 @@ def read_scan(path: Path) -> Scan:
     """Read a ``.bin`` scan; non-finite points are dropped and counted."""
     size = path.stat().st_size
     if size % POINT_BYTES:
-        raise KittiFormatError(f"{path}: size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, reflectance float32)")
+        raise KittiFormatError(
+            f"{path}: size {size} bytes is not a multiple of {POINT_BYTES} (x, y, z, reflectance float32)"
+        )
     points = np.fromfile(path, dtype=np.float32).reshape(-1, 4)
     if np.isfinite(points).all():  # the common case, 25x cheaper than the per-point mask
         return Scan(points, 0)
@@ -134,8 +136,10 @@ def read_times(path: Path) -> np.ndarray:
     times = np.asarray(times)
     late = first_not_increasing(times)
     if late is not None:
-        raise KittiFormatError(f"{path}:{numbers[late]}: timestamp {float(times[late])!r} is not after the previous line's "
-                               f"{float(times[late - 1])!r} (times must strictly increase)")
+        raise KittiFormatError(
+            f"{path}:{numbers[late]}: timestamp {float(times[late])!r} is not after the previous line's "
+            f"{float(times[late - 1])!r} (times must strictly increase)"
+        )
     return times
 
 
@@ -169,7 +173,9 @@ def read_poses(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
             raise KittiFormatError(f"{where}: frame index {fields[0]!r} is not a non-negative integer above the last")
         problem = rotation_problem(np.reshape(values[-12:], (3, 4))[:, :3])
         if problem:
-            raise KittiFormatError(f"{where}: pose of frame {int(values[0]) if columns == 13 else len(rows)}: {problem}")
+            raise KittiFormatError(
+                f"{where}: pose of frame {int(values[0]) if columns == 13 else len(rows)}: {problem}"
+            )
         rows.append(values)
     if not rows:
         raise KittiFormatError(f"{path}: no poses")

@@ -24,7 +24,9 @@ def link_frames(sources: Sequence[Path], sequence: str, frames: Iterable[int], o
         found = [s / "sequences" / sequence / "velodyne" / f"{frame:06d}.bin" for s in sources]
         found = [path for path in found if path.is_file()]
         if not found:
-            raise FileNotFoundError(f"frame {frame:06d} of sequence {sequence} is in none of {[str(s) for s in sources]}")
+            raise FileNotFoundError(
+                f"frame {frame:06d} of sequence {sequence} is in none of {[str(s) for s in sources]}"
+            )
         scans[frame] = found[0]
     root = scans[frames[0]].parents[3]
     folder = out / "sequences" / sequence

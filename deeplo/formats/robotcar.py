@@ -29,8 +29,21 @@ from deeplo.interpolation import InterpolatedPoses, PoseInterpolator
 
 SCAN_RECORD_BYTES = 24  # float64 (x, y, reflectance) per point
 INS_COLUMNS = (
-    "timestamp", "ins_status", "latitude", "longitude", "altitude", "northing", "easting", "down",
-    "utm_zone", "velocity_north", "velocity_east", "velocity_down", "roll", "pitch", "yaw",
+    "timestamp",
+    "ins_status",
+    "latitude",
+    "longitude",
+    "altitude",
+    "northing",
+    "easting",
+    "down",
+    "utm_zone",
+    "velocity_north",
+    "velocity_east",
+    "velocity_down",
+    "roll",
+    "pitch",
+    "yaw",
 )
 _INS_FLOATS = ("northing", "easting", "down", "roll", "pitch", "yaw")
 VO_COLUMNS = ("source_timestamp", "destination_timestamp", "x", "y", "z", "roll", "pitch", "yaw")
@@ -71,8 +84,11 @@ def read_scan(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """
     size = os.path.getsize(path)
     if size % SCAN_RECORD_BYTES:
-        raise _error(path, None, f"size {size} bytes is not a multiple of {SCAN_RECORD_BYTES} "
-                                 "(float64 x, y, reflectance records)")
+        raise _error(
+            path,
+            None,
+            f"size {size} bytes is not a multiple of {SCAN_RECORD_BYTES} (float64 x, y, reflectance records)",
+        )
     records = np.fromfile(path, dtype="<f8").reshape(-1, 3)
     points = np.zeros_like(records)
     points[:, :2] = records[:, :2]
@@ -169,8 +185,7 @@ def write_ins(path: PathLike, ins: InsData, utm_zone: str = "30U") -> None:
     """Write ``ins.csv`` with the SDK columns; latitude, longitude, altitude and velocities are 0."""
     rows = [",".join(INS_COLUMNS)]
     for t, s, (n, e, d), (r, p, y) in zip(ins.timestamps, ins.status, ins.xyz, ins.rpy):
-        rows.append(f"{t},{s},0,0,0,{n:.17g},{e:.17g},{d:.17g},{utm_zone},0,0,0,"
-                    f"{r:.17g},{p:.17g},{y:.17g}")
+        rows.append(f"{t},{s},0,0,0,{n:.17g},{e:.17g},{d:.17g},{utm_zone},0,0,0,{r:.17g},{p:.17g},{y:.17g}")
     Path(path).write_text("\n".join(rows) + "\n")
 
 
@@ -228,7 +243,9 @@ def read_vo(path: PathLike) -> VoData:
                 raise _error(path, number, f"expected {len(VO_COLUMNS)} fields, got {len(row)}")
             source, destination = (_parse(path, number, name, text, int) for name, text in zip(VO_COLUMNS[:2], row[:2]))
             if destination >= source:
-                raise _error(path, number, f"destination_timestamp {destination} is not before source_timestamp {source}")
+                raise _error(
+                    path, number, f"destination_timestamp {destination} is not before source_timestamp {source}"
+                )
             times.append((source, destination))
             values.append([_parse(path, number, name, text, float) for name, text in zip(VO_COLUMNS[2:], row[2:])])
             lines.append(number)

@@ -49,8 +49,15 @@ def kitti_sequence(root: Path, name: str, correct_elevation: bool = False) -> Sc
     """
     sequence = kitti.open_sequence(Path(root), name)
     reader = _KittiReader(sequence.scan_paths, correct_elevation)
-    return ScanSequence(name, str(Path(root) / "sequences" / name), sequence.scan_indices, sequence.timestamps,
-                        sequence.poses_velo, reader, partial(kitti.velo_to_cam, tr=sequence.velo_to_cam))
+    return ScanSequence(
+        name,
+        str(Path(root) / "sequences" / name),
+        sequence.scan_indices,
+        sequence.timestamps,
+        sequence.poses_velo,
+        reader,
+        partial(kitti.velo_to_cam, tr=sequence.velo_to_cam),
+    )
 
 
 @dataclass(frozen=True)

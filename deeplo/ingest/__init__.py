@@ -41,10 +41,17 @@ class IngestGroup:
     checked: tuple[str, ...] = ()  # attributes a complete group in the store must have the same, to be resumed
 
 
-def ingest(url: str, layout: GroupLayout, groups: list[IngestGroup], block: Callable[..., dict[str, int]],
-           cluster: Callable[[], AbstractContextManager[Client]], overwrite: bool = False,
-           notice: Callable[[str], None] = print, announce: Callable[[int], None] | None = None,
-           unit: str = "scans") -> dict[str, GroupRun]:
+def ingest(
+    url: str,
+    layout: GroupLayout,
+    groups: list[IngestGroup],
+    block: Callable[..., dict[str, int]],
+    cluster: Callable[[], AbstractContextManager[Client]],
+    overwrite: bool = False,
+    notice: Callable[[str], None] = print,
+    announce: Callable[[int], None] | None = None,
+    unit: str = "scans",
+) -> dict[str, GroupRun]:
     """Prepare the groups, run ``block(group, start, stop, (url, sources, layout))`` on their pending blocks, finalize.
 
     Each group's ``STORE/<group>.lock`` is held throughout (`deeplo.lock.Locked` when another writer holds one).
@@ -71,12 +78,21 @@ def ingest(url: str, layout: GroupLayout, groups: list[IngestGroup], block: Call
     return runs
 
 
-def _prepare(url: str, layout: GroupLayout, group: IngestGroup, overwrite: bool,
-             notice: Callable[[str], None]) -> list[tuple[int, int]]:
+def _prepare(
+    url: str, layout: GroupLayout, group: IngestGroup, overwrite: bool, notice: Callable[[str], None]
+) -> list[tuple[int, int]]:
     """Create or resume ``group`` (`store.prepare_group`); its pending blocks, damaged ones included."""
     try:
-        store.prepare_group(url, group.name, layout, group.frames, group.attributes, overwrite=overwrite,
-                            inputs=group.inputs, notice=notice)
+        store.prepare_group(
+            url,
+            group.name,
+            layout,
+            group.frames,
+            group.attributes,
+            overwrite=overwrite,
+            inputs=group.inputs,
+            notice=notice,
+        )
         damage = store.damaged_frames(url, group.name)
     except (store.StoreMismatchError, store.StoreError) as error:
         raise IngestError(str(error)) from None
@@ -87,14 +103,32 @@ def _prepare(url: str, layout: GroupLayout, group: IngestGroup, overwrite: bool,
     return store.pending_blocks(url, group.name, damage)
 
 
-def _run(client: Client, url: str, layout: GroupLayout, groups: list[IngestGroup], pending: dict[str, list[tuple[int, int]]],
-         block: Callable[..., dict[str, int]], unit: str) -> dict[str, GroupRun]:
+def _run(
+    client: Client,
+    url: str,
+    layout: GroupLayout,
+    groups: list[IngestGroup],
+    pending: dict[str, list[tuple[int, int]]],
+    block: Callable[..., dict[str, int]],
+    unit: str,
+) -> dict[str, GroupRun]:
     """The groups' pending blocks on ``client``; a shared source is scattered once per group."""
     shared = [group for group in groups if group.shared]
-    scattered = dict(zip((group.name for group in shared),
-                         client.scatter([group.sources(0, len(group.frames)) for group in shared]))) if shared else {}
-    tasks = [(group.name, start, stop, (url, scattered[group.name] if group.shared else group.sources(start, stop), layout))
-             for group in groups for start, stop in pending[group.name]]
+    scattered = (
+        dict(
+            zip(
+                (group.name for group in shared),
+                client.scatter([group.sources(0, len(group.frames)) for group in shared]),
+            )
+        )
+        if shared
+        else {}
+    )
+    tasks = [
+        (group.name, start, stop, (url, scattered[group.name] if group.shared else group.sources(start, stop), layout))
+        for group in groups
+        for start, stop in pending[group.name]
+    ]
     try:
         return run_blocks(client, block, tasks, unit=unit)
     except BlockError as error:
@@ -116,8 +150,10 @@ def _check_existing(url: str, groups: list[IngestGroup], overwrite: bool) -> Non
         for key in group.checked:
             wanted = json.loads(json.dumps(group.attributes[key]))
             if existing.get(key) != wanted:
-                raise IngestError(f"{url}/{group.name}: existing group has a different {key} ({existing.get(key)!r} "
-                                  f"vs {wanted!r}); rerun with --overwrite to rebuild it")
+                raise IngestError(
+                    f"{url}/{group.name}: existing group has a different {key} ({existing.get(key)!r} "
+                    f"vs {wanted!r}); rerun with --overwrite to rebuild it"
+                )
 
 
 def frames_done(url: str, groups: list[IngestGroup]) -> int:

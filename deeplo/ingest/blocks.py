@@ -78,8 +78,15 @@ class BlockError(RuntimeError):
     """A block task failed; the message is one line naming the group, frames and cause."""
 
 
-def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterable[np.ndarray], layout: GroupLayout,
-                    names: Sequence[str] | None = None) -> Counter:
+def write_map_block(
+    url: str,
+    group: str,
+    start: int,
+    stop: int,
+    clouds: Iterable[np.ndarray],
+    layout: GroupLayout,
+    names: Sequence[str] | None = None,
+) -> Counter:
     """Turn the ``stop - start`` point clouds of a block into vertex and normal maps and write the block.
 
     Points with a coordinate beyond what the codec stores (`MapCodec.coordinate_limit`) are left out
@@ -93,14 +100,24 @@ def write_map_block(url: str, group: str, start: int, stop: int, clouds: Iterabl
     counts = Counter()
     for i, points in enumerate(clouds):
         try:
-            *_, stats = maps_with_stats(points, layout.projection, layout.normals, layout.codec.coordinate_limit,
-                                        out=(maps["vertex"][i], maps["normal"][i]))
+            *_, stats = maps_with_stats(
+                points,
+                layout.projection,
+                layout.normals,
+                layout.codec.coordinate_limit,
+                out=(maps["vertex"][i], maps["normal"][i]),
+            )
         except Exception as error:  # noqa: BLE001 - named by its frame's scan
             where = names[i] if names is not None else f"frame {start + i}"
             raise ValueError(f"{where}: {one_line(error)}") from None
         occupied[i] = stats.occupied_pixels
-        counts.update(frames=1, points=stats.points - stats.beyond_limit, outside_vertical=stats.outside_vertical,
-                      inside=stats.inside, beyond_range=stats.beyond_limit)
+        counts.update(
+            frames=1,
+            points=stats.points - stats.beyond_limit,
+            outside_vertical=stats.outside_vertical,
+            inside=stats.inside,
+            beyond_range=stats.beyond_limit,
+        )
     if counts["frames"] != stop - start:
         raise ValueError(f"{url}/{group}: block [{start}, {stop}) got {counts['frames']} point clouds")
     with store.fast_codecs():  # zarrs in a Dask worker process
@@ -115,5 +132,8 @@ def _block_buffers(shape: tuple[int, ...]) -> dict[str, np.ndarray]:
     """This thread's vertex and normal arrays of a block, reused from block to block: fresh ones of 14 MB each were
     page-faulted in for every block, a sixth of a scan's CPU."""
     if getattr(_BUFFERS, "shape", None) != shape:
-        _BUFFERS.shape, _BUFFERS.maps = shape, {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
+        _BUFFERS.shape, _BUFFERS.maps = (
+            shape,
+            {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)},
+        )
     return _BUFFERS.maps

@@ -38,8 +38,11 @@ def kitti_block(group: str, start: int, stop: int, payload: tuple[str, list[str]
 def sequence_inputs(root: Path, sequence: kitti.KittiSequence) -> dict[str, str]:
     """The digest of a sequence's raw inputs (`store.input_digest`), labelled by their paths under ``root``."""
     folder = Path("sequences") / sequence.name
-    files = {str(folder / "calib.txt"): root / folder / "calib.txt", str(folder / "times.txt"): root / folder / "times.txt",
-             f"poses/{sequence.name}.txt": root / "poses" / f"{sequence.name}.txt"}
+    files = {
+        str(folder / "calib.txt"): root / folder / "calib.txt",
+        str(folder / "times.txt"): root / folder / "times.txt",
+        f"poses/{sequence.name}.txt": root / "poses" / f"{sequence.name}.txt",
+    }
     return store.input_digest(files, {f"{folder / 'velodyne'} (scan sizes or modification times)": sequence.scan_paths})
 
 
@@ -51,9 +54,21 @@ def kitti_groups(root: Path, names: list[str], sensor: Any) -> list[IngestGroup]
     groups = []
     for sequence in opened:
         frames = FrameTable(sequence.poses_velo, sequence.timestamps, sequence.scan_indices)
-        attributes = {"dataset": "kitti", "sensor": sensor, "source": str(root / "sequences" / sequence.name),
-                      "calibration": sequence.calib, "velo_to_cam": sequence.velo_to_cam.tolist()}
+        attributes = {
+            "dataset": "kitti",
+            "sensor": sensor,
+            "source": str(root / "sequences" / sequence.name),
+            "calibration": sequence.calib,
+            "velo_to_cam": sequence.velo_to_cam.tolist(),
+        }
         paths = [str(p) for p in sequence.scan_paths]
-        groups.append(IngestGroup(sequence.name, frames, attributes, inputs[sequence.name],
-                                  lambda start, stop, paths=paths: paths[start:stop]))
+        groups.append(
+            IngestGroup(
+                sequence.name,
+                frames,
+                attributes,
+                inputs[sequence.name],
+                lambda start, stop, paths=paths: paths[start:stop],
+            )
+        )
     return groups

@@ -22,8 +22,10 @@ from deeplo.interpolation import PoseInterpolator
 from deeplo.store import FrameTable, GroupLayout
 from deeplo.submaps import SubmapParams, SubmapPlan, iter_submaps, plan_submaps
 
-FRAME = ("robot frame at the centre scan: x forward, y left, z up (the vehicle frame turned by Rx(pi)); "
-         "pose = T_world_robot, world = the INS's (northing, easting, down)")
+FRAME = (
+    "robot frame at the centre scan: x forward, y left, z up (the vehicle frame turned by Rx(pi)); "
+    "pose = T_world_robot, world = the INS's (northing, easting, down)"
+)
 CHECKED_ATTRIBUTES = ("sensor", "submaps", "ins", "extrinsics")  # besides the store's own parameter checks
 
 
@@ -43,27 +45,44 @@ class PlannedTraversal:
 
     def group(self) -> IngestGroup:
         """The traversal's ingest group: every block task reads the same (plan, scan loader), sent to the workers once."""
-        return IngestGroup(self.name, self.frames(), self.attributes, self.inputs, lambda start, stop: (self.plan, self.loader),
-                           shared=True, checked=CHECKED_ATTRIBUTES)
+        return IngestGroup(
+            self.name,
+            self.frames(),
+            self.attributes,
+            self.inputs,
+            lambda start, stop: (self.plan, self.loader),
+            shared=True,
+            checked=CHECKED_ATTRIBUTES,
+        )
 
 
-def submap_block(group: str, start: int, stop: int, payload: tuple[str, tuple[SubmapPlan, robotcar.ScanLoader], GroupLayout]
-                 ) -> dict[str, int]:
+def submap_block(
+    group: str, start: int, stop: int, payload: tuple[str, tuple[SubmapPlan, robotcar.ScanLoader], GroupLayout]
+) -> dict[str, int]:
     """Assemble, project and write one block of submaps (runs on a worker; the plan arrives scattered)."""
     url, (plan, loader), layout = payload
     clouds = (submap.points for submap in iter_submaps(plan, loader, start, stop))
     return write_map_block(url, group, start, stop, clouds, layout)
 
 
-def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, params: SubmapParams,
-                   ins_limits: dict[str, Any], traversal_type: str = "") -> PlannedTraversal:
+def plan_traversal(
+    root: Path,
+    name: str,
+    sensor: str,
+    extrinsics: Path | None,
+    params: SubmapParams,
+    ins_limits: dict[str, Any],
+    traversal_type: str = "",
+) -> PlannedTraversal:
     """Validate a traversal's files (scans by size only) and plan its submaps; ValueError names the file.
 
     ``traversal_type`` (the paper's Long / Alternate / Short) is recorded in the group's attributes.
     """
     if Path(name).name != name or name in (".", ".."):
-        raise ValueError(f"{root}: traversal {name!r} is not a folder name: traversals are folders of --root itself, "
-                         "never paths outside it")
+        raise ValueError(
+            f"{root}: traversal {name!r} is not a folder name: traversals are folders of --root itself, "
+            "never paths outside it"
+        )
     path = root / name
     if not path.is_dir():
         raise ValueError(f"{path}: traversal folder not found")
@@ -73,21 +92,38 @@ def plan_traversal(root: Path, name: str, sensor: str, extrinsics: Path | None, 
     ins = traversal.ins()
     if len(ins) < 2:
         raise ValueError(f"{path / 'gps' / 'ins.csv'}: needs at least 2 rows, has {len(ins)}")
-    T_vehicle_ins, T_vehicle_laser = robotcar.load_extrinsics("ins", extrinsics), robotcar.load_extrinsics(sensor, extrinsics)
-    interpolator = PoseInterpolator(ins.timestamps, ins.poses(), ins.status,
-                                    good_statuses=ins_limits["good_statuses"], max_gap_us=ins_limits["max_gap_us"])
+    T_vehicle_ins, T_vehicle_laser = (
+        robotcar.load_extrinsics("ins", extrinsics),
+        robotcar.load_extrinsics(sensor, extrinsics),
+    )
+    interpolator = PoseInterpolator(
+        ins.timestamps,
+        ins.poses(),
+        ins.status,
+        good_statuses=ins_limits["good_statuses"],
+        max_gap_us=ins_limits["max_gap_us"],
+    )
     plan = plan_submaps(scan_times, interpolator, T_vehicle_ins, T_vehicle_laser, params)
     if not len(plan):
         driven = np.nanmax(plan.path_length, initial=0.0)
-        raise ValueError(f"{path / 'gps' / 'ins.csv'}: {driven:.0f} m of valid path under the {sensor} scans, "
-                         f"too short for one {2 * params.half_length:g} m submap")
+        raise ValueError(
+            f"{path / 'gps' / 'ins.csv'}: {driven:.0f} m of valid path under the {sensor} scans, "
+            f"too short for one {2 * params.half_length:g} m submap"
+        )
     attributes = {
-        "dataset": "oxford", "sensor": sensor, "source": str(path), "frame": FRAME, "traversal_type": traversal_type,
-        "submaps": asdict(params), "ins": ins_limits,
+        "dataset": "oxford",
+        "sensor": sensor,
+        "source": str(path),
+        "frame": FRAME,
+        "traversal_type": traversal_type,
+        "submaps": asdict(params),
+        "ins": ins_limits,
         "extrinsics": {"T_vehicle_ins": T_vehicle_ins.tolist(), "T_vehicle_laser": T_vehicle_laser.tolist()},
     }
-    inputs = store.input_digest({"gps/ins.csv": path / "gps" / "ins.csv", f"{sensor}.timestamps": path / f"{sensor}.timestamps"},
-                                {f"{sensor} (scan sizes or modification times)": [path / sensor / f"{t}.bin" for t in scan_times]})
+    inputs = store.input_digest(
+        {"gps/ins.csv": path / "gps" / "ins.csv", f"{sensor}.timestamps": path / f"{sensor}.timestamps"},
+        {f"{sensor} (scan sizes or modification times)": [path / sensor / f"{t}.bin" for t in scan_times]},
+    )
     return PlannedTraversal(name, plan, traversal.scan_loader(sensor, scan_times), attributes, inputs)
 
 
@@ -102,5 +138,7 @@ def _check_scans(folder: Path, scan_times: np.ndarray, listing: Path) -> None:
         except FileNotFoundError:
             raise ValueError(f"{scan}: scan listed in {listing} not found") from None
         if size % robotcar.SCAN_RECORD_BYTES:
-            raise ValueError(f"{scan}: size {size} bytes is not a multiple of {robotcar.SCAN_RECORD_BYTES} "
-                             "(float64 x, y, reflectance records)")
+            raise ValueError(
+                f"{scan}: size {size} bytes is not a multiple of {robotcar.SCAN_RECORD_BYTES} "
+                "(float64 x, y, reflectance records)"
+            )

@@ -17,7 +17,9 @@ from deeplo.ingest.blocks import write_map_block
 from deeplo.store import FrameTable
 
 
-def scans_block(group: str, start: int, stop: int, payload: tuple[str, tuple[str, str, str | None, str | None], Any]) -> dict[str, int]:
+def scans_block(
+    group: str, start: int, stop: int, payload: tuple[str, tuple[str, str, str | None, str | None], Any]
+) -> dict[str, int]:
     """Read scans [start, stop) through the dataloader, project them and write the block (runs on a worker)."""
     url, (dataloader, root, sequence, topic), layout = payload
     scans = open_dataloader(dataloader, Path(root), sequence, topic)
@@ -30,7 +32,13 @@ def scan_groups(dataloader: str, root: Path, names: list[str] | None, topic: str
     opened = [open_dataloader(dataloader, root, name, topic) for name in names]  # all checked before any write
     files = [root] if root.is_file() else sorted(p for p in root.rglob("*") if p.is_file())
     inputs = store.input_digest({}, {f"{root} (file names, sizes or modification times)": files})
-    return [IngestGroup(scans.name, FrameTable(scans.ground_truth, scans.timestamps, scans.frames),
-                        {"dataset": dataloader, "sensor": dataloader, "source": str(root), "dataloader": dataloader},
-                        inputs, lambda start, stop, name=name: (dataloader, str(root), name, topic))
-            for scans, name in zip(opened, names)]
+    return [
+        IngestGroup(
+            scans.name,
+            FrameTable(scans.ground_truth, scans.timestamps, scans.frames),
+            {"dataset": dataloader, "sensor": dataloader, "source": str(root), "dataloader": dataloader},
+            inputs,
+            lambda start, stop, name=name: (dataloader, str(root), name, topic),
+        )
+        for scans, name in zip(opened, names)
+    ]

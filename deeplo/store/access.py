@@ -14,8 +14,16 @@ import fsspec
 import zarr
 from zarr.core.sync import sync
 
-from deeplo.store.layout import (DAMAGED, GROUP_ARRAYS, MAP_ARRAYS, MARKER_KEYS, MAX_FRAMES, MAX_PIXELS, StoreError,
-                                 StoreUnavailable)
+from deeplo.store.layout import (
+    DAMAGED,
+    GROUP_ARRAYS,
+    MAP_ARRAYS,
+    MARKER_KEYS,
+    MAX_FRAMES,
+    MAX_PIXELS,
+    StoreError,
+    StoreUnavailable,
+)
 
 # Quantised maps use numcodecs' fixed-scale codec and readers use consolidated metadata: both work
 # with zarr-python (the only reader deeplo needs), which warns about them on every open.
@@ -53,7 +61,9 @@ def names_damaged_metadata(function: Function) -> Function:
         try:
             return function(url, *args, **kwargs)
         except METADATA_DAMAGE as error:
-            raise StoreError(f"{damaged_metadata_file(url)}: damaged metadata file (not JSON: {error}); {DAMAGED}") from None
+            raise StoreError(
+                f"{damaged_metadata_file(url)}: damaged metadata file (not JSON: {error}); {DAMAGED}"
+            ) from None
 
     return wrapper  # type: ignore[return-value]
 
@@ -72,27 +82,42 @@ def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Gro
     except Exception as error:  # noqa: BLE001 - an object store's faults come as its client library's own errors
         if "://" in local and (isinstance(error, PermissionError) or _client_fault(error)):
             raise _unavailable(url, error) from None
-        if not isinstance(error, (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError)):
+        if not isinstance(
+            error, (FileNotFoundError, zarr.errors.GroupNotFoundError, zarr.errors.NodeTypeValidationError)
+        ):
             raise
         if "://" not in local and (Path(local) / "zarr.json").is_file():
-            raise StoreError(f"{damaged_metadata_file(url)}: damaged metadata file (zarr cannot read it); {DAMAGED}") from None
+            raise StoreError(
+                f"{damaged_metadata_file(url)}: damaged metadata file (zarr cannot read it); {DAMAGED}"
+            ) from None
         raise StoreError(f"{url}: no zarr store there") from None
 
 
 def _client_fault(error: BaseException) -> bool:
     """Whether an error is an object-store client's (botocore, aiohttp, ...) rather than the store's content."""
-    return type(error).__module__.split(".")[0] in ("botocore", "aiobotocore", "aiohttp", "google", "azure", "gcsfs",
-                                                    "adlfs") or isinstance(error, (ConnectionError, TimeoutError))
+    return type(error).__module__.split(".")[0] in (
+        "botocore",
+        "aiobotocore",
+        "aiohttp",
+        "google",
+        "azure",
+        "gcsfs",
+        "adlfs",
+    ) or isinstance(error, (ConnectionError, TimeoutError))
 
 
 def _unavailable(url: str, error: BaseException) -> StoreUnavailable:
     """The `StoreUnavailable` of an object store that refuses access or does not answer."""
     reason = (str(error).splitlines() or [type(error).__name__])[0][:160]
     if isinstance(error, PermissionError) or "credential" in reason.lower() or "accessdenied" in reason.lower():
-        return StoreUnavailable(f"{url}: the object store refuses access ({reason}); check the credentials (AWS_* "
-                                "variables, --storage-options)")
-    return StoreUnavailable(f"{url}: the object store does not answer ({reason}); check its address "
-                            "(--storage-options endpoint_url) and the network")
+        return StoreUnavailable(
+            f"{url}: the object store refuses access ({reason}); check the credentials (AWS_* "
+            "variables, --storage-options)"
+        )
+    return StoreUnavailable(
+        f"{url}: the object store does not answer ({reason}); check its address "
+        "(--storage-options endpoint_url) and the network"
+    )
 
 
 def check_scheme(url: str) -> None:
@@ -102,7 +127,11 @@ def check_scheme(url: str) -> None:
         fsspec.get_filesystem_class(scheme)
     except (ImportError, ValueError):
         extra = EXTRAS.get(scheme)
-        hint = f"pip install 'deeplo[{extra}]'" if extra == "s3" else f"install the fsspec package for {scheme}:// ({extra or scheme}fs)"
+        hint = (
+            f"pip install 'deeplo[{extra}]'"
+            if extra == "s3"
+            else f"install the fsspec package for {scheme}:// ({extra or scheme}fs)"
+        )
         raise StoreError(f"{url}: {scheme}:// stores need a package that is not installed: {hint}") from None
 
 
@@ -122,7 +151,9 @@ def check_writable(url: str) -> None:
     if holder is not None:
         raise StoreError(f"{path}: lies inside the store {holder}; a store's folder holds its groups alone")
     if path.is_dir():
-        if not (path / "zarr.json").is_file() and any(p.suffix != ".lock" for p in path.iterdir()):  # a lock: a first run cut short
+        if not (path / "zarr.json").is_file() and any(
+            p.suffix != ".lock" for p in path.iterdir()
+        ):  # a lock: a first run cut short
             raise StoreError(f"{path}: a non-empty folder that is not a zarr store; give a new or empty folder")
         if not os.access(path, os.W_OK | os.X_OK):
             raise StoreError(f"{path}: no permission to write there")
@@ -171,8 +202,10 @@ def open_group(url: str, group: str) -> zarr.Group:
     if group not in root:
         raise StoreError(f"{url}: no group {group!r} (has {sorted(root.group_keys())})")
     if not sync(root.store.exists(f"{root.path + '/' if root.path else ''}{group}/zarr.json")):
-        raise StoreError(f"{url}/{group}: the store's summary metadata list this group, but its zarr.json is gone "
-                         f"(pipe verify lists what else differs); {DAMAGED}")
+        raise StoreError(
+            f"{url}/{group}: the store's summary metadata list this group, but its zarr.json is gone "
+            f"(pipe verify lists what else differs); {DAMAGED}"
+        )
     return check_group(url, group, root[group])
 
 
@@ -195,30 +228,48 @@ def check_group(url: str, group: str, node: zarr.Group) -> zarr.Group:
     allocated; else `StoreError` naming the array and what is wrong (a damaged or foreign ``zarr.json``)."""
     where = f"{url}/{group}"
     if partial_group(node):
-        raise StoreError(f"{where}: a group left partly created (arrays or attributes missing); "
-                         "rerun the stage that builds it to finish it")
+        raise StoreError(
+            f"{where}: a group left partly created (arrays or attributes missing); "
+            "rerun the stage that builds it to finish it"
+        )
     try:
         projection, block = node.attrs["projection"], int(node.attrs["frames_per_block"])
         height, width = int(projection["height"]), int(projection["width"])
     except (KeyError, TypeError, ValueError):
-        raise StoreError(f"{where}: attributes projection and frames_per_block are not what deeplo writes; {DAMAGED}") from None
+        raise StoreError(
+            f"{where}: attributes projection and frames_per_block are not what deeplo writes; {DAMAGED}"
+        ) from None
     n = node["done"].shape[0] if node["done"].ndim == 1 else -1
     if not 0 <= n <= MAX_FRAMES or not 1 <= block <= MAX_FRAMES or not 0 < height * width <= MAX_PIXELS:
-        raise StoreError(f"{where}: metadata claim {n} frames of {height} x {width} pixels in blocks of {block}, "
-                         f"beyond what deeplo writes (at most {MAX_FRAMES} frames of {MAX_PIXELS} pixels); {DAMAGED}")
+        raise StoreError(
+            f"{where}: metadata claim {n} frames of {height} x {width} pixels in blocks of {block}, "
+            f"beyond what deeplo writes (at most {MAX_FRAMES} frames of {MAX_PIXELS} pixels); {DAMAGED}"
+        )
     image, first = (3, height, width), max(n, block, 1)  # no chunk or shard spans more than a group's frames
-    wanted = {**{name: (n, *image) for name in MAP_ARRAYS}, "pose": (n, 4, 4), "timestamp": (n,), "source_index": (n,),
-              "occupied": (n,), "done": (n,)}
+    wanted = {
+        **{name: (n, *image) for name in MAP_ARRAYS},
+        "pose": (n, 4, 4),
+        "timestamp": (n,),
+        "source_index": (n,),
+        "occupied": (n,),
+        "done": (n,),
+    }
     for name, shape in wanted.items():
         if name not in node:
             continue  # groups built before ``occupied``
         array = node[name]
-        chunked = len(array.chunks) == len(shape) and array.chunks[1:] == shape[1:] and 1 <= array.chunks[0] <= first \
+        chunked = (
+            len(array.chunks) == len(shape)
+            and array.chunks[1:] == shape[1:]
+            and 1 <= array.chunks[0] <= first
             and (name not in MAP_ARRAYS or array.chunks[0] == 1)
+        )
         sharded = array.shards is None or (array.shards[1:] == shape[1:] and 1 <= array.shards[0] <= first)
         if array.shape != shape or not chunked or not sharded:
-            raise StoreError(f"{where}/{name}: shape {array.shape} in chunks {array.chunks} is not what deeplo writes "
-                             f"(shape {shape}); {DAMAGED}")
+            raise StoreError(
+                f"{where}/{name}: shape {array.shape} in chunks {array.chunks} is not what deeplo writes "
+                f"(shape {shape}); {DAMAGED}"
+            )
     return node
 
 
@@ -237,5 +288,7 @@ def stored_bytes(url: str, group: str) -> int:
 
 def _folder_bytes(folder: str) -> int:
     with os.scandir(folder) as entries:
-        return sum(_folder_bytes(entry.path) if entry.is_dir(follow_symlinks=False) else entry.stat().st_size
-                   for entry in entries)
+        return sum(
+            _folder_bytes(entry.path) if entry.is_dir(follow_symlinks=False) else entry.stat().st_size
+            for entry in entries
+        )

@@ -14,7 +14,11 @@ from deeplo.half import to_float16
 from deeplo.store.integrity import decode_problem
 from deeplo.store.layout import Damage, DamagedChunk
 
-SHUFFLES = {"noshuffle": Blosc.NOSHUFFLE, "shuffle": Blosc.SHUFFLE, "bitshuffle": Blosc.BITSHUFFLE}  # blosc configuration names
+SHUFFLES = {
+    "noshuffle": Blosc.NOSHUFFLE,
+    "shuffle": Blosc.SHUFFLE,
+    "bitshuffle": Blosc.BITSHUFFLE,
+}  # blosc configuration names
 
 
 class FrameChunks:
@@ -60,11 +64,16 @@ class FrameChunks:
         """Frames ``start, start + 1, ...`` of the array from float32 ``values``, every chunk (zeros too), as zarr
         writes them: the same bytes (tested), each chunk file replaced whole."""
         if self.folder is None:
-            self.array[start: start + len(values)] = values
+            self.array[start : start + len(values)] = values
             return
         blosc_config = self.array.metadata.to_dict()["codecs"][-2]["configuration"]
-        compressor = Blosc(cname=blosc_config["cname"], clevel=blosc_config["clevel"], blocksize=blosc_config["blocksize"],
-                           shuffle=SHUFFLES[blosc_config["shuffle"]], typesize=blosc_config["typesize"])
+        compressor = Blosc(
+            cname=blosc_config["cname"],
+            clevel=blosc_config["clevel"],
+            blocksize=blosc_config["blocksize"],
+            shuffle=SHUFFLES[blosc_config["shuffle"]],
+            typesize=blosc_config["typesize"],
+        )
         for row, frame in enumerate(values, start):
             if self.step != 1.0:
                 stored = np.round(frame / np.float32(self.step)).astype(self.dtype)
@@ -93,8 +102,13 @@ def _direct_layout(array: zarr.Array) -> tuple[str, float, np.dtype] | None:
     store = array.store_path.store
     metadata = array.metadata.to_dict()
     codecs = [codec["name"] for codec in metadata["codecs"]]
-    if (not isinstance(store, zarr.storage.LocalStore) or array.shards is not None or array.chunks != (1, *array.shape[1:])
-            or codecs[-3:] != ["bytes", "blosc", "crc32c"] or metadata["codecs"][-3]["configuration"]["endian"] != "little"):
+    if (
+        not isinstance(store, zarr.storage.LocalStore)
+        or array.shards is not None
+        or array.chunks != (1, *array.shape[1:])
+        or codecs[-3:] != ["bytes", "blosc", "crc32c"]
+        or metadata["codecs"][-3]["configuration"]["endian"] != "little"
+    ):
         return None
     folder = f"{store.root}/{array.store_path.path}"
     if codecs[:-3] == [] and array.dtype in (np.float16, np.float32):

@@ -59,9 +59,16 @@ def table_damage(group: zarr.Group) -> list[Damage]:
     if "occupied" in group:
         damage += _chunk_damage(group["occupied"], lambda start, stop: bool(done[start:stop].any()))
     recorded = group.attrs.get("source_index_digest")
-    if recorded and not any(d.array == "source_index" for d in damage) and source_digest(group["source_index"][:]) != recorded:
-        damage.append(Damage(0, "source_index", "values differ from the digest the group records",
-                             group["source_index"].shape[0] - 1))
+    if (
+        recorded
+        and not any(d.array == "source_index" for d in damage)
+        and source_digest(group["source_index"][:]) != recorded
+    ):
+        damage.append(
+            Damage(
+                0, "source_index", "values differ from the digest the group records", group["source_index"].shape[0] - 1
+            )
+        )
     return sorted(damage, key=lambda d: (d.frame, d.array))
 
 
@@ -100,8 +107,11 @@ def summary_damage(url: str) -> list[str]:
     actual = {path: node.metadata for path, node in open_store(url, consolidated=False).members(max_depth=None)}
     problems = [f"{path} is listed but not in the store" for path in sorted(set(listed) - set(actual))]
     problems += [f"{path} is not listed" for path in sorted(set(actual) - set(listed))]
-    problems += [f"{path} is listed with other metadata than its zarr.json" for path in sorted(set(listed) & set(actual))
-                 if _comparable(listed[path]) != _comparable(actual[path])]
+    problems += [
+        f"{path} is listed with other metadata than its zarr.json"
+        for path in sorted(set(listed) & set(actual))
+        if _comparable(listed[path]) != _comparable(actual[path])
+    ]
     return [f"summary metadata: {problem}" for problem in problems]
 
 
@@ -125,8 +135,11 @@ def foreign_entries(url: str) -> list[str]:
         if not (entry.is_dir() and (entry / "zarr.json").is_file()):
             foreign.append(str(entry))
             continue
-        foreign += [str(item) for item in sorted(entry.iterdir())
-                    if item.name != "zarr.json" and not (item.is_dir() and (item / "zarr.json").is_file())]
+        foreign += [
+            str(item)
+            for item in sorted(entry.iterdir())
+            if item.name != "zarr.json" and not (item.is_dir() and (item / "zarr.json").is_file())
+        ]
     return foreign
 
 
@@ -160,13 +173,17 @@ def read_frame(url: str, group: str, frame: int, names: Sequence[str] = MAP_ARRA
         try:
             maps.append(array[frame])
         except Exception as error:  # noqa: BLE001 - any decoding failure is damage
-            raise StoreError(f"{url}/{group}: frame {frame} {name}: chunk does not decode ({chunk_error(error)})") from None
+            raise StoreError(
+                f"{url}/{group}: frame {frame} {name}: chunk does not decode ({chunk_error(error)})"
+            ) from None
     return maps
 
 
 def damage_text(url: str, group: str, damage: Sequence[Damage], limit: int = 5) -> str:
     """One line listing (the first ``limit``) damaged frames of a group."""
-    listed = "; ".join(str(d) for d in damage[:limit]) + (f"; and {len(damage) - limit} more" if len(damage) > limit else "")
+    listed = "; ".join(str(d) for d in damage[:limit]) + (
+        f"; and {len(damage) - limit} more" if len(damage) > limit else ""
+    )
     return f"{url}/{group}: {len(damage)} damaged map chunk(s) of done frames: {listed}"
 
 

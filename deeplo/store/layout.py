@@ -23,7 +23,13 @@ PARAMETER_KEYS = ("projection", "normals", "codec", "frames_per_block", "sharded
 
 MARKER_KEYS = (*PARAMETER_KEYS, "deeplo_version")  # written last when a group is created: it is complete
 
-GROUP_ARRAYS = (*MAP_ARRAYS, "pose", "timestamp", "source_index", "done")  # every group has them ("occupied" came later)
+GROUP_ARRAYS = (
+    *MAP_ARRAYS,
+    "pose",
+    "timestamp",
+    "source_index",
+    "done",
+)  # every group has them ("occupied" came later)
 
 TABLE_ARRAYS = ("pose", "timestamp", "source_index")  # written whole when a group is created: every chunk exists
 
@@ -62,7 +68,11 @@ class Damage:
     last: int | None = None  # the chunk's last frame, where it holds several
 
     def __str__(self) -> str:
-        frames = f"frames {self.frame}-{self.last}" if self.last is not None and self.last > self.frame else f"frame {self.frame}"
+        frames = (
+            f"frames {self.frame}-{self.last}"
+            if self.last is not None and self.last > self.frame
+            else f"frame {self.frame}"
+        )
         return f"{frames} {self.array}: {self.problem}"
 
 
@@ -84,7 +94,11 @@ class MapCodec:
     about 1 ms a frame cheaper to write and read than an int16 filter). ``lossless``: float32.
     """
 
-    name: str = setting("quantized", "quantized (int16 vertices, float16 normals) or lossless (float32).", choices=("quantized", "lossless"))
+    name: str = setting(
+        "quantized",
+        "quantized (int16 vertices, float16 normals) or lossless (float32).",
+        choices=("quantized", "lossless"),
+    )
     vertex_step: float = setting(1.0 / 256.0, "Metres a quantized vertex step.", low=0, low_open=True, high=1.0)
     compressor: str = setting("lz4", "The blosc compressor.", choices=("blosclz", "lz4", "lz4hc", "zlib", "zstd"))
     level: int = setting(5, "The blosc compression level.", low=0, high=9)

@@ -17,8 +17,18 @@ from zarr.codecs import Crc32cCodec, ZstdCodec
 import deeplo
 from deeplo.store.access import check_group, names_damaged_metadata, open_store, partial_group, stage_group
 from deeplo.store.chunks import FrameChunks
-from deeplo.store.layout import (MAP_ARRAYS, PARAMETER_KEYS, Damage, FrameTable, GroupLayout, MapCodec, StoreError,
-                                 StoreMismatchError, jsonable)
+from deeplo.store.layout import (
+    MAP_ARRAYS,
+    PARAMETER_KEYS,
+    Damage,
+    FrameTable,
+    GroupLayout,
+    MapCodec,
+    StoreError,
+    StoreMismatchError,
+    jsonable,
+)
+
 
 @names_damaged_metadata
 def prepare_group(
@@ -45,7 +55,9 @@ def prepare_group(
     root = open_store(url, mode="a", consolidated=False)
     wanted = {**layout.attributes(frames.source_index)}
     if group in root and not overwrite and partial_group(root[group]):
-        notice(f"{url}/{group}: a group left partly created by an interrupted run (no block written yet); creating it afresh")
+        notice(
+            f"{url}/{group}: a group left partly created by an interrupted run (no block written yet); creating it afresh"
+        )
     elif group in root and not overwrite:
         try:
             check_group(url, group, root[group])
@@ -88,11 +100,13 @@ def _create_frame_arrays(target: zarr.Group, frames: FrameTable, block: int) -> 
     fill values too, so that a missing one is damage), ``occupied`` and ``done`` for the blocks to write."""
     n, checked = len(frames), [ZstdCodec(level=0), Crc32cCodec()]
     with zarr.config.set({"array.write_empty_chunks": True}):
-        target.create_array("pose", data=np.asarray(frames.pose, dtype=np.float64), chunks=(max(n, 1), 4, 4),
-                            compressors=checked)
+        target.create_array(
+            "pose", data=np.asarray(frames.pose, dtype=np.float64), chunks=(max(n, 1), 4, 4), compressors=checked
+        )
         for name, dtype in (("timestamp", np.float64), ("source_index", np.int64)):
-            target.create_array(name, data=np.asarray(getattr(frames, name), dtype=dtype), chunks=(max(n, 1),),
-                                compressors=checked)
+            target.create_array(
+                name, data=np.asarray(getattr(frames, name), dtype=dtype), chunks=(max(n, 1),), compressors=checked
+            )
     target.create_array("occupied", shape=(n,), dtype="int32", chunks=(block,), fill_value=0, compressors=checked)
     target.create_array("done", shape=(n,), dtype="bool", chunks=(block,), fill_value=False, compressors=checked)
 
@@ -111,12 +125,16 @@ def input_digest(files: Mapping[str, Path | None], scans: Mapping[str, Sequence[
 
 def _check_inputs(url: str, group: str, recorded: dict[str, str] | None, wanted: dict[str, str]) -> None:
     if recorded is None:
-        raise StoreMismatchError(f"{url}/{group}: the group records no digest of its inputs (built by an older deeplo), "
-                                 "so changed inputs cannot be ruled out; rerun with --overwrite to rebuild it")
+        raise StoreMismatchError(
+            f"{url}/{group}: the group records no digest of its inputs (built by an older deeplo), "
+            "so changed inputs cannot be ruled out; rerun with --overwrite to rebuild it"
+        )
     changed = [label for label in dict.fromkeys([*recorded, *wanted]) if recorded.get(label) != wanted.get(label)]
     if changed:
-        raise StoreMismatchError(f"{url}/{group}: inputs changed since the group was built: {', '.join(changed)}; "
-                                 "rerun with --overwrite to rebuild it")
+        raise StoreMismatchError(
+            f"{url}/{group}: inputs changed since the group was built: {', '.join(changed)}; "
+            "rerun with --overwrite to rebuild it"
+        )
 
 
 def pending_blocks(url: str, group: str, damaged: Sequence[Damage] = ()) -> list[tuple[int, int]]:
@@ -130,7 +148,9 @@ def pending_blocks(url: str, group: str, damaged: Sequence[Damage] = ()) -> list
     return [(start, stop) for start, stop in blocks if not done[start:stop].all()]
 
 
-def write_block(url: str, group: str, start: int, maps: dict[str, np.ndarray], occupied: np.ndarray | None = None) -> int:
+def write_block(
+    url: str, group: str, start: int, maps: dict[str, np.ndarray], occupied: np.ndarray | None = None
+) -> int:
     """Write a block of maps (every chunk, empty ones too) and the frames' ``occupied`` pixel counts from a worker,
     then mark it done. Returns bytes written."""
     with zarr.config.set({"array.write_empty_chunks": True}):  # a done frame's chunks always exist

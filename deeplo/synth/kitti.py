@@ -53,7 +53,10 @@ class Sensor:
     grazing_dropout: float = 0.0  # extra drop-out probability at grazing incidence: this * (1 - |cos incidence|)^4
     elevations_deg: tuple[float, ...] = tuple(ELEVATIONS_DEG)  # the lasers, top first
     shadow: bool = False  # the vehicle's own shadow: no returns below -20 deg behind, few below -22.5 deg ahead right
-    lower_block_dropout: tuple[float, float] = (0.0, 0.0)  # extra drop-out probability of the lower block, top to bottom
+    lower_block_dropout: tuple[float, float] = (
+        0.0,
+        0.0,
+    )  # extra drop-out probability of the lower block, top to bottom
 
 
 SENSORS = {
@@ -62,8 +65,13 @@ SENSORS = {
     # the seam behind the car and no motion compensation, few returns from surfaces hit at grazing angles, the car's
     # own shadow in the lowest rows and the lower block's weaker returns (its rows 0.9 to 0.5 occupied, the upper
     # block's 0.95: measured on real frames 11-40).
-    "kitti": Sensor(elevation_offset_deg=ELEVATION_CORRECTION_DEG, sweep=True, grazing_dropout=0.3, shadow=True,
-                    lower_block_dropout=(0.1, 0.4)),
+    "kitti": Sensor(
+        elevation_offset_deg=ELEVATION_CORRECTION_DEG,
+        sweep=True,
+        grazing_dropout=0.3,
+        shadow=True,
+        lower_block_dropout=(0.1, 0.4),
+    ),
 }
 
 
@@ -82,8 +90,13 @@ def beam_directions(azimuth_offset_deg: float = 0.0, elevations_deg: np.ndarray 
     return direction.reshape(-1, 3)
 
 
-def simulate_hdl64(scene: Scene, pose_world_velo: np.ndarray, rng: np.random.Generator, sensor: Sensor = Sensor(),
-                   sweep_motion: np.ndarray | None = None) -> np.ndarray:
+def simulate_hdl64(
+    scene: Scene,
+    pose_world_velo: np.ndarray,
+    rng: np.random.Generator,
+    sensor: Sensor = Sensor(),
+    sweep_motion: np.ndarray | None = None,
+) -> np.ndarray:
     """One HDL-64E sweep (M, 4) float32: x, y, z, reflectance in the Velodyne frame.
 
     64 lasers (+2.0 .. -24.33 deg) x 2000 columns from a random start azimuth; no return
@@ -129,7 +142,9 @@ def _shadow(local: np.ndarray) -> np.ndarray:
     return np.where(behind, 1.0, np.where(ahead_right, 0.7, 0.0))
 
 
-def _sweep_poses(pose_world_velo: np.ndarray, sweep_motion: np.ndarray, offset_deg: float) -> tuple[np.ndarray, np.ndarray]:
+def _sweep_poses(
+    pose_world_velo: np.ndarray, sweep_motion: np.ndarray, offset_deg: float
+) -> tuple[np.ndarray, np.ndarray]:
     """Per ray (laser-major, as `beam_directions`): the world origin (N, 3) and rotation (N, 3, 3) it is measured from."""
     azimuth = (offset_deg + np.arange(N_AZIMUTH) * 360.0 / N_AZIMUTH + 180.0) % 360.0 - 180.0
     fraction = -azimuth / 360.0  # of a sweep, relative to the moment the sensor looks ahead
@@ -163,7 +178,13 @@ def write_kitti_sequence(
     (Path(root) / "poses").mkdir(parents=True, exist_ok=True)
     frames = range(n_frames) if progress is None else progress(range(n_frames))
     for i in frames:
-        step = relative(poses[i], poses[i + 1]) if i + 1 < n_frames else relative(poses[i - 1], poses[i]) if i else np.eye(4)
+        step = (
+            relative(poses[i], poses[i + 1])
+            if i + 1 < n_frames
+            else relative(poses[i - 1], poses[i])
+            if i
+            else np.eye(4)
+        )
         scan = simulate_hdl64(scene, poses[i], rng, sensor, sweep_motion=step)
         scan.astype("<f4").tofile(folder / "velodyne" / f"{i:06d}.bin")
     for stale in sorted((folder / "velodyne").glob("*.bin"))[n_frames:]:  # from an earlier, longer write

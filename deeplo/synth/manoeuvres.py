@@ -67,8 +67,9 @@ def street_line(poses: np.ndarray, spacing: float = 0.5) -> np.ndarray:
     return np.vstack([*kept, kept[-1] + poses[-1, :2, 0]])
 
 
-def manoeuvre_scans(case: str, n_frames: int, seed: int, step: int = 1, rate_hz: float = RATE_HZ
-                    ) -> tuple[list[np.ndarray], np.ndarray]:
+def manoeuvre_scans(
+    case: str, n_frames: int, seed: int, step: int = 1, rate_hz: float = RATE_HZ
+) -> tuple[list[np.ndarray], np.ndarray]:
     """Simulated HDL-64E scans (each (M, 4) float32, `simulate_hdl64`) of every ``step``-th frame of ``case`` on a street
     of ``seed``, and their poses relative to the first (n, 4, 4)."""
     poses = manoeuvre_path(case, n_frames, rate_hz)[::step]

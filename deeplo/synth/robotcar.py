@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
@@ -61,8 +61,9 @@ VO_ROTATION_NOISE = np.radians(0.02)  # per axis and frame
 VO_SCALE_ERROR = 0.01
 VO_HEADING_DRIFT = np.radians(0.005)  # per metre
 # The INS world (northing, easting, down) of the scene frame (x east, y north, z up).
-T_NED_SCENE = make_pose(np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]),
-                        np.array([5_735_000.0, 620_000.0, -65.0]))  # UTM 30U, ground 65 m above the geoid
+T_NED_SCENE = make_pose(
+    np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]]), np.array([5_735_000.0, 620_000.0, -65.0])
+)  # UTM 30U, ground 65 m above the geoid
 
 
 @dataclass(frozen=True, eq=False)
@@ -86,7 +87,7 @@ def write_robotcar_traversal(
 
     ``progress`` wraps the loop over scans (e.g. ``tqdm``).
     """
-    start_us = int(datetime.strptime(name, "%Y-%m-%d-%H-%M-%S").replace(tzinfo=timezone.utc).timestamp() * 1e6)
+    start_us = int(datetime.strptime(name, "%Y-%m-%d-%H-%M-%S").replace(tzinfo=UTC).timestamp() * 1e6)
     path_seed, scene_seed, sensor_seed, ins_seed, vo_seed = np.random.SeedSequence(seed).generate_state(5)
     robot = _path(length_m, int(path_seed))  # T_scene_robot at the INS rows
     scene = build_street(robot[:, :2, 3], int(scene_seed))
@@ -106,7 +107,7 @@ def write_robotcar_traversal(
     indices = range(len(scan_times)) if progress is None else progress(range(len(scan_times)))
     for i in indices:
         if i % CAST_BATCH == 0:
-            batch = simulate_lms(scene, lasers[i:i + CAST_BATCH], rng)
+            batch = simulate_lms(scene, lasers[i : i + CAST_BATCH], rng)
         robotcar.write_scan(scans / f"{scan_times[i]}.bin", *batch[i % CAST_BATCH])
     written = {f"{t}.bin" for t in scan_times}
     for stale in scans.glob("*.bin"):  # from an earlier, longer write
@@ -119,8 +120,9 @@ def write_robotcar_traversal(
     return SyntheticTraversal(folder, scan_times, T_NED_SCENE @ robot_at_scans)
 
 
-def simulate_lms(scene: Scene, poses_scene_laser: np.ndarray, rng: np.random.Generator
-                 ) -> list[tuple[np.ndarray, np.ndarray]]:
+def simulate_lms(
+    scene: Scene, poses_scene_laser: np.ndarray, rng: np.random.Generator
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """LMS-151 scans from laser poses (K, 4, 4) in the scene: per scan, laser-frame points (N, 2)
     and reflectance (N,).
 
@@ -154,7 +156,9 @@ def _noisy_ins(times: np.ndarray, poses: np.ndarray, rng: np.random.Generator) -
     """INS rows of true ``T_world_ins`` poses with white jitter and a smooth drift added."""
     seconds = (times - times[0]) / 1e6
     knots = np.arange(0.0, seconds[-1] + 2 * DRIFT_KNOT_S, DRIFT_KNOT_S)
-    drift = PchipInterpolator(knots, rng.normal(0.0, 1.0, (len(knots), 6)) * np.concatenate([POSITION_DRIFT, ATTITUDE_DRIFT]))
+    drift = PchipInterpolator(
+        knots, rng.normal(0.0, 1.0, (len(knots), 6)) * np.concatenate([POSITION_DRIFT, ATTITUDE_DRIFT])
+    )
     jitter = rng.normal(0.0, 1.0, (len(times), 6)) * np.repeat([POSITION_JITTER, ATTITUDE_JITTER], 3)
     noise = drift(seconds) + jitter
     rpy = euler_from_pose(poses) + noise[:, 3:]
@@ -166,13 +170,19 @@ def _noisy_ins(times: np.ndarray, poses: np.ndarray, rng: np.random.Generator) -
 def _stereo_vo(ins_times: np.ndarray, robot: np.ndarray, rng: np.random.Generator) -> robotcar.VoData:
     """VO rows between consecutive stereo frames of the true robot poses ``T_scene_robot`` at ``ins_times``."""
     count = int((ins_times[-1] - ins_times[0] - STEREO_OFFSET_US - STEREO_JITTER_US) // STEREO_PERIOD_US)
-    times = (ins_times[0] + STEREO_OFFSET_US + STEREO_PERIOD_US * np.arange(count + 1)
-             + rng.integers(-STEREO_JITTER_US, STEREO_JITTER_US + 1, count + 1))
+    times = (
+        ins_times[0]
+        + STEREO_OFFSET_US
+        + STEREO_PERIOD_US * np.arange(count + 1)
+        + rng.integers(-STEREO_JITTER_US, STEREO_JITTER_US + 1, count + 1)
+    )
     T_robot_stereo = T_VEHICLE_ROBOT @ robotcar.load_extrinsics("stereo")  # Rx(pi) is its own inverse
     stereo = PoseInterpolator(ins_times, robot)(times).poses @ T_robot_stereo
     motion = invert(stereo[:-1]) @ stereo[1:]  # T_destination_source: source the later frame
     step = np.linalg.norm(motion[:, :3, 3], axis=1, keepdims=True)
-    translation = motion[:, :3, 3] * (1.0 + VO_SCALE_ERROR * rng.normal()) + VO_TRANSLATION_NOISE * step * rng.normal(size=(count, 3))
+    translation = motion[:, :3, 3] * (1.0 + VO_SCALE_ERROR * rng.normal()) + VO_TRANSLATION_NOISE * step * rng.normal(
+        size=(count, 3)
+    )
     error = VO_ROTATION_NOISE * rng.normal(size=(count, 3))
     error[:, 2] += VO_HEADING_DRIFT * rng.normal() * step[:, 0]
     noisy = make_pose(motion[:, :3, :3] @ Rotation.from_rotvec(error).as_matrix(), translation)

@@ -197,7 +197,9 @@ def _buildings(rng: np.random.Generator, side: _Side, length: float) -> Boxes:
     """Blocks 6-35 m long, 8-20 m deep, 6-20 m high, set back 6-15 m, with 1-8 m gaps (a fifth 12-30 m)."""
     n = int(length / 7) + 2
     big_gap = rng.random(n) < 0.2
-    s, size = _slots(rng, length, rng.uniform(6, 35, n), np.where(big_gap, rng.uniform(12, 30, n), rng.uniform(1, 8, n)))
+    s, size = _slots(
+        rng, length, rng.uniform(6, 35, n), np.where(big_gap, rng.uniform(12, 30, n), rng.uniform(1, 8, n))
+    )
     k = len(s)
     setback, depth, height = rng.uniform(6, 15, k), rng.uniform(8, 20, k), rng.uniform(6, 20, k)
     xy, yaw = _place(side, s, setback + depth / 2)
@@ -210,7 +212,9 @@ def _cars(rng: np.random.Generator, side: _Side, length: float) -> Boxes:
     """Parked cars (~4.5 x 1.8 x 1.5 m) 3.5-4 m off the path, in rows broken by 6-30 m gaps."""
     n = int(length / 5) + 2
     parked = rng.random(n) < 0.6
-    s, size = _slots(rng, length, rng.uniform(4.2, 4.8, n), np.where(parked, rng.uniform(0.8, 2.5, n), rng.uniform(6, 30, n)))
+    s, size = _slots(
+        rng, length, rng.uniform(4.2, 4.8, n), np.where(parked, rng.uniform(0.8, 2.5, n), rng.uniform(6, 30, n))
+    )
     k = len(s)
     width, height = rng.uniform(1.7, 1.9, k), rng.uniform(1.4, 1.6, k)
     xy, yaw = _place(side, s, rng.uniform(3.5, 4.0, k))
