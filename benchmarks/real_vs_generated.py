@@ -1,6 +1,6 @@
 """What separates generated drives from real KITTI scans: map statistics side by side, and the network's gains.
 
-    python benchmarks/real_vs_generated.py [--seed 5] [--checkpoint learn/uns_11.pt] [--png docs/real_vs_generated.png]
+    python benchmarks/real_vs_generated.py [--seed 5] [--checkpoint learn/uns_11.pt] [--png real_vs_generated.png]
         [--sample-args "--sensor kitti"]
 
 Real: KITTI 00 frames 11-40, the adaptation and development frames of `real_kitti.ADAPT` (never the scored ones).
@@ -128,7 +128,7 @@ def plot(path: Path, sets: dict[str, dict[str, np.ndarray]]) -> Path:
 @click.option(
     "--png",
     type=click.Path(dir_okay=False, path_type=Path),
-    default=Path("docs/real_vs_generated.png"),
+    default=Path("real_vs_generated.png"),
     show_default=True,
 )
 @click.option("--threads", default=2, show_default=True)
