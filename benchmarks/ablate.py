@@ -103,7 +103,9 @@ def summary(results: list[dict]) -> list[tuple]:
             [[r.get(name, np.nan) for name in RATIOS] for r in results if (r["row"], r["mode"]) == (row, mode)]
         )
         spread = values.std(axis=0, ddof=1) if len(values) > 1 else np.full(len(RATIOS), np.nan)
-        table.append((row, mode, len(values), *(x for pair in zip(values.mean(axis=0), spread) for x in pair)))
+        table.append(
+            (row, mode, len(values), *(x for pair in zip(values.mean(axis=0), spread, strict=True) for x in pair))
+        )
     return table
 
 
@@ -128,7 +130,7 @@ def print_table(record: dict) -> None:
     heads = " ".join(f"{name:>13s}" for name in ("t/base", "r/base", "t/align", "r/align", "t/untr", "r/untr"))
     click.echo(f"{'row':36s} {'mode':4s} {'seeds':>5s} {heads}")
     for row, mode, n, *values in summary(record["results"]):
-        cells = " ".join(f"{mean:6.2f} +- {std:4.2f}" for mean, std in zip(values[::2], values[1::2]))
+        cells = " ".join(f"{mean:6.2f} +- {std:4.2f}" for mean, std in zip(values[::2], values[1::2], strict=True))
         click.echo(f"{row:36s} {mode:4s} {n:5d} {cells}")
 
 

@@ -33,14 +33,15 @@ BATCH = 8
 
 
 def motions(data: FramePairs, choose) -> tuple[list[np.ndarray], float]:
-    """The arrays ``choose(frame_t, frame_t1)`` gives each batch of pairs, joined over the pairs, and its milliseconds a batch."""
+    """The arrays ``choose(frame_t, frame_t1)`` gives each batch of pairs, joined over the pairs, and its milliseconds a
+    batch."""
     parts, seconds = [], 0.0
     for start in range(0, len(data), BATCH):
         batch = data.batch(list(range(start, min(start + BATCH, len(data)))))
         began = time.perf_counter()
         parts.append([value.numpy() for value in choose(batch["frame_t"], batch["frame_t1"])])
         seconds += time.perf_counter() - began
-    return [np.concatenate(column) for column in zip(*parts)], 1e3 * seconds / -(-len(data) // BATCH)
+    return [np.concatenate(column) for column in zip(*parts, strict=True)], 1e3 * seconds / -(-len(data) // BATCH)
 
 
 def rms(values: np.ndarray) -> np.ndarray:
@@ -101,8 +102,9 @@ def benchmark(groups: tuple[str, ...], skip: int, recipe: str, threads: int) -> 
             cells += [f"{true[0]:.3f}, {true[1]:.3f} / {error[0]:.3f}, {error[1]:.3f}", f"{ms:4.0f}"]
         rounding = np.abs(np.round(yaw / column) * column - yaw).mean()
         click.echo(
-            f"{spec[-44:]:44s} {len(yaw):5d} {np.abs(yaw).mean():9.3f} {rounding:8.3f}   {cells[0]:>27s}   {cells[1]:>23s}   {cells[2]:>21s}"
-            + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 6)))
+            f"{spec[-44:]:44s} {len(yaw):5d} {np.abs(yaw).mean():9.3f} {rounding:8.3f}   {cells[0]:>27s}   "
+            f"{cells[1]:>23s}   {cells[2]:>21s}"
+            + "".join(f"   {cell:>{width}s}" for cell, width in zip(cells[3:], (27, 6), strict=False))
         )
 
 

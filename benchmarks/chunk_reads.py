@@ -132,7 +132,9 @@ def main(root: Path, batches: int, batch_size: int, repeats: int, threads: str) 
         results = {}
         for name, (read, pipeline) in readers.items():
             with zarr.config.set({"codec_pipeline.path": pipeline} if pipeline else {}):  # for reading threads too
-                assert all(np.array_equal(a, b) for a, b in zip(read(rows[0]), reference)), name  # the same values
+                assert all(np.array_equal(a, b) for a, b in zip(read(rows[0]), reference, strict=True)), (
+                    name
+                )  # the same values
                 for count in map(int, threads.split(",")):
                     results[count, name] = timed(read, rows, repeats, count)
     print(

@@ -57,10 +57,12 @@ def main(runs: int) -> None:
         best, cpu = min(wall for wall, _ in times), min(cpu for _, cpu in times)
         worst = max(worst, best)
         print(
-            f"pipe {' '.join(args):28s} {best:.3f} s wall, {cpu:.3f} s CPU{'' if best < TARGET_S else '  over the target'}"
+            f"pipe {' '.join(args):28s} {best:.3f} s wall, {cpu:.3f} s "
+            f"CPU{'' if best < TARGET_S else '  over the target'}"
         )
     print(
-        f"slowest {worst:.3f} s: {'target met' if worst < TARGET_S else 'target NOT met'} (load {os.getloadavg()[0]:.1f})"
+        f"slowest {worst:.3f} s: {'target met' if worst < TARGET_S else 'target NOT met'} (load "
+        f"{os.getloadavg()[0]:.1f})"
     )
     imports = ", ".join(f"{name} {ms:.0f} ms" for name, ms in slowest_imports(["--help"]))
     print(f"`pipe --help` imports (cumulative, > 20 ms): {imports}")

@@ -37,7 +37,7 @@ REAL = ("kitti-odometry-seq00-frames000000-000005", "kitti-odometry-seq00-frames
 
 
 def load() -> str:
-    return "load %.1f" % os.getloadavg()[0]
+    return f"load {os.getloadavg()[0]:.1f}"
 
 
 def repeated_sequence(shared: Path, target: Path, scans: int) -> Path:

@@ -151,8 +151,8 @@ def learning_curve(
     curve: list[dict[str, float]] | None = None,
     on_point=lambda curve: None,
 ) -> list[dict[str, float]]:
-    """Train ``mode`` (``recipe`` and the extra ``pipe train`` ``flags``) to ``steps`` in pieces of ``every``; the errors
-    on ``drives`` (name, group) at step 0 (the untrained network) and after each piece. ``curve``: the points a
+    """Train ``mode`` (``recipe`` and the extra ``pipe train`` ``flags``) to ``steps`` in pieces of ``every``; the
+    errors on ``drives`` (name, group) at step 0 (the untrained network) and after each piece. ``curve``: the points a
     stopped run measured (its run folder kept), continued from there; ``on_point`` is called after each new point."""
     curve = list(curve or []) if (run / "last.pt").exists() else []  # the points of a run that is still there
     targets = [0, *range(every, steps, every), steps]
@@ -197,7 +197,7 @@ def plot_curves(
     path: Path, seed: int, curves: dict[str, list[dict]], reference: dict[str, tuple[float, float]]
 ) -> Path:
     figure = Figure(figsize=(11, 4), layout="constrained")
-    for column, (unit, axes) in enumerate(zip(("t", "r"), figure.subplots(1, 2))):
+    for column, (unit, axes) in enumerate(zip(("t", "r"), figure.subplots(1, 2), strict=True)):
         for mode, curve in curves.items():
             steps = [p["step"] for p in curve]
             (line,) = axes.plot(steps, [p[f"held_out_{unit}"] for p in curve], "o-", label=f"{mode}: held-out drive")
@@ -209,7 +209,7 @@ def plot_curves(
                 alpha=0.6,
                 label=f"{mode}: training drive",
             )
-        for (name, values), style in zip(reference.items(), (":", "-.", "--")):
+        for (name, values), style in zip(reference.items(), (":", "-.", "--"), strict=False):
             axes.axhline(values[column], color="grey", linestyle=style, label=f"{name} (held out)")
         axes.set(
             xlabel="optimiser step (batch 8; step 0: untrained)",
@@ -223,9 +223,10 @@ def plot_curves(
 
 
 def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
-    """Per run (mode -> run folder): its logged loss terms, learned log-weights s and per-block gradient norms by step."""
+    """Per run (mode -> run folder): its logged loss terms, learned log-weights s and per-block gradient norms by
+    step."""
     figure = Figure(figsize=(15, 3.6 * len(runs)), layout="constrained")
-    for row, (mode, run) in zip(figure.subplots(len(runs), 3, squeeze=False), runs.items()):
+    for row, (mode, run) in zip(figure.subplots(len(runs), 3, squeeze=False), runs.items(), strict=True):
         records = [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines() if '"loss"' in line]
         steps = [r["step"] for r in records]
         for axes, prefix, title, scale in zip(
@@ -233,6 +234,7 @@ def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
             ("", "s_", "grad_"),
             ("loss terms (before weighting)", "learned log-weights s", "gradient L2 norm per block"),
             ("log", "linear", "log"),
+            strict=True,
         ):
             keys = [k for k in records[-1] if (k.startswith(prefix) if prefix else k in ("t", "r", "icp", "fov"))]
             for key in keys:
@@ -246,7 +248,8 @@ def plot_diagnostics(path: Path, runs: dict[str, Path]) -> Path:
 def ratios(
     t: float, r: float, reference: dict[str, tuple[float, float]], untrained: tuple[float, float]
 ) -> dict[str, float]:
-    """``(t, r)`` over the better of identity and constant velocity, over the alignment alone and over the untrained net."""
+    """``(t, r)`` over the better of identity and constant velocity, over the alignment alone and over the untrained
+    net."""
     best = [min(reference[name][i] for name in ("identity", "constant velocity")) for i in (0, 1)]
     aligned = reference["alignment alone"]
     return {
@@ -262,7 +265,8 @@ def ratios(
 def print_table(record: dict) -> None:
     click.echo(
         f"\nheld-out drive 01, mean per-pair error after {record['steps']} steps of batch 8 (recipe "
-        f"{record['recipe']} {record.get('train_args', '')}); ratios to the better of identity and constant velocity (baseline), to the alignment "
+        f"{record['recipe']} {record.get('train_args', '')}); ratios to the better of identity and constant velocity "
+        "(baseline), to the alignment "
         "alone and to the same network untrained (step 0); gain: slope of the predicted on the true forward motion "
         "and yaw"
     )
@@ -340,7 +344,7 @@ def benchmark(
         for mode in modes.split(","):
             started = time.perf_counter()
 
-            def keep(curve: list[dict], mode: str = mode) -> None:
+            def keep(curve: list[dict], mode: str = mode, result: dict = result) -> None:
                 result["curves"][mode] = curve
                 save()
 

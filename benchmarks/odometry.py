@@ -186,7 +186,8 @@ def deeplo_run(root: Path, sequence: str, out: Path, threads: int, *options, cod
 
 
 def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
-    """KISS-ICP's own pipeline (default config, its KITTI dataloader): poses, Hz (its timer), CPU time of its loop a scan."""
+    """KISS-ICP's own pipeline (default config, its KITTI dataloader): poses, Hz (its timer), CPU time of its loop a
+    scan."""
     from kiss_icp.datasets import dataset_factory
     from kiss_icp.pipeline import OdometryPipeline
 
@@ -196,7 +197,8 @@ def kiss_run(root: Path, sequence: str, work: Path, threads: int) -> Run:
     )
     pipeline = OdometryPipeline(dataset_factory("kitti", root, sequence=sequence), config=config)
     started = time.process_time()  # all its threads
-    pipeline._run_pipeline()  # its loop as run() runs it; run()'s TUM writer fails on its KITTI timestamps under numpy 2
+    # its loop as run() runs it; run()'s TUM writer fails on its KITTI timestamps under numpy 2
+    pipeline._run_pipeline()
     cpu = time.process_time() - started
     return Run(pipeline.poses, len(pipeline.poses) / (pipeline.times.sum() * 1e-9), 1e3 * cpu / len(pipeline.poses))
 

@@ -1,6 +1,7 @@
 """DeepLO's network alone on real KITTI scans it never saw: zero-shot, and after label-free adaptation on others.
 
-    python benchmarks/real_kitti.py --checkpoint sup=learn/sup_11.pt --checkpoint uns=learn/uns_11.pt [--adapt-steps 300]
+    python benchmarks/real_kitti.py --checkpoint sup=learn/sup_11.pt --checkpoint uns=learn/uns_11.pt \
+        [--adapt-steps 300]
 
 The real scans of KITTI 00 in ``../shared/data`` are split once, before anything was measured on them:
 
@@ -144,7 +145,8 @@ def benchmark(checkpoints: tuple[str, ...], adapt_steps: int, recipe: str, threa
             "motion / yaw; fwd scale: mean ratio"
         )
         click.echo(
-            f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t/base':>7s} {'r/base':>7s} {'t/align':>7s} {'r/align':>7s} "
+            f"{'method':40s} {'t (m)':>7s} {'r (deg)':>8s} {'t/base':>7s} {'r/base':>7s} {'t/align':>7s} "
+            f"{'r/align':>7s} "
             f"{'fwd gain':>9s} {'yaw gain':>9s} {'fwd scale':>10s}"
         )
         for name, t, r, *ratios, forward, yaw, scale in table:

@@ -94,7 +94,7 @@ def odometry_run(
     chosen = scans if "checkpoint" in options or corrected is None else corrected
     odometry = Odometry(**options)
     started = time.perf_counter()
-    for scan, stamp in zip(chosen, times):
+    for scan, stamp in zip(chosen, times, strict=True):
         odometry.register_frame(scan, float(stamp))
     return odometry.poses, len(odometry.flags["retried"]), len(chosen) / (time.perf_counter() - started)
 

@@ -21,8 +21,8 @@ Per seed S, as a user would:
 
 Prints per seed and method the ATE RMSE (m, SE(3) alignment), its ratio to the better of identity and constant
 velocity, to the alignment alone (refined as the method is) and to StereoVO, the relative translation (%) and
-heading (deg) errors (median per sub-trajectory length) and the forward and yaw gains on the held-out pairs (`learn.gains`); writes ``OUT/robotcar.json``
-and each seed's evaluation (Table II, Fig. 7) to ``OUT/S/``.
+heading (deg) errors (median per sub-trajectory length) and the forward and yaw gains on the held-out pairs
+(`learn.gains`); writes ``OUT/robotcar.json`` and each seed's evaluation (Table II, Fig. 7) to ``OUT/S/``.
 """
 
 from __future__ import annotations
@@ -204,11 +204,13 @@ def print_table(results: dict[int, dict[str, dict]], steps: int, recipe: str, de
     click.echo(
         f"\nheld-out traversal {HELD_OUT_TRAVERSAL} (seed S+1), ATE RMSE after SE(3) alignment; DeepLO: {steps} "
         f"fine-tune steps (recipe {recipe}) from the KITTI models; ratios: to the better of identity and constant "
-        "velocity, to the alignment alone (refined as the method is), to StereoVO; relative errors: median per sub-trajectory length; gains: slope of the predicted "
+        "velocity, to the alignment alone (refined as the method is), to StereoVO; relative errors: median per "
+        "sub-trajectory length; gains: slope of the predicted "
         "on the true forward motion and yaw (1: unbiased)"
     )
     click.echo(
-        f"{'seed':>9s} {'method':30s} {'ATE (m)':>8s} {'/best':>6s} {'/align':>6s} {'/VO':>6s}  {'t err (%) per length':30s} "
+        f"{'seed':>9s} {'method':30s} {'ATE (m)':>8s} {'/best':>6s} {'/align':>6s} {'/VO':>6s}  "
+        f"{'t err (%) per length':30s} "
         f"{'heading (deg) per length':30s} {'fwd':>5s} {'yaw':>5s}"
     )
     for seed, methods in results.items():

@@ -117,7 +117,8 @@ def run() -> None:
                     traversal.path.parent, work / f"s-{length:g}-{workers}.zarr", workers
                 )
                 print(
-                    f"{length:6.0f} m ({len(traversal.scan_times)} scans, generated in {generated:.1f} s), {workers} worker(s): "
+                    f"{length:6.0f} m ({len(traversal.scan_times)} scans, generated in {generated:.1f} s), {workers} "
+                    "worker(s): "
                     f"{r['submaps']} submaps at {r['rate']:.1f} submaps/s ({r['wall']:.1f} s with start-up), "
                     f"{r['mb']:.3f} MB/submap, {r['inside']:.1f}% inside the FOV, worker CPU "
                     f"{1e3 * r['worker_cpu'] / r['submaps']:.1f} ms/submap; peak RSS: stage process "
@@ -133,7 +134,8 @@ def run() -> None:
     rates = {w: results[last, w]["rate"] for w in worker_counts}
     if len(rates) > 1:
         print(
-            f"speed-up {worker_counts[0]} -> {worker_counts[-1]} workers: {rates[worker_counts[-1]] / rates[worker_counts[0]]:.2f}x"
+            f"speed-up {worker_counts[0]} -> {worker_counts[-1]} workers: "
+            f"{rates[worker_counts[-1]] / rates[worker_counts[0]]:.2f}x"
         )
     peak = max(max(r["worker_mb"], r["client_mb"]) for r in results.values())
     cpu = sum(r["worker_cpu"] for r in results.values()) / sum(r["submaps"] for r in results.values())

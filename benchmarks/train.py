@@ -5,10 +5,10 @@
     python benchmarks/train.py --compare ../main    # the loader of another checkout too, same store, same run
 
 The loader figures are shuffled epochs of `FramePairs` (batch 8, the store on local disk) for each worker
-count, read by the trainer's `Batches` (threads) and by a `DataLoader` of worker processes. Targets: >= 1000 pairs/s with 2 workers, and a forward
-pass faster than KISS-ICP on the same CPU (~64 Hz). The load average is printed with each loader figure.
-Then the arithmetic of `pipe infer`'s forward pass (GFLOP a batch, and the GFLOP/s this CPU reaches on it).
-Last, `pipe infer` frames/s at its defaults (batch 8, mirror averaging, torch's default threads) with a
+count, read by the trainer's `Batches` (threads) and by a `DataLoader` of worker processes. Targets: >= 1000 pairs/s
+with 2 workers, and a forward pass faster than KISS-ICP on the same CPU (~64 Hz). The load average is printed with each
+loader figure. Then the arithmetic of `pipe infer`'s forward pass (GFLOP a batch, and the GFLOP/s this CPU reaches on
+it). Last, `pipe infer` frames/s at its defaults (batch 8, mirror averaging, torch's default threads) with a
 checkpoint of the default architecture recorded as trained with mirroring, alternating with ``--compare``'s.
 """
 
@@ -44,7 +44,8 @@ SHARED = REPO.parent / "shared" / "data"
 
 
 def generated_store(folder: Path, frames: int) -> str:
-    """Real KITTI scans repeated to ``frames`` (synthetic ones without ../shared/data), ingested with `pipe ingest-kitti`."""
+    """Real KITTI scans repeated to ``frames`` (synthetic ones without ../shared/data), ingested with `pipe
+    ingest-kitti`."""
     sys.path.insert(0, str(Path(__file__).parent))
     from ingest import REAL, repeated_sequence  # benchmarks/ingest.py, next to this file
 
@@ -71,8 +72,10 @@ def loader_rates(groups: list[tuple[str, str]], workers: list[int], batch_size: 
             rates[count], cpu_ms = loader_rate(data, kind, count, batch_size, seconds)
             cores = max(count, 1)
             print(
-                f"  loader, {count} worker {kind}, batch {batch_size}: {rates[count]:8.1f} pairs/s (load {os.getloadavg()[0]:.1f}); "
-                f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle core(s)",
+                f"  loader, {count} worker {kind}, batch {batch_size}: {rates[count]:8.1f} pairs/s (load "
+                f"{os.getloadavg()[0]:.1f}); "
+                f"CPU {cpu_ms:.2f} ms a pair (all processes), {1e3 * cores / cpu_ms:.0f} pairs/s on {cores} idle "
+                "core(s)",
                 flush=True,
             )
         if len(rates) > 1:
@@ -207,7 +210,8 @@ def infer_rates(
             )
             rate = re.search(r"([\d.]+) frames/s", result.stdout)
             print(
-                f"pipe infer, {label}, round {round_ + 1}: {rate.group(1) + ' frames/s' if rate else result.stdout[-500:] + result.stderr[-500:]}"
+                f"pipe infer, {label}, round {round_ + 1}: "
+                f"{rate.group(1) + ' frames/s' if rate else result.stdout[-500:] + result.stderr[-500:]}"
                 f" (load {os.getloadavg()[0]:.1f})",
                 flush=True,
             )
@@ -261,7 +265,8 @@ def benchmark(
         data = FramePairs(groups)
         height, width = data.projection.height, data.projection.width
         print(
-            f"store: {len(data)} pairs of {height} x {width} maps, {torch.get_num_threads()} torch threads, device {device}"
+            f"store: {len(data)} pairs of {height} x {width} maps, {torch.get_num_threads()} torch threads, device "
+            f"{device}"
         )
         for label, code in {"this checkout": REPO, **({str(compare): compare.resolve()} if compare else {})}.items():
             print(f"{label}:", flush=True)
@@ -291,7 +296,8 @@ def benchmark(
         for mode in ("sup", "uns"):
             seconds_per_step = step_seconds(model, batch, mode, dev, steps, data.projection)
             print(
-                f"training step, {mode}, batch {batch_size}: {seconds_per_step * 1e3:8.1f} ms ({batch_size / seconds_per_step:.1f} pairs/s)"
+                f"training step, {mode}, batch {batch_size}: {seconds_per_step * 1e3:8.1f} ms "
+                f"({batch_size / seconds_per_step:.1f} pairs/s)"
             )
         forward = forward_seconds(model, batch, dev, repeats=30)
         print(f"inference, batch 1: {forward * 1e3:8.2f} ms per pair ({1 / forward:.0f} Hz)")

@@ -7,8 +7,8 @@ with that turn. ``align_far``: only frame t's far pixels choose the shift, weigh
 behind, where the sensor's own forward motion moves a point's bearing least (`best_shifts`). ``align_motion``: those
 far points are first moved by each forward step up to +-that many metres, so that a long step between the frames
 (submaps 1-2 m apart) does not hide the turn (`best_motion`); ``align_columns`` widens the turns tried
-beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead, along the
-chord of the turn, and predicts the rest of the translation; the pose's translation is the chord's plus the
+beyond the matches' +-``match_columns``. ``align_forward``: the network also sees frame t from the best step ahead,
+along the chord of the turn, and predicts the rest of the translation; the pose's translation is the chord's plus the
 network's. With ``align_motion`` the turn is a fraction of a column (`best_motion`): frame t+1's pixels move by whole
 columns, its points turn by the angle itself. ``align_level``: frame t+1 is also tilted so that its ground lies on
 frame t's (`deeplo.ground`): the roll and pitch of the motion, a tenth of a pixel, which the network does not read; the
@@ -42,9 +42,9 @@ NO_RANGE = -1e6  # what the moved match reads where frame t+1 holds no point: a 
 
 
 class MotionAlignment(nn.Module):
-    """``(frame_t, frame_t1) -> (t, q)``: the motion ``align_motion``'s alignment reads alone, no network (`alignment`): the
-    turn of `best_motion`, the translation along its chord (`chord`) and, with ``align_level``, the tilt between the two
-    grounds. A model-based baseline that shows what the network adds."""
+    """``(frame_t, frame_t1) -> (t, q)``: the motion ``align_motion``'s alignment reads alone, no network (`alignment`):
+    the turn of `best_motion`, the translation along its chord (`chord`) and, with ``align_level``, the tilt between the
+    two grounds. A model-based baseline that shows what the network adds."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
@@ -62,7 +62,8 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
     by it), (B, 3, 3) the rotation and (B, 3) the translation (zero without ``align_motion``).
 
     The turn of `best_shifts`, or with ``align_motion`` the turn and step of `best_motion` (the translation along the
-    turn's chord, `chord`). ``align_level``: the rotation also tilts frame t+1 onto frame t's ground (`deeplo.ground`)."""
+    turn's chord, `chord`). ``align_level``: the rotation also tilts frame t+1 onto frame t's ground
+    (`deeplo.ground`)."""
     c = config
     with torch.no_grad():
         if c.align_motion:
@@ -81,7 +82,8 @@ def alignment(frame_t: Tensor, frame_t1: Tensor, config: ModelConfig) -> tuple[T
 
 
 def match_shifts(config: ModelConfig) -> tuple[int, ...]:
-    """The column shifts of `column_matches`: +-``match_columns`` every ``match_step`` (none without ``match_columns``)."""
+    """The column shifts of `column_matches`: +-``match_columns`` every ``match_step`` (none without
+    ``match_columns``)."""
     reach = config.match_columns
     return tuple(range(-reach, reach + 1, config.match_step)) if reach else ()
 
@@ -139,26 +141,29 @@ def best_shifts(
 def best_motion(
     frame_t: Tensor, frame_t1: Tensor, shifts: tuple[int, ...], tolerance: float, far: float, steps: tuple[float, ...]
 ) -> tuple[Tensor, Tensor]:
-    """(B,) the turn (columns, fractional) and (B,) the forward step (m) at which frame t's far points, moved, match frame t+1 best.
+    """(B,) the turn (columns, fractional) and (B,) the forward step (m) at which frame t's far points, moved, match
+    frame t+1 best.
 
-    As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H, W):
-    vertices, normals) is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with frame
-    t+1's range at its new bearing plus the shift (`whole_column_matches`). The best (step, whole-column shift) over the image wins.
-    A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells ranges apart, so without
-    the move the points beside the road (whose bearing the step turns) choose the shift, and the turn comes out a third short.
+    As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H,
+    W): vertices, normals) is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with
+    frame t+1's range at its new bearing plus the shift (`whole_column_matches`). The best (step, whole-column shift)
+    over the image wins. A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells
+    ranges apart, so without the move the points beside the road (whose bearing the step turns) choose the shift, and
+    the turn comes out a third short.
 
-    The match reads frame t+1 in a point's own row, though a step moves the point's elevation too. So it compares horizontal
-    ranges, which a wall, a pole or a facade keeps at every elevation (with the slant ranges, a facade's points ahead and
-    behind both matched best a step too far, and the turn came out 0.6 % too large), and far points on level surfaces
-    (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote: the road's range in a row is the same from
-    anywhere along it, so it matches best at the step 0, and between walls parallel to the road it outvoted the true step.
+    The match reads frame t+1 in a point's own row, though a step moves the point's elevation too. So it compares
+    horizontal ranges, which a wall, a pole or a facade keeps at every elevation (with the slant ranges, a facade's
+    points ahead and behind both matched best a step too far, and the turn came out 0.6 % too large), and far points on
+    level surfaces (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote: the road's range in a row is
+    the same from anywhere along it, so it matches best at the step 0, and between walls parallel to the road it
+    outvoted the true step.
 
-    Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last best,
-    the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These matches move the
-    sensor along the chord of the turn (`chord`) and read frame t+1 (``frame_t1``) between its points' own bearings, not its
-    pixels' centres: the point nearest the sensor wins a pixel wherever in the pixel it lies, so a pixel centre's bearing is
-    off by up to half a column, and a step or turn read from it biased. Refining the step and the turn one at a time
-    converges slowly on a curve, where the two trade off.
+    Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last
+    best, the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These
+    matches move the sensor along the chord of the turn (`chord`) and read frame t+1 (``frame_t1``) between its points'
+    own bearings, not its pixels' centres: the point nearest the sensor wins a pixel wherever in the pixel it lies, so a
+    pixel centre's bearing is off by up to half a column, and a step or turn read from it biased. Refining the step and
+    the turn one at a time converges slowly on a curve, where the two trade off.
     """
     by_size = sorted(shifts, key=abs)  # ties: the smallest |shift|
     batch, width = frame_t.shape[0], frame_t.shape[-1]
@@ -180,14 +185,16 @@ def best_motion(
             step, turn = _peak(
                 step[:, None] + MOTION_STEP * scale * fifths,
                 turn[:, None] + scale * fifths,
-                lambda steps, turns: moved_matches(far_points, range_t1, steps, turns, tolerance, side, bearings),
+                lambda steps, turns, side=side: moved_matches(
+                    far_points, range_t1, steps, turns, tolerance, side, bearings
+                ),
             )
     return turn, step
 
 
 def _peak(steps: Tensor, turns: Tensor, score: Callable[[Tensor, Tensor], Tensor]) -> tuple[Tensor, Tensor]:
-    """(B,) step and (B,) turn: the best of each pair's grid of evenly spaced ``steps`` (B, S) x ``turns`` (B, K) by ``score``
-    (B, S, K), moved along each axis to the peak of the parabola through it and its two neighbours."""
+    """(B,) step and (B,) turn: the best of each pair's grid of evenly spaced ``steps`` (B, S) x ``turns`` (B, K) by
+    ``score`` (B, S, K), moved along each axis to the peak of the parabola through it and its two neighbours."""
     scores = score(steps, turns)
     batch, count = scores.shape[0], scores.shape[2]
     flat = scores.flatten(1).argmax(dim=1)
@@ -199,8 +206,8 @@ def _peak(steps: Tensor, turns: Tensor, score: Callable[[Tensor, Tensor], Tensor
 
 
 def _vertex(values: Tensor, best: Tensor, three: Tensor) -> Tensor:
-    """(B,) ``values`` (B, F, evenly spaced) at ``best`` (B,), moved to the peak of the parabola through ``three`` (B, 3):
-    the scores at ``best`` - 1, ``best`` and ``best`` + 1 (at most half a spacing)."""
+    """(B,) ``values`` (B, F, evenly spaced) at ``best`` (B,), moved to the peak of the parabola through ``three`` (B,
+    3): the scores at ``best`` - 1, ``best`` and ``best`` + 1 (at most half a spacing)."""
     below, at, above = three.unbind(dim=1)
     curvature = below - 2 * at + above
     offset = torch.where(curvature < 0, 0.5 * (below - above) / curvature.clamp(max=-1e-12), 0.0).clamp(-0.5, 0.5)
@@ -235,7 +242,8 @@ def moved_matches(
     side: Tensor | None = None,
     bearings_t1: Tensor | None = None,
 ) -> Tensor:
-    """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at shifts (B, K).
+    """(B, S, K) how well frame t's far points, seen from each forward step (B, S) of their pair, match frame t+1 at
+    shifts (B, K).
 
     ``range_t1`` (B, H, W) and the ranges compared are horizontal. ``shifts`` are in columns and may be fractional.
     ``side`` (B,): the sensor also moves that many metres sideways (+y) a metre of step. Frame t+1's range at a point's
@@ -268,8 +276,9 @@ def moved_matches(
 def whole_column_matches(
     far_points: FarPoints, range_t1: Tensor, steps: Tensor, shifts: tuple[int, ...], tolerance: float
 ) -> Tensor:
-    """(B, S, K) `moved_matches` at whole-column ``shifts`` (K, the same for every pair), at pixels' centres. A point lies
-    as far between two columns at each of them, so it reads one window of frame t+1 a step, not K values (3x faster)."""
+    """(B, S, K) `moved_matches` at whole-column ``shifts`` (K, the same for every pair), at pixels' centres. A point
+    lies as far between two columns at each of them, so it reads one window of frame t+1 a step, not K values (3x
+    faster)."""
     batch, height, width = range_t1.shape
     lowest, count = min(shifts), max(shifts) - min(shifts) + 1
     pad = max(abs(shift) for shift in shifts) + 1
@@ -289,10 +298,11 @@ def whole_column_matches(
 
 
 def _readings(range_t1: Tensor, pad: int, bearings_t1: Tensor | None = None) -> Tensor:
-    """(channels, 2 L) what the moved match reads of frame t+1 between each column and the next (L places: B H (W + 2 pad
-    - 1), its rows wrapped by ``pad`` columns), for a point nearer the left column (the first L) or the right one: where
-    both hold a point, the left range and the slope to the right one; else the nearer column's range (`NO_RANGE` if empty)
-    and the slope 0. Given ``bearings_t1``, also the left point's bearing and 1 / the two points' spacing, in columns."""
+    """(channels, 2 L) what the moved match reads of frame t+1 between each column and the next (L places: B H (W + 2
+    pad - 1), its rows wrapped by ``pad`` columns), for a point nearer the left column (the first L) or the right one:
+    where both hold a point, the left range and the slope to the right one; else the nearer column's range
+    (`NO_RANGE` if empty) and the slope 0. Given ``bearings_t1``, also the left point's bearing and 1 / the two points'
+    spacing, in columns."""
     ranges = _wrapped(range_t1, pad)
     left, right = ranges[..., :-1], ranges[..., 1:]
     both = (left > 0) & (right > 0)
@@ -318,8 +328,8 @@ def _row_starts(far_points: FarPoints, height: int, width: int, pad: int) -> Ten
 
 
 def _seen_from(far_points: FarPoints, steps: Tensor, width: int, side: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """(N, 1) the horizontal range and (N,) the column (`_column`) of each far point seen from its step (N,) forward and,
-    given ``side`` (B,), that step times its pair's side sideways."""
+    """(N, 1) the horizontal range and (N,) the column (`_column`) of each far point seen from its step (N,) forward
+    and, given ``side`` (B,), that step times its pair's side sideways."""
     ahead = far_points.x - steps
     beside = far_points.y if side is None else far_points.y - steps * side[far_points.pair]
     return (ahead.square() + beside.square()).sqrt()[:, None], _column(beside, ahead, width)
@@ -342,7 +352,8 @@ def moved_by(frame: Tensor, translation: Tensor) -> Tensor:
 
 
 def far_weights(range_t: Tensor, far: float) -> Tensor:
-    """(B, H, W) the weight of each of frame t's pixels in the far match: cos^2 of its azimuth beyond ``far`` metres, else 0."""
+    """(B, H, W) the weight of each of frame t's pixels in the far match: cos^2 of its azimuth beyond ``far`` metres,
+    else 0."""
     width = range_t.shape[-1]
     azimuth = math.pi - (torch.arange(width, device=range_t.device, dtype=range_t.dtype) + 0.5) * (2 * math.pi / width)
     return (range_t > far) * azimuth.cos().square()
@@ -360,7 +371,8 @@ def _columns(points: Tensor) -> Tensor:
 
 
 def _column(y: Tensor, x: Tensor, width: int) -> Tensor:
-    """The image column of bearing ``atan2(y, x)`` in pixel centres: -0.5 .. width - 0.5, column 0 at azimuth 180 deg."""
+    """The image column of bearing ``atan2(y, x)`` in pixel centres: -0.5 .. width - 0.5, column 0 at azimuth 180
+    deg."""
     return (math.pi - torch.atan2(y, x)) * (width / (2 * math.pi)) - 0.5
 
 

@@ -1,4 +1,5 @@
-"""Reference trajectories to put next to DeepLO: identity, constant velocity, RobotCar's stereo VO, and KISS-ICP (optional).
+"""Reference trajectories to put next to DeepLO: identity, constant velocity, RobotCar's stereo VO, and KISS-ICP
+(optional).
 
 All return sensor-frame poses (N, 4, 4) of a store group with the first pose the identity,
 like `deeplo.infer`, so they go through the same writer and evaluation (NaN rows: no pose).

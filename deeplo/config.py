@@ -150,7 +150,8 @@ class Augmentation:
     )
     scale: float = setting(
         0.0,
-        "Augment: half the pairs' scenes scaled about the sensor by 1/(1+F)..1+F, log-uniform (the translation with them).",
+        "Augment: half the pairs' scenes scaled about the sensor by 1/(1+F)..1+F, log-uniform (the translation with "
+        "them).",
         low=0,
         high=10,
     )
@@ -189,7 +190,8 @@ class TrainConfig:
     weight_decay: float = setting(1e-5, "Adam's weight decay (not on the loss weights).", low=0, high=1.0)
     schedule: str = setting(
         "step",
-        "step: x --lr-gamma every --lr-step-epochs (the paper); cosine: to zero over the run (--max-steps or --epochs).",
+        "step: x --lr-gamma every --lr-step-epochs (the paper); cosine: to zero over the run "
+        "(--max-steps or --epochs).",
         choices=SCHEDULES,
     )
     lr_step_epochs: int = setting(

@@ -111,7 +111,7 @@ class FramePairs(Dataset):
         arrays = self._open()
         for g in np.unique(frames[:, 0]):
             ours = np.flatnonzero(frames[:, 0] == g)  # consecutive
-            for channels, name in zip((slice(0, 3), slice(3, 6)), store.MAP_ARRAYS):
+            for channels, name in zip((slice(0, 3), slice(3, 6)), store.MAP_ARRAYS, strict=True):
                 reader = arrays[g][name]
                 stored = torch.from_numpy(self._read(g, reader, frames[ours, 1].tolist()))
                 for slot in np.flatnonzero(slots[:, 0] == g):

@@ -34,7 +34,8 @@ def check_available(name: str) -> str:
 
 
 def resolve_device(name: str = "auto", local_rank: int | None = None) -> torch.device:
-    """The torch device of ``name``; plain ``cuda`` is GPU ``local_rank`` when given (torchrun's ranks), made current."""
+    """The torch device of ``name``; plain ``cuda`` is GPU ``local_rank`` when given (torchrun's ranks), made
+    current."""
     import torch
 
     if check_device(name) == "auto":

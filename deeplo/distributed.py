@@ -18,5 +18,5 @@ def average_gradients(module: torch.nn.Module) -> None:
     params = list(module.parameters())
     grads = torch.stack([p.grad if p.grad is not None else torch.zeros_like(p) for p in params])
     dist.all_reduce(grads)
-    for p, g in zip(params, grads / dist.get_world_size()):
+    for p, g in zip(params, grads / dist.get_world_size(), strict=True):
         p.grad = g

@@ -74,7 +74,7 @@ def plot_landscape(
             label="minimum",
             zorder=3,
         )
-        for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES):
+        for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES, strict=False):
             axes.axvline(mark[k], linestyle=style, linewidth=1.4, label=label, color=colour)
         axes.set(xlabel=f"{axis} ({_UNITS[axis]})", ylabel="L_icp + L_fov")
         axes.grid(alpha=0.3)
@@ -88,7 +88,7 @@ def plot_landscape(
         axes.plot(
             a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5
         )
-        for (label, mark), colour in zip(marks.items(), _MARK_COLOURS):
+        for (label, mark), colour in zip(marks.items(), _MARK_COLOURS, strict=False):
             axes.plot(
                 mark[AXES.index(pair[0])],
                 mark[AXES.index(pair[1])],

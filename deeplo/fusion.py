@@ -23,7 +23,7 @@ def fold_batch_norms(model: nn.Module) -> nn.Module:
     folded = copy.deepcopy(model).eval()
     for module in folded.modules():
         children = list(module.named_children())
-        for (name, child), (next_name, next_child) in zip(children, children[1:]):
+        for (name, child), (next_name, next_child) in zip(children, children[1:], strict=False):
             if isinstance(child, nn.Conv2d) and isinstance(next_child, nn.BatchNorm2d):
                 setattr(module, name, fuse_conv_bn_eval(child, next_child))
                 setattr(module, next_name, nn.Identity())

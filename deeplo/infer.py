@@ -178,7 +178,10 @@ def infer_groups(
             if model is not None:
                 prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
                 poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
-                how = f"{baseline + ', ' if baseline else ''}{prediction.frames_per_second:.1f} frames/s on {torch_device}"
+                how = (
+                    f"{baseline + ', ' if baseline else ''}{prediction.frames_per_second:.1f} frames/s on "
+                    f"{torch_device}"
+                )
             else:
                 source = None if raw_root is None else raw_root / name
                 poses, speeds[name], how = run_baseline(baseline, group, source, progress=bar.update), None, baseline

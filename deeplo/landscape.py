@@ -69,7 +69,9 @@ class Landscape:
         with path.open("w", newline="") as handle:
             writer = csv.writer(handle)
             writer.writerow([*AXES, "loss", "icp", "fov", "kind"])
-            for p, loss, icp, fov, kind in zip(self.perturbation, self.loss, self.icp, self.fov, self.kind):
+            for p, loss, icp, fov, kind in zip(
+                self.perturbation, self.loss, self.icp, self.fov, self.kind, strict=True
+            ):
                 writer.writerow([*(f"{x:.6g}" for x in p), f"{loss:.9g}", f"{icp:.9g}", f"{fov:.9g}", kind])
         return path
 

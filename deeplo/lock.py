@@ -118,7 +118,7 @@ def locked(paths: list[Path], what: list[str], notice: Callable[[str], None] = p
     """Hold the locks ``paths`` (for ``what``, in order) inside; those already taken are released on a refusal."""
     taken: list[Path] = []
     try:
-        for path, name in zip(paths, what):
+        for path, name in zip(paths, what, strict=True):
             acquire(path, name, notice)
             taken.append(path)
         yield

@@ -97,7 +97,8 @@ def outside_distance(points: Tensor, u: Tensor, v: Tensor, params: ProjectionPar
 
 
 def pixel_index(u: Tensor, v: Tensor, params: ProjectionParams) -> tuple[Tensor, Tensor]:
-    """Flat pixel index (B, N) of continuous coordinates (floored; columns wrap for 360 deg) and whether it is inside."""
+    """Flat pixel index (B, N) of continuous coordinates (floored; columns wrap for 360 deg) and whether it is
+    inside."""
     row, column = torch.floor(v).long(), torch.floor(u).long()
     if params.wraps:
         column = torch.remainder(column, params.width)

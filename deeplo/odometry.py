@@ -340,7 +340,8 @@ class Odometry:
         return (self._failed(than), -registration.residual) > (self._failed(registration), -than.residual)
 
     def _residual_high(self, registration: Registration) -> bool:
-        """Whether the mean |r| is over RETRY_RESIDUAL times the median of the last registered scans' (False before any)."""
+        """Whether the mean |r| is over RETRY_RESIDUAL times the median of the last registered scans' (False before
+        any)."""
         return bool(self._residuals) and registration.residual > RETRY_RESIDUAL * float(np.median(self._residuals))
 
     def _still(self, motion: np.ndarray, steps: int) -> bool:

@@ -116,7 +116,7 @@ def landscape_figure(
         "around": around,
         "centre": centre.tolist(),
         "minimum": landscape.minima(),
-        "marks": {name: dict(zip(AXES, mark.tolist())) for name, mark in marks.items()},
+        "marks": {name: dict(zip(AXES, mark.tolist(), strict=True)) for name, mark in marks.items()},
         "evaluations": len(perturbation),
     }
     stem.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
@@ -124,7 +124,8 @@ def landscape_figure(
 
 
 def maps_figure(data: str, group: str, frame: int, out: Path) -> Path:
-    """The vertex map of store row ``frame`` coloured by range and its normal map as RGB (Fig. 2), as the PNG ``out``."""
+    """The vertex map of store row ``frame`` coloured by range and its normal map as RGB (Fig. 2), as the PNG
+    ``out``."""
     from deeplo.figures import plot_maps
 
     node = store.open_group(data, group)

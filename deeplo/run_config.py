@@ -30,7 +30,8 @@ def load_run_config(run_dir: Path) -> TrainConfig:
 def run_changes(recorded: TrainConfig, config: TrainConfig) -> dict[str, tuple[Any, Any]]:
     """``{setting: (config's value, recorded value)}`` where a resumed ``config`` departs from the run's.
 
-    Nested settings are named ``model.<name>``, ``augmentation.<name>``; ``out``, ``resume`` and `RESUMABLE` do not count.
+    Nested settings are named ``model.<name>``, ``augmentation.<name>``; ``out``, ``resume`` and `RESUMABLE` do not
+    count.
     """
     new, old = flat(config.as_dict()), flat(recorded.as_dict())
     ignored = {*RESUMABLE, "out", "resume"}

@@ -12,7 +12,8 @@ from deeplo.run_config import flat, record_config
 
 
 def _tag(key: str) -> str:
-    """The TensorBoard tag of a metrics record key: ``val_t_err`` -> ``val/t_err``, ``s_icp`` -> ``loss_weights/s_icp``."""
+    """The TensorBoard tag of a metrics record key: ``val_t_err`` -> ``val/t_err``, ``s_icp`` ->
+    ``loss_weights/s_icp``."""
     if key.startswith("val_"):
         return "val/" + key.removeprefix("val_")
     return ("loss_weights/" if key.startswith("s_") else "train/") + key

@@ -113,7 +113,7 @@ def _coerce(kind: Any, value: Any, rule: Spec, where: str) -> Any:
         kinds = arguments[:1] * len(value) if arguments[-1] is Ellipsis else arguments
         if not kinds:
             raise ValueError(f"{where} must not be empty")
-        return tuple(_coerce(k, v, rule, f"{where}[{i}]") for i, (k, v) in enumerate(zip(kinds, value)))
+        return tuple(_coerce(k, v, rule, f"{where}[{i}]") for i, (k, v) in enumerate(zip(kinds, value, strict=True)))
     if inner is bool:
         if not isinstance(value, bool):
             raise ValueError(f"{where} must be true or false, got {value!r}")

@@ -1,8 +1,9 @@
 """One number of CPU threads for every pool of a process: torch's (intra- and inter-op), numba's, OpenMP's and BLAS's.
 
 On cores that other processes keep busy, a pool as wide as the machine waits for threads that do not run, and
-OpenMP's workers (torch's) spin at every barrier while they wait, taking the cores from the thread they wait for. `default_threads` is the cores left free, `use_threads` sizes the pools to a number
-and makes OpenMP's waiting threads sleep.
+OpenMP's workers (torch's) spin at every barrier while they wait, taking the cores from the thread they wait for.
+`default_threads` is the cores left free, `use_threads` sizes the pools to a number and makes OpenMP's waiting threads
+sleep.
 """
 
 from __future__ import annotations

@@ -181,7 +181,7 @@ def train(config: TrainConfig) -> dict[str, Any]:
             loss.backward()
             if world > 1:
                 distributed.average_gradients(balance)
-            for group, scale in zip(optimizer.param_groups, lr_scales):
+            for group, scale in zip(optimizer.param_groups, lr_scales, strict=True):
                 group["lr"] = schedule(step) * scale
             optimizer.step()
             step, done, pairs = step + 1, done + 1, pairs + len(t) * world
@@ -221,7 +221,8 @@ def train(config: TrainConfig) -> dict[str, Any]:
 
 
 def gradient_norms(model: DeepLO) -> dict[str, float]:
-    """The L2 norm of the last backward pass's gradient per block (``grad_vertex_net.stem``, ..., ``grad_pose_net.rotation``)."""
+    """The L2 norm of the last backward pass's gradient per block (``grad_vertex_net.stem``, ...,
+    ``grad_pose_net.rotation``)."""
     norms: dict[str, list[Tensor]] = {}
     for name, parameter in model.named_parameters():
         if parameter.grad is not None:
@@ -252,7 +253,11 @@ def _check_supervision(data: FramePairs, mode: str, rank: int) -> None:
     if mode == "sup":
         missing = np.bincount(data.pairs[~data.has_gt, 0], minlength=len(data.groups))
         total = np.bincount(data.pairs[:, 0], minlength=len(data.groups))
-        lacking = [f"{url}:{name} ({m} of {n} pairs)" for (url, name), m, n in zip(data.groups, missing, total) if m]
+        lacking = [
+            f"{url}:{name} ({m} of {n} pairs)"
+            for (url, name), m, n in zip(data.groups, missing, total, strict=True)
+            if m
+        ]
         if lacking:
             raise ValueError(
                 f"mode sup needs ground truth, which these groups lack: {', '.join(lacking)} (use mode uns or auto)"

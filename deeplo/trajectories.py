@@ -108,7 +108,8 @@ def chain(relative_poses: np.ndarray) -> np.ndarray:
 
 
 def write_trajectory(out_dir: str | Path, group: GroupPoses, poses_sensor: np.ndarray) -> dict[str, Path]:
-    """Write ``<name>.txt`` (KITTI), ``.frames.txt``, ``.tum`` (where timed) and ``.npy`` (sensor frame); return the paths."""
+    """Write ``<name>.txt`` (KITTI), ``.frames.txt``, ``.tum`` (where timed) and ``.npy`` (sensor frame); return the
+    paths."""
     if len(poses_sensor) != len(group):
         raise ValueError(f"group {group.name}: {len(poses_sensor)} poses for {len(group)} frames")
     posed = np.isfinite(poses_sensor).all(axis=(1, 2))

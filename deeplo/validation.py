@@ -23,7 +23,7 @@ def evaluate(model: DeepLO, loader: Batches | DataLoader, device: torch.device, 
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=amp):
             t, q = model(batch["frame_t"].to(device), batch["frame_t1"].to(device))
         poses = pose_matrix(t.float(), q.float()).double().cpu().numpy()
-        predicted.update(zip(batch["index"].tolist(), poses))
+        predicted.update(zip(batch["index"].tolist(), poses, strict=True))
     model.train()
     if dist.is_initialized():
         shares: list[dict[int, np.ndarray]] = [{} for _ in range(dist.get_world_size())]

@@ -35,7 +35,8 @@ if TYPE_CHECKING:
 @click.option(
     "--extrinsics",
     type=click.Path(file_okay=False, path_type=Path),
-    help="Folder of SDK extrinsics (<sensor>.txt, ins.txt). Default: catalog oxford.extrinsics, else the shipped copies.",
+    help="Folder of SDK extrinsics (<sensor>.txt, ins.txt). Default: catalog oxford.extrinsics, else the shipped "
+    "copies.",
 )
 @cluster.dask_options
 @options.storage_options

@@ -135,7 +135,8 @@ def _close_progress_bars() -> None:
     "--catalog",
     type=click.Path(dir_okay=False, path_type=Path),
     envvar=CATALOG_ENV,
-    help=f"Data catalog (YAML). Default: ${CATALOG_ENV}, else ./data_catalog.yaml, else the built-in one (paths from the working directory).",
+    help=f"Data catalog (YAML). Default: ${CATALOG_ENV}, else ./data_catalog.yaml, else the built-in one (paths from "
+    "the working directory).",
 )
 @click.version_option(package_name="deeplo")
 @click.pass_context

@@ -27,7 +27,8 @@ def dask_options(function):
     function = click.option(
         "--scheduler",
         envvar=SCHEDULER_ENV,
-        help=f"Address of an existing Dask scheduler (tcp://host:8786; also ${SCHEDULER_ENV}). Default: a local cluster.",
+        help=f"Address of an existing Dask scheduler (tcp://host:8786; also ${SCHEDULER_ENV}). Default: a local "
+        "cluster.",
     )(function)
     function = click.option(
         "--dask-workers",
@@ -95,7 +96,8 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
 
 
 def _scheduler_client(address: str) -> Client:
-    """A client of the scheduler at ``address``; one that does not answer in `SCHEDULER_TIMEOUT` s is one line naming it."""
+    """A client of the scheduler at ``address``; one that does not answer in `SCHEDULER_TIMEOUT` s is one line naming
+    it."""
     from distributed import Client
 
     try:

@@ -12,7 +12,13 @@ import click
 from deeplo.errors import one_line
 
 RERUN = "what is written is whole (outputs are renamed into place when complete); rerun the command to redo the rest"
-_interrupt_note: Callable[[], str] = lambda: RERUN
+
+
+def _rerun() -> str:
+    return RERUN
+
+
+_interrupt_note: Callable[[], str] = _rerun  # the note on_interrupt sets; until then, rerun
 
 
 def on_interrupt(note: Callable[[], str] = lambda: RERUN) -> None:

@@ -45,7 +45,8 @@ from pipelines import aliases, options
 @click.option(
     "--sequences",
     metavar="SEQ[,SEQ...]",
-    help="Sequences (store groups), e.g. 09,10. Default: every group of a --data store; oxford with a TUM file: its name.",
+    help="Sequences (store groups), e.g. 09,10. Default: every group of a --data store; oxford with a TUM file: its "
+    "name.",
 )
 @click.option(
     "--align",
@@ -124,7 +125,7 @@ def command(
             f"method names must differ, got {names}; name them with --method", param_hint="--method"
         )
     out = options.outside_stores(ctx, None, out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation")
-    predictions = dict(zip(names, preds))
+    predictions = dict(zip(names, preds, strict=True))
     if protocol == "kitti":
         if alignment == "posyaw" or any(p.is_file() for p in preds):
             raise click.UsageError(

@@ -51,7 +51,8 @@ from pipelines.threads import threads_option
 @click.option(
     "--allow-other-maps",
     is_flag=True,
-    help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> Oxford).",
+    help="Run a checkpoint on maps of other projection or normal parameters than it was trained on (e.g. KITTI -> "
+    "Oxford).",
 )
 @click.option(
     "--root",
@@ -90,7 +91,7 @@ def command(
     holds the frame number of each line. KITTI groups are written in camera-0 coordinates (the store's
     velo_to_cam), others in the sensor frame; the .npy holds sensor-frame poses. Frames a baseline has
     no pose for (stereo-vo outside the VO's time range) are left out of the .txt, .frames.txt and .tum files.
-    """
+    """  # noqa: E501 - docs/cli.md prints this help line by line, as it is
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
     from deeplo.infer import infer_groups

@@ -68,7 +68,8 @@ def ingest_kitti(
     scheduler: str | None = None,
     overwrite: bool = False,
 ) -> None:
-    """KITTI sequences ``names`` of the ``dataset`` folder ``root`` into the store ``url``, every input checked first."""
+    """KITTI sequences ``names`` of the ``dataset`` folder ``root`` into the store ``url``, every input checked
+    first."""
     from deeplo.formats import kitti
     from deeplo.ingest.kitti import kitti_block, kitti_groups
 

@@ -30,7 +30,8 @@ from pipelines import errors, options
 @click.option(
     "--held-out-robotcar-length",
     type=click.FloatRange(min=0),
-    help=f"Metres of driving in the held-out RobotCar-format traversal {HELD_OUT_TRAVERSAL} (0: none). Default: --robotcar-length.",
+    help=f"Metres of driving in the held-out RobotCar-format traversal {HELD_OUT_TRAVERSAL} (0: none). Default: "
+    "--robotcar-length.",
 )
 @click.option(
     "--seed", type=int, help="Random seed; the same seed writes the same bytes. Default: catalog sample.seed."

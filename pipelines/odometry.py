@@ -308,11 +308,14 @@ def command(
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
     mean = sum(iterations) / max(len(iterations), 1)
+    how = method(
+        checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry
+    )
     click.echo(
         f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz, "
         f"{mean:.2f} refinement iterations a scan on average, "
         f"{', '.join(f'{count} {name}' for name, count in flagged.items())} "
-        f"({method(checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry)})"
+        f"({how})"
     )
 
 
@@ -331,7 +334,8 @@ def method(
         (["network"] if network and start == "motion" else ["alignment"] if start == "alignment" else [])
         + (
             [
-                f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight {plane_weight:g})"
+                f"{refine} refinement iterations at most per scan (local map of {local_map}, plane weight "
+                f"{plane_weight:g})"
             ]
             if refine
             else []

@@ -161,7 +161,8 @@ def split_data(spec: str) -> tuple[str, str | None]:
 def data_groups(
     spec: str, sequences: str | None = None, single: bool = False, stores_only: bool = True
 ) -> tuple[str, list[str]]:
-    """The store and groups of ``--data STORE[:SEQ,...]`` and ``--sequences``; without either list, every group of the store.
+    """The store and groups of ``--data STORE[:SEQ,...]`` and ``--sequences``; without either list, every group of the
+    store.
 
     Groups a local store does not hold are refused; so is ``spec`` when it is no store, unless not ``stores_only``
     (evaluation's KITTI poses folders and TUM files).

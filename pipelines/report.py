@@ -65,7 +65,8 @@ class Report:
         return report
 
     def _verdict_section(self) -> list[str]:
-        """Whether each DeepLO model is ahead of its controls and of the better baseline on 01, in t_rel and per-pair errors."""
+        """Whether each DeepLO model is ahead of its controls and of the better baseline on 01, in t_rel and per-pair
+        errors."""
         methods = json.loads((self.evaluations / "kitti" / "metrics.json").read_text())["methods"]
         scores = {method: _scores(numbers["sequences"][HELD_OUT_SEQUENCE]) for method, numbers in methods.items()}
         lines = [
@@ -88,8 +89,8 @@ class Report:
         return lines + ["", self._verdict_text(verdicts), ""]
 
     def _oxford_verdict_section(self) -> list[str]:
-        """Whether DeepLO-S and DeepLO-U are ahead of their controls, of the better of identity and constant velocity, and of
-        StereoVO, in ATE on the held-out traversal; with the relative translation and heading errors."""
+        """Whether DeepLO-S and DeepLO-U are ahead of their controls, of the better of identity and constant velocity,
+        and of StereoVO, in ATE on the held-out traversal; with the relative translation and heading errors."""
         traversal = json.loads((self.evaluations / "oxford" / "metrics.json").read_text())["traversals"][
             HELD_OUT_TRAVERSAL
         ]
@@ -129,7 +130,8 @@ class Report:
 
     def _controls_text(self) -> str:
         return (
-            f'The controls on the same pairs: "{self.alignment}" is the turn, forward step and tilt the `{self.recipe}` '
+            f'The controls on the same pairs: "{self.alignment}" is the turn, forward step and tilt the '
+            f"`{self.recipe}` "
             f"recipe's alignment reads from the maps before any network (`pipe infer --baseline alignment`); "
             f'"{self.untrained}" is the same network as initialised (`pipe train --max-steps 0`), with that '
             "alignment; the baselines are identity and constant velocity (the mean ground-truth motion)."
@@ -146,8 +148,8 @@ class Report:
         return method.startswith("DeepLO") and not method.startswith(self.untrained)
 
     def _verdicts(self, method: str, errors: Mapping[str, list[float]]) -> tuple[bool, bool, bool]:
-        """Whether ``method``'s errors are all below the alignment alone's, the untrained network's and the better baseline's
-        (the controls refined as ``method`` is, where it is)."""
+        """Whether ``method``'s errors are all below the alignment alone's, the untrained network's and the better
+        baseline's (the controls refined as ``method`` is, where it is)."""
         suffix = self.refined if method.endswith(self.refined) else ""
 
         def ahead(*others: str) -> bool:
@@ -186,7 +188,8 @@ class Report:
             "ATE and RPE after SE(3) alignment:",
             "",
             (folder / "ate_rpe.md").read_text(),
-            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), [table.csv]({self._link(folder / 'table.csv')}). "
+            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}), "
+            f"[table.csv]({self._link(folder / 'table.csv')}). "
             f"Inference speed: {self._speeds(dataset)}.",
             "",
             *(f"![{p.stem}]({self._link(p)})" for p in plots if not p.stem.startswith("frame_errors")),
@@ -202,12 +205,15 @@ class Report:
             f"## RobotCar-format held-out traversal {HELD_OUT_TRAVERSAL}: Table II and Fig. 7",
             "",
             f"80 m submaps; DeepLO-S and DeepLO-U are the KITTI models fine-tuned on traversal {ROBOTCAR_TRAVERSAL} "
-            '(supervised on its INS poses / unsupervised); "+ refine": each pair\'s predicted motion refined by test-time '
-            f"refinement on the pair's submaps (`pipe infer --refine {self.refine}`). StereoVO is the traversal's own `vo/vo.csv`. Metrics of the "
+            '(supervised on its INS poses / unsupervised); "+ refine": each pair\'s predicted motion refined by '
+            "test-time "
+            f"refinement on the pair's submaps (`pipe infer --refine {self.refine}`). StereoVO is the traversal's own "
+            "`vo/vo.csv`. Metrics of the "
             "trajectory-evaluation tutorial (Zhang & Scaramuzza), SE(3) alignment.",
             "",
             (folder / "table.md").read_text(),
-            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}). Inference speed: {self._speeds('oxford')}.",
+            f"Numbers: [metrics.json]({self._link(folder / 'metrics.json')}). Inference speed: "
+            f"{self._speeds('oxford')}.",
             "",
             *(f"![{p.stem}]({self._link(p)})" for p in sorted(folder.glob("*.png"))),
             "",
@@ -251,8 +257,10 @@ class Report:
             "",
             f"![Oxford submap]({self._link(self.figures / 'oxford_submap.png')})",
             "",
-            f"Fig. 5, unsupervised loss around the ground truth of pair {landscape['pair']}: minimum per axis at {minimum} "
-            "(m, deg) from the ground truth (the open circles); the dashed lines and crosses are the identity and the supervised "
+            f"Fig. 5, unsupervised loss around the ground truth of pair {landscape['pair']}: minimum per axis at "
+            f"{minimum} "
+            "(m, deg) from the ground truth (the open circles); the dashed lines and crosses are the identity and the "
+            "supervised "
             "model's prediction.",
             "",
             *(f"![loss landscape]({self._link(p)})" for p in sorted(self.figures.glob("landscape_*.png"))),

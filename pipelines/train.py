@@ -8,8 +8,8 @@ group may be neither a training group nor in the catalog's ``test`` split of the
 whose store it is in. ``--resume`` continues the run in ``--out`` with the settings its
 ``config.json`` recorded: an option given with another value is an error naming it, except
 ``--epochs`` and ``--max-steps`` (to train longer); a new run in a folder that holds one needs ``--overwrite``.
-One run trains in a folder at a time (``train.lock``), and only on groups whose ingest finished. Multi-GPU / multi-process:
-``torchrun --nproc_per_node=N -m pipelines.cli train ...`` (same options).
+One run trains in a folder at a time (``train.lock``), and only on groups whose ingest finished. Multi-GPU /
+multi-process: ``torchrun --nproc_per_node=N -m pipelines.cli train ...`` (same options).
 
 Every setting of `TrainConfig`, `Augmentation` and `ModelConfig` is an option, built from its field
 (`deeplo.settings`): name, type, range, choices, default and help. A catalog recipe sets the same names.
@@ -91,7 +91,8 @@ def setting_options(command: Callable) -> Callable:
 
 
 def parse_data(spec: str, sequences: str | None = None) -> list[tuple[str, str]]:
-    """``STORE[:group,...]`` (or ``STORE`` and ``--sequences``) -> ``[(STORE, group), ...]``; without groups, all the store's."""
+    """``STORE[:group,...]`` (or ``STORE`` and ``--sequences``) -> ``[(STORE, group), ...]``; without groups, all the
+    store's."""
     url, groups = options.data_groups(spec, sequences)
     return [(url, group) for group in groups]
 
@@ -115,7 +116,8 @@ def catalog_groups(ctx: click.Context, dataset: str, split: str) -> list[tuple[s
 def validation_groups(
     ctx: click.Context, specs: tuple[str, ...], train_groups: list[tuple[str, str]]
 ) -> list[tuple[str, str]]:
-    """The ``--val`` groups, refused when one is a training group or in the catalog's test split of its store's dataset."""
+    """The ``--val`` groups, refused when one is a training group or in the catalog's test split of its store's
+    dataset."""
     groups = [g for spec in specs for g in parse_data(spec)]
     if not groups:
         return []
@@ -244,7 +246,8 @@ def held_run_folder(out: Path) -> Iterator[None]:
 
 
 def clear_run_folder(out: Path, overwrite: bool) -> None:
-    """Before a new run writes anything: refuse a folder that holds a run, unless ``overwrite``, which removes its files."""
+    """Before a new run writes anything: refuse a folder that holds a run, unless ``overwrite``, which removes its
+    files."""
     held = sorted(
         p
         for p in out.glob("*")
@@ -289,7 +292,8 @@ def _show(value: Any) -> str:
     "data",
     multiple=True,
     metavar="STORE[:SEQ,...]",
-    help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog split.",
+    help="Training store (repeatable); STORE:00,01 is short for --data STORE --sequences 00,01. Default: the catalog "
+    "split.",
 )
 @click.option(
     "--sequences",
@@ -302,7 +306,8 @@ def _show(value: Any) -> str:
     "val",
     multiple=True,
     metavar="STORE[:SEQ,...]",
-    help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a training group or a catalog test group.",
+    help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a "
+    "training group or a catalog test group.",
 )
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")
@@ -320,7 +325,8 @@ def _show(value: Any) -> str:
     "--init-from",
     type=click.Path(dir_okay=False, path_type=Path),
     callback=options.checkpoint_option,
-    help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the package.",
+    help="Start from this checkpoint's weights (transfer learning); 'default': the checkpoint shipped with the "
+    "package.",
 )
 @click.option(
     "--print-config", is_flag=True, help="Print the resolved configuration (JSON, as config.json records it) and exit."
@@ -338,7 +344,7 @@ def command(
     split: str,
     **params,
 ) -> None:
-    """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""
+    """Train DeepLO on frame pairs from Zarr stores; writes OUT/{config.json,metrics.jsonl,last.pt} (and best.pt with --val)."""  # noqa: E501 - docs/cli.md prints this line as it is
     print_config = params.pop("print_config")
     overwrite = params.pop("overwrite")
     if params["out"] is None and not print_config:

@@ -55,7 +55,8 @@ def changed_catalog(change, folder: Path, name: str = "bad.yaml") -> Path:
 
 @pytest.fixture(scope="session")
 def street_scans() -> tuple:
-    """Two simulated HDL-64E scans of a street, ``T_t_t1`` = 0.8 m and 1.5 deg of yaw apart: (points_t, points_t1, truth)."""
+    """Two simulated HDL-64E scans of a street, ``T_t_t1`` = 0.8 m and 1.5 deg of yaw apart: (points_t, points_t1,
+    truth)."""
     import numpy as np
 
     from deeplo.geometry import pose_from_euler

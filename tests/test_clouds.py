@@ -81,7 +81,7 @@ def test_a_file_reads_back_as_the_scan_it_was_made_from(kind, real_scans, tmp_pa
 def test_a_folder_of_files_is_a_sequence_in_natural_order(kind, real_scans, tmp_path):
     if kind.startswith("pcd"):
         pytest.importorskip("pypcd4", reason="pypcd4 (the kiss extra) is not installed")
-    for number, scan in zip((2, 10, 9), real_scans):  # 2, 9, 10 in natural order: scans 0, 2, 1
+    for number, scan in zip((2, 10, 9), real_scans, strict=True):  # 2, 9, 10 in natural order: scans 0, 2, 1
         WRITERS[kind](tmp_path / f"{number}{suffix(kind)}", scan)
     (tmp_path / "notes.txt").write_text("not a scan")
     sequence = open_dataloader("generic", tmp_path)

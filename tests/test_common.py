@@ -1,4 +1,5 @@
-"""`pipelines.options`: one spelling for "which sequences" (`--data STORE --sequences 09,10`) in every command; `pipelines.cluster`."""
+"""`pipelines.options`: one spelling for "which sequences" (`--data STORE --sequences 09,10`) in every command;
+`pipelines.cluster`."""
 
 from __future__ import annotations
 

@@ -373,7 +373,8 @@ def test_a_prediction_with_other_frames_than_the_ground_truth_is_refused_unless_
     longer = np.concatenate([truth, truth[-1:]])
     assert "301 poses, but the ground truth" in refused(evaluate_cli(tmp_path, longer))
     assert refused(evaluate_cli(tmp_path, truth[:200], "--allow-partial")) == (
-        f"Error: {pred}: 200 poses for the 300 frames of {tmp_path / 'gt'}/00, and no 00.frames.txt beside it saying which "
+        f"Error: {pred}: 200 poses for the 300 frames of {tmp_path / 'gt'}/00, and no 00.frames.txt beside it saying "
+        "which "
         "frames they are: refused (a trajectory without its frame list, or cut short)"
     )
     result = evaluate_cli(tmp_path, truth[:200], "--allow-partial", frames=np.arange(200))

@@ -317,8 +317,8 @@ def test_an_evaluation_folder_is_replaced_whole_and_kept_when_one_fails(tmp_path
 
 @contextlib.contextmanager
 def files_limited_to(limit: int):
-    """Files of this process cannot grow beyond ``limit`` bytes inside (a full disk, without root or tmpfs): a write past
-    it fails with EFBIG (SIGXFSZ ignored). Only the soft limit is lowered, so it is restored afterwards."""
+    """Files of this process cannot grow beyond ``limit`` bytes inside (a full disk, without root or tmpfs): a write
+    past it fails with EFBIG (SIGXFSZ ignored). Only the soft limit is lowered, so it is restored afterwards."""
     soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
     handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (limit, hard))
@@ -505,7 +505,8 @@ def test_sigterm_ends_training_with_one_line_naming_the_checkpoint(done_store, t
     assert result.returncode == 143, result.stderr
     assert "Traceback" not in result.stderr
     assert result.stderr.strip().splitlines()[-1] == (
-        f"train: terminated (SIGTERM); {out / 'last.pt'} (step 3) is kept; `pipe train --out {out} --resume` continues from it"
+        f"train: terminated (SIGTERM); {out / 'last.pt'} (step 3) is kept; `pipe train --out {out} --resume` continues "
+        "from it"
     )
     assert not (out / "train.lock").exists() and not list(out.glob("*.partial"))
 

@@ -109,8 +109,9 @@ def test_levelling_takes_out_most_of_the_tilt_between_real_kitti_scans(tmp_path)
 
 
 def test_with_levelling_the_network_turns_the_pair_about_the_vertical_alone(street_frames):
-    """The network's roll and pitch (here 1 and 0.5 deg from its rotation head's bias) are dropped where the ground gives
-    them: the pose's roll and pitch are the levelled alignment's, its yaw the alignment's and the network's 0.2 deg."""
+    """The network's roll and pitch (here 1 and 0.5 deg from its rotation head's bias) are dropped where the ground
+    gives them: the pose's roll and pitch are the levelled alignment's, its yaw the alignment's and the network's 0.2
+    deg."""
     frame_t, frame_t1, _ = street_frames
     config = ModelConfig(
         width=8,

@@ -1,5 +1,5 @@
-"""Nothing wrong without a word: every input value is checked where it enters, damage anywhere in a store or a checkpoint
-is named, outputs never land inside a store, and every fault of the environment is one line."""
+"""Nothing wrong without a word: every input value is checked where it enters, damage anywhere in a store or a
+checkpoint is named, outputs never land inside a store, and every fault of the environment is one line."""
 
 from __future__ import annotations
 
@@ -18,10 +18,20 @@ import numpy as np
 import pytest
 import torch
 
+import test_faults
 from deeplo.checkpoint import DIGEST, tensor_digest, with_digest
 from deeplo.weights import shipped_checkpoint
 from pipelines import cluster
-from test_faults import catalog, cli_process, done_store, ingest, kitti_root, last_line, pipe, scheduler  # noqa: F401
+from test_faults import cli_process, ingest, last_line, pipe
+
+# test_faults' module fixtures, bound here by assignment (so pytest collects them for this module too, as an import
+# would) rather than imported, since the tests' arguments of the same names would redefine unused imports
+catalog, done_store, kitti_root, scheduler = (
+    test_faults.catalog,
+    test_faults.done_store,
+    test_faults.kitti_root,
+    test_faults.scheduler,
+)
 
 POSES = "poses/00.txt"
 
@@ -175,7 +185,8 @@ def test_a_traversal_outside_the_root_is_refused_and_nothing_is_written(tmp_path
         tmp_path / "o.zarr",
     )
     assert result.exit_code == 1 and last_line(result) == (
-        f"Error: {tmp_path / 'robotcar'}: traversal '../elsewhere/NAME' is not a folder name: traversals are folders of "
+        f"Error: {tmp_path / 'robotcar'}: traversal '../elsewhere/NAME' is not a folder name: traversals are folders "
+        "of "
         "--root itself, never paths outside it"
     )
     assert not (tmp_path / "o.zarr").exists()

@@ -1,4 +1,6 @@
-"""The loader's batches: each frame read once and bit for bit as zarr reads it, on threads as in DataLoader worker processes;\na damaged chunk is one error naming its frame."""
+"""The loader's batches: each frame read once and bit for bit as zarr reads it, on threads as in DataLoader worker
+processes;
+a damaged chunk is one error naming its frame."""
 
 from __future__ import annotations
 

@@ -125,7 +125,8 @@ def test_normal_net_may_normalise_otherwise_than_vertex_net():
 
 
 def test_column_matches_peak_at_the_turn_of_the_sensor():
-    """Content moved by +4 columns (the sensor turned left by 2 deg) matches best at shift +4, only where both hold a point."""
+    """Content moved by +4 columns (the sensor turned left by 2 deg) matches best at shift +4, only where both hold a
+    point."""
     range_t = torch.rand(1, 13, 180, generator=torch.Generator().manual_seed(0)) * 30 + 2
     range_t[0, :, :10] = 0.0  # empty pixels
     range_t1 = torch.roll(range_t, 4, dims=-1)
@@ -163,7 +164,7 @@ def moved_match_by_hand(
     columns about the point's moved bearing where both hold a point, else the nearer column's; no match where empty."""
     batch, _, width = range_t1.shape
     score = np.zeros(batch)
-    for i, (x, y, pair, row) in enumerate(zip(*(value.numpy() for value in far_points[:4]))):
+    for i, (x, y, pair, row) in enumerate(zip(*(value.numpy() for value in far_points[:4]), strict=True)):
         ahead = x - step
         moved, column = np.hypot(ahead, y), (np.pi - np.arctan2(y, ahead)) * width / (2 * np.pi) - 0.5 + shift
         left = int(np.floor(column))
@@ -178,8 +179,8 @@ def moved_match_by_hand(
 
 
 def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_it_is_empty():
-    """`moved_matches` and its whole-column form `whole_column_matches` give the score computed point by point, on frames
-    with empty pixels, at steps forward and back and at shifts that wrap round the image."""
+    """`moved_matches` and its whole-column form `whole_column_matches` give the score computed point by point, on
+    frames with empty pixels, at steps forward and back and at shifts that wrap round the image."""
     frame_t, frame_t1 = frames(batch=2, height=4, width=60, seed=3)
     range_t1 = frame_t1[:, :2].square().sum(dim=1).sqrt()  # 0 at the empty pixels
     range_t1[:, :, 10:14] = 0.0  # and a gap, which a point reads as its nearer column's emptiness

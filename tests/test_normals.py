@@ -72,7 +72,7 @@ def test_closed_form_eigenvector_matches_numpy_eigh():
     a = rng.normal(size=(500, 3, 3)) * rng.uniform(0.01, 3, size=(500, 1, 3))
     covariances = a @ a.transpose(0, 2, 1)
     _, vectors = np.linalg.eigh(covariances)
-    for c, expected in zip(covariances, vectors[:, :, 0]):
+    for c, expected in zip(covariances, vectors[:, :, 0], strict=True):
         got = np.array(_smallest_eigenvector(c[0, 0], c[0, 1], c[0, 2], c[1, 1], c[1, 2], c[2, 2]))
         assert abs(got @ expected) == pytest.approx(1.0, abs=1e-9)
 

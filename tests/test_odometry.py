@@ -104,7 +104,8 @@ def test_refinement_recovers_a_known_motion_from_half_a_metre_and_two_degrees_of
 
 @pytest.mark.parametrize("plane_weight", [0.0, RefineParams.plane_weight])
 def test_the_solvers_normal_equations_are_those_of_the_losss_association(generated_pair, plane_weight):
-    """`refine.normal_equations` against the same sums built from `deeplo.losses.associate` in torch, on 1 and 2 threads."""
+    """`refine.normal_equations` against the same sums built from `deeplo.losses.associate` in torch, on 1 and 2
+    threads."""
     from concurrent.futures import ThreadPoolExecutor
 
     from deeplo.losses import associate
@@ -145,7 +146,7 @@ def test_the_solvers_normal_equations_are_those_of_the_losss_association(generat
         np.testing.assert_allclose(absolute, float(residual.abs().sum()), rtol=1e-4)
         np.testing.assert_allclose(hessian, expected[0], rtol=1e-4, atol=1e-6 * np.abs(expected[0]).max())
         np.testing.assert_allclose(gradient, expected[1], rtol=1e-4, atol=1e-6 * np.abs(expected[1]).max())
-        for mine, other in zip(results[0], again):
+        for mine, other in zip(results[0], again, strict=True):
             np.testing.assert_array_equal(mine, other)  # the chunks are summed in one order on any number of threads
 
 
@@ -228,7 +229,9 @@ def rotation_errors_on_a_generated_drive(folder: Path, seed: int, **options) -> 
     for path in kitti.open_sequence(folder, "00").scan_paths:
         odometry.register_frame(kitti.read_scan(path).points)
     poses = odometry.poses
-    per_pair = [pose_error(t, p)[1] for t, p in zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:])]
+    per_pair = [
+        pose_error(t, p)[1] for t, p in zip(invert(truth[:-1]) @ truth[1:], invert(poses[:-1]) @ poses[1:], strict=True)
+    ]
     return float(np.mean(per_pair)), pose_error(truth[-1], poses[-1])[1]
 
 
@@ -273,7 +276,7 @@ def test_cli_writes_what_register_frame_returns_in_files_the_readers_and_evo_tak
     returned = np.array(
         [
             odometry.register_frame(kitti.correct_elevation(kitti.read_scan(p).points), t)  # the default
-            for p, t in zip(sequence.scan_paths, sequence.timestamps)
+            for p, t in zip(sequence.scan_paths, sequence.timestamps, strict=True)
         ]
     )
     np.testing.assert_array_equal(returned, odometry.poses)
@@ -398,7 +401,7 @@ def real_scans(real_kitti_root) -> tuple[list[np.ndarray], np.ndarray, np.ndarra
 
 def registered(scans: list[np.ndarray], timestamps: np.ndarray) -> Odometry:
     odometry = Odometry()
-    for scan, timestamp in zip(scans, timestamps):
+    for scan, timestamp in zip(scans, timestamps, strict=True):
         odometry.register_frame(scan, float(timestamp))
     return odometry
 
@@ -443,8 +446,8 @@ def test_broken_scans_are_reported_and_the_trajectory_stays_on_course(real_scans
 def test_refine_and_local_map_defaults_are_the_libraries():
     help_text = " ".join(pipe("odometry", "--help").output.split())
     assert (
-        f"iterations of test-time refinement per scan, at most (0: the network's output as it is). Default: {DEFAULT_REFINE}."
-        in help_text
+        "iterations of test-time refinement per scan, at most (0: the network's output as it is). Default: "
+        f"{DEFAULT_REFINE}." in help_text
     )
     assert f"(1: the previous scan alone). Default: {DEFAULT_LOCAL_MAP}." in help_text
     assert f"unweighted mean). Default: {RefineParams.plane_weight}." in help_text

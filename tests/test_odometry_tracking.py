@@ -27,7 +27,7 @@ def per_pair_error(poses: np.ndarray, truth: np.ndarray) -> float:
 
 def registered(scans: list[np.ndarray], times: np.ndarray, **options) -> Odometry:
     odometry = Odometry(**options)
-    for scan, time in zip(scans, times):
+    for scan, time in zip(scans, times, strict=True):
         odometry.register_frame(scan[:, :3], float(time))
     return odometry
 

@@ -310,7 +310,8 @@ def test_changed_inputs_are_refused_and_a_damaged_chunk_is_rewritten(root, catal
     finally:
         os.utime(scan, ns=(stat.st_atime_ns, stat.st_mtime_ns))
     assert result.exit_code == 1 and result.output.strip().splitlines()[-1] == (
-        f"Error: {store}/{NAME}: inputs changed since the group was built: lms_front (scan sizes or modification times); "
+        f"Error: {store}/{NAME}: inputs changed since the group was built: lms_front (scan sizes or modification "
+        "times); "
         "rerun with --overwrite to rebuild it"
     )
     (store / NAME / "normal" / "c" / "3" / "0" / "0" / "0").unlink()

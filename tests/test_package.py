@@ -1,4 +1,5 @@
-"""The package as a user installs it: the built-in catalog is the checkout's, and the wheel runs outside the checkout."""
+"""The package as a user installs it: the built-in catalog is the checkout's, and the wheel runs outside the
+checkout."""
 
 from __future__ import annotations
 

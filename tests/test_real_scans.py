@@ -67,7 +67,7 @@ def _error(url: str, checkpoint: Path) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_adapting_levelled_halves_the_rotation_error(
+def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_adapting_levelled_halves_the_rotation_error(  # noqa: E501 - the test's name (its id) is kept
     tmp_path,
 ):
     """On real frames 41-60, which they never saw, the shipped weights' translation error a pair is level with constant

@@ -87,7 +87,7 @@ def test_interpolation_exact_at_samples_and_inputs_unchanged():
     requested_copy = list(requested)
     result = interpolator(requested)
     assert requested == requested_copy
-    for array, copy in zip((times, poses, status), inputs):
+    for array, copy in zip((times, poses, status), inputs, strict=True):
         np.testing.assert_array_equal(array, copy)
     expected = np.concatenate([poses[::7], poses[-1:]])
     np.testing.assert_array_equal(result.poses[:, :3, 3], expected[:, :3, 3])
@@ -344,7 +344,7 @@ def write_wall_traversal(root: Path) -> None:
     T_ins_laser = invert(robotcar.load_extrinsics("ins")) @ robotcar.load_extrinsics("lms_front")
     true_ins = pose_from_euler(*straight((scan_times - T0) / 1e6))
     rng = np.random.default_rng(1)
-    for t, T_world_ins in zip(scan_times, true_ins):
+    for t, T_world_ins in zip(scan_times, true_ins, strict=True):
         xy = simulate_lms(T_world_ins @ T_ins_laser, rng)
         robotcar.write_scan(root / "lms_front" / f"{t}.bin", xy, np.full(len(xy), 100.0))
 

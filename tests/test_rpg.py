@@ -40,7 +40,7 @@ def assert_numbers(expected, actual, where: str = "") -> int:
         return sum(assert_numbers(value, actual[key], f"{where}/{key}") for key, value in expected.items())
     if isinstance(expected, list):
         assert len(expected) == len(actual), where
-        return sum(assert_numbers(e, a, f"{where}[{i}]") for i, (e, a) in enumerate(zip(expected, actual)))
+        return sum(assert_numbers(e, a, f"{where}[{i}]") for i, (e, a) in enumerate(zip(expected, actual, strict=True)))
     assert actual == pytest.approx(expected, rel=1e-6, abs=1e-12), where
     return 1
 
@@ -219,7 +219,9 @@ def test_association_matches_the_reference_at_other_rates(offset):
     estimate = np.sort(rng.uniform(0.0, 10.0, 160)) + offset  # ~16 Hz, several near one truth stamp
     rows, truth_rows = associate(estimate, truth, offset, 0.02)
     assert len(rows) > 50
-    assert list(zip(rows.tolist(), truth_rows.tolist())) == reference_associate(estimate, truth, offset, 0.02)
+    assert list(zip(rows.tolist(), truth_rows.tolist(), strict=True)) == reference_associate(
+        estimate, truth, offset, 0.02
+    )
 
 
 def test_estimate_at_another_rate_is_matched_to_its_own_poses():

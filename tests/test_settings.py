@@ -57,7 +57,8 @@ def section(*keys):
         (
             ("kitti", "store", "codec", "compressor"),
             "lzma",
-            "kitti.store.codec.compressor must be one of blosclz, lz4, lz4hc, zlib, zstd, got 'lzma' (did you mean 'lz4'?)",
+            "kitti.store.codec.compressor must be one of blosclz, lz4, lz4hc, zlib, zstd, got 'lzma' (did you mean "
+            "'lz4'?)",
         ),
         (("kitti", "store", "codec", "level"), 12, "kitti.store.codec.level must be in [0, 9], got 12"),
         (

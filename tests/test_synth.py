@@ -30,7 +30,8 @@ def street(poses) -> sc.Scene:
 def _one_box_scene(**primitives) -> sc.Scene:
     """A scene with one facade box of half extents (5, 2, 4) at (10, 0, 4), rotated 90 deg, plus extras."""
     empty = dict(
-        boxes=sc.Boxes(np.array([[10.0, 0.0, 4.0]]), np.array([[5.0, 2.0, 4.0]]), np.array([np.pi / 2]), np.array([sc.FACADE], np.int8)),
+        boxes=sc.Boxes(np.array([[10.0, 0.0, 4.0]]), np.array([[5.0, 2.0, 4.0]]), np.array([np.pi / 2]),
+                       np.array([sc.FACADE], np.int8)),
         cylinders=sc.Cylinders(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int8)),
         spheres=sc.Spheres(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int8)),
     )  # fmt: skip
@@ -60,7 +61,8 @@ def test_ray_hits_known_facade_with_its_normal():
 
 def test_cylinder_and_sphere_hits():
     scene = _one_box_scene(
-        cylinders=sc.Cylinders(np.array([[0.0, 5.0]]), np.array([0.5]), np.array([[0.0, 3.0]]), np.array([sc.POLE], np.int8)),
+        cylinders=sc.Cylinders(np.array([[0.0, 5.0]]), np.array([0.5]), np.array([[0.0, 3.0]]),
+                               np.array([sc.POLE], np.int8)),
         spheres=sc.Spheres(np.array([[0.0, -5.0, 4.0]]), np.array([1.0]), np.array([sc.TREE], np.int8)),
     )  # fmt: skip
     origins = np.array([[0.0, 0.0, 1.0], [0.0, 5.0, 10.0], [0.0, 0.0, 4.0]])

@@ -153,7 +153,7 @@ def test_two_workers_yield_the_same_batches_as_none(pairs_store):
         sampler.set_epoch(3)
         batches[workers] = list(DataLoader(data, batch_size=5, sampler=sampler, num_workers=workers))
     assert len(batches[0]) == len(batches[2]) == 10  # 46 pairs
-    for a, b in zip(batches[0], batches[2]):
+    for a, b in zip(batches[0], batches[2], strict=True):
         torch.testing.assert_close(a, b, equal_nan=True)
 
 
@@ -351,7 +351,8 @@ def test_supervised_training_refuses_pairs_without_ground_truth(pairs_store, tmp
     line = error_line(train_cli("--data", f"{pairs_store}:00,nogt", "--out", tmp_path / "cli", "--width", 8))
     assert (
         line
-        == f"Error: mode sup needs ground truth, which these groups lack: {pairs_store}:nogt (8 of 8 pairs) (use mode uns or auto)"
+        == f"Error: mode sup needs ground truth, which these groups lack: {pairs_store}:nogt (8 of 8 pairs) (use mode "
+        "uns or auto)"
     )
 
 
@@ -501,7 +502,8 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
 def test_pipe_train_writes_the_run_folder(pairs_store, tmp_path):
     out = tmp_path / "run"
     args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--mode", "sup",
-            "--epochs", "2", "--batch-size", "8", "--loader-workers", "0", "--device", "cpu", "--width", "8", "--seed", "3"]  # fmt: skip
+            "--epochs", "2", "--batch-size", "8", "--loader-workers", "0", "--device", "cpu", "--width", "8",
+            "--seed", "3"]  # fmt: skip
     result = CliRunner().invoke(command, args, catch_exceptions=False)
     assert result.exit_code == 0, result.output
     assert {"config.json", "metrics.jsonl", "last.pt", "best.pt"} <= {p.name for p in out.iterdir()}
@@ -538,9 +540,11 @@ def test_data_specs_name_groups_or_the_whole_store(pairs_store):
 def test_torchrun_with_two_cpu_processes(pairs_store, tmp_path):
     out = tmp_path / "ddp"
     args = ["--data", f"{pairs_store}:00", "--val", f"{pairs_store}:held", "--out", str(out), "--device", "cpu",
-            "--loader-workers", "0", "--batch-size", "2", "--max-steps", "3", "--width", "8", "--log-every", "1"]  # fmt: skip
+            "--loader-workers", "0", "--batch-size", "2", "--max-steps", "3", "--width", "8",
+            "--log-every", "1"]  # fmt: skip
     run = subprocess.run(
-        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2", "-m", "pipelines.train", *args],
+        [sys.executable, "-m", "torch.distributed.run", "--standalone", "--nproc_per_node=2",
+         "-m", "pipelines.train", *args],
         capture_output=True, text=True, timeout=120, env={**os.environ, "OMP_NUM_THREADS": "1"},
     )  # fmt: skip
     assert run.returncode == 0, run.stdout[-2000:] + run.stderr[-4000:]
@@ -655,8 +659,8 @@ def test_recipes_set_defaults_and_flags_override_them(pairs_store, tmp_path):
         }
 
     path = changed_catalog(change, tmp_path)
-    common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1", "--loader-workers", "0",
-              "--width", "8", "--device", "cpu"]  # fmt: skip
+    common = ["--catalog", str(path), "train", "--data", f"{pairs_store}:00", "--max-steps", "1",
+              "--loader-workers", "0", "--width", "8", "--device", "cpu"]  # fmt: skip
     runs = {
         "sup": ["--recipe", "fast", "--lr", "5e-4"],
         "uns": ["--recipe", "fast", "--mode", "uns", "--no-align"],
@@ -796,8 +800,9 @@ def test_a_recipes_finetune_values_apply_to_runs_from_a_checkpoint(tmp_path):
 
 
 def test_the_paper_recipe_is_the_papers_method():
-    """``--recipe paper``: FeatNets on the vertex and normal maps alone, the summed features into PoseNet's two heads, the
-    paper's losses (untruncated ICP mean, Heaviside field-of-view count, Euler L1, 20-step warm-up) and optimiser."""
+    """``--recipe paper``: FeatNets on the vertex and normal maps alone, the summed features into PoseNet's two heads,
+    the paper's losses (untruncated ICP mean, Heaviside field-of-view count, Euler L1, 20-step warm-up) and
+    optimiser."""
     for mode in ("sup", "uns"):
         paper = print_config("--recipe", "paper", "--mode", mode)
         model = ModelConfig(**paper["model"])

@@ -1,8 +1,8 @@
 """The KITTI protocol: predicted trajectories against ground truth: Table I, numbers (JSON) and PNG plots.
 
-The Oxford protocol (Table II and Fig. 7) is `deeplo.evaluate.traversals`. Ground truth is a KITTI ``poses`` folder (``<seq>.txt``, camera 0) or a store, whose ``pose``
-arrays are converted to the frame the trajectories are written in (`deeplo.trajectories`):
-camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
+The Oxford protocol (Table II and Fig. 7) is `deeplo.evaluate.traversals`. Ground truth is a KITTI ``poses`` folder
+(``<seq>.txt``, camera 0) or a store, whose ``pose`` arrays are converted to the frame the trajectories are written in
+(`deeplo.trajectories`): camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
 
 - ``table.md`` / ``table.csv``: the paper's Table I (method rows; per sequence and over all
   sequences pooled, t_rel in % and r_rel in deg/100 m, the KITTI devkit metric);

@@ -135,7 +135,7 @@ def plot_frame_errors(path: str | Path, errors: Mapping[str, tuple[np.ndarray, n
     """Per-frame errors, one panel per ``label: (frames, values)`` (label is the y label, e.g. ``"ATE (m)"``)."""
     figure = Figure(figsize=(10, 2.5 * len(errors)))
     panels = np.atleast_1d(figure.subplots(len(errors), 1, sharex=True))
-    for axes, (label, (frames, values)) in zip(panels, errors.items()):
+    for axes, (label, (frames, values)) in zip(panels, errors.items(), strict=True):
         axes.plot(frames, values, linewidth=0.8)
         axes.set(ylabel=label)
         axes.grid(alpha=0.3)
@@ -171,8 +171,8 @@ def relative_errors_figure(errors: Mapping[str, Mapping[float, SubtrajectoryErro
         rows = [compared, list(errors)]
     figure = Figure(figsize=(10, 4.2 * len(rows) + 0.3), layout="constrained")
     panels = np.atleast_2d(figure.subplots(len(rows), 2))
-    for r, (row, methods) in enumerate(zip(panels, rows)):
-        for axes, metric in zip(row, ("trans_perc", "yaw")):
+    for r, (row, methods) in enumerate(zip(panels, rows, strict=True)):
+        for axes, metric in zip(row, ("trans_perc", "yaw"), strict=True):
             _boxes(axes, {method: errors[method] for method in methods}, lengths, metric, colours, log=r > 0)
         row[0].set_ylabel("Translation error (%)")
         row[1].set_ylabel("Heading error (deg)")

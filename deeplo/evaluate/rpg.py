@@ -139,7 +139,8 @@ class SubtrajectoryErrors:
 def subtrajectory_errors(
     ground_truth: np.ndarray, estimate: np.ndarray, length: float, scale: float = 1.0
 ) -> SubtrajectoryErrors:
-    """Errors of the sub-trajectories of ``length`` metres of matched poses (N, 4, 4), each aligned by its first state."""
+    """Errors of the sub-trajectories of ``length`` metres of matched poses (N, 4, 4), each aligned by its first
+    state."""
     start, end = subtrajectory_ends(trajectory_distances(ground_truth), length, MAX_DISTANCE_FRACTION * length)
     if len(start) < 2:
         start = end = np.zeros(0, dtype=np.int64)

@@ -1,5 +1,5 @@
-"""The Oxford protocol (`pipe evaluate --protocol oxford`): the paper's Oxford RobotCar evaluation, the tutorial's metrics
-(`deeplo.evaluate.rpg`) of every method on every traversal: Table II, every statistic and Fig. 7's plots.
+"""The Oxford protocol (`pipe evaluate --protocol oxford`): the paper's Oxford RobotCar evaluation, the tutorial's
+metrics (`deeplo.evaluate.rpg`) of every method on every traversal: Table II, every statistic and Fig. 7's plots.
 
 Per traversal ``<name>``, the ground truth is a TUM file, a folder holding ``<name>.tum``, or a store:
 its group's poses (for RobotCar the INS-interpolated submap centres, robot frame) at its timestamps,
@@ -76,7 +76,8 @@ def evaluate_traversals(
     offset: float = 0.0,
     lengths: Sequence[float] | None = None,
 ) -> dict:
-    """Evaluate each method on each traversal, write Table II, metrics.json and the plots to ``out``; return the JSON dict.
+    """Evaluate each method on each traversal, write Table II, metrics.json and the plots to ``out``; return the JSON
+    dict.
 
     ``lengths`` (m) fixes the sub-trajectory lengths; default: 10..50 % of each traversal's ground-truth length.
     """

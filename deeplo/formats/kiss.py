@@ -4,8 +4,8 @@ KISS-ICP's dataloaders cover KITTI (odometry and raw), MulRan, NCLT, Newer Colle
 HeLiPR, Boreas, Apollo, Ouster PCAP, ROS bags and MCAP: deeplo reads them through that library,
 with its conventions (e.g. its KITTI scan correction). Its ``generic`` folders of .bin/.ply/.pcd scans
 deeplo reads itself (`deeplo.formats.clouds`: the same files in the same order, without the mesh
-libraries KISS-ICP tries for them), with or without KISS-ICP installed. Frame numbers are the dataloader's scan order; timestamps
-come from its ``get_frames_timestamps`` where it has one, ground truth from its ``gt_poses`` (both
+libraries KISS-ICP tries for them), with or without KISS-ICP installed. Frame numbers are the dataloader's scan order;
+timestamps come from its ``get_frames_timestamps`` where it has one, ground truth from its ``gt_poses`` (both
 only when there is one per scan); trajectories are written in the dataloader's output frame
 (``apply_calibration``: KITTI's camera 0) where it defines one, else in the sensor frame.
 """

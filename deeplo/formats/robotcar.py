@@ -184,7 +184,7 @@ def read_ins(path: PathLike) -> InsData:
 def write_ins(path: PathLike, ins: InsData, utm_zone: str = "30U") -> None:
     """Write ``ins.csv`` with the SDK columns; latitude, longitude, altitude and velocities are 0."""
     rows = [",".join(INS_COLUMNS)]
-    for t, s, (n, e, d), (r, p, y) in zip(ins.timestamps, ins.status, ins.xyz, ins.rpy):
+    for t, s, (n, e, d), (r, p, y) in zip(ins.timestamps, ins.status, ins.xyz, ins.rpy, strict=True):
         rows.append(f"{t},{s},0,0,0,{n:.17g},{e:.17g},{d:.17g},{utm_zone},0,0,0,{r:.17g},{p:.17g},{y:.17g}")
     Path(path).write_text("\n".join(rows) + "\n")
 
@@ -241,13 +241,17 @@ def read_vo(path: PathLike) -> VoData:
                 continue
             if len(row) != len(VO_COLUMNS):
                 raise _error(path, number, f"expected {len(VO_COLUMNS)} fields, got {len(row)}")
-            source, destination = (_parse(path, number, name, text, int) for name, text in zip(VO_COLUMNS[:2], row[:2]))
+            source, destination = (
+                _parse(path, number, name, text, int) for name, text in zip(VO_COLUMNS[:2], row[:2], strict=True)
+            )
             if destination >= source:
                 raise _error(
                     path, number, f"destination_timestamp {destination} is not before source_timestamp {source}"
                 )
             times.append((source, destination))
-            values.append([_parse(path, number, name, text, float) for name, text in zip(VO_COLUMNS[2:], row[2:])])
+            values.append(
+                [_parse(path, number, name, text, float) for name, text in zip(VO_COLUMNS[2:], row[2:], strict=True)]
+            )
             lines.append(number)
     times = np.asarray(times, dtype=np.int64).reshape(-1, 2)
     _check_increasing(path, times[:, 0], lines)
@@ -258,7 +262,7 @@ def read_vo(path: PathLike) -> VoData:
 def write_vo(path: PathLike, vo: VoData) -> None:
     """Write ``vo.csv`` with the SDK's header and columns."""
     rows = [",".join(VO_COLUMNS)]
-    for s, d, xyz, rpy in zip(vo.source, vo.destination, vo.xyz, vo.rpy):
+    for s, d, xyz, rpy in zip(vo.source, vo.destination, vo.xyz, vo.rpy, strict=True):
         rows.append(f"{s},{d}," + ",".join(f"{v:.17g}" for v in (*xyz, *rpy)))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     Path(path).write_text("\n".join(rows) + "\n")
@@ -272,7 +276,7 @@ def read_extrinsics(path: PathLike) -> np.ndarray:
     if len(fields) != 6:
         raise _error(path, 1, f"expected 6 values 'x y z roll pitch yaw', got {len(fields)}")
     names = ("x", "y", "z", "roll", "pitch", "yaw")
-    values = [_parse(path, 1, name, text, float) for name, text in zip(names, fields)]
+    values = [_parse(path, 1, name, text, float) for name, text in zip(names, fields, strict=True)]
     return pose_from_euler(values[:3], values[3:])
 
 

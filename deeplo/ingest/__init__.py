@@ -119,6 +119,7 @@ def _run(
             zip(
                 (group.name for group in shared),
                 client.scatter([group.sources(0, len(group.frames)) for group in shared]),
+                strict=True,
             )
         )
         if shared

@@ -44,7 +44,8 @@ class PlannedTraversal:
         return FrameTable(plan.centre_poses, plan.centre_times / 1e6, plan.centre_scan)
 
     def group(self) -> IngestGroup:
-        """The traversal's ingest group: every block task reads the same (plan, scan loader), sent to the workers once."""
+        """The traversal's ingest group: every block task reads the same (plan, scan loader), sent to the workers
+        once."""
         return IngestGroup(
             self.name,
             self.frames(),

@@ -40,5 +40,5 @@ def scan_groups(dataloader: str, root: Path, names: list[str] | None, topic: str
             inputs,
             lambda start, stop, name=name: (dataloader, str(root), name, topic),
         )
-        for scans, name in zip(opened, names)
+        for scans, name in zip(opened, names, strict=True)
     ]

@@ -1,8 +1,8 @@
 """The Zarr (v3) store of vertex and normal maps: one group per sequence or traversal.
 
 Per group, along a first axis of N frames: ``vertex`` (N, 3, H, W) float32, ``normal``
-(N, 3, H, W) float16 (quantized codec) or float32 (lossless), ``pose`` (N, 4, 4) float64 ``T_world_sensor`` (NaN without ground truth),
-``timestamp`` (N,) float64 seconds, ``source_index`` (N,) int64 and ``done`` (N,)
+(N, 3, H, W) float16 (quantized codec) or float32 (lossless), ``pose`` (N, 4, 4) float64 ``T_world_sensor`` (NaN without
+ground truth), ``timestamp`` (N,) float64 seconds, ``source_index`` (N,) int64 and ``done`` (N,)
 bool. Maps have one frame per chunk (the unit a reader fetches, in about a
 millisecond). Workers write blocks of ``frames_per_block`` frames; with
 ``sharded`` a block is one shard file (fewer, larger objects for object stores).

@@ -70,7 +70,8 @@ def names_damaged_metadata(function: Function) -> Function:
 
 @names_damaged_metadata
 def open_store(url: str, mode: str = "r", consolidated: bool = True) -> zarr.Group:
-    """Open a store root by path or fsspec URL; `StoreError` when there is none to read or its scheme's package is missing.
+    """Open a store root by path or fsspec URL; `StoreError` when there is none to read or its scheme's package is
+    missing.
 
     Stages pass ``consolidated=False``: consolidated metadata is stale while they run.
     ``file://`` URLs are opened as local paths (fsspec's local file system creates no folders).
@@ -166,7 +167,8 @@ def check_writable(url: str) -> None:
 
 
 def check_group_name(url: str, name: str) -> None:
-    """`StoreError` unless ``name`` is one folder name (a group is a folder of its store, never a path beside or above it)."""
+    """`StoreError` unless ``name`` is one folder name (a group is a folder of its store, never a path beside or above
+    it)."""
     if not name or Path(name).name != name or "\\" in name or name.startswith(".") or name.endswith(".lock"):
         raise StoreError(f"{url}: {name!r} is no group name (one folder name, not starting with a dot)")
 
@@ -219,7 +221,8 @@ def stage_group(url: str, group: str) -> zarr.Group:
 
 
 def partial_group(node: zarr.Group) -> bool:
-    """Whether a group lacks the arrays or the attributes deeplo writes (last) when it creates one: a creation cut short."""
+    """Whether a group lacks the arrays or the attributes deeplo writes (last) when it creates one: a creation cut
+    short."""
     return not all(key in node.attrs for key in MARKER_KEYS) or not all(name in node for name in GROUP_ARRAYS)
 
 

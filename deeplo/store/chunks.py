@@ -49,7 +49,7 @@ class FrameChunks:
         if self.folder is None:
             out[...] = self._zarr_read(rows)
             return
-        for row, target in zip(rows, out):
+        for row, target in zip(rows, out, strict=True):
             try:
                 with open(f"{self.folder}/{self.array.metadata.encode_chunk_key((row, 0, 0, 0))}", "rb") as file:
                     data = memoryview(file.read())

@@ -50,8 +50,8 @@ def _chunk_present(array: zarr.Array, frame: int) -> bool:
 
 
 def table_damage(group: zarr.Group) -> list[Damage]:
-    """Chunks of the per-frame arrays (`TABLE_ARRAYS`, ``occupied`` and ``done``) that are missing where they must exist or do not
-    decode, and source indices that differ from the digest the group records."""
+    """Chunks of the per-frame arrays (`TABLE_ARRAYS`, ``occupied`` and ``done``) that are missing where they must exist
+    or do not decode, and source indices that differ from the digest the group records."""
     damage = _chunk_damage(group["done"], lambda start, stop: False)  # a missing chunk of done: frames not done yet
     done = np.zeros(group["done"].shape[0], bool) if damage else group["done"][:]
     for name in TABLE_ARRAYS:
@@ -99,7 +99,8 @@ def _chunk_damage(array: zarr.Array, required: Callable[[int, int], bool]) -> li
 
 @names_damaged_metadata
 def summary_damage(url: str) -> list[str]:
-    """Where the store's summary (consolidated) metadata in its root ``zarr.json`` differ from the nodes' own metadata."""
+    """Where the store's summary (consolidated) metadata in its root ``zarr.json`` differ from the nodes' own
+    metadata."""
     summary = open_store(url).metadata.consolidated_metadata
     if summary is None:
         return ["the root zarr.json holds no summary (consolidated) metadata"]

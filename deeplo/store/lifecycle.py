@@ -56,7 +56,8 @@ def prepare_group(
     wanted = {**layout.attributes(frames.source_index)}
     if group in root and not overwrite and partial_group(root[group]):
         notice(
-            f"{url}/{group}: a group left partly created by an interrupted run (no block written yet); creating it afresh"
+            f"{url}/{group}: a group left partly created by an interrupted run (no block written yet); creating it "
+            "afresh"
         )
     elif group in root and not overwrite:
         try:

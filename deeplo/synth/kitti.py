@@ -145,7 +145,8 @@ def _shadow(local: np.ndarray) -> np.ndarray:
 def _sweep_poses(
     pose_world_velo: np.ndarray, sweep_motion: np.ndarray, offset_deg: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Per ray (laser-major, as `beam_directions`): the world origin (N, 3) and rotation (N, 3, 3) it is measured from."""
+    """Per ray (laser-major, as `beam_directions`): the world origin (N, 3) and rotation (N, 3, 3) it is measured
+    from."""
     azimuth = (offset_deg + np.arange(N_AZIMUTH) * 360.0 / N_AZIMUTH + 180.0) % 360.0 - 180.0
     fraction = -azimuth / 360.0  # of a sweep, relative to the moment the sensor looks ahead
     turn = Rotation.from_rotvec(fraction[:, None] * Rotation.from_matrix(sweep_motion[:3, :3]).as_rotvec()[None])

@@ -45,7 +45,8 @@ PROFILES = {"corner": _corner, "stop": _stop, "speed jumps": _speed_jumps, "reve
 
 
 def manoeuvre_path(case: str, n_frames: int, rate_hz: float = RATE_HZ) -> np.ndarray:
-    """World poses (N, 4, 4) of the sensor (x forward, y left, z up) through ``case``, one a frame; the first at the origin."""
+    """World poses (N, 4, 4) of the sensor (x forward, y left, z up) through ``case``, one a frame; the first at the
+    origin."""
     if case not in PROFILES:
         raise ValueError(f"unknown manoeuvre {case!r}; use one of {', '.join(CASES)}")
     t = np.arange((n_frames - 1) * SUBSTEPS + 1) / (rate_hz * SUBSTEPS)
@@ -70,8 +71,8 @@ def street_line(poses: np.ndarray, spacing: float = 0.5) -> np.ndarray:
 def manoeuvre_scans(
     case: str, n_frames: int, seed: int, step: int = 1, rate_hz: float = RATE_HZ
 ) -> tuple[list[np.ndarray], np.ndarray]:
-    """Simulated HDL-64E scans (each (M, 4) float32, `simulate_hdl64`) of every ``step``-th frame of ``case`` on a street
-    of ``seed``, and their poses relative to the first (n, 4, 4)."""
+    """Simulated HDL-64E scans (each (M, 4) float32, `simulate_hdl64`) of every ``step``-th frame of ``case`` on a
+    street of ``seed``, and their poses relative to the first (n, 4, 4)."""
     poses = manoeuvre_path(case, n_frames, rate_hz)[::step]
     scene = build_street(street_line(poses), seed)
     rng = np.random.default_rng(seed)

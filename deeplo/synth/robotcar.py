@@ -138,7 +138,10 @@ def simulate_lms(
     intensity = REFLECTANCE_SCALE * reflectance(hits, world)
     xy = local[:, :2] * np.where(keep, measured, 0.0).reshape(len(poses_scene_laser), -1, 1)
     keep, intensity = keep.reshape(len(poses_scene_laser), -1), intensity.reshape(len(poses_scene_laser), -1)
-    return [(points[mask], values[mask].astype(np.float64)) for points, values, mask in zip(xy, intensity, keep)]
+    return [
+        (points[mask], values[mask].astype(np.float64))
+        for points, values, mask in zip(xy, intensity, keep, strict=True)
+    ]
 
 
 def _path(length_m: float, seed: int) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""The sample data set: synthetic streets in the native KITTI and RobotCar formats, a training and a held-out one each."""
+"""The sample data set: synthetic streets in the native KITTI and RobotCar formats, a training and a held-out one
+each."""
 
 from __future__ import annotations
 
