@@ -17,7 +17,7 @@ COPY pipelines ./pipelines
 RUN pip install . && pipe --help > /dev/null
 # The image's catalog: the checkout's, its relative paths resolved against /data (the mounted folder) instead of /app.
 RUN mkdir /data && cp data_catalog.yaml /data/ && \
-    python -c "import sys, yaml; from pathlib import Path; from deeplo.catalog import load_catalog; \
+    python -c "import sys, yaml; from pathlib import Path; from deeplo.io.catalog import load_catalog; \
 Path(sys.argv[2]).write_text(yaml.safe_dump(load_catalog(Path(sys.argv[1])), sort_keys=False))" \
         /data/data_catalog.yaml /app/data_catalog.yaml && \
     rm /data/data_catalog.yaml && \

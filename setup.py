@@ -1,5 +1,5 @@
 """The package build: setuptools (pyproject.toml), and deeplo's numba kernels compiled into the built package
-(`deeplo.precompile`), so that the first run of an install loads them instead of compiling them."""
+(`deeplo.odometry.precompile`), so that the first run of an install loads them instead of compiling them."""
 
 from __future__ import annotations
 
@@ -21,7 +21,7 @@ class BuildWithKernels(build_py):
             return
         env = {key: value for key, value in os.environ.items() if key != "NUMBA_CACHE_DIR"}
         env["PYTHONPATH"] = os.path.abspath(self.build_lib)
-        done = subprocess.run([sys.executable, "-m", "deeplo.precompile"], cwd=self.build_lib, env=env)
+        done = subprocess.run([sys.executable, "-m", "deeplo.odometry.precompile"], cwd=self.build_lib, env=env)
         if done.returncode:
             self.warn("deeplo's numba kernels were not compiled into the build; they compile at first use")
 

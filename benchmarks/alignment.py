@@ -10,8 +10,8 @@ forward step up to +-``align_motion``, turns up to +-``align_columns``: `best_mo
 the true yaw (1: unbiased), the mean absolute difference (deg), the rounding floor (the true yaw rounded to whole
 columns) and the milliseconds a batch of 8 pairs takes on this machine's torch threads; for the moved match also
 the ratio of its steps' sum to the true forward motion's and their RMS error (m). With ``align_level`` (the ground
-planes of `deeplo.ground`): the RMS of the true roll and pitch (deg) and of the levelled alignment's error in them, and
-the milliseconds the whole alignment takes a batch.
+planes of `deeplo.geometry.ground`): the RMS of the true roll and pitch (deg) and of the levelled alignment's error in
+them, and the milliseconds the whole alignment takes a batch.
 """
 
 from __future__ import annotations
@@ -22,12 +22,12 @@ import click
 import numpy as np
 import torch
 
-from deeplo.alignment import alignment, best_motion, best_shifts
-from deeplo.baselines import recipe_model_config
-from deeplo.data import FramePairs
-from deeplo.geometry import euler_from_pose
-from deeplo.model import DeepLO
-from deeplo.rotations import matrix_to_euler
+from deeplo.geometry.rotations import matrix_to_euler
+from deeplo.geometry.se3 import euler_from_pose
+from deeplo.network.alignment import alignment, best_motion, best_shifts
+from deeplo.network.model import DeepLO
+from deeplo.odometry.baselines import recipe_model_config
+from deeplo.training.data import FramePairs
 
 BATCH = 8
 

@@ -1,4 +1,4 @@
-"""Batched map reads of one local store: deeplo's direct chunk path (`deeplo.store.FrameChunks`) against
+"""Batched map reads of one local store: deeplo's direct chunk path (`deeplo.io.store.FrameChunks`) against
 zarr-python with zarrs' codec pipeline (the ``fast`` extra) and plain zarr-python, in one run.
 
     python benchmarks/chunk_reads.py --root ../shared/data/kitti-odometry-seq00-frames000011-000060
@@ -28,10 +28,10 @@ import zarr
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from deeplo import store  # noqa: E402
-from deeplo.catalog import layout as catalog_layout, load_catalog  # noqa: E402
-from deeplo.formats import kitti  # noqa: E402
-from deeplo.scan_maps import maps as scan_maps  # noqa: E402
+from deeplo.io import store  # noqa: E402
+from deeplo.io.catalog import layout as catalog_layout, load_catalog  # noqa: E402
+from deeplo.io.formats import kitti  # noqa: E402
+from deeplo.maps.scan import scan_maps  # noqa: E402
 
 CATALOG = Path(__file__).resolve().parents[1] / "data_catalog.yaml"
 
@@ -56,7 +56,8 @@ def write_store(root: Path, url: str) -> int:
 
 
 def direct_reader(url: str):
-    """Batches through `FrameChunks` (stored values into a buffer, then times the step), as `deeplo.data` reads."""
+    """Batches through `FrameChunks` (stored values into a buffer, then times the step), as `deeplo.training.data`
+    reads."""
     readers = [store.FrameChunks(store.open_group(url, "00")[name]) for name in store.MAP_ARRAYS]
     assert all(reader.direct for reader in readers), "the store does not have the direct layout"
 
@@ -87,7 +88,8 @@ def zarr_reader(url: str, pipeline: str | None):
 
 def timed(read, batches: list[list[int]], repeats: int, threads: int) -> tuple[float, float]:
     """Median wall and CPU ms a batch over ``repeats`` passes (after one untimed pass); ``threads`` > 0: the batches
-    of a pass read by that many threads at once, as the trainer's loader (`deeplo.data.Batches`) reads ahead."""
+    of a pass read by that many threads at once, as the trainer's loader (`deeplo.training.data.Batches`) reads
+    ahead."""
     pool = ThreadPoolExecutor(threads) if threads else None
     passes = (lambda: list(pool.map(read, batches))) if pool else (lambda: [read(rows) for rows in batches])
     passes()

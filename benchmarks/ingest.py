@@ -112,12 +112,12 @@ def per_stage(root: Path, work: Path, frames: int = 64) -> dict[str, float]:
     CPU time, not wall time: on a shared machine it is what a core of one's own would take (the write
     counts every thread of the process, zarr encodes on its own threads).
     """
-    from deeplo import store
-    from deeplo.catalog import layout as catalog_layout, load_catalog
-    from deeplo.formats import kitti
-    from deeplo.normals import compute_normals
-    from deeplo.projection import project
-    from deeplo.store import FrameTable
+    from deeplo.io import store
+    from deeplo.io.catalog import layout as catalog_layout, load_catalog
+    from deeplo.io.formats import kitti
+    from deeplo.io.store import FrameTable
+    from deeplo.maps.normals import compute_normals
+    from deeplo.maps.projection import project
 
     layout = catalog_layout(
         load_catalog(Path(store.__file__).parents[2] / "data_catalog.yaml")["kitti"]
@@ -175,11 +175,11 @@ def print_stages(root: Path, work: Path) -> None:
 
 def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     """MB per frame, worst vertex and normal error and read time of each encoding."""
-    from deeplo import store
-    from deeplo.catalog import layout as catalog_layout, load_catalog
-    from deeplo.formats import kitti
-    from deeplo.scan_maps import maps_with_stats
-    from deeplo.store import FrameTable
+    from deeplo.io import store
+    from deeplo.io.catalog import layout as catalog_layout, load_catalog
+    from deeplo.io.formats import kitti
+    from deeplo.io.store import FrameTable
+    from deeplo.maps.scan import scan_maps_with_stats
 
     layout = catalog_layout(load_catalog(REPO / "data_catalog.yaml")["kitti"])
     sequence = kitti.open_sequence(root, "00")
@@ -187,7 +187,7 @@ def codec_table(root: Path, work: Path, frames: int = 32) -> None:
     shape = (frames, 3, layout.projection.height, layout.projection.width)
     maps = {"vertex": np.empty(shape, np.float32), "normal": np.empty(shape, np.float32)}
     for i, path in enumerate(sequence.scan_paths[:frames]):
-        maps["vertex"][i], maps["normal"][i], _ = maps_with_stats(
+        maps["vertex"][i], maps["normal"][i], _ = scan_maps_with_stats(
             kitti.read_scan(path).points, layout.projection, layout.normals
         )
     options = {
@@ -316,7 +316,7 @@ def _children_cpu() -> float:
 def plain_processes(root: Path, url: str, processes: int) -> tuple[float, float]:
     """Scans/s and CPU ms a scan of the ingest's block function in ``processes`` plain processes, no Dask: it
     rewrites the full blocks of ``url``, the store `pipe ingest-kitti` wrote from ``root``."""
-    from deeplo import store
+    from deeplo.io import store
 
     layout = store.read_layout(store.open_store(url)["00"])
     paths = sorted(str(p) for p in (root / "sequences/00/velodyne").glob("*.bin"))
@@ -342,7 +342,7 @@ def _spawned(target, arguments: list[tuple]) -> list:
 
 def _blocks(url: str, paths: list[str], layout, starts: list[int], results) -> None:
     """`kitti_block` on the blocks at ``starts``, timed after one untimed block (imports, numba's cache)."""
-    from deeplo.ingest.kitti import kitti_block
+    from deeplo.io.ingest.kitti import kitti_block
 
     block = layout.frames_per_block
 

@@ -33,16 +33,16 @@ import torch
 from click.testing import CliRunner
 from matplotlib.figure import Figure
 
-from deeplo.baselines import constant_velocity, motion_alignment
-from deeplo.checkpoint import build_model, load_checkpoint, load_model
-from deeplo.config import ModelConfig
-from deeplo.data import FramePairs
+from deeplo.config.model import ModelConfig
 from deeplo.evaluate.plots import save_png
-from deeplo.geometry import euler_from_pose
-from deeplo.infer import predict_motions
-from deeplo.model import DeepLO
-from deeplo.trajectories import group_poses
-from deeplo.validation import pair_metrics
+from deeplo.evaluate.trajectories import group_poses
+from deeplo.geometry.se3 import euler_from_pose
+from deeplo.network.checkpoint import build_model, load_checkpoint, load_model
+from deeplo.network.model import DeepLO
+from deeplo.odometry.baselines import constant_velocity, motion_alignment
+from deeplo.odometry.infer import predict_motions
+from deeplo.training.data import FramePairs
+from deeplo.training.validation import pair_metrics
 from pipelines.cli import main
 
 TRAIN, HELD_OUT = "00", "01"

@@ -56,8 +56,8 @@ from scipy.spatial.transform import Rotation
 
 from deeplo.evaluate.kitti_metric import segment_errors
 from deeplo.evaluate.trajectory_io import read_kitti_poses
-from deeplo.formats import kitti
-from deeplo.geometry import invert, relative
+from deeplo.geometry.se3 import invert, relative
+from deeplo.io.formats import kitti
 from pipelines.cli import main
 
 REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "kitti-odometry-seq00-frames000011-000060"

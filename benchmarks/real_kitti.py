@@ -29,10 +29,10 @@ import click
 import numpy as np
 import torch
 
-from deeplo.checkpoint import load_model
-from deeplo.data import FramePairs
-from deeplo.formats.kitti_subset import link_frames
-from deeplo.infer import predict_motions
+from deeplo.io.formats.kitti_subset import link_frames
+from deeplo.network.checkpoint import load_model
+from deeplo.odometry.infer import predict_motions
+from deeplo.training.data import FramePairs
 from learn import controls, errors, motion_gains, pipe, untrained_like  # benchmarks/learn.py, next to this file
 
 SHARED = Path(__file__).resolve().parents[2] / "shared" / "data"

@@ -35,11 +35,11 @@ import torch
 
 from deeplo import Odometry
 from deeplo.evaluate.kitti_metric import rotation_error
-from deeplo.formats import kitti
-from deeplo.formats.kitti_subset import link_frames
-from deeplo.geometry import relative
+from deeplo.geometry.se3 import relative
+from deeplo.io.formats import kitti
+from deeplo.io.formats.kitti_subset import link_frames
+from deeplo.network.weights import resolve_checkpoint
 from deeplo.synth.manoeuvres import CASES, manoeuvre_scans
-from deeplo.weights import resolve_checkpoint
 from odometry import kiss_run, scores
 from real_kitti import SCORED, SOURCES
 

@@ -24,9 +24,9 @@ import numpy as np
 import torch
 from matplotlib.figure import Figure
 
-from deeplo import store
-from deeplo.alignment import column_matches
 from deeplo.evaluate.plots import save_png
+from deeplo.io import store
+from deeplo.network.alignment import column_matches
 from learn import pipe
 from real_kitti import ADAPT, real_store, scores
 

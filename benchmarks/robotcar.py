@@ -38,7 +38,7 @@ import numpy as np
 import torch
 
 from benchmarks.learn import gains, learning_curve, make_store, pipe
-from deeplo.names import slug
+from deeplo.runtime.names import slug
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 KITTI_STEPS = 1000  # the learning check's budget and recipe

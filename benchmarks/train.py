@@ -29,12 +29,12 @@ import torch
 from torch.utils.data import DataLoader
 from torch.utils.flop_counter import FlopCounterMode
 
-from deeplo import data as loaders
-from deeplo.data import FramePairs
-from deeplo.losses import LossBalance
-from deeplo.model import DeepLO, ModelConfig, count_parameters
+from deeplo.network.model import DeepLO, ModelConfig, count_parameters
 from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.train import EpochSampler, TrainConfig, objective, with_targets
+from deeplo.training import data as loaders
+from deeplo.training.data import FramePairs
+from deeplo.training.losses import LossBalance
+from deeplo.training.trainer import EpochSampler, TrainConfig, objective, with_targets
 from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 
@@ -154,8 +154,8 @@ def inference_seconds(
 def forward_flops(model: DeepLO, batch: dict, device: torch.device) -> tuple[float, float]:
     """GFLOP (a multiply-add is 2) of `pipe infer`'s forward of one batch (mirror averaging: the pair and its mirror
     image in one pass) and its median seconds: the arithmetic the frames/s below are bound by."""
-    from deeplo.augment import MirrorAverage
-    from deeplo.fusion import fold_batch_norms
+    from deeplo.network.fusion import fold_batch_norms
+    from deeplo.network.mirror import MirrorAverage
 
     averaged = MirrorAverage(fold_batch_norms(model.eval()))
     frame_t, frame_t1 = batch["frame_t"].to(device), batch["frame_t1"].to(device)
@@ -256,7 +256,7 @@ def benchmark(
     if loader_only:  # one checkout's loader figures (run with its PYTHONPATH)
         loader_rates(parse_data(spec), workers, batch_size, seconds)
         return
-    from deeplo.allocator import keep_freed_memory
+    from deeplo.runtime.allocator import keep_freed_memory
 
     keep_freed_memory()  # as the trainer and `pipe infer` run
     with tempfile.TemporaryDirectory() as folder:

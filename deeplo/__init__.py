@@ -1,6 +1,6 @@
 """deeplo: geometry-aware deep LiDAR odometry (Cho, Kim & Kim), from raw scans to metrics.
 
-``deeplo.maps(points, projection, normals)`` makes the network's input maps of one point
+``deeplo.scan_maps(points, projection, normals)`` makes the network's input maps of one point
 cloud, ``deeplo.Odometry`` registers scans one by one; both are imported on first use, so
 ``import deeplo`` stays cheap (no numba, no torch).
 """
@@ -10,9 +10,9 @@ from __future__ import annotations
 from typing import Any
 
 __version__ = "0.1.0"
-__all__ = ["Odometry", "maps"]
+__all__ = ["Odometry", "scan_maps"]
 
-_LAZY = {"Odometry": ("deeplo.odometry", "Odometry"), "maps": ("deeplo.scan_maps", "maps")}
+_LAZY = {"Odometry": ("deeplo.odometry.odometry", "Odometry"), "scan_maps": ("deeplo.maps.scan", "scan_maps")}
 
 
 def __getattr__(name: str) -> Any:

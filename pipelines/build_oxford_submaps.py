@@ -1,7 +1,7 @@
 """`pipe build-oxford-submaps`: RobotCar push-broom scans to 80 m INS-interpolated submaps, as vertex
 and normal maps in a Zarr store, on Dask.
 
-The plan of each traversal and the block function are `deeplo.ingest.oxford`'s; `deeplo.ingest.ingest` runs them.
+The plan of each traversal and the block function are `deeplo.io.ingest.oxford`'s; `deeplo.io.ingest.ingest` runs them.
 """
 
 from __future__ import annotations
@@ -11,14 +11,13 @@ from typing import TYPE_CHECKING, Any
 
 import click
 
-from pipelines import aliases, cluster, options
+from pipelines import cluster, options
 
 if TYPE_CHECKING:
-    from deeplo.ingest import GroupRun
-    from deeplo.ingest.oxford import PlannedTraversal
+    from deeplo.io.ingest import GroupRun
+    from deeplo.io.ingest.oxford import PlannedTraversal
 
 
-@aliases.old_spelling("--traversals", "--sequences")
 @click.command("build-oxford-submaps", context_settings=options.STAGE_SETTINGS)
 @click.option(
     "--root",
@@ -84,9 +83,9 @@ def build_submaps(
 ) -> None:
     """The submaps of traversals ``names`` under ``root`` into the store ``url``, with the catalog ``section``'s
     parameters (and its sensor and extrinsics by default), every input checked first."""
-    from deeplo.catalog import layout as catalog_layout
-    from deeplo.ingest.oxford import plan_traversal, submap_block
-    from deeplo.submaps import SubmapParams
+    from deeplo.io.catalog import layout as catalog_layout
+    from deeplo.io.ingest.oxford import plan_traversal, submap_block
+    from deeplo.io.submaps import SubmapParams
     from pipelines.ingest_kitti import run_ingest
 
     sensor = sensor or section["sensor"]
@@ -128,7 +127,7 @@ def build_submaps(
 
 
 def _summary(url: str, traversal: PlannedTraversal, run: GroupRun | None) -> str:
-    from deeplo import store
+    from deeplo.io import store
 
     plan, name = traversal.plan, traversal.name
     dropped = plan.dropped

@@ -9,7 +9,6 @@ import inspect
 
 import click
 
-from pipelines.aliases import old_spellings
 from pipelines.cli import main
 
 WIDTH = 100  # the terminal width the help texts are wrapped for (fixed, so the output is the same everywhere)
@@ -40,11 +39,7 @@ def command_section(command: click.Command, ctx: click.Context, title: str) -> l
     lines = [f"## `{title}`", "", "```", usage, "```", "", inspect.cleandoc(command.help or ""), ""]
     records = [param.get_help_record(ctx) for param in command.get_params(ctx)]
     rows = [f"| `{cell(names)}` | {cell(text)} |" for names, text in filter(None, records)]
-    lines = [*lines, "| option | meaning |", "|---|---|", *rows, ""] if rows else lines
-    renamed = ", ".join(f"`{old}` (now `{new}`)" for old, new in old_spellings(command))
-    return (
-        [*lines, f"Old spellings, still accepted for one release with a warning: {renamed}.", ""] if renamed else lines
-    )
+    return [*lines, "| option | meaning |", "|---|---|", *rows, ""] if rows else lines
 
 
 def cell(text: str) -> str:

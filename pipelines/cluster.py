@@ -12,9 +12,8 @@ from typing import TYPE_CHECKING
 
 import click
 
-from deeplo.faults import stop_point
-from deeplo.threads import allowed_cores
-from pipelines.aliases import old_spelling
+from deeplo.runtime.faults import stop_point
+from deeplo.runtime.threads import allowed_cores
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -38,7 +37,7 @@ def dask_options(function):
         show_default="one per core this process may use",
         help="Dask worker processes of the local cluster (one thread each).",
     )(function)
-    return old_spelling("--workers", "--dask-workers")(function)
+    return function
 
 
 DASHBOARD_PORT = 8787  # Dask's own default; when it is busy, any free port (printed), without Dask's port warnings
@@ -77,7 +76,7 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
             yield client
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
-    # worker logs off: a failed task reaches the client as one line (`deeplo.ingest.blocks`), not as a task dump
+    # worker logs off: a failed task reaches the client as one line (`deeplo.io.ingest.blocks`), not as a task dump
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _ctrl_c_deferred() as interrupted:
         stop_point("cluster")
         cluster = LocalCluster(

@@ -30,9 +30,10 @@ from pathlib import Path
 
 import click
 
-from deeplo.config import DEFAULT_RANGE, DEFAULT_STEP, TrainConfig
-from deeplo.names import slug
-from deeplo.processes import side_by_side
+from deeplo.config.choices import DEFAULT_RANGE, DEFAULT_STEP
+from deeplo.config.training import TrainConfig
+from deeplo.runtime.names import slug
+from deeplo.runtime.processes import side_by_side
 from deeplo.synth.sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE, make_sample
 from pipelines import figures, options
 from pipelines.build_oxford_submaps import build_submaps
@@ -126,7 +127,7 @@ class Demo:
         )
 
     def ingest_kitti(self) -> None:
-        from deeplo.catalog import layout
+        from deeplo.io.catalog import layout
 
         section = options.catalog(self.ctx)["kitti"]
         ingest_kitti(
@@ -194,8 +195,8 @@ class Demo:
         )
 
     def infer(self) -> None:
-        from deeplo.baselines import kiss_icp_available
-        from deeplo.infer import infer_groups
+        from deeplo.odometry.baselines import kiss_icp_available
+        from deeplo.odometry.infer import infer_groups
 
         controls = {ALIGNMENT: {"baseline": "alignment"}} | {
             method: {"baseline": baseline} for method, baseline in BASELINES.items()
@@ -247,7 +248,7 @@ class Demo:
         )
 
     def make_figures(self) -> None:
-        from deeplo.paper_figures import landscape_figure, maps_figure, point_map_figure
+        from deeplo.figures.paper import landscape_figure, maps_figure, point_map_figure
 
         middle = self.size.held_out_frames // 2
         click.echo(f"show: {maps_figure(self.kitti, HELD_OUT_SEQUENCE, middle, self.figures / 'kitti_maps.png')}")
@@ -279,10 +280,11 @@ LOG = "train.log"
 
 
 def train_alone(config: TrainConfig) -> dict:
-    """`deeplo.train.train` on one thread, its output (progress bars, notes) to ``train.log`` in its run folder."""
+    """`deeplo.training.trainer.train` on one thread, its output (progress bars, notes) to ``train.log`` in its run
+    folder."""
     import torch
 
-    from deeplo.train import train
+    from deeplo.training.trainer import train
 
     torch.set_num_threads(1)
     Path(config.out).mkdir(parents=True, exist_ok=True)

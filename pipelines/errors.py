@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from deeplo.errors import one_line
+from deeplo.runtime.errors import one_line
 
 RERUN = "what is written is whole (outputs are renamed into place when complete); rerun the command to redo the rest"
 
@@ -42,7 +42,7 @@ def one_line_errors(function: Callable) -> Callable:
     def wrapper(*args, **kwargs):
         try:
             return function(*args, **kwargs)
-        except (ValueError, KeyError, OSError) as error:  # deeplo.store.StoreError is a ValueError
+        except (ValueError, KeyError, OSError) as error:  # deeplo.io.store.StoreError is a ValueError
             raise click.ClickException(one_line(error)) from None
 
     return wrapper
@@ -50,9 +50,9 @@ def one_line_errors(function: Callable) -> Callable:
 
 @contextlib.contextmanager
 def locks(paths: list[Path], what: list[str]) -> Iterator[None]:
-    """Hold the lock files ``paths`` (`deeplo.lock`) of ``what`` inside; a second writer is one line naming the holder,
-    a lock of a process that is gone is taken over with a line saying so."""
-    from deeplo import lock
+    """Hold the lock files ``paths`` (`deeplo.runtime.lock`) of ``what`` inside; a second writer is one line naming
+    the holder, a lock of a process that is gone is taken over with a line saying so."""
+    from deeplo.runtime import lock
 
     try:
         with lock.locked(paths, what, click.echo):

@@ -7,12 +7,11 @@ from pathlib import Path
 
 import click
 
-from deeplo.config import ALIGNMENTS
-from deeplo.errors import one_line
-from pipelines import aliases, options
+from deeplo.config.choices import ALIGNMENTS
+from deeplo.runtime.errors import one_line
+from pipelines import options
 
 
-@aliases.old_spelling("--gt", "--data")
 @click.command("evaluate", context_settings=options.STAGE_SETTINGS)
 @click.option(
     "--protocol",
@@ -148,9 +147,9 @@ def command(
             f"{out}: a non-empty folder that is no evaluation (no metrics.json); the evaluation "
             "replaces its --out folder whole: give a new, empty or evaluation folder"
         )
-    from deeplo import atomic
     from deeplo.evaluate.methods import evaluate_methods
     from deeplo.evaluate.traversals import evaluate_traversals
+    from deeplo.runtime import atomic
 
     try:
         with atomic.replaced_folder(out) as folder:  # the tables, numbers and plots of one evaluation together

@@ -9,11 +9,11 @@ from typing import TYPE_CHECKING
 
 import click
 
-from deeplo.config import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
+from deeplo.config.choices import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from pipelines import errors, options
 
 if TYPE_CHECKING:
-    from deeplo.paper_figures import PointMapFiles
+    from deeplo.figures.paper import PointMapFiles
 
 
 def per_axis(text: str | None, default: tuple[float, ...], name: str) -> tuple[float, ...]:
@@ -99,7 +99,7 @@ def loss_landscape_command(
     out: Path,
 ) -> None:
     """The unsupervised loss over 1-D sweeps of each axis and 2-D slices around a pair's pose (PNG, CSV, JSON)."""
-    from deeplo.paper_figures import landscape_figure
+    from deeplo.figures.paper import landscape_figure
 
     if around == "pred" and checkpoint is None:
         raise click.BadParameter("--around pred needs --checkpoint", param_hint="--around")
@@ -129,7 +129,7 @@ def loss_landscape_command(
 @errors.one_line_errors
 def show_command(data: str, sequences: str | None, frame: int, out: Path) -> None:
     """The vertex map coloured by range and the normal map as RGB (Fig. 2)."""
-    from deeplo.paper_figures import maps_figure
+    from deeplo.figures.paper import maps_figure
 
     data, (group,) = options.data_groups(data, sequences, single=True)
     with figure_arguments():
@@ -161,14 +161,14 @@ def map_command(
     pred: Path, data: str, sequences: str | None, every: int | None, voxel: float, max_points: int, out: Path
 ) -> None:
     """The point cloud accumulated along a trajectory, coloured by time: PLY and a top-view PNG (Fig. 1)."""
-    from deeplo.paper_figures import point_map_figure
+    from deeplo.figures.paper import point_map_figure
 
     data, (group,) = options.data_groups(data, sequences, single=True)
     say_point_map(point_map_figure(pred, data, group, out, every, voxel, max_points))
 
 
 def say_landscape(summary: dict, stem: Path) -> None:
-    """The line of a loss landscape written (`deeplo.paper_figures.landscape_figure`)."""
+    """The line of a loss landscape written (`deeplo.figures.paper.landscape_figure`)."""
     minimum = ", ".join(f"{axis} {value:+.3g}" for axis, value in summary["minimum"].items())
     click.echo(
         f"loss-landscape: {summary['evaluations']} poses; minimum per axis (m, deg): {minimum}; {stem}.png/.csv/.json"
@@ -176,14 +176,14 @@ def say_landscape(summary: dict, stem: Path) -> None:
 
 
 def say_point_map(files: PointMapFiles) -> None:
-    """The line of a point map written (`deeplo.paper_figures.point_map_figure`)."""
+    """The line of a point map written (`deeplo.figures.paper.point_map_figure`)."""
     click.echo(f"map: {files.points} points from {files.scans} scans: {files.ply}, {files.png}")
 
 
 @contextlib.contextmanager
 def figure_arguments() -> Iterator[None]:
     """A figure's argument out of its group's range as the usage error of its option."""
-    from deeplo.paper_figures import FigureArgumentError
+    from deeplo.figures.paper import FigureArgumentError
 
     try:
         yield

@@ -6,14 +6,12 @@ from pathlib import Path
 
 import click
 
-from deeplo.config import BASELINES
-from deeplo.errors import one_line
-from pipelines import aliases, options
+from deeplo.config.choices import BASELINES
+from deeplo.runtime.errors import one_line
+from pipelines import options
 from pipelines.threads import threads_option
 
 
-@aliases.old_spelling("--raw-root", "--root")
-@aliases.old_spelling("--workers", "--loader-workers")
 @click.command("infer", context_settings=options.STAGE_SETTINGS)
 @click.option(
     "--checkpoint",
@@ -94,7 +92,7 @@ def command(
     """  # noqa: E501 - docs/cli.md prints this help line by line, as it is
     if (checkpoint is None) == (baseline is None):
         raise click.UsageError("give exactly one of --checkpoint and --baseline")
-    from deeplo.infer import infer_groups
+    from deeplo.odometry.infer import infer_groups
 
     url, groups = options.data_groups(data, sequences)
     try:

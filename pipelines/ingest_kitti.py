@@ -9,12 +9,12 @@ from typing import TYPE_CHECKING
 
 import click
 
-from deeplo.errors import one_line
+from deeplo.runtime.errors import one_line
 from pipelines import cluster, errors, options
 
 if TYPE_CHECKING:
-    from deeplo.ingest import GroupRun, IngestGroup
-    from deeplo.store import GroupLayout
+    from deeplo.io.ingest import GroupRun, IngestGroup
+    from deeplo.io.store import GroupLayout
 
 
 @click.command("ingest-kitti", context_settings=options.STAGE_SETTINGS)
@@ -45,7 +45,7 @@ def command(
     overwrite: bool,
 ) -> None:
     """Project KITTI scans to vertex/normal maps and write them to STORE/<sequence>."""
-    from deeplo.catalog import layout as catalog_layout
+    from deeplo.io.catalog import layout as catalog_layout
 
     section = options.catalog(ctx)["kitti"]
     root = root or Path(section["raw_root"])
@@ -70,8 +70,8 @@ def ingest_kitti(
 ) -> None:
     """KITTI sequences ``names`` of the ``dataset`` folder ``root`` into the store ``url``, every input checked
     first."""
-    from deeplo.formats import kitti
-    from deeplo.ingest.kitti import kitti_block, kitti_groups
+    from deeplo.io.formats import kitti
+    from deeplo.io.ingest.kitti import kitti_block, kitti_groups
 
     if not root.is_dir():
         raise click.ClickException(f"{root}: KITTI root folder not found")
@@ -93,7 +93,7 @@ def ingest_scans(
     overwrite: bool,
 ) -> None:
     """`run_ingest` of scan groups, saying what it does and, per group, what it did."""
-    from deeplo.ingest import frames_done
+    from deeplo.io.ingest import frames_done
 
     total = sum(len(group.frames) for group in groups)
 
@@ -122,9 +122,9 @@ def run_ingest(
     announce: Callable[[int], None],
     unit: str = "scans",
 ) -> dict[str, GroupRun]:
-    """`deeplo.ingest.ingest` on a Dask cluster of ``workers`` (or ``scheduler``'s); its refusals as one line."""
-    from deeplo import lock
-    from deeplo.ingest import IngestError, ingest
+    """`deeplo.io.ingest.ingest` on a Dask cluster of ``workers`` (or ``scheduler``'s); its refusals as one line."""
+    from deeplo.io.ingest import IngestError, ingest
+    from deeplo.runtime import lock
 
     try:
         return ingest(
@@ -144,7 +144,7 @@ def run_ingest(
 
 def _summary(url: str, planned: IngestGroup, run: GroupRun | None, layout: GroupLayout) -> str:
     """A group's line: frames, speed, size, points dropped, empty or near-empty frames."""
-    from deeplo import store
+    from deeplo.io import store
 
     group = store.open_store(url, consolidated=False)[planned.name]
     sparse = store.sparse_frames(group)

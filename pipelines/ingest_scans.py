@@ -1,6 +1,6 @@
 """`pipe ingest-scans`: any recording KISS-ICP's dataloaders read, to the store `pipe ingest-kitti` writes, on Dask.
 
-The same groups, arrays and resumable blocks as `pipe ingest-kitti` (`deeplo.ingest.scans`), so
+The same groups, arrays and resumable blocks as `pipe ingest-kitti` (`deeplo.io.ingest.scans`), so
 `pipe train` runs on any of them. Each Dask task opens the dataloader itself and reads its block of scans.
 """
 
@@ -49,9 +49,9 @@ def command(
     overwrite: bool,
 ) -> None:
     """Project the scans of a recording to vertex/normal maps (the catalog's kitti parameters) into STORE/<sequence>."""
-    from deeplo.catalog import layout as catalog_layout
-    from deeplo.formats.scans import ScanReadError
-    from deeplo.ingest.scans import scan_groups, scans_block
+    from deeplo.io.catalog import layout as catalog_layout
+    from deeplo.io.formats.scans import ScanReadError
+    from deeplo.io.ingest.scans import scan_groups, scans_block
     from pipelines.ingest_kitti import ingest_scans
 
     section = options.catalog(ctx)["kitti"]

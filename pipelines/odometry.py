@@ -1,7 +1,7 @@
 """`pipe odometry`: trajectories straight from raw scans (no store), a thin loop over `deeplo.Odometry`.
 
 The top level imports only light modules (`pipe --help` stays fast); torch, numba and scipy
-come with `deeplo.odometry` and the trajectory writers when the command runs.
+come with `deeplo.odometry.odometry` and the trajectory writers when the command runs.
 """
 
 from __future__ import annotations
@@ -12,15 +12,15 @@ from typing import TYPE_CHECKING
 
 import click
 
-from deeplo import atomic
+from deeplo.runtime import atomic
 from pipelines import options
 from pipelines.threads import threads_option
 
 if TYPE_CHECKING:
     import numpy as np
 
-    from deeplo.formats.scans import ScanSequence
-    from deeplo.odometry import Odometry
+    from deeplo.io.formats.scans import ScanSequence
+    from deeplo.odometry.odometry import Odometry
 
 
 def run(sequence: ScanSequence, odometry: Odometry) -> tuple[np.ndarray, float, float]:
@@ -81,7 +81,7 @@ FLAG_NAMES = {"retried": "re-tried", "weak": "poorly constrained", "residual_hig
 
 
 def flag_line(odometry: Odometry, frames: np.ndarray, path: Path) -> str:
-    """The registrations flagged unsure by kind (`deeplo.odometry.Check`), with counts and frame numbers."""
+    """The registrations flagged unsure by kind (`deeplo.odometry.odometry.Check`), with counts and frame numbers."""
     flags = {FLAG_NAMES[flag]: indices for flag, indices in odometry.flags.items()}
     return f"unsure: {counted(flags, frames)} -> {path.name}"
 
@@ -90,9 +90,9 @@ FLAG_COLUMNS = "frame,start,retried,weak,residual_high,residual_m,inliers,constr
 
 
 def write_flags(path: Path, odometry: Odometry, frames: np.ndarray) -> None:
-    """``<name>.flags.csv``: a line per scan (`FLAG_COLUMNS`; `deeplo.odometry.Check`); a scan with no check has the
-    start ``first`` (the first scan), ``predicted`` (a broken scan: the input line) or ``unrefined`` (--refine 0), and
-    no figures."""
+    """``<name>.flags.csv``: a line per scan (`FLAG_COLUMNS`; `deeplo.odometry.odometry.Check`); a scan with no check
+    has the start ``first`` (the first scan), ``predicted`` (a broken scan: the input line) or ``unrefined``
+    (--refine 0), and no figures."""
     anomalous = {index for indices in odometry.anomalies.values() for index in indices}
     lines = [FLAG_COLUMNS]
     for index, frame in enumerate(frames):
@@ -134,13 +134,13 @@ def open_sequences(
     root: Path, names: list[str] | None, dataloader: str | None, topic: str | None, kitti_correction: bool = False
 ) -> list[ScanSequence]:
     """The sequences to run, all validated before any scan is registered."""
-    from deeplo.formats.scans import kitti_sequence
+    from deeplo.io.formats.scans import kitti_sequence
 
     if dataloader is None:
         if not root.is_dir():
             raise click.ClickException(f"{root}: KITTI root folder not found")
         return [kitti_sequence(root, name, kitti_correction) for name in names]
-    from deeplo.formats.kiss import open_dataloader
+    from deeplo.io.formats.kiss import open_dataloader
 
     return [open_dataloader(dataloader, root, name, topic) for name in (names or [None])]
 
@@ -250,11 +250,11 @@ def command(
     eigenvalue of the refinement's Hessian). Maps have the checkpoint's projection and normal
     parameters, else the catalog's kitti ones.
     """
-    from deeplo.catalog import layout
-    from deeplo.formats import kitti
-    from deeplo.formats.scans import ScanReadError
-    from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
-    from deeplo.refine import RefineParams
+    from deeplo.io.catalog import layout
+    from deeplo.io.formats import kitti
+    from deeplo.io.formats.scans import ScanReadError
+    from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
+    from deeplo.odometry.refine import RefineParams
 
     section = options.catalog(ctx)["kitti"]
     refine = DEFAULT_REFINE if refine is None else refine

@@ -15,7 +15,7 @@ STAGE_SETTINGS = {"help_option_names": ["-h", "--help"]}  # each stage's, as `pi
 
 def catalog(ctx: click.Context) -> dict[str, Any]:
     """The catalog of ``--catalog`` / ``$DEEPLO_CATALOG``, else ./data_catalog.yaml, else the built-in one."""
-    from deeplo.catalog import CatalogError, load_built_in_catalog, load_catalog
+    from deeplo.io.catalog import CatalogError, load_built_in_catalog, load_catalog
 
     local = Path.cwd() / "data_catalog.yaml"
     path = ctx.find_root().obj or (local if local.is_file() else None)
@@ -116,7 +116,7 @@ def checkpoint_option(ctx: click.Context, param: click.Parameter, value: Path | 
     """Click callback of a ``--checkpoint`` option: a shipped checkpoint's name (``default``) or an existing file."""
     if value is None:
         return None
-    from deeplo.weights import resolve_checkpoint
+    from deeplo.network.weights import resolve_checkpoint
 
     try:
         path = resolve_checkpoint(value)
@@ -131,7 +131,7 @@ def outside_stores(ctx: click.Context, param: click.Parameter, value: Path | Non
     """Click callback of an output folder option: refused when it is a store or lies inside one."""
     if value is None:
         return None
-    from deeplo.store import StoreError, check_outside_stores
+    from deeplo.io.store import StoreError, check_outside_stores
 
     try:
         check_outside_stores(value)
@@ -173,7 +173,7 @@ def data_groups(
     names = names if names is not None else sequences
     local = "://" not in url.removeprefix("file://")  # remote stores are opened only when no sequences are named
     if not local:
-        from deeplo.store import StoreError, check_scheme
+        from deeplo.io.store import StoreError, check_scheme
 
         try:
             check_scheme(url)
@@ -197,7 +197,7 @@ def data_groups(
 
 def _store_groups(url: str) -> list[str] | None:
     """The sorted groups of the store at ``url``; None where there is no store."""
-    from deeplo import store  # zarr only for the commands that open a store
+    from deeplo.io import store  # zarr only for the commands that open a store
 
     try:
         return sorted(store.open_store(url).group_keys())
@@ -230,7 +230,7 @@ def storage_options(function):
             raise click.BadParameter(f"not JSON: {error}", param_hint="--storage-options") from None
         if not isinstance(options, dict):
             raise click.BadParameter("must be a JSON object of keyword arguments", param_hint="--storage-options")
-        from deeplo.store import use_storage_options
+        from deeplo.io.store import use_storage_options
 
         use_storage_options(options)
 
@@ -246,7 +246,8 @@ def storage_options(function):
 
 
 class Device(click.ParamType):
-    """Where a network runs: auto (CUDA when present), cpu, cuda or cuda:N (`deeplo.devices`), checked to be here."""
+    """Where a network runs: auto (CUDA when present), cpu, cuda or cuda:N (`deeplo.runtime.devices`), checked to be
+    here."""
 
     name = "auto|cpu|cuda|cuda:N"
 
@@ -254,7 +255,7 @@ class Device(click.ParamType):
         return f"[{self.name}]"
 
     def convert(self, value, param, ctx):
-        from deeplo.devices import check_available
+        from deeplo.runtime.devices import check_available
 
         try:
             return check_available(str(value))

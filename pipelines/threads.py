@@ -1,10 +1,10 @@
-"""The ``--threads`` option of the compute stages (`deeplo.threads`)."""
+"""The ``--threads`` option of the compute stages (`deeplo.runtime.threads`)."""
 
 from __future__ import annotations
 
 import click
 
-from deeplo.threads import default_threads, use_threads
+from deeplo.runtime.threads import default_threads, use_threads
 
 HELP = (
     "CPU threads of torch, numba, OpenMP and BLAS (their waiting threads sleep). Default: the cores other work "

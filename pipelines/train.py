@@ -12,7 +12,7 @@ One run trains in a folder at a time (``train.lock``), and only on groups whose 
 multi-process: ``torchrun --nproc_per_node=N -m pipelines.cli train ...`` (same options).
 
 Every setting of `TrainConfig`, `Augmentation` and `ModelConfig` is an option, built from its field
-(`deeplo.settings`): name, type, range, choices, default and help. A catalog recipe sets the same names.
+(`deeplo.config.settings`): name, type, range, choices, default and help. A catalog recipe sets the same names.
 ``--print-config`` prints the resolved configuration and exits.
 """
 
@@ -30,10 +30,11 @@ from typing import Any
 import click
 from click.core import ParameterSource
 
-from deeplo import settings
-from deeplo.config import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, ModelConfig, TrainConfig
-from deeplo.errors import one_line
-from pipelines import aliases, errors, options
+from deeplo.config import settings
+from deeplo.config.model import ModelConfig
+from deeplo.config.training import DEFAULT_RECIPE, FINETUNE, MODES, SETTINGS, Augmentation, TrainConfig
+from deeplo.runtime.errors import one_line
+from pipelines import errors, options
 from pipelines.threads import threads_option
 
 GROUP_OPTIONS = ("data", "sequences", "dataset", "split")  # the options that choose the training groups
@@ -188,7 +189,7 @@ def resumed_config(
     val_groups: Callable[[list[tuple[str, str]]], list[tuple[str, str]]],
 ) -> TrainConfig:
     """The run in ``--out`` as its config.json recorded it; an option given with another value is an error naming it."""
-    from deeplo.run_config import load_run_config, run_changes
+    from deeplo.config.run import load_run_config, run_changes
 
     recorded = load_run_config(Path(params["out"]))
     given = {name for name in ctx.params if ctx.get_parameter_source(name) not in _DEFAULTS}
@@ -220,7 +221,7 @@ RUN_FILES = ("config.json", "metrics.jsonl", "last.pt", "best.pt")  # a run's fi
 
 def check_finished(groups: list[tuple[str, str]]) -> None:
     """Refuse groups whose ingest did not finish (some frames not done), as `pipe infer` does, naming how many are."""
-    from deeplo import store
+    from deeplo.io import store
 
     for url, group in groups:
         done = store.read_checked(url, group, store.open_group(url, group), "done")
@@ -285,7 +286,6 @@ def _show(value: Any) -> str:
     return str(value)
 
 
-@aliases.old_spelling("--workers", "--loader-workers")
 @click.command("train", context_settings=options.STAGE_SETTINGS)
 @click.option(
     "--data",
@@ -375,7 +375,7 @@ def command(
             if print_config:
                 click.echo(json.dumps(config.as_dict(), indent=2))
                 return
-            from deeplo.train import train
+            from deeplo.training.trainer import train
 
             check_finished([*config.train, *config.val])
             if rank0 and not config.resume:

@@ -5,10 +5,9 @@ from __future__ import annotations
 
 import click
 
-from pipelines import aliases, errors, options
+from pipelines import errors, options
 
 
-@aliases.old_spelling("STORE", "--data")
 @click.command("verify", context_settings=options.STAGE_SETTINGS)
 @options.data_options
 @options.storage_options
@@ -19,7 +18,7 @@ def command(data: str, sequences: str | None) -> None:
     Also the store's summary metadata and what its folder holds. Exit 1 with each damaged or missing chunk by array and
     frame; rerunning the stage that built the store rewrites damaged map blocks, --overwrite rebuilds a group.
     """
-    from deeplo import store
+    from deeplo.io import store
 
     url, names = options.data_groups(data, sequences)
     reports = [_report_group(url, name) for name in names]
@@ -49,7 +48,7 @@ def command(data: str, sequences: str | None) -> None:
 def _report_group(url: str, name: str) -> tuple[int, str | None]:
     """Print what is damaged in one group (or that it is whole); return the number of problems and why the group
     cannot be read (None where it can)."""
-    from deeplo import store
+    from deeplo.io import store
 
     try:
         group = store.stage_group(url, name)

@@ -59,7 +59,7 @@ def street_scans() -> tuple:
     truth)."""
     import numpy as np
 
-    from deeplo.geometry import pose_from_euler
+    from deeplo.geometry.se3 import pose_from_euler
     from deeplo.synth.kitti import simulate_hdl64
     from deeplo.synth.scene import build_street
 

@@ -14,7 +14,7 @@ REPO = Path(__file__).resolve().parents[1]
 FAULTS = """
 import resource, sys
 import torch
-from deeplo.allocator import keep_freed_memory
+from deeplo.runtime.allocator import keep_freed_memory
 if sys.argv[1] == "keep":
     assert keep_freed_memory() and keep_freed_memory()  # set, and a second call changes nothing
 torch.ones(12_500_000).sum()  # 50 MB of float32, allocated and freed once before counting

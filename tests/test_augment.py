@@ -6,24 +6,18 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.augment import (
-    Augmentation,
-    MirrorAverage,
-    augment,
-    mirror_frames,
-    roll_columns,
-    rotate_frames,
-    scale_frames,
-)
-from deeplo.config import ModelConfig
+from deeplo.config.model import ModelConfig
 from deeplo.evaluate.kitti_metric import rotation_error
-from deeplo.formats.kitti import read_scan
-from deeplo.geometry import pose_from_euler
-from deeplo.losses import unsupervised_terms
-from deeplo.model import DeepLO
-from deeplo.normals import NormalParams, compute_normals
-from deeplo.projection import ProjectionParams, project
-from deeplo.rotations import invert, pose_matrix, yaw_matrix
+from deeplo.geometry.rotations import invert, pose_matrix, yaw_matrix
+from deeplo.geometry.se3 import pose_from_euler
+from deeplo.io.formats.kitti import read_scan
+from deeplo.maps.normals import NormalParams, compute_normals
+from deeplo.maps.projection import ProjectionParams, project
+from deeplo.maps.transform import mirror_frames, roll_columns, rotate_frames, scale_frames
+from deeplo.network.mirror import MirrorAverage
+from deeplo.network.model import DeepLO
+from deeplo.training.augment import Augmentation, augment
+from deeplo.training.losses import unsupervised_terms
 
 KITTI = ProjectionParams()
 

@@ -8,7 +8,6 @@ import sys
 
 import click
 import pytest
-import zarr
 from click.testing import CliRunner
 
 from pipelines.cli import COMMANDS, main
@@ -152,49 +151,9 @@ def parsed(name: str, args: list[str]) -> dict:
 
 
 @pytest.mark.parametrize(
-    "name, old, new, required",
-    [
-        ("infer", ["--raw-root", "."], ["--root", "."], ["--data", "s.zarr", "--out", "o"]),
-        ("infer", ["--workers", "2"], ["--loader-workers", "2"], ["--data", "s.zarr", "--out", "o"]),
-        ("train", ["--workers", "3"], ["--loader-workers", "3"], []),
-        ("ingest-kitti", ["--workers", "2"], ["--dask-workers", "2"], []),
-        (
-            "ingest-scans",
-            ["--workers", "2"],
-            ["--dask-workers", "2"],
-            ["--dataloader", "kitti", "--root", ".", "--out", "s.zarr"],
-        ),
-        ("build-oxford-submaps", ["--workers", "2"], ["--dask-workers", "2"], []),
-        ("build-oxford-submaps", ["--traversals", "a,b"], ["--sequences", "a,b"], []),
-        ("verify", ["s.zarr"], ["--data", "s.zarr"], []),
-    ],
+    "name, old",
+    [("infer", "--raw-root"), ("train", "--workers"), ("ingest-kitti", "--workers"), ("evaluate", "--gt")],
 )
-def test_old_spellings_still_work_and_warn_once_naming_the_new_one(name, old, new, required, capsys):
-    assert parsed(name, [*required, *new]) == parsed(name, [*required, *old])
-    assert (
-        capsys.readouterr().err == f"{name}: {old[0] if old[0].startswith('-') else 'STORE'} is now {new[0]}; "
-        f"the old spelling goes in the next release\n"
-    )
-    with pytest.raises(click.UsageError, match="give it once"):
-        parsed(name, [*required, *old, *new])
-    with pytest.raises(click.UsageError, match="give it once"):
-        parsed(name, [*required, *new, *old])
-    assert old[0] not in CliRunner().invoke(main, [name, "--help"]).output.replace(new[0], "")
-
-
-def test_an_old_spelling_runs_the_command_as_the_new_one(tmp_path):
-    store = tmp_path / "s.zarr"
-    zarr.open_group(str(store), mode="w").create_group("00")
-    runs = {
-        flag: CliRunner().invoke(main, ["train", "--data", f"{store}:00", flag, "3", "--print-config"])
-        for flag in ("--loader-workers", "--workers")
-    }
-    assert (
-        runs["--workers"].stdout == runs["--loader-workers"].stdout
-        and json.loads(runs["--workers"].stdout)["workers"] == 3
-    )
-    assert (
-        runs["--workers"].stderr
-        == "train: --workers is now --loader-workers; the old spelling goes in the next release\n"
-    )
-    assert runs["--loader-workers"].stderr == ""
+def test_an_old_spelling_is_an_unknown_option(name, old):
+    with pytest.raises(click.NoSuchOption):
+        parsed(name, [old, "x"])

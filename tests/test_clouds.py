@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from conftest import shared_dataset
-from deeplo.baselines import kiss_icp_available
-from deeplo.formats.clouds import cloud_folder, read_cloud
-from deeplo.formats.kiss import open_dataloader
-from deeplo.formats.scans import ScanReadError
+from deeplo.io.formats.clouds import cloud_folder, read_cloud
+from deeplo.io.formats.kiss import open_dataloader
+from deeplo.io.formats.scans import ScanReadError
+from deeplo.odometry.baselines import kiss_icp_available
 
 REAL_FRAMES = "kitti-odometry-seq00-frames000011-000060"
 

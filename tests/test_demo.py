@@ -7,7 +7,7 @@ import re
 import pytest
 from click.testing import CliRunner
 
-from deeplo.baselines import kiss_icp_available
+from deeplo.odometry.baselines import kiss_icp_available
 from pipelines import demo
 from pipelines.cli import main
 from pipelines.report import KISS_NOTE

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from deeplo.catalog import PATH_KEYS, load_catalog
+from deeplo.io.catalog import PATH_KEYS, load_catalog
 
 REPO = Path(__file__).resolve().parents[1]
 

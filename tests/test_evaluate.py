@@ -35,7 +35,7 @@ from deeplo.evaluate import (
     write_kitti_poses,
     write_tum_poses,
 )
-from deeplo.geometry import make_pose, pose_from_euler
+from deeplo.geometry.se3 import make_pose, pose_from_euler
 
 
 def random_poses(n: int, seed: int = 0) -> np.ndarray:

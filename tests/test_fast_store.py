@@ -13,16 +13,16 @@ import numpy as np
 import pytest
 import zarr
 
-from deeplo import store
-from deeplo.formats import kitti
-from deeplo.normals import NormalParams
-from deeplo.projection import ProjectionParams
-from deeplo.scan_maps import maps as scan_maps
-from deeplo.store import FrameTable, GroupLayout, MapCodec
+from deeplo.io import store
+from deeplo.io.formats import kitti
+from deeplo.io.store import FrameTable, GroupLayout, MapCodec
+from deeplo.maps.normals import NormalParams
+from deeplo.maps.projection import ProjectionParams
+from deeplo.maps.scan import scan_maps
 
 FAST_WRITE = """
 import multiprocessing, sys, numpy as np, zarr
-from deeplo import store
+from deeplo.io import store
 
 def write():  # in a worker process, as Dask's and the DataLoader's
     with store.fast_codecs():
@@ -119,10 +119,10 @@ def test_stored_bytes_of_a_local_store_are_what_zarr_counts(tmp_path):
 
 
 def needs(holds: bool, internal: str) -> None:
-    """Fail loudly, naming the zarr internal the direct chunk path (`deeplo.store.chunks`) relies on."""
+    """Fail loudly, naming the zarr internal the direct chunk path (`deeplo.io.store.chunks`) relies on."""
     if not holds:
         pytest.fail(
-            f"zarr {zarr.__version__} moved or changed {internal}, which deeplo/store/chunks.py (and integrity.py) "
+            f"zarr {zarr.__version__} moved or changed {internal}, which deeplo/io/store/chunks.py (and integrity.py) "
             "rely on: adapt them, or read every layout through zarr"
         )
 

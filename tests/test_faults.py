@@ -24,7 +24,7 @@ from click.testing import CliRunner
 from distributed import LocalCluster
 
 from conftest import changed_catalog
-from deeplo import lock
+from deeplo.runtime import lock
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 
@@ -264,7 +264,7 @@ def test_a_trajectory_and_its_frame_list_are_replaced_together_or_not_at_all(tmp
 
 def evaluate(tmp_path: Path, prediction: np.ndarray, frames: np.ndarray | None = None):
     from deeplo.evaluate import write_kitti_poses
-    from deeplo.geometry import pose_from_euler
+    from deeplo.geometry.se3 import pose_from_euler
 
     steps = np.column_stack([np.arange(150.0), np.zeros(150), np.zeros(150)])
     write_kitti_poses(tmp_path / "gt" / "00.txt", pose_from_euler(steps, np.zeros((150, 3)))) if (
@@ -539,7 +539,7 @@ def small_disk(tmp_path):
 
 
 def test_full_and_read_only_disks_are_one_line_naming_the_path_and_leave_nothing_half_written(kitti_root, small_disk):
-    from deeplo.formats.scans import kitti_sequence
+    from deeplo.io.formats.scans import kitti_sequence
     from pipelines.odometry import write_outputs
 
     sequence = kitti_sequence(kitti_root, "00")

@@ -11,9 +11,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.pointmap import voxel_subsample, write_ply
-from deeplo.trajectories import group_poses, write_trajectory
+from deeplo.evaluate.trajectories import group_poses, write_trajectory
+from deeplo.figures.cloud import voxel_subsample, write_ply
+from deeplo.network.model import DeepLO, ModelConfig
 from pipelines import figures
 from pipelines.cli import main
 

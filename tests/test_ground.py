@@ -1,4 +1,4 @@
-"""The ground under each frame (`deeplo.ground`) and the tilt it gives the alignment."""
+"""The ground under each frame (`deeplo.geometry.ground`) and the tilt it gives the alignment."""
 
 from __future__ import annotations
 
@@ -9,14 +9,14 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from conftest import shared_dataset
-from deeplo.alignment import MotionAlignment
-from deeplo.data import FramePairs
-from deeplo.formats.kitti_subset import link_frames
-from deeplo.geometry import euler_from_pose
-from deeplo.ground import ground_planes, levelling
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.rotations import matrix_to_euler, yaw_matrix
-from deeplo.scan_maps import maps
+from deeplo.geometry.ground import ground_planes, levelling
+from deeplo.geometry.rotations import matrix_to_euler, yaw_matrix
+from deeplo.geometry.se3 import euler_from_pose
+from deeplo.io.formats.kitti_subset import link_frames
+from deeplo.maps.scan import scan_maps
+from deeplo.network.alignment import MotionAlignment
+from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.training.data import FramePairs
 from pipelines.cli import main
 
 
@@ -25,7 +25,7 @@ def street_frames(street_scans) -> tuple[torch.Tensor, torch.Tensor, np.ndarray]
     """The two street scans as (1, 6, H, W) frames and their motion (0.8 m; roll 0.3, pitch -0.2, yaw 1.5 deg)."""
     points_t, points_t1, truth = street_scans
     frame_t, frame_t1 = (
-        torch.from_numpy(np.concatenate(maps(points[:, :3])))[None] for points in (points_t, points_t1)
+        torch.from_numpy(np.concatenate(scan_maps(points[:, :3])))[None] for points in (points_t, points_t1)
     )
     return frame_t, frame_t1, truth
 

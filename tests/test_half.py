@@ -1,10 +1,10 @@
-"""`deeplo.half.to_float16` gives numpy's float16 bits."""
+"""`deeplo.io.store.half.to_float16` gives numpy's float16 bits."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from deeplo.half import to_float16
+from deeplo.io.store.half import to_float16
 
 
 def test_float16_bits_match_numpy_over_a_span_of_every_exponent():

@@ -17,19 +17,19 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from conftest import reference_data, shared_dataset
-from deeplo import store
-from deeplo.baselines import constant_velocity, identity, kiss_icp_available, motion_alignment, run_baseline
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
-from deeplo.formats import kitti, robotcar
-from deeplo.geometry import euler_from_pose, pose_from_euler, relative
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.normals import NormalParams
-from deeplo.projection import ProjectionParams
-from deeplo.store import FrameTable, GroupLayout, MapCodec
-from deeplo.submaps import T_VEHICLE_ROBOT
+from deeplo.evaluate.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
+from deeplo.geometry.se3 import euler_from_pose, pose_from_euler, relative
+from deeplo.io import store
+from deeplo.io.formats import kitti, robotcar
+from deeplo.io.store import FrameTable, GroupLayout, MapCodec
+from deeplo.io.submaps import T_VEHICLE_ROBOT
+from deeplo.maps.normals import NormalParams
+from deeplo.maps.projection import ProjectionParams
+from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.odometry.baselines import constant_velocity, identity, kiss_icp_available, motion_alignment, run_baseline
 from deeplo.synth.kitti import velo_to_cam0
 from deeplo.synth.trajectory import vehicle_path
-from deeplo.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
 from pipelines import evaluate, infer, options
 from pipelines.cli import main
 
@@ -358,8 +358,8 @@ def test_infer_writes_chained_trajectories(sample_store, tmp_path):
 
 def test_infer_refine_takes_a_guess_to_the_true_motion(sample_store, tmp_path):
     """Test-time refinement of each pair from a guess 0.36 m and 1.1 deg off ends within centimetres of the truth."""
-    from deeplo.infer import refine_motions
-    from deeplo.refine import RefineParams
+    from deeplo.odometry.infer import refine_motions
+    from deeplo.odometry.refine import RefineParams
 
     truth = group_poses(sample_store, "00").ground_truth
     truth = relative(truth[:-1], truth[1:])

@@ -18,12 +18,12 @@ from click.testing import CliRunner
 from distributed import Client, LocalCluster
 
 from conftest import REPO_CATALOG, changed_catalog
-from deeplo import store as store_module
-from deeplo.catalog import CatalogError, layout as catalog_layout, load_catalog
-from deeplo.formats import kitti
-from deeplo.ingest.kitti import kitti_block as ingest_block
-from deeplo.scan_maps import maps
-from deeplo.store import FrameTable, open_group, open_store, read_layout
+from deeplo.io import store as store_module
+from deeplo.io.catalog import CatalogError, layout as catalog_layout, load_catalog
+from deeplo.io.formats import kitti
+from deeplo.io.ingest.kitti import kitti_block as ingest_block
+from deeplo.io.store import FrameTable, open_group, open_store, read_layout
+from deeplo.maps.scan import scan_maps
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 from pipelines.options import parse_sequences
@@ -99,7 +99,7 @@ def test_real_frames_are_stored_with_poses_times_and_indices(real_kitti_root, tm
     np.testing.assert_array_equal(stored["timestamp"], times)
     # lossless: the stored maps are exactly what the library computes from the raw scan
     layout = read_layout(open_group(str(store), "00"))
-    vertex, normal = maps(kitti.read_scan(sequence.scan_paths[4]).points, layout.projection, layout.normals)
+    vertex, normal = scan_maps(kitti.read_scan(sequence.scan_paths[4]).points, layout.projection, layout.normals)
     np.testing.assert_array_equal(stored["vertex"][4], vertex)
     np.testing.assert_array_equal(stored["normal"][4], normal)
     attrs = open_group(str(store), "00").attrs
@@ -114,7 +114,7 @@ def test_quantized_codec_keeps_vertices_within_2mm_and_normals_within_0_1_deg(re
     stored = read_group(store)
     sequence = kitti.open_sequence(real_kitti_root, "00")
     layout = read_layout(open_group(str(store), "00"))
-    vertex, normal = maps(kitti.read_scan(sequence.scan_paths[2]).points, layout.projection, layout.normals)
+    vertex, normal = scan_maps(kitti.read_scan(sequence.scan_paths[2]).points, layout.projection, layout.normals)
     assert np.abs(stored["vertex"][2] - vertex).max() <= 0.002
     valid = np.linalg.norm(normal, axis=0) > 0
     assert stored["normal"].dtype == np.float16

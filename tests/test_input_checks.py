@@ -19,8 +19,8 @@ import pytest
 import torch
 
 import test_faults
-from deeplo.checkpoint import DIGEST, tensor_digest, with_digest
-from deeplo.weights import shipped_checkpoint
+from deeplo.network.checkpoint import DIGEST, tensor_digest, with_digest
+from deeplo.network.weights import shipped_checkpoint
 from pipelines import cluster
 from test_faults import cli_process, ingest, last_line, pipe
 

@@ -13,10 +13,10 @@ from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
 from conftest import changed_catalog
-from deeplo import store
-from deeplo.data import FramePairs
-from deeplo.model import DeepLO, ModelConfig
+from deeplo.io import store
+from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import write_kitti_sequence
+from deeplo.training.data import FramePairs
 from pipelines.cli import main
 
 TINY = ModelConfig(width=8, feature=32, hidden=16)

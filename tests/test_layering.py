@@ -13,16 +13,16 @@ REPO = Path(__file__).resolve().parents[1]
 # torch itself imports tqdm and torch.nn.parallel.distributed, so these are deeplo's own training and plotting modules
 NOT_FOR_INFERENCE = (
     "matplotlib",
-    "deeplo.train",
-    "deeplo.distributed",
-    "deeplo.validation",
-    "deeplo.run_log",
+    "deeplo.training.trainer",
+    "deeplo.training.distributed",
+    "deeplo.training.validation",
+    "deeplo.training.run_log",
     "deeplo.evaluate.plots",
 )
 
 
 def test_importing_inference_loads_no_training_or_plotting_code():
-    code = "import json, sys, deeplo.infer, deeplo.odometry; print(json.dumps(sorted(sys.modules)))"
+    code = "import json, sys, deeplo.odometry.infer, deeplo.odometry.odometry; print(json.dumps(sorted(sys.modules)))"
     loaded = json.loads(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout)
     assert [m for m in loaded if m.startswith(NOT_FOR_INFERENCE)] == []
 

@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from deeplo.baselines import constant_velocity
-from deeplo.checkpoint import load_model
-from deeplo.data import FramePairs
-from deeplo.infer import predict_motions
-from deeplo.trajectories import group_poses
-from deeplo.validation import pair_metrics
+from deeplo.evaluate.trajectories import group_poses
+from deeplo.network.checkpoint import load_model
+from deeplo.odometry.baselines import constant_velocity
+from deeplo.odometry.infer import predict_motions
+from deeplo.training.data import FramePairs
+from deeplo.training.validation import pair_metrics
 from pipelines.cli import main
 
 STEPS = 150

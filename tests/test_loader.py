@@ -13,18 +13,18 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from deeplo import store
-from deeplo.data import Batches, FramePairs
-from deeplo.formats import kitti
-from deeplo.normals import NormalParams
-from deeplo.projection import ProjectionParams
-from deeplo.scan_maps import maps as scan_maps
-from deeplo.store import FrameTable, GroupLayout, MapCodec
+from deeplo.io import store
+from deeplo.io.formats import kitti
+from deeplo.io.store import FrameTable, GroupLayout, MapCodec
+from deeplo.maps.normals import NormalParams
+from deeplo.maps.projection import ProjectionParams
+from deeplo.maps.scan import scan_maps
+from deeplo.training.data import Batches, FramePairs
 
 WORKERS_AFTER_MAIN_READS = """
 import sys, numpy as np, torch
 from torch.utils.data import DataLoader
-from deeplo.data import FramePairs
+from deeplo.training.data import FramePairs
 data = FramePairs([(sys.argv[1], "00")])
 first = data[0]  # the main process reads maps first, then forks the workers
 loader = DataLoader(data, batch_size=2, shuffle=False, num_workers=2)

@@ -8,12 +8,18 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats.kitti import read_scan
-from deeplo.geometry import make_pose, pose_from_euler
-from deeplo.losses import LossBalance, pixel_coordinates, supervised_terms, unsupervised_terms
-from deeplo.normals import NormalParams, compute_normals
-from deeplo.projection import ProjectionParams, pixel_coordinates as numpy_pixel_coordinates, project
-from deeplo.rotations import euler_to_matrix, matrix_to_euler, matrix_to_quaternion, pose_matrix, quaternion_to_matrix
+from deeplo.geometry.rotations import (
+    euler_to_matrix,
+    matrix_to_euler,
+    matrix_to_quaternion,
+    pose_matrix,
+    quaternion_to_matrix,
+)
+from deeplo.geometry.se3 import make_pose, pose_from_euler
+from deeplo.io.formats.kitti import read_scan
+from deeplo.maps.normals import NormalParams, compute_normals
+from deeplo.maps.projection import ProjectionParams, pixel_coordinates as numpy_pixel_coordinates, project
+from deeplo.training.losses import LossBalance, pixel_coordinates, supervised_terms, unsupervised_terms
 
 KITTI = ProjectionParams()
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -176,7 +182,7 @@ def test_fov_term_counts_points_leaving_the_image_and_pulls_them_back(generated_
 def test_the_papers_heaviside_fov_count_is_the_share_of_points_outside_and_has_no_gradient(generated_pair):
     """``fov="step"``: exactly the share of moved points outside the image (the gated form counts fewer, those past
     the gate, and smoothly); the count gives the pose no gradient."""
-    from deeplo.losses import associate, outside_distance
+    from deeplo.training.losses import associate, outside_distance
 
     vertex, normal = generated_pair["vertex_t"], generated_pair["normal_t"]
     pose = torch.eye(4).clone()

@@ -7,7 +7,8 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from deeplo.alignment import (
+from deeplo.maps.scan import scan_maps
+from deeplo.network.alignment import (
     FarPoints,
     MotionAlignment,
     best_motion,
@@ -16,9 +17,8 @@ from deeplo.alignment import (
     moved_matches,
     whole_column_matches,
 )
-from deeplo.fusion import fold_batch_norms
-from deeplo.model import DeepLO, FeatureNet, ModelConfig, count_parameters
-from deeplo.scan_maps import maps
+from deeplo.network.fusion import fold_batch_norms
+from deeplo.network.model import DeepLO, FeatureNet, ModelConfig, count_parameters
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 
@@ -103,12 +103,7 @@ def test_config_validation_and_round_trip():
         ModelConfig(width=12, groups=8)
     config = ModelConfig(width=16, blocks=[2, 1, 1])
     assert config.blocks == (2, 1, 1)
-    assert ModelConfig(**config.as_dict()) == config == ModelConfig.recorded(config.as_dict())
-    before_heads = {k: v for k, v in config.as_dict().items() if k != "heads"}  # a checkpoint of an earlier version
-    assert ModelConfig.recorded(before_heads).heads == "shared"
-    assert config.match_step == 1 and ModelConfig.recorded(config.as_dict()).match_step == 1
-    before_match_step = {k: v for k, v in config.as_dict().items() if k != "match_step"}
-    assert ModelConfig.recorded(before_match_step).match_step == 2  # the step of the time
+    assert ModelConfig(**config.as_dict()) == config
     with pytest.raises(ValueError):
         ModelConfig(normal_norm="layer")
 
@@ -230,7 +225,7 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
 
     rng = np.random.default_rng(1)
     frame_t, frame_t1 = (
-        torch.from_numpy(np.concatenate(maps(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3])))[None]
+        torch.from_numpy(np.concatenate(scan_maps(simulate_hdl64(scene, on_the_curve(s), rng)[:, :3])))[None]
         for s in (0.0, step)
     )
     shifts, turn = tuple(range(-12, 13)), np.degrees(step / radius) / 0.5

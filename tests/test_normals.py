@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.formats import kitti
-from deeplo.normals import NormalParams, _smallest_eigenvector, compute_normals
-from deeplo.projection import ProjectionParams, project
+from deeplo.io.formats import kitti
+from deeplo.maps.normals import NormalParams, _smallest_eigenvector, compute_normals
+from deeplo.maps.projection import ProjectionParams, project
 
 PARAMS = ProjectionParams()
 NORMALS = NormalParams()
@@ -128,7 +128,7 @@ def test_normals_fill_a_given_buffer(real_kitti_root):
 
 
 def test_the_row_at_once_solve_gives_the_one_pixel_solve_bit_for_bit(real_kitti_root):
-    from deeplo.normals import SUMS, _accumulate, _padded
+    from deeplo.maps.normals import SUMS, _accumulate, _padded
 
     vertex, _ = project(kitti.read_scan(real_kitti_root / "sequences/00/velodyne/000002.bin").points, PARAMS)
     normal = compute_normals(vertex, NORMALS)

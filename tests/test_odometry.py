@@ -1,4 +1,4 @@
-"""deeplo.maps, test-time refinement, deeplo.Odometry and `pipe odometry`."""
+"""deeplo.scan_maps, test-time refinement, deeplo.Odometry and `pipe odometry`."""
 
 from __future__ import annotations
 
@@ -16,18 +16,18 @@ from scipy.spatial.transform import Rotation
 import deeplo
 from deeplo import Odometry
 from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
-from deeplo.formats import kitti
-from deeplo.geometry import invert, pose_from_euler
-from deeplo.infer import predict_pair
-from deeplo.local_map import LocalMap
-from deeplo.losses import unsupervised_terms
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.normals import NormalParams, compute_normals
-from deeplo.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
-from deeplo.projection import ProjectionParams, project
-from deeplo.refine import RefineParams, refine
-from deeplo.store import PARAMETER_KEYS, open_group
+from deeplo.geometry.se3 import invert, pose_from_euler
+from deeplo.io.formats import kitti
+from deeplo.io.store import PARAMETER_KEYS, open_group
+from deeplo.maps.normals import NormalParams, compute_normals
+from deeplo.maps.projection import ProjectionParams, project
+from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.odometry.infer import predict_pair
+from deeplo.odometry.local_map import LocalMap
+from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
+from deeplo.odometry.refine import RefineParams, refine
 from deeplo.synth.kitti import write_kitti_sequence
+from deeplo.training.losses import unsupervised_terms
 from pipelines.cli import main
 
 
@@ -48,12 +48,14 @@ def test_import_deeplo_is_cheap_and_maps_needs_no_store():
     rng = np.random.default_rng(0)
     points = np.column_stack([rng.uniform(-30, 30, (5000, 2)), rng.uniform(-2, 1, 5000)]).astype(np.float32)
     projection = ProjectionParams(fov_h=180.0, res_h=1.0)
-    vertex, normal = deeplo.maps(points, projection, NormalParams(window_cols=5))
+    vertex, normal = deeplo.scan_maps(points, projection, NormalParams(window_cols=5))
     expected, _ = project(points, projection)
     np.testing.assert_array_equal(vertex, expected)
     np.testing.assert_array_equal(normal, compute_normals(expected, NormalParams(window_cols=5), wraps=False))
     with_reflectance = np.column_stack([points, np.ones(len(points), np.float32)])
-    np.testing.assert_array_equal(deeplo.maps(with_reflectance, projection, NormalParams(window_cols=5))[0], vertex)
+    np.testing.assert_array_equal(
+        deeplo.scan_maps(with_reflectance, projection, NormalParams(window_cols=5))[0], vertex
+    )
     assert vertex.shape == (3, 26 * 2, 180)
 
 
@@ -61,8 +63,8 @@ def test_import_deeplo_is_cheap_and_maps_needs_no_store():
 def generated_pair(street_scans) -> dict:
     """Maps of two simulated HDL-64E scans of a street and their true ``T_t_t1`` (0.8 m, 1.5 deg of yaw)."""
     points_t, points_t1, truth = street_scans
-    vertex_t, normal_t = deeplo.maps(points_t)
-    vertex_t1, _ = deeplo.maps(points_t1)
+    vertex_t, normal_t = deeplo.scan_maps(points_t)
+    vertex_t1, _ = deeplo.scan_maps(points_t1)
     return {"vertex_t": vertex_t, "normal_t": normal_t, "vertex_t1": vertex_t1, "truth": truth}
 
 
@@ -104,13 +106,13 @@ def test_refinement_recovers_a_known_motion_from_half_a_metre_and_two_degrees_of
 
 @pytest.mark.parametrize("plane_weight", [0.0, RefineParams.plane_weight])
 def test_the_solvers_normal_equations_are_those_of_the_losss_association(generated_pair, plane_weight):
-    """`refine.normal_equations` against the same sums built from `deeplo.losses.associate` in torch, on 1 and 2
-    threads."""
+    """`refine.normal_equations` against the same sums built from `deeplo.training.losses.associate` in torch, on 1
+    and 2 threads."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from deeplo.losses import associate
-    from deeplo.projection import _constants
-    from deeplo.refine import normal_equations
+    from deeplo.maps.projection import _constants
+    from deeplo.odometry.refine import normal_equations
+    from deeplo.training.losses import associate
 
     params, projection = RefineParams(plane_weight=plane_weight), ProjectionParams()
     points = generated_pair["vertex_t1"].reshape(3, -1)
@@ -173,7 +175,7 @@ def test_a_turn_of_a_fraction_of_a_pixel_is_the_objectives_minimum_from_either_s
     truth = pose_from_euler([0.9, 0.0, 0.0], [0.0, 0.0, 0.2], degrees=True)
     rng = np.random.default_rng(0)
     (vertex_t, normal_t), (vertex_t1, _) = (
-        deeplo.maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth)
+        deeplo.scan_maps(simulate_hdl64(scene, pose, rng)) for pose in (pose_t, pose_t @ truth)
     )
 
     def turn(start_deg: float, params: RefineParams) -> float:
@@ -354,7 +356,7 @@ def test_odometry_with_a_checkpoint_starts_from_the_network_and_refine_0_keeps_i
     network = Odometry(checkpoint=path, refine=0)
     for cloud in clouds:
         network.register_frame(cloud)
-    frames = [np.concatenate(deeplo.maps(cloud)) for cloud in clouds]
+    frames = [np.concatenate(deeplo.scan_maps(cloud)) for cloud in clouds]
     np.testing.assert_allclose(network.poses[1], predict_pair(network.model, *frames), atol=1e-9)
     refined = Odometry(checkpoint=path, refine=20)
     for cloud in clouds:

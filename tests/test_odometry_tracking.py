@@ -9,9 +9,9 @@ from click.testing import CliRunner
 
 from conftest import shared_dataset
 from deeplo import Odometry
-from deeplo.formats import kitti
-from deeplo.geometry import invert, relative
-from deeplo.odometry import FLAGS
+from deeplo.geometry.se3 import invert, relative
+from deeplo.io.formats import kitti
+from deeplo.odometry.odometry import FLAGS
 from deeplo.synth.manoeuvres import manoeuvre_scans
 from pipelines.cli import main
 from test_odometry import one_torch_thread  # noqa: F401 (autouse: torch on one thread)
@@ -82,7 +82,7 @@ def test_a_registration_that_nothing_constrains_is_flagged_weak_and_re_tried():
 
 
 def test_the_flags_side_file_lists_every_scan_and_the_summary_counts_it(real_far_apart, tmp_path):
-    from deeplo.formats.kitti_subset import link_frames
+    from deeplo.io.formats.kitti_subset import link_frames
 
     root = link_frames([shared_dataset(REAL_FAR)], "00", range(11, 61, 4), tmp_path / "dataset")
     result = CliRunner().invoke(

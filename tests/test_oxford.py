@@ -16,18 +16,18 @@ from scipy.spatial.transform import Rotation
 
 import deeplo
 from conftest import REPO_CATALOG, changed_catalog
-from deeplo.catalog import CatalogError, layout as catalog_layout, load_catalog
-from deeplo.formats import robotcar
-from deeplo.geometry import invert
-from deeplo.ingest.oxford import plan_traversal
-from deeplo.interpolation import PoseInterpolator
-from deeplo.projection import project
-from deeplo.scan_maps import maps
-from deeplo.store import open_group, open_store
-from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps
+from deeplo.evaluate.trajectories import group_poses
+from deeplo.geometry.interpolation import PoseInterpolator
+from deeplo.geometry.se3 import invert
+from deeplo.io.catalog import CatalogError, layout as catalog_layout, load_catalog
+from deeplo.io.formats import robotcar
+from deeplo.io.ingest.oxford import plan_traversal
+from deeplo.io.store import open_group, open_store
+from deeplo.io.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps
+from deeplo.maps.projection import project
+from deeplo.maps.scan import scan_maps
 from deeplo.synth import robotcar as synth
 from deeplo.synth.trajectory import SENSOR_HEIGHT
-from deeplo.trajectories import group_poses
 from pipelines.cli import main
 
 SHIPPED_EXTRINSICS = Path(deeplo.__file__).parent / "resources" / "robotcar_extrinsics"
@@ -231,7 +231,7 @@ def test_stage_writes_submaps_times_indices_and_attributes(root, catalog, one_wo
     layout = catalog_layout(load_catalog(catalog)["oxford"])
     k = len(plan) // 3
     *_, submap = iter_submaps(plan, traversal.loader, k - k % 8, k + 1)  # assembled as in its block
-    vertex, normal = maps(submap.points, layout.projection, layout.normals)
+    vertex, normal = scan_maps(submap.points, layout.projection, layout.normals)
     assert np.abs(stored["vertex"][k] - vertex).max() <= layout.codec.vertex_step / 2 + 1e-6
     assert ((np.abs(stored["normal"][k]).sum(axis=0) > 0) == (np.abs(normal).sum(axis=0) > 0)).all()
     # summary: submaps, scans used and dropped, rate, bytes per submap, share inside the FOV

@@ -12,7 +12,7 @@ import sysconfig
 import zipfile
 from pathlib import Path
 
-from deeplo.catalog import BUILT_IN, load_built_in_catalog, load_catalog
+from deeplo.io.catalog import BUILT_IN, load_built_in_catalog, load_catalog
 
 REPO = Path(__file__).resolve().parents[1]
 CATALOG = REPO / "data_catalog.yaml"

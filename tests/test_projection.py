@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.formats import kitti
-from deeplo.projection import ProjectionParams, pixel_coordinates, project
+from deeplo.io.formats import kitti
+from deeplo.maps.projection import ProjectionParams, pixel_coordinates, project
 
 PARAMS = ProjectionParams()
 

@@ -12,16 +12,16 @@ import pytest
 from click.testing import CliRunner
 
 from conftest import shared_dataset
-from deeplo.baselines import constant_velocity
-from deeplo.checkpoint import load_checkpoint, load_model
-from deeplo.data import FramePairs
-from deeplo.formats.kitti_subset import link_frames
-from deeplo.geometry import relative
-from deeplo.infer import predict_motions
+from deeplo.evaluate.trajectories import group_poses
+from deeplo.geometry.se3 import relative
+from deeplo.io.formats.kitti_subset import link_frames
+from deeplo.network.checkpoint import load_checkpoint, load_model
+from deeplo.network.weights import shipped_checkpoint
+from deeplo.odometry.baselines import constant_velocity
+from deeplo.odometry.infer import predict_motions
 from deeplo.synth.kitti import write_kitti_sequence
-from deeplo.trajectories import group_poses
-from deeplo.validation import pair_metrics
-from deeplo.weights import shipped_checkpoint
+from deeplo.training.data import FramePairs
+from deeplo.training.validation import pair_metrics
 from pipelines.cli import main
 
 REAL = ("kitti-odometry-seq00-frames000011-000060",)

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats import robotcar
-from deeplo.geometry import invert, pose_from_euler, transform_points
-from deeplo.interpolation import PoseInterpolator
-from deeplo.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps, plan_submaps
+from deeplo.geometry.interpolation import PoseInterpolator
+from deeplo.geometry.se3 import invert, pose_from_euler, transform_points
+from deeplo.io.formats import robotcar
+from deeplo.io.submaps import T_VEHICLE_ROBOT, SubmapParams, assemble_submap, iter_submaps, plan_submaps
 
 T0 = 1_400_075_815_000_000  # UNIX microseconds
 ORIGIN = np.array([5_735_000.0, 620_000.0, -100.0])  # UTM-like northing, easting, down

@@ -15,7 +15,7 @@ from click.testing import CliRunner
 
 from conftest import reference_data
 from deeplo.evaluate import associate, evaluate_trajectory, read_tum_poses, write_tum_poses
-from deeplo.geometry import pose_from_euler
+from deeplo.geometry.se3 import pose_from_euler
 from deeplo.synth.trajectory import vehicle_path
 from pipelines.cli import main
 

@@ -1,5 +1,5 @@
-"""Values checked for sense, from one place (`deeplo.settings`): the catalog's dataset parameters and recipes, the
-dataclasses they build, and unreadable catalog files, each refused in one line naming the file and the key."""
+"""Values checked for sense, from one place (`deeplo.config.settings`): the catalog's dataset parameters and recipes,
+the dataclasses they build, and unreadable catalog files, each refused in one line naming the file and the key."""
 
 from __future__ import annotations
 
@@ -9,10 +9,10 @@ import pytest
 from click.testing import CliRunner
 
 from conftest import REPO_CATALOG, changed_catalog
-from deeplo.catalog import CatalogError, load_catalog
-from deeplo.normals import NormalParams
-from deeplo.projection import ProjectionParams
-from deeplo.store import GroupLayout, MapCodec
+from deeplo.io.catalog import CatalogError, load_catalog
+from deeplo.io.store import GroupLayout, MapCodec
+from deeplo.maps.normals import NormalParams
+from deeplo.maps.projection import ProjectionParams
 from pipelines.cli import main
 
 

@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deeplo.formats.kitti import ELEVATION_CORRECTION_DEG
-from deeplo.geometry import euler_from_pose
-from deeplo.projection import ProjectionParams, project
+from deeplo.geometry.se3 import euler_from_pose
+from deeplo.io.formats.kitti import ELEVATION_CORRECTION_DEG
+from deeplo.maps.projection import ProjectionParams, project
 from deeplo.synth import scene as sc
 from deeplo.synth.kitti import SENSORS, Sensor, simulate_hdl64, velo_to_cam0, write_kitti_sequence
 from deeplo.synth.sample import SENSOR_NAMES

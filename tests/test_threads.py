@@ -9,7 +9,7 @@ import sys
 import pytest
 from click.testing import CliRunner
 
-from deeplo import threads
+from deeplo.runtime import threads
 
 
 @pytest.mark.parametrize(
@@ -29,7 +29,8 @@ def test_use_threads_sizes_torch_numba_and_openmp_and_waits_passively(numba_firs
     code = (
         "import os; os.environ.pop('OMP_WAIT_POLICY', None); "
         + ("import numba; " if numba_first else "")
-        + "from deeplo.threads import use_threads; use_threads(1); import numba, torch; numba.njit(lambda: 1)(); "
+        + "from deeplo.runtime.threads import use_threads; use_threads(1); "
+        "import numba, torch; numba.njit(lambda: 1)(); "
         "print(torch.get_num_threads(), numba.get_num_threads(), os.environ['OMP_WAIT_POLICY'])"
     )
     done = subprocess.run(

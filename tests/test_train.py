@@ -20,24 +20,24 @@ from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
 from conftest import REPO_CATALOG, changed_catalog
-from deeplo import store
-from deeplo.augment import MirrorAverage
-from deeplo.catalog import CatalogError, load_catalog
-from deeplo.checkpoint import load_checkpoint, load_model, with_digest
-from deeplo.config import Augmentation
-from deeplo.data import FramePairs
-from deeplo.geometry import pose_from_euler, relative
-from deeplo.losses import LossBalance, unsupervised_terms
-from deeplo.model import DeepLO, ModelConfig
-from deeplo.normals import NormalParams
-from deeplo.projection import ProjectionParams
-from deeplo.rotations import pose_matrix
-from deeplo.scan_maps import maps
-from deeplo.store import FrameTable, GroupLayout, MapCodec
+from deeplo.config.training import Augmentation
+from deeplo.geometry.rotations import pose_matrix
+from deeplo.geometry.se3 import pose_from_euler, relative
+from deeplo.io import store
+from deeplo.io.catalog import CatalogError, load_catalog
+from deeplo.io.store import FrameTable, GroupLayout, MapCodec
+from deeplo.maps.normals import NormalParams
+from deeplo.maps.projection import ProjectionParams
+from deeplo.maps.scan import scan_maps
+from deeplo.network.checkpoint import load_checkpoint, load_model, with_digest
+from deeplo.network.mirror import MirrorAverage
+from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-from deeplo.train import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
-from deeplo.validation import evaluate, pair_metrics
+from deeplo.training.data import FramePairs
+from deeplo.training.losses import LossBalance, unsupervised_terms
+from deeplo.training.trainer import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
+from deeplo.training.validation import evaluate, pair_metrics
 from pipelines.train import command, parse_data
 
 SMALL = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=2.0, res_v=2.0)  # 13 x 180
@@ -73,7 +73,7 @@ def write_group(
     n = len(poses)
     frames = FrameTable(poses if gt else np.full_like(poses, np.nan), np.arange(n) / 10.0, np.arange(n))
     store.prepare_group(url, group, layout, frames, {"dataset": "synthetic", "sensor": "hdl64e"})
-    scans = [maps(simulate_hdl64(scene, pose, rng), layout.projection, layout.normals) for pose in poses]
+    scans = [scan_maps(simulate_hdl64(scene, pose, rng), layout.projection, layout.normals) for pose in poses]
     store.write_block(
         url, group, 0, {"vertex": np.stack([m[0] for m in scans]), "normal": np.stack([m[1] for m in scans])}
     )
@@ -704,7 +704,7 @@ def print_config(*args: str, catalog: Path = REPO_CATALOG) -> dict:
 def test_every_setting_is_an_option_and_a_recipe_key_from_one_declaration(tmp_path):
     """The options and the recipe schema come from the dataclasses: each model and loss setting is reachable from
     both, an int is accepted for a float, an unknown key is named with the closest valid one."""
-    from deeplo.config import RECIPE_KEYS, SETTINGS
+    from deeplo.config.training import RECIPE_KEYS, SETTINGS
 
     options = {p.name for p in command.params}
     assert set(SETTINGS) <= options and set(ModelConfig.__dataclass_fields__) <= set(RECIPE_KEYS)

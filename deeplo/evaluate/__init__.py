@@ -20,7 +20,6 @@ from __future__ import annotations
 
 from typing import Any
 
-from deeplo.evaluate.alignment import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
 from deeplo.evaluate.ate_rpe import (
     RelativeErrors,
     ate,
@@ -64,6 +63,7 @@ from deeplo.evaluate.trajectory_io import (
     write_kitti_poses,
     write_tum_poses,
 )
+from deeplo.evaluate.umeyama import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
 
 __all__ = [
     "ALIGNMENTS",

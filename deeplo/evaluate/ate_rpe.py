@@ -9,8 +9,8 @@ from typing import Literal, NamedTuple
 
 import numpy as np
 
-from deeplo.evaluate.alignment import Alignment, align_trajectory
 from deeplo.evaluate.kitti_metric import error_poses, trajectory_distances, translation_error
+from deeplo.evaluate.umeyama import Alignment, align_trajectory
 
 
 def error_stats(errors: np.ndarray) -> dict[str, float]:

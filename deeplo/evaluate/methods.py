@@ -2,7 +2,7 @@
 
 The Oxford protocol (Table II and Fig. 7) is `deeplo.evaluate.traversals`. Ground truth is a KITTI ``poses`` folder
 (``<seq>.txt``, camera 0) or a store, whose ``pose`` arrays are converted to the frame the trajectories are written in
-(`deeplo.trajectories`): camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
+(`deeplo.evaluate.trajectories`): camera 0 for KITTI groups, the sensor frame otherwise. Written to ``out``:
 
 - ``table.md`` / ``table.csv``: the paper's Table I (method rows; per sequence and over all
   sequences pooled, t_rel in % and r_rel in deg/100 m, the KITTI devkit metric);
@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from deeplo.evaluate.report import cell, strict_json
-from deeplo.names import slug
+from deeplo.runtime.names import slug
 
 if TYPE_CHECKING:
     import numpy as np
@@ -36,7 +36,7 @@ def ground_truth(gt: str, sequence: str) -> tuple[np.ndarray, np.ndarray, str]:
     import numpy as np
 
     from deeplo.evaluate import read_kitti_poses
-    from deeplo.trajectories import group_poses
+    from deeplo.evaluate.trajectories import group_poses
 
     path = Path(gt) / f"{sequence}.txt"
     if path.is_file():
@@ -73,7 +73,7 @@ def evaluate_methods(
         table_markdown,
         table_row,
     )
-    from deeplo.trajectories import frame_rows
+    from deeplo.evaluate.trajectories import frame_rows
 
     out.mkdir(parents=True, exist_ok=True)
     evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}

@@ -13,9 +13,9 @@ from typing import Any
 
 import numpy as np
 
-from deeplo.evaluate.alignment import Alignment, align_trajectory
 from deeplo.evaluate.ate_rpe import RelativeErrors, error_stats, position_errors, relative_errors
 from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
+from deeplo.evaluate.umeyama import Alignment, align_trajectory
 
 NO_SEGMENT = (
     "n/a: no segment of the devkit's lengths (100 to 800 m) fits in the trajectory, so the devkit metric has "

@@ -8,7 +8,7 @@ computes it; the DeepLO paper scores Oxford RobotCar with it (Table II, Fig. 7).
    ``|a - (b + offset)| < max_difference`` (0.02 s, offset 0); one-to-one, closest pairs first; the
    matched poses are kept in estimate order.
 2. **Alignment** of the matched estimate to the matched ground truth on its first ``align_frames``
-   poses (-1: all): ``se3``, ``sim3``, ``posyaw`` or ``none`` (`deeplo.evaluate.alignment`).
+   poses (-1: all): ``se3``, ``sim3``, ``posyaw`` or ``none`` (`deeplo.evaluate.umeyama`).
 3. **Absolute errors** of the aligned estimate: position error (m; its RMSE is the ATE), rotation
    error (deg) and the reference's ``scale_perc``.
 4. **Relative errors** over sub-trajectories of each length ``L``: by default ``trunc(p * length, 2)``
@@ -50,9 +50,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from matplotlib import cbook
 
-from deeplo.evaluate.alignment import Alignment, align_trajectory
 from deeplo.evaluate.ate_rpe import error_stats, rotation_angle
 from deeplo.evaluate.kitti_metric import trajectory_distances
+from deeplo.evaluate.umeyama import Alignment, align_trajectory
 
 DEFAULT_PERCENTAGES = (0.1, 0.2, 0.3, 0.4, 0.5)  # of the ground-truth length
 MAX_DIFFERENCE_S = 0.02

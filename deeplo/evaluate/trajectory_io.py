@@ -1,6 +1,6 @@
 """Trajectory files: KITTI pose files and TUM files (read/write), camera <-> Velodyne frames.
 
-KITTI parsing and the frame conversions are those of the raw-format module (`deeplo.formats.kitti`).
+KITTI parsing and the frame conversions are those of the raw-format module (`deeplo.io.formats.kitti`).
 A KITTI line is a 3x4 row-major pose, exactly 12 numbers (as the devkit and evo read it); the frame
 index of each line, where the lines are not frames ``0..N-1``, is in the sidecar ``<stem>.frames.txt``
 (one integer a line). The reader also takes kitti-odom-eval's 13-number lines (frame index first). A TUM
@@ -15,9 +15,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from deeplo import atomic
-from deeplo.formats.kitti import cam_to_velo, read_poses, velo_to_cam
-from deeplo.geometry import make_pose
+from deeplo.geometry.se3 import make_pose
+from deeplo.io.formats.kitti import cam_to_velo, read_poses, velo_to_cam
+from deeplo.runtime import atomic
 
 __all__ = [
     "cam_to_velo",
@@ -41,8 +41,9 @@ def write_kitti_poses(path: str | Path, poses: np.ndarray, frames: np.ndarray | 
     """Write poses (N, 4, 4) as a KITTI file, 12 numbers a line; ``frames`` (N,) go to the sidecar.
 
     Without ``frames`` the lines are frames ``0..N-1`` and a sidecar left by an earlier write is removed. Both files are
-    written under temporary names first (`deeplo.atomic`); the old pair is removed before the new one is renamed into
-    place, the sidecar first, so a reader never finds a trajectory beside another one's sidecar, or without its own.
+    written under temporary names first (`deeplo.runtime.atomic`); the old pair is removed before the new one is
+    renamed into place, the sidecar first, so a reader never finds a trajectory beside another one's sidecar, or
+    without its own.
     """
     path, table = Path(path), np.asarray(poses, dtype=np.float64)[:, :3, :].reshape(-1, 12)
     sidecar = frames_path(path)

@@ -4,7 +4,7 @@ metrics (`deeplo.evaluate.rpg`) of every method on every traversal: Table II, ev
 Per traversal ``<name>``, the ground truth is a TUM file, a folder holding ``<name>.tum``, or a store:
 its group's poses (for RobotCar the INS-interpolated submap centres, robot frame) at its timestamps,
 relative to the group's first frame (where every trajectory deeplo writes starts), in the output
-frame of `deeplo.trajectories`. Each method is a TUM file or a prediction folder holding
+frame of `deeplo.evaluate.trajectories`. Each method is a TUM file or a prediction folder holding
 ``<name>.tum`` (as `pipe infer` writes it). Written to ``out``:
 
 - ``table.md`` / ``table.csv`` / ``table.json``: Table II, per traversal its type and each method's ATE RMSE (m);
@@ -22,7 +22,6 @@ from pathlib import Path
 
 import numpy as np
 
-from deeplo import store
 from deeplo.evaluate import (
     TrajectoryEvaluation,
     ate_table_csv,
@@ -33,8 +32,9 @@ from deeplo.evaluate import (
     read_tum_poses,
 )
 from deeplo.evaluate.report import strict_json
-from deeplo.names import slug
-from deeplo.trajectories import group_poses
+from deeplo.evaluate.trajectories import group_poses
+from deeplo.io import store
+from deeplo.runtime.names import slug
 
 
 @dataclass(frozen=True)

@@ -17,8 +17,8 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats.kitti import ELEVATION_CORRECTION_DEG, correct_elevation
-from deeplo.geometry import relative
+from deeplo.geometry.se3 import relative
+from deeplo.io.formats.kitti import ELEVATION_CORRECTION_DEG, correct_elevation
 from deeplo.synth.scene import Scene, build_street, reflectance
 from deeplo.synth.trajectory import vehicle_path
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.integrate import cumulative_trapezoid
 
-from deeplo.geometry import pose_from_euler
+from deeplo.geometry.se3 import pose_from_euler
 from deeplo.synth.kitti import RATE_HZ, simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.synth.trajectory import SENSOR_HEIGHT

@@ -30,10 +30,10 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.spatial.transform import Rotation
 
-from deeplo.formats import robotcar
-from deeplo.geometry import euler_from_pose, invert, make_pose
-from deeplo.interpolation import PoseInterpolator
-from deeplo.submaps import T_VEHICLE_ROBOT
+from deeplo.geometry.interpolation import PoseInterpolator
+from deeplo.geometry.se3 import euler_from_pose, invert, make_pose
+from deeplo.io.formats import robotcar
+from deeplo.io.submaps import T_VEHICLE_ROBOT
 from deeplo.synth.scene import Scene, build_street, reflectance
 from deeplo.synth.trajectory import vehicle_path
 

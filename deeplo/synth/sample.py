@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from deeplo.processes import side_by_side
+from deeplo.runtime.processes import side_by_side
 
 TRAIN_SEQUENCE, HELD_OUT_SEQUENCE = "00", "01"
 ROBOTCAR_TRAVERSAL = "2014-05-14-13-50-20"  # named as the paper's first test traversal (Alternate)

@@ -6,7 +6,7 @@ import numpy as np
 from scipy.integrate import cumulative_trapezoid, solve_ivp
 from scipy.interpolate import PchipInterpolator
 
-from deeplo.geometry import pose_from_euler
+from deeplo.geometry.se3 import pose_from_euler
 
 SENSOR_HEIGHT = 1.73  # m above the ground, as KITTI's Velodyne
 MAX_LATERAL_ACCELERATION = 2.5  # m/s^2: the driver slows down for tight turns

@@ -1,0 +1,3 @@
+"""Odometry: the streaming registration of scans, its local map, test-time refinement, its starts, whole-group
+inference, baselines.
+"""
