@@ -40,3 +40,89 @@ def test_the_library_never_imports_the_command_line():
             )
             arrows += [f"{path.relative_to(REPO)}: {name}" for name in names if name.split(".")[0] == "pipelines"]
     assert arrows == []
+
+
+# deeplo's packages from the bottom up: each imports only packages below it (and itself)
+LAYERS = (
+    "runtime",
+    "config",
+    "geometry",
+    "maps",
+    "io",
+    "synth",
+    "evaluate",
+    "network",
+    "training",
+    "odometry",
+    "figures",
+)
+
+
+def deeplo_imports(path: Path, top_level_only: bool = False) -> set[str]:
+    """The deeplo modules and packages ``path`` imports (anywhere in it, or in its top-level statements only)."""
+    module = ".".join(path.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    tree = ast.parse(path.read_text())
+    nodes = tree.body if top_level_only else ast.walk(tree)
+    found = set()
+    for node in nodes:
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level:
+                base = ".".join(
+                    [*package.split(".")[: len(package.split(".")) - node.level + 1], *filter(None, [base])]
+                )
+            found |= {
+                f"{base}.{a.name}"
+                if (REPO / f"{base}.{a.name}".replace(".", "/")).exists()
+                or (REPO / (f"{base}.{a.name}".replace(".", "/") + ".py")).exists()
+                else base
+                for a in node.names
+            }
+    return {name for name in found if name.split(".")[0] == "deeplo" and name != module}
+
+
+def library_modules() -> list[Path]:
+    return sorted((REPO / "deeplo").rglob("*.py"))
+
+
+def test_each_package_imports_only_the_packages_below_it():
+    assert sorted(p.name for p in (REPO / "deeplo").iterdir() if p.is_dir() and (p / "__init__.py").exists()) == sorted(
+        LAYERS
+    )
+    upward = []
+    for path in library_modules():
+        layer = path.relative_to(REPO / "deeplo").parts[0]
+        for name in deeplo_imports(path):
+            target = name.split(".")[1] if "." in name else None
+            if layer in LAYERS and target in LAYERS and LAYERS.index(target) > LAYERS.index(layer):
+                upward.append(f"{path.relative_to(REPO)} -> {name}")
+    assert upward == []
+
+
+def test_no_module_imports_itself_through_a_circle():
+    graph = {}
+    for path in library_modules():
+        module = ".".join(path.relative_to(REPO).with_suffix("").parts).removesuffix(".__init__")
+        graph[module] = {name for name in deeplo_imports(path, top_level_only=True)}
+    state: dict[str, int] = {}
+
+    def circle(module: str, stack: list[str]) -> list[str] | None:
+        state[module] = 1
+        for name in sorted(graph.get(module, ())):
+            if state.get(name) == 1:
+                return [*stack, module, name]
+            if name in graph and not state.get(name) and (found := circle(name, [*stack, module])):
+                return found
+        state[module] = 2
+        return None
+
+    assert [c for module in sorted(graph) if not state.get(module) and (c := circle(module, []))] == []
+
+
+def test_a_small_top_level_and_a_docstring_for_every_package():
+    entries = [p.name for p in (REPO / "deeplo").iterdir() if p.suffix == ".py" or (p / "__init__.py").exists()]
+    assert len(entries) <= 12, entries
+    assert all(ast.get_docstring(ast.parse((REPO / "deeplo" / name / "__init__.py").read_text())) for name in LAYERS)
