@@ -107,6 +107,25 @@ class Check:
 FLAGS = ("retried", "weak", "residual_high")
 
 
+@dataclass(frozen=True)
+class _PreviousScan:
+    """The last good scan prepared: what the next scan is compared with and, with a checkpoint, predicted from."""
+
+    index: int
+    vertex: np.ndarray  # (3, H, W) float32
+    points: int  # valid pixels
+    frame: np.ndarray | None  # the network's input: (6, H, W) vertex stacked on normal (None without a checkpoint)
+
+
+@dataclass(frozen=True)
+class _Anchor:
+    """The last registered scan: the motion of the next one is chained onto its pose."""
+
+    index: int
+    pose: np.ndarray  # (4, 4) T_world_sensor
+    timestamp: float  # s; nan where unknown
+
+
 class Odometry:
     """DeepLO odometry: maps, network (with a checkpoint), refinement against a local map, chaining.
 
@@ -159,9 +178,8 @@ class Odometry:
         self.checks: dict[int, Check] = {}  # by frame index, the registered scans after the first
         self._residuals: deque[float] = deque(maxlen=REFERENCE_FRAMES)
         self._prepared = 0  # scans prepared so far
-        self._previous: tuple[int, np.ndarray, int, np.ndarray | None] | None = None  # the last good scan's index,
-        # vertex map, valid pixels and network input
-        self._anchor: tuple[int, np.ndarray, float] | None = None  # index, pose, timestamp of the last registered scan
+        self._previous: _PreviousScan | None = None
+        self._anchor: _Anchor | None = None
         self._last_motion, self._period = np.eye(4), math.nan  # per scan, and its seconds
         self._latest = -math.inf  # the latest timestamp seen
         self._load_kernels()
@@ -208,8 +226,8 @@ class Odometry:
         count = int((np.abs(vertex).sum(0) > 0).sum())
         index, self._prepared = self._prepared, self._prepared + 1
         previous = self._previous
-        repeated = previous is not None and np.array_equal(vertex, previous[1])
-        empty = count < max(MIN_POINTS, EMPTY_SHARE * (previous[2] if previous is not None else 0))
+        repeated = previous is not None and np.array_equal(vertex, previous.vertex)
+        empty = count < max(MIN_POINTS, EMPTY_SHARE * (previous.points if previous is not None else 0))
         if repeated or empty:
             self.seconds["maps"] += time.perf_counter() - started
             return Scan(vertex, count, repeated, empty)
@@ -219,15 +237,15 @@ class Odometry:
             else None
         )
         self.seconds["maps"] += time.perf_counter() - started
-        self._previous = index, vertex, count, frame
+        self._previous = _PreviousScan(index, vertex, count, frame)
         if frame is None or previous is None:
             return Scan(vertex, count, False, False)
         started = time.perf_counter()
         from deeplo.odometry.infer import predict_pair
 
-        motion = predict_pair(self.model, previous[3], frame, self.device)
+        motion = predict_pair(self.model, previous.frame, frame, self.device)
         self.seconds["network"] += time.perf_counter() - started
-        return Scan(vertex, count, False, False, motion, previous[0])
+        return Scan(vertex, count, False, False, motion, previous.index)
 
     def register(self, scan: Scan, timestamp: float | None = None) -> np.ndarray:
         """Steps 2-4 of a prepared scan; return its pose (4, 4)."""
@@ -237,7 +255,7 @@ class Odometry:
         self._latest = max(self._latest, timestamp) if time_known else self._latest
         steps = self._steps(index, timestamp)
         prediction = (
-            np.eye(4) if self._anchor is None else self._anchor[1] @ np.linalg.matrix_power(self._last_motion, steps)
+            np.eye(4) if self._anchor is None else self._anchor.pose @ np.linalg.matrix_power(self._last_motion, steps)
         )
         problem = "repeated" if scan.repeated else "empty" if scan.empty else None
         if problem is None and self._anchor is not None:
@@ -247,16 +265,16 @@ class Odometry:
             if self._still(motion, steps):
                 problem = "still"
             else:
-                prediction = self._anchor[1] @ motion
+                prediction = self._anchor.pose @ motion
                 if steps == 1:
                     self._last_motion = motion
-                    period = timestamp - self._anchor[2] if time_known else math.nan
+                    period = timestamp - self._anchor.timestamp if time_known else math.nan
                     self._period = period if period > 0 else math.nan
         if problem is None:
             started = time.perf_counter()
             self.local_map.add(scan.vertex, prediction)
             self.seconds["local map"] += time.perf_counter() - started
-            self._anchor = index, prediction, timestamp if time_known else math.nan
+            self._anchor = _Anchor(index, prediction, timestamp if time_known else math.nan)
             if index in self.checks:
                 self._residuals.append(self.checks[index].residual)
         else:
@@ -270,8 +288,8 @@ class Odometry:
         known (negative for a scan out of order), else by the count."""
         if self._anchor is None:
             return 1
-        gap = (timestamp - self._anchor[2]) / self._period if timestamp is not None else math.nan
-        return round(gap) if math.isfinite(gap) else index - self._anchor[0]
+        gap = (timestamp - self._anchor.timestamp) / self._period if timestamp is not None else math.nan
+        return round(gap) if math.isfinite(gap) else index - self._anchor.index
 
     def _motion(self, scan: Scan, steps: int) -> tuple[np.ndarray, Check | None]:
         """The refined ``T`` from the last registered scan to this one, re-tried from the alignment's start where it
@@ -279,7 +297,7 @@ class Odometry:
         velocity = np.linalg.matrix_power(self._last_motion, steps)
         if self.start == "alignment":
             guess, start = self._alignment(scan, velocity), "alignment"
-        elif scan.network_motion is not None and scan.network_from == self._anchor[0]:
+        elif scan.network_motion is not None and scan.network_from == self._anchor.index:
             guess, start = scan.network_motion, "network"
         else:
             guess, start = velocity, "velocity"
@@ -297,19 +315,19 @@ class Odometry:
                 motion, registration, start = other, again, "alignment"
         self.iterations.append(iterations)
         return motion, Check(
-            start,
-            retried,
-            registration.constraint < MIN_CONSTRAINT,
-            self._residual_high(registration),
-            registration.residual,
-            registration.inliers,
-            registration.constraint,
+            start=start,
+            retried=retried,
+            weak=registration.constraint < MIN_CONSTRAINT,
+            residual_high=self._residual_high(registration),
+            residual=registration.residual,
+            inliers=registration.inliers,
+            constraint=registration.constraint,
         )
 
     def _refined(self, scan: Scan, guess: np.ndarray) -> tuple[np.ndarray, Registration]:
         """The motion refined from ``guess`` against the local map rendered there, and its `Registration`."""
         started = time.perf_counter()
-        map_vertex, map_normal = self.local_map.render(self._anchor[1] @ guess)
+        map_vertex, map_normal = self.local_map.render(self._anchor.pose @ guess)
         rendered = time.perf_counter()
         registration = register(map_vertex, map_normal, scan.vertex, np.eye(4), self.projection, self.refine_params)
         self.seconds["local map"] += rendered - started
@@ -320,7 +338,7 @@ class Odometry:
         """The alignment's ``T`` of the local map seen from the last registered pose and the scan, its steps reaching
         twice the ``velocity`` guess's either way (a reversal, a doubled speed)."""
         started = time.perf_counter()
-        vertex, normal = self.local_map.render(self._anchor[1])
+        vertex, normal = self.local_map.render(self._anchor.pose)
         motion = alignment_start(vertex, normal, scan.vertex, 2 * float(np.linalg.norm(velocity[:3, 3])))
         self.seconds["alignment"] += time.perf_counter() - started
         return motion
