@@ -5,16 +5,18 @@ returns ``T_t_t+1`` (float64, built from the predicted translation and unit quat
 `deeplo.evaluate.trajectories.chain` turns them into sensor-frame poses with the first one the identity.
 ``refine_motions`` refines each pair's motion by test-time refinement (`deeplo.odometry.refine`) from a guess.
 ``check_group`` refuses a group whose maps were made with other parameters than the model's training maps.
-``infer_groups`` writes the trajectories of store groups, from a checkpoint or a baseline, as `pipe infer` does.
+``infer_groups`` writes the trajectories of store groups, from a checkpoint or a baseline, as `pipe infer` does: it
+loads the estimator (`load_estimator`), estimates each group's poses (`estimate_group`), refines them where asked
+(`refine_estimate`) and writes them (`write_estimate`).
 """
 
 from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import torch
@@ -28,6 +30,9 @@ from deeplo.odometry.refine import RefineParams, refine
 from deeplo.runtime.allocator import keep_freed_memory
 from deeplo.runtime.devices import resolve_device
 from deeplo.training.data import Batches, FramePairs
+
+if TYPE_CHECKING:
+    from deeplo.evaluate.trajectories import GroupPoses
 
 
 @dataclass(frozen=True)
@@ -147,16 +152,61 @@ def infer_groups(
     ``notice`` gets a line per group. Returns the network's (or the alignment's) frames/s per group (None for
     another baseline).
     """
-    from tqdm import tqdm
+    from deeplo.evaluate.trajectories import group_poses
 
-    from deeplo.evaluate.trajectories import chain, group_poses, write_trajectory
-    from deeplo.geometry.se3 import relative
+    estimator = load_estimator(data, groups, checkpoint, baseline, device, allow_other_maps, mirror_average)
+    speeds: dict[str, float | None] = {}
+    for name in groups:
+        group = group_poses(data, name)
+        estimate = estimate_group(estimator, data, group, batch_size, workers, raw_root)
+        if refine:
+            estimate = refine_estimate(data, group.name, estimate, refine)
+        write_estimate(out, group, estimate, notice)
+        speeds[name] = estimate.frames_per_second
+    return speeds
+
+
+@dataclass(frozen=True)
+class Estimator:
+    """What estimates a group's motions: a network on ``device`` (a checkpoint's, or the alignment baseline's, which
+    reads the maps as a network does), else the baseline ``baseline`` alone (``model`` None)."""
+
+    model: nn.Module | None
+    device: torch.device | None
+    baseline: str | None
+
+    @property
+    def slow(self) -> bool:
+        """Whether it takes long enough to show a progress bar (the other baselines take no time to show)."""
+        return self.model is not None or self.baseline == "kiss-icp"
+
+
+@dataclass(frozen=True)
+class GroupEstimate:
+    """A group's sensor-frame poses (NaN where the estimator has none), what made them (for the notice line) and the
+    network's frames/s (None for a baseline without one)."""
+
+    poses: np.ndarray  # (N, 4, 4) float64
+    how: str
+    frames_per_second: float | None
+
+
+def load_estimator(
+    data: str,
+    groups: list[str],
+    checkpoint: Path | None,
+    baseline: str | None,
+    device: str,
+    allow_other_maps: bool,
+    mirror_average: bool | None,
+) -> Estimator:
+    """The network of ``checkpoint`` (refusing ``data``'s ``groups`` whose maps differ from its training maps, unless
+    ``allow_other_maps``), the alignment baseline's network, or ``baseline`` alone; exactly one of the two is given."""
     from deeplo.network.checkpoint import build_model, load_checkpoint
-    from deeplo.odometry.baselines import motion_alignment, run_baseline
+    from deeplo.odometry.baselines import motion_alignment
 
     if (checkpoint is None) == (baseline is None):
         raise ValueError("give exactly one of a checkpoint and a baseline")
-    model = None
     if checkpoint is not None:
         trained = load_checkpoint(checkpoint)
         if not allow_other_maps:
@@ -165,37 +215,64 @@ def infer_groups(
         model = build_model(trained, mirror_average)
     elif baseline == "alignment":  # no network, but it reads the maps as one does
         model = motion_alignment()
-    if model is not None:
-        torch_device = resolve_device(device)
-        model = model.to(torch_device)
-    speeds: dict[str, float | None] = {}
-    for name in groups:
-        group = group_poses(data, name)
-        slow = model is not None or baseline == "kiss-icp"  # the others take no time to show
-        with tqdm(
-            total=len(group) - (model is not None), unit="frame", desc=f"infer {name}", leave=False, disable=not slow
-        ) as bar:
-            if model is not None:
-                prediction = predict_motions(model, data, name, batch_size, torch_device, workers, progress=bar.update)
-                poses, speeds[name] = chain(prediction.motions), prediction.frames_per_second
-                how = (
-                    f"{baseline + ', ' if baseline else ''}{prediction.frames_per_second:.1f} frames/s on "
-                    f"{torch_device}"
-                )
-            else:
-                source = None if raw_root is None else raw_root / name
-                poses, speeds[name], how = run_baseline(baseline, group, source, progress=bar.update), None, baseline
-                missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
-                how += f"; {missing} frames outside its data, left out" if missing else ""
-        if refine:
-            if not np.isfinite(poses).all():
-                raise ValueError(f"{data}:{name}: refining needs a pose of every frame ({how})")
-            with tqdm(total=len(poses) - 1, unit="pair", desc=f"refine {name}", leave=False) as bar:
-                motions = refine_motions(
-                    data, name, relative(poses[:-1], poses[1:]), RefineParams(iterations=refine), progress=bar.update
-                )
-            poses, how = poses[0] @ chain(motions), f"{how}; refined, at most {refine} iterations a pair"
-        paths = write_trajectory(out, group, poses)
-        others = ", ".join(path.name for kind, path in paths.items() if kind != "txt")
-        notice(f"infer: {name}: {len(group)} frames ({how}) -> {paths['txt']} (+ {others})")
-    return speeds
+    else:
+        return Estimator(None, None, baseline)
+    torch_device = resolve_device(device)
+    return Estimator(model.to(torch_device), torch_device, baseline)
+
+
+def estimate_group(
+    estimator: Estimator, data: str, group: GroupPoses, batch_size: int, workers: int, raw_root: Path | None
+) -> GroupEstimate:
+    """The poses of ``group``: the network's motions of its pairs chained, or the baseline's trajectory (read from
+    ``raw_root/<group>/`` where given), with a progress bar where the estimator is slow."""
+    from tqdm import tqdm
+
+    from deeplo.evaluate.trajectories import chain
+    from deeplo.odometry.baselines import run_baseline
+
+    network = estimator.model is not None
+    with tqdm(
+        total=len(group) - network, unit="frame", desc=f"infer {group.name}", leave=False, disable=not estimator.slow
+    ) as bar:
+        if network:
+            prediction = predict_motions(
+                estimator.model, data, group.name, batch_size, estimator.device, workers, progress=bar.update
+            )
+            speed = prediction.frames_per_second
+            named = f"{estimator.baseline}, " if estimator.baseline else ""
+            return GroupEstimate(chain(prediction.motions), f"{named}{speed:.1f} frames/s on {estimator.device}", speed)
+        source = None if raw_root is None else raw_root / group.name
+        poses = run_baseline(estimator.baseline, group, source, progress=bar.update)
+    missing = int((~np.isfinite(poses).all(axis=(1, 2))).sum())
+    left_out = f"; {missing} frames outside its data, left out" if missing else ""
+    return GroupEstimate(poses, f"{estimator.baseline}{left_out}", None)
+
+
+def refine_estimate(data: str, name: str, estimate: GroupEstimate, iterations: int) -> GroupEstimate:
+    """``estimate`` with each pair's motion refined by at most ``iterations`` Gauss-Newton iterations on the pair's own
+    maps (`refine_motions`), chained from its first pose; every frame needs a pose."""
+    from tqdm import tqdm
+
+    from deeplo.evaluate.trajectories import chain
+    from deeplo.geometry.se3 import relative
+
+    poses = estimate.poses
+    if not np.isfinite(poses).all():
+        raise ValueError(f"{data}:{name}: refining needs a pose of every frame ({estimate.how})")
+    with tqdm(total=len(poses) - 1, unit="pair", desc=f"refine {name}", leave=False) as bar:
+        motions = refine_motions(
+            data, name, relative(poses[:-1], poses[1:]), RefineParams(iterations=iterations), progress=bar.update
+        )
+    how = f"{estimate.how}; refined, at most {iterations} iterations a pair"
+    return replace(estimate, poses=poses[0] @ chain(motions), how=how)
+
+
+def write_estimate(out: Path, group: GroupPoses, estimate: GroupEstimate, notice: Callable[[str], object]) -> None:
+    """Write the group's trajectory files (`deeplo.evaluate.trajectories.write_trajectory`) and give ``notice`` a line
+    saying how many frames, how they were estimated and where they went."""
+    from deeplo.evaluate.trajectories import write_trajectory
+
+    paths = write_trajectory(out, group, estimate.poses)
+    others = ", ".join(path.name for kind, path in paths.items() if kind != "txt")
+    notice(f"infer: {group.name}: {len(group)} frames ({estimate.how}) -> {paths['txt']} (+ {others})")
