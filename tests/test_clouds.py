@@ -8,11 +8,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import shared_dataset
 from deeplo.io.formats.clouds import cloud_folder, read_cloud
 from deeplo.io.formats.kiss import open_dataloader
 from deeplo.io.formats.scans import ScanReadError
 from deeplo.odometry.baselines import kiss_icp_available
+from tests.helpers import shared_dataset
 
 REAL_FRAMES = "kitti-odometry-seq00-frames000011-000060"
 

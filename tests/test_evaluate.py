@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from conftest import reference_data
 from deeplo.evaluate import (
     SegmentErrors,
     align_trajectory,
@@ -36,6 +35,7 @@ from deeplo.evaluate import (
     write_tum_poses,
 )
 from deeplo.geometry.se3 import make_pose, pose_from_euler
+from tests.helpers import reference_data
 
 
 def random_poses(n: int, seed: int = 0) -> np.ndarray:

@@ -23,10 +23,10 @@ import zarr
 from click.testing import CliRunner
 from distributed import LocalCluster
 
-from conftest import changed_catalog
 from deeplo.runtime import lock
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
+from tests.helpers import changed_catalog
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -8,7 +8,6 @@ import torch
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
-from conftest import shared_dataset
 from deeplo.geometry.ground import ground_planes, levelling
 from deeplo.geometry.rotations import matrix_to_euler, yaw_matrix
 from deeplo.geometry.se3 import euler_from_pose
@@ -18,6 +17,7 @@ from deeplo.network.alignment import MotionAlignment
 from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.training.data import FramePairs
 from pipelines.cli import main
+from tests.helpers import shared_dataset
 
 
 @pytest.fixture(scope="module")

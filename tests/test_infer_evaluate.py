@@ -16,7 +16,6 @@ import torch
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
-from conftest import reference_data, shared_dataset
 from deeplo.evaluate import read_kitti_poses, velo_to_cam, write_kitti_poses
 from deeplo.evaluate.trajectories import GroupPoses, chain, group_poses, read_trajectory, write_trajectory
 from deeplo.geometry.se3 import euler_from_pose, pose_from_euler, relative
@@ -32,6 +31,7 @@ from deeplo.synth.kitti import velo_to_cam0
 from deeplo.synth.trajectory import vehicle_path
 from pipelines import evaluate, infer, options
 from pipelines.cli import main
+from tests.helpers import reference_data, shared_dataset
 
 for stage in (evaluate, infer):  # until pipelines/cli.py registers them
     if stage.command.name not in main.commands:

@@ -17,7 +17,6 @@ import pytest
 from click.testing import CliRunner
 from distributed import Client, LocalCluster
 
-from conftest import REPO_CATALOG, changed_catalog
 from deeplo.io import store as store_module
 from deeplo.io.catalog import CatalogError, layout as catalog_layout, load_catalog
 from deeplo.io.formats import kitti
@@ -27,6 +26,7 @@ from deeplo.maps.scan import scan_maps
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
 from pipelines.options import parse_sequences
+from tests.helpers import REPO_CATALOG, changed_catalog
 
 
 def make_catalog(tmp_path: Path, **store_changes) -> Path:

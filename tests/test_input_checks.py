@@ -18,11 +18,11 @@ import numpy as np
 import pytest
 import torch
 
-import test_faults
 from deeplo.network.checkpoint import DIGEST, tensor_digest, with_digest
 from deeplo.network.weights import shipped_checkpoint
 from pipelines import cluster
-from test_faults import cli_process, ingest, last_line, pipe
+from tests import test_faults
+from tests.test_faults import cli_process, ingest, last_line, pipe
 
 # test_faults' module fixtures, bound here by assignment (so pytest collects them for this module too, as an import
 # would) rather than imported, since the tests' arguments of the same names would redefine unused imports
@@ -409,7 +409,7 @@ def test_an_object_store_that_does_not_answer_is_one_line(catalog, kitti_root, t
 
 def test_an_object_store_that_refuses_the_credentials_is_one_line(tmp_path, monkeypatch):
     pytest.importorskip("moto.server", reason="moto[server] is not installed")
-    from test_s3 import free_port
+    from tests.test_s3 import free_port
 
     port = free_port()
     server = subprocess.Popen(

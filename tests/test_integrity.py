@@ -12,12 +12,12 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
-from conftest import changed_catalog
 from deeplo.io import store
 from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training.data import FramePairs
 from pipelines.cli import main
+from tests.helpers import changed_catalog
 
 TINY = ModelConfig(width=8, feature=32, hidden=16)
 

@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from conftest import shared_dataset
 from deeplo import Odometry
 from deeplo.geometry.se3 import invert, relative
 from deeplo.io.formats import kitti
 from deeplo.odometry.odometry import FLAGS
 from deeplo.synth.manoeuvres import manoeuvre_scans
 from pipelines.cli import main
-from test_odometry import one_torch_thread  # noqa: F401 (autouse: torch on one thread)
+from tests.helpers import shared_dataset
+from tests.test_odometry import one_torch_thread  # noqa: F401 (autouse: torch on one thread)
 
 REAL_FAR = "kitti-odometry-seq00-frames000011-000060"
 

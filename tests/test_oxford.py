@@ -15,7 +15,6 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 import deeplo
-from conftest import REPO_CATALOG, changed_catalog
 from deeplo.evaluate.trajectories import group_poses
 from deeplo.geometry.interpolation import PoseInterpolator
 from deeplo.geometry.se3 import invert
@@ -29,6 +28,7 @@ from deeplo.maps.scan import scan_maps
 from deeplo.synth import robotcar as synth
 from deeplo.synth.trajectory import SENSOR_HEIGHT
 from pipelines.cli import main
+from tests.helpers import REPO_CATALOG, changed_catalog
 
 SHIPPED_EXTRINSICS = Path(deeplo.__file__).parent / "resources" / "robotcar_extrinsics"
 NAME = "2014-05-14-13-50-20"

@@ -11,7 +11,6 @@ from pathlib import Path
 import pytest
 from click.testing import CliRunner
 
-from conftest import shared_dataset
 from deeplo.evaluate.trajectories import group_poses
 from deeplo.geometry.se3 import relative
 from deeplo.io.formats.kitti_subset import link_frames
@@ -23,6 +22,7 @@ from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training.data import FramePairs
 from deeplo.training.validation import pair_metrics
 from pipelines.cli import main
+from tests.helpers import shared_dataset
 
 REAL = ("kitti-odometry-seq00-frames000011-000060",)
 

@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from conftest import reference_data
 from deeplo.evaluate import associate, evaluate_trajectory, read_tum_poses, write_tum_poses
 from deeplo.geometry.se3 import pose_from_euler
 from deeplo.synth.trajectory import vehicle_path
 from pipelines.cli import main
+from tests.helpers import reference_data
 
 EUROC = "rpg-trajectory-evaluation-euroc-V1_02"
 

@@ -18,9 +18,9 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from conftest import changed_catalog
 from deeplo.synth.kitti import write_kitti_sequence
 from pipelines.cli import main
+from tests.helpers import changed_catalog
 
 s3fs = pytest.importorskip("s3fs", reason="the s3 extra (s3fs) is not installed")
 pytest.importorskip("moto.server", reason="moto[server] is not installed")

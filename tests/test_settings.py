@@ -8,12 +8,12 @@ import math
 import pytest
 from click.testing import CliRunner
 
-from conftest import REPO_CATALOG, changed_catalog
 from deeplo.io.catalog import CatalogError, load_catalog
 from deeplo.io.store import GroupLayout, MapCodec
 from deeplo.maps.normals import NormalParams
 from deeplo.maps.projection import ProjectionParams
 from pipelines.cli import main
+from tests.helpers import REPO_CATALOG, changed_catalog
 
 
 def section(*keys):

@@ -19,7 +19,6 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
-from conftest import REPO_CATALOG, changed_catalog
 from deeplo.config.training import Augmentation
 from deeplo.geometry.rotations import pose_matrix
 from deeplo.geometry.se3 import pose_from_euler, relative
@@ -39,6 +38,7 @@ from deeplo.training.losses import LossBalance, unsupervised_terms
 from deeplo.training.trainer import EpochSampler, LearningRate, TrainConfig, objective, train, with_targets
 from deeplo.training.validation import evaluate, pair_metrics
 from pipelines.train import command, parse_data
+from tests.helpers import REPO_CATALOG, changed_catalog
 
 SMALL = ProjectionParams(fov_h=360.0, fov_up=2.0, fov_down=24.0, res_h=2.0, res_v=2.0)  # 13 x 180
 TINY = ModelConfig(width=8, feature=128, hidden=128)
