@@ -1,7 +1,7 @@
 """`pipe build-oxford-submaps`: RobotCar push-broom scans to 80 m INS-interpolated submaps, as vertex
 and normal maps in a Zarr store, on Dask.
 
-The plan of each traversal and the block function are `deeplo.io.ingest.oxford`'s; `deeplo.io.ingest.ingest` runs them.
+The plan of each traversal and the block function are `deeplo.io.ingest.oxford`'s; `pipelines.ingest` runs them.
 """
 
 from __future__ import annotations
@@ -14,8 +14,8 @@ import click
 from pipelines import cluster, options
 
 if TYPE_CHECKING:
-    from deeplo.io.ingest import GroupRun
     from deeplo.io.ingest.oxford import PlannedTraversal
+    from pipelines.ingest import GroupRun
 
 
 @click.command("build-oxford-submaps", context_settings=options.STAGE_SETTINGS)
@@ -86,7 +86,7 @@ def build_submaps(
     from deeplo.io.catalog import layout as catalog_layout
     from deeplo.io.ingest.oxford import plan_traversal, submap_block
     from deeplo.io.submaps import SubmapParams
-    from pipelines.ingest_kitti import run_ingest
+    from pipelines.ingest import run_ingest
 
     sensor = sensor or section["sensor"]
     extrinsics = extrinsics or (Path(section["extrinsics"]) if section["extrinsics"] else None)

@@ -76,7 +76,7 @@ def dask_client(workers: int, scheduler: str | None) -> Iterator[Client]:
             yield client
         return
     bokeh = importlib.util.find_spec("bokeh") is not None  # the dashboard's pages need it; Dask runs without
-    # worker logs off: a failed task reaches the client as one line (`deeplo.io.ingest.blocks`), not as a task dump
+    # worker logs off: a failed task reaches the client as one line (`pipelines.ingest`), not as a task dump
     with environment_kept(), dask.config.set(LOCAL_CLUSTER_CONFIG), _ctrl_c_deferred() as interrupted:
         stop_point("cluster")
         cluster = LocalCluster(

@@ -1,4 +1,4 @@
-"""`pipe ingest-kitti`: KITTI Velodyne scans to vertex and normal maps in a Zarr store, on Dask."""
+"""`pipe ingest-kitti`: KITTI Velodyne scans to vertex and normal maps in a Zarr store, on Dask (`pipelines.ingest`)."""
 
 from __future__ import annotations
 
@@ -13,8 +13,9 @@ from deeplo.runtime.errors import one_line
 from pipelines import cluster, errors, options
 
 if TYPE_CHECKING:
-    from deeplo.io.ingest import GroupRun, IngestGroup
+    from deeplo.io.ingest import IngestGroup
     from deeplo.io.store import GroupLayout
+    from pipelines.ingest import GroupRun
 
 
 @click.command("ingest-kitti", context_settings=options.STAGE_SETTINGS)
@@ -94,6 +95,7 @@ def ingest_scans(
 ) -> None:
     """`run_ingest` of scan groups, saying what it does and, per group, what it did."""
     from deeplo.io.ingest import frames_done
+    from pipelines.ingest import run_ingest
 
     total = sum(len(group.frames) for group in groups)
 
@@ -109,37 +111,6 @@ def ingest_scans(
     runs = run_ingest(url, layout, groups, block, workers, scheduler, overwrite, announce)
     for group in groups:
         click.echo(_summary(url, group, runs.get(group.name), layout))
-
-
-def run_ingest(
-    url: str,
-    layout: GroupLayout,
-    groups: list[IngestGroup],
-    block: Callable[..., dict[str, int]],
-    workers: int,
-    scheduler: str | None,
-    overwrite: bool,
-    announce: Callable[[int], None],
-    unit: str = "scans",
-) -> dict[str, GroupRun]:
-    """`deeplo.io.ingest.ingest` on a Dask cluster of ``workers`` (or ``scheduler``'s); its refusals as one line."""
-    from deeplo.io.ingest import IngestError, ingest
-    from deeplo.runtime import lock
-
-    try:
-        return ingest(
-            url,
-            layout,
-            groups,
-            block,
-            lambda: cluster.dask_client(workers, scheduler),
-            overwrite,
-            notice=click.echo,
-            announce=announce,
-            unit=unit,
-        )
-    except (IngestError, lock.Locked) as error:
-        raise click.ClickException(str(error)) from None
 
 
 def _summary(url: str, planned: IngestGroup, run: GroupRun | None, layout: GroupLayout) -> str:

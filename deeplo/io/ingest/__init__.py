@@ -1,28 +1,22 @@
-"""Ingest: raw scans (KITTI, any KISS-ICP recording, RobotCar submaps) to vertex and normal maps in a store, on Dask.
+"""Ingest: raw scans (KITTI, any KISS-ICP recording, RobotCar submaps) to vertex and normal maps in a store.
 
-One `ingest` runs every source: it prepares the store groups (resuming, or rewriting damaged
-blocks), runs a block function on each pending block of frames, and marks the store complete. What
-varies is the block function and what its tasks read: `deeplo.io.ingest.kitti`, `deeplo.io.ingest.scans`,
-`deeplo.io.ingest.oxford` plan the groups of their source and hold its block function.
+The library's part of an ingest: `deeplo.io.ingest.kitti`, `deeplo.io.ingest.scans` and `deeplo.io.ingest.oxford`
+plan the store groups of their source and hold its block function, which turns frames [start, stop) into maps written
+to the store (`deeplo.io.ingest.blocks`); `check_groups` and `prepare_groups` create or resume the groups and name
+their pending blocks, damaged ones included. `pipelines.ingest` runs the pending blocks on Dask.
 """
 
 from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from deeplo.io import store
-from deeplo.io.ingest.blocks import BlockError, GroupRun, run_blocks
 from deeplo.io.store import FrameTable, GroupLayout
-from deeplo.runtime import lock
 
-if TYPE_CHECKING:
-    from distributed import Client
-
-__all__ = ["GroupRun", "IngestError", "IngestGroup", "frames_done", "ingest"]
+__all__ = ["IngestError", "IngestGroup", "check_groups", "frames_done", "prepare_groups"]
 
 
 class IngestError(ValueError):
@@ -42,41 +36,26 @@ class IngestGroup:
     checked: tuple[str, ...] = ()  # attributes a complete group in the store must have the same, to be resumed
 
 
-def ingest(
-    url: str,
-    layout: GroupLayout,
-    groups: list[IngestGroup],
-    block: Callable[..., dict[str, int]],
-    cluster: Callable[[], AbstractContextManager[Client]],
-    overwrite: bool = False,
-    notice: Callable[[str], None] = print,
-    announce: Callable[[int], None] | None = None,
-    unit: str = "scans",
-) -> dict[str, GroupRun]:
-    """Prepare the groups, run ``block(group, start, stop, (url, sources, layout))`` on their pending blocks, finalize.
-
-    Each group's ``STORE/<group>.lock`` is held throughout (`deeplo.runtime.lock.Locked` when another writer holds one).
-    ``cluster()`` opens the Dask client, only when there are blocks to do; ``announce`` gets the number of frames to
-    do before any block runs. Returns what each group's blocks added up to (none for a group already done).
-    """
+def check_groups(url: str, groups: list[IngestGroup]) -> None:
+    """The store ``url`` can be written and takes the groups' names; `IngestError` otherwise."""
     try:
         store.check_writable(url)
         for group in groups:
             store.check_group_name(url, group.name)
     except store.StoreError as error:
         raise IngestError(str(error)) from None
-    with lock.group_locks(url, [group.name for group in groups], notice):
-        _check_existing(url, groups, overwrite)
-        pending = {group.name: _prepare(url, layout, group, overwrite, notice) for group in groups}
-        if announce is not None:
-            announce(sum(stop - start for blocks in pending.values() for start, stop in blocks))
-        runs = {}
-        busy = [group for group in groups if pending[group.name]]
-        if busy:
-            with cluster() as client:
-                runs = _run(client, url, layout, busy, pending, block, unit)
-        store.finalize(url)
-    return runs
+
+
+def prepare_groups(
+    url: str, layout: GroupLayout, groups: list[IngestGroup], overwrite: bool, notice: Callable[[str], None]
+) -> dict[str, list[tuple[int, int]]]:
+    """Create or resume each group (`store.prepare_group`); the ``(start, stop)`` of its pending blocks, by name.
+
+    A complete group whose ``checked`` attributes differ from those it is built with now is refused, unless
+    ``overwrite``; blocks holding damaged frames are pending again (``notice`` says so).
+    """
+    _check_existing(url, groups, overwrite)
+    return {group.name: _prepare(url, layout, group, overwrite, notice) for group in groups}
 
 
 def _prepare(
@@ -102,39 +81,6 @@ def _prepare(
     if damage:
         notice(store.damage_text(url, group.name, damage) + "; rewriting their blocks")
     return store.pending_blocks(url, group.name, damage)
-
-
-def _run(
-    client: Client,
-    url: str,
-    layout: GroupLayout,
-    groups: list[IngestGroup],
-    pending: dict[str, list[tuple[int, int]]],
-    block: Callable[..., dict[str, int]],
-    unit: str,
-) -> dict[str, GroupRun]:
-    """The groups' pending blocks on ``client``; a shared source is scattered once per group."""
-    shared = [group for group in groups if group.shared]
-    scattered = (
-        dict(
-            zip(
-                (group.name for group in shared),
-                client.scatter([group.sources(0, len(group.frames)) for group in shared]),
-                strict=True,
-            )
-        )
-        if shared
-        else {}
-    )
-    tasks = [
-        (group.name, start, stop, (url, scattered[group.name] if group.shared else group.sources(start, stop), layout))
-        for group in groups
-        for start, stop in pending[group.name]
-    ]
-    try:
-        return run_blocks(client, block, tasks, unit=unit)
-    except BlockError as error:
-        raise IngestError(f"{url}/{error}") from None
 
 
 def _check_existing(url: str, groups: list[IngestGroup], overwrite: bool) -> None:

@@ -1,81 +1,21 @@
-"""Run block tasks on Dask with a progress bar, and total what they report; write a block of maps.
+"""Write a block of maps: the ``stop - start`` point clouds of a block task projected to vertex and normal maps.
 
-A task that fails raises `BlockError`, one line naming its group and frames (and, where the task
-says, the scan); the client re-raises it as that line, never as Dask's task dump.
+Each source's block function (`deeplo.io.ingest.kitti`, ...) reads its clouds and hands them here; `pipelines.ingest`
+runs the block functions as Dask tasks.
 """
 
 from __future__ import annotations
 
 import threading
-import time
-from collections import Counter, defaultdict
-from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
-from typing import Any
+from collections import Counter
+from collections.abc import Iterable, Sequence
 
 import numpy as np
-from distributed import Client, as_completed
-from tqdm import tqdm
 
 from deeplo.io import store
 from deeplo.io.store import GroupLayout
 from deeplo.maps.scan import scan_maps_with_stats
 from deeplo.runtime.errors import one_line
-from deeplo.runtime.faults import stop_point
-
-
-@dataclass
-class GroupRun:
-    """What the blocks of one store group added up to."""
-
-    counts: Counter = field(default_factory=Counter)
-    started: float = field(default_factory=time.perf_counter)
-    finished: float | None = None
-
-    @property
-    def seconds(self) -> float:
-        return (self.finished or time.perf_counter()) - self.started
-
-
-def run_blocks(
-    client: Client,
-    function: Callable[..., dict[str, int | float]],
-    tasks: list[tuple[str, int, int, Any]],
-    unit: str,
-) -> dict[str, GroupRun]:
-    """Run ``function(group, start, stop, payload)`` for each task; return totals per group.
-
-    Each task returns a dict of counts (it must include ``frames``), which are summed
-    per group. Only small arguments and results cross the scheduler: the task reads
-    its inputs and writes its block itself.
-    """
-    runs: dict[str, GroupRun] = defaultdict(GroupRun)
-    for group, *_ in tasks:
-        runs[group]  # start every group's clock now
-    futures = {
-        client.submit(function, group, start, stop, payload, pure=False): (group, start, stop)
-        for group, start, stop, payload in tasks
-    }
-    remaining = Counter(group for group, _, _ in futures.values())
-    with tqdm(total=sum(stop - start for _, start, stop, _ in tasks), unit=unit, smoothing=0.1) as bar:
-        for future in as_completed(futures):
-            group, start, stop = futures[future]
-            try:
-                counts = future.result()
-            except Exception as error:  # noqa: BLE001 - whatever a task raised, as one line
-                client.cancel(list(futures))
-                raise BlockError(f"{group} frames {start}-{stop - 1}: {one_line(error)}") from None
-            runs[group].counts.update(counts)
-            remaining[group] -= 1
-            if not remaining[group]:
-                runs[group].finished = time.perf_counter()
-            bar.update(counts["frames"])
-            stop_point("blocks")
-    return dict(runs)
-
-
-class BlockError(RuntimeError):
-    """A block task failed; the message is one line naming the group, frames and cause."""
 
 
 def write_map_block(
