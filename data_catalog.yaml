@@ -151,12 +151,12 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     mirror: true
     align: true                       # frame t+1 turned by the best whole-column match first (docs/method.md)
     align_far: 20.0                   # that match on pixels beyond 20 m, weighted towards ahead and behind
-    align_motion: 3.0                 # those pixels first moved by the best forward step up to +-3 m (docs/robotcar.md)
+    align_motion: 3.0                 # those pixels first moved by the best forward step up to +-3 m (docs/method.md)
     align_columns: 24                 # turns of up to 12 deg tried (sharp corners between submaps)
-    align_forward: true               # and the network sees frame t from the best step ahead, predicting the rest (docs/robotcar.md)
-    align_level: true                 # and frame t+1 tilted onto frame t's ground: roll and pitch (docs/robotcar.md)
+    align_forward: true               # and the network sees frame t from the best step ahead, predicting the rest (docs/method.md)
+    align_level: true                 # and frame t+1 tilted onto frame t's ground: roll and pitch (docs/method.md)
     skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss
     finetune:                         # runs from a checkpoint (--init-from)
-      lr_warmup_steps: 0              # no ramp: a ramp leaves a 16-step fine-tune at 0.06x the peak rate on average (docs/robotcar.md)
+      lr_warmup_steps: 0              # no ramp: a short fine-tune would spend most of its steps in it

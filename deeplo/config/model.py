@@ -72,7 +72,7 @@ class ModelConfig:
     align_level: bool = setting(
         False,
         "--align: frame t+1 is also tilted onto frame t by their ground planes: the roll and pitch "
-        "of the motion (docs/robotcar.md).",
+        "of the motion (docs/method.md).",
     )
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting(

@@ -10,7 +10,7 @@ Split heads (``heads="split"``, the default): the translation head reads VertexN
 and the rotation head NormalNet's plus VertexNet's without its gradient, each through its own
 hidden layer, so VertexNet trains for the translation and NormalNet for the rotation; NormalNet
 then sees every input, VertexNet's channels (vertices, their change, the column matches) next to
-its normals. docs/method.md lists every departure from the paper; benchmarks/ablate.py measures each.
+its normals. docs/paper-recipe.md lists every departure from the paper; benchmarks/ablate.py measures each.
 
 Conventions:
 - Quaternions are scalar-first ``(w, x, y, z)`` everywhere in deeplo's torch code
@@ -173,7 +173,7 @@ class DeepLO(nn.Module):
             t = t + translation
         else:
             t, q = self.predict(frame_t, frame_t1)
-        if self.config.align_level:  # roll and pitch: the ground's alone (the network's added noise, docs/robotcar.md)
+        if self.config.align_level:  # roll and pitch: the ground's alone (docs/method.md)
             q = twist_about_z(q)
         return t, then_rotate(q, rotation)
 

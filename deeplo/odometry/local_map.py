@@ -6,8 +6,7 @@ is partly corrected by the next registration (KISS-ICP's local map; KinectFusion
 DeepLO's association is projective into a vertex and normal map (eq. 1), so the map is
 kept as the scans' valid vertices with their poses and rendered from the pose a scan is
 registered at: every stored point moved into that frame and projected, the nearest point
-winning a pixel, the normals estimated on the rendered vertex map (`deeplo.maps.normals`, in one thread: bands of
-rows on threads measured slower, docs/performance.md).
+winning a pixel, the normals estimated on the rendered vertex map (`deeplo.maps.normals`, in one thread).
 A single scan rendered from its own pose gives its own maps back.
 """
 
