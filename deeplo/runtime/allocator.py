@@ -1,10 +1,10 @@
 """The C allocator set to keep the memory it frees, so a network's large CPU tensors reuse pages.
 
 glibc's malloc serves each allocation above its mmap threshold (32 MiB at most, set adaptively) with a fresh
-``mmap`` and unmaps it when freed. A forward pass of a batch of 8 pairs allocates and frees hundreds of
-tensors of 1 to 100 MB, and the kernel faults in and zeroes every page of each anew. `keep_freed_memory` raises the mmap
-and trim thresholds, so freed blocks stay in the heap for the next allocation: the process keeps its peak, and the kernel does not
-zero it again. Elsewhere (macOS, musl) it does nothing.
+``mmap`` and unmaps it when freed. A forward pass of a batch of 8 pairs allocates and frees hundreds of tensors of 1
+to 100 MB, and the kernel faults in and zeroes every page of each anew. `keep_freed_memory` raises the mmap and trim
+thresholds, so freed blocks stay in the heap for the next allocation: the process keeps its peak, and the kernel
+does not zero it again. Elsewhere (macOS, musl) it does nothing.
 """
 
 from __future__ import annotations
