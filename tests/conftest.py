@@ -33,3 +33,34 @@ def street_scans() -> tuple:
     truth = pose_from_euler([0.8, 0.05, 0.01], [0.3, -0.2, 1.5], degrees=True)
     rng = np.random.default_rng(0)
     return simulate_hdl64(scene, pose_t, rng), simulate_hdl64(scene, pose_t @ truth, rng), truth
+
+
+@pytest.fixture(scope="module")
+def one_thread():
+    """With more threads than free cores a second intra-op thread only contends (training steps ran ~10x slower).
+
+    Modules that train ask for it with ``pytestmark = pytest.mark.usefixtures("one_thread")``."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+@pytest.fixture(scope="session")
+def pairs_store(tmp_path_factory) -> str:
+    """A store of simulated drives at 13 x 180 (`tests.helpers.training`): 00 (16 pairs), held (a validation group),
+    nanmap (a NaN vertex in frame ``NAN_FRAME``) and nogt (no ground truth). Read only: tests write elsewhere."""
+    import numpy as np
+
+    from deeplo.io import store
+    from tests.helpers.training import N_FRAMES, NAN_FRAME, SMALL, random_drive, write_group
+
+    url = str(tmp_path_factory.mktemp("stores") / "synthetic.zarr")
+    write_group(url, "00", random_drive(N_FRAMES, seed=1), SMALL, seed=1)
+    write_group(url, "held", random_drive(4, seed=5), SMALL, seed=5)  # a validation group: not trained on
+    write_group(url, "nanmap", random_drive(NAN_FRAME + 1, seed=4), SMALL, seed=4)
+    write_group(url, "nogt", random_drive(9, seed=2), SMALL, seed=2, gt=False)
+    store.open_store(url, mode="r+", consolidated=False)["nanmap"]["vertex"][NAN_FRAME, 0, 0, 0] = np.nan
+    return url

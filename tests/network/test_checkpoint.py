@@ -1,0 +1,96 @@
+"""Checkpoints (`deeplo.network.checkpoint`): foreign files, other architectures, the digest, weights-only
+`--init-from`."""
+
+from __future__ import annotations
+
+import pickle
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from deeplo.network.checkpoint import load_checkpoint, with_digest
+from deeplo.network.model import ModelConfig
+from deeplo.training.trainer import train
+from tests.helpers.training import (
+    config,
+    error_line,
+    train_cli,
+)
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
+
+
+def foreign_files(folder: Path, checkpoint: Path) -> dict[str, Path]:
+    """Files that are not deeplo checkpoints, by kind."""
+    good = checkpoint.read_bytes()
+    files = {
+        "empty": b"",
+        "truncated": good[: len(good) // 2],
+        "random": np.random.default_rng(0).bytes(4096),
+        "text": b"hello world\n",
+        "pickle": pickle.dumps({"model": 1, "architecture": 2}),
+    }
+    paths = {}
+    for name, data in files.items():
+        paths[name] = folder / f"{name}.pt"
+        paths[name].write_bytes(data)
+    saved = {
+        "tensor": torch.zeros(3),
+        "list": [1, 2],
+        "keyless": {"weights": torch.zeros(3)},
+        "odd": {"model": 1, "architecture": 2},
+    }
+    for name, value in saved.items():
+        paths[name] = folder / f"{name}.pt"
+        torch.save(value, paths[name])
+    return paths
+
+
+def test_unreadable_or_foreign_checkpoints_are_one_line_naming_the_file(pairs_store, tmp_path):
+    train(config(pairs_store, tmp_path / "a", max_steps=1, val=[]))
+    for kind, path in foreign_files(tmp_path, tmp_path / "a" / "last.pt").items():
+        with pytest.raises(ValueError) as error:
+            load_checkpoint(path)
+        message = str(error.value)
+        assert message.startswith(f"{path}: not a deeplo checkpoint") and "\n" not in message, (kind, message)
+        assert "weights_only" not in message, kind
+    line = error_line(
+        train_cli("--data", f"{pairs_store}:00", "--out", tmp_path / "b", "--init-from", tmp_path / "random.pt")
+    )
+    assert line.startswith(f"Error: {tmp_path / 'random.pt'}: not a deeplo checkpoint")
+
+
+def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only(pairs_store, tmp_path):
+    train(config(pairs_store, tmp_path / "a", max_steps=2))
+    last = tmp_path / "a" / "last.pt"
+    with pytest.raises(ValueError, match="do not fit"):
+        train(
+            config(
+                pairs_store,
+                tmp_path / "b",
+                max_steps=1,
+                init_from=str(last),
+                model=ModelConfig(width=16, feature=128, hidden=128),
+            )
+        )
+    with pytest.raises(ValueError, match="differs"):
+        load_checkpoint(last, ModelConfig(width=8, feature=128, hidden=128, vertex_scale=5.0))
+
+    broken = torch.load(last, weights_only=True)
+    del broken["model"]["pose_net.translation.bias"]
+    torch.save(broken, tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match="differ from the digest"):  # changed on disk
+        load_checkpoint(tmp_path / "broken.pt")
+    torch.save(with_digest(broken), tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match="missing"):  # written so, with its digest
+        load_checkpoint(tmp_path / "broken.pt")
+    result = train(config(pairs_store, tmp_path / "c", max_steps=1, init_from=str(last), lr=1e-12))
+    assert result["step"] == 1
+    transferred = load_checkpoint(tmp_path / "c" / "last.pt")
+    for name, value in load_checkpoint(last)["model"].items():
+        if (
+            "running_" not in name and "num_batches_tracked" not in name
+        ):  # BatchNorm statistics move with any forward pass
+            torch.testing.assert_close(transferred["model"][name], value, atol=1e-8, rtol=0)

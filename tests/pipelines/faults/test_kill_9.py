@@ -1,0 +1,81 @@
+"""The fault suite's kill -9: of training, then --resume gives the same weights and log."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from deeplo.network.checkpoint import load_checkpoint
+from tests.helpers import REPO
+
+pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
+
+
+def train_process(url: str, out: Path, *extra: str) -> subprocess.Popen:
+    args = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "train",
+        "--data",
+        f"{url}:00",
+        "--out",
+        str(out),
+        "--mode",
+        "sup",
+        "--epochs",
+        "12",
+        "--batch-size",
+        "4",
+        "--loader-workers",
+        "0",
+        "--device",
+        "cpu",
+        "--width",
+        "8",
+        "--log-every",
+        "1",
+        "--seed",
+        "5",
+        *extra,
+    ]
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
+    return subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=env)
+
+
+def logged(run: Path) -> list[dict]:
+    return [json.loads(line) for line in (run / "metrics.jsonl").read_text().splitlines()]
+
+
+def test_kill_9_of_training_then_resume_gives_the_same_weights_and_log(pairs_store, tmp_path):
+    reference = train_process(pairs_store, tmp_path / "once")
+    assert reference.wait(timeout=300) == 0, reference.stderr.read().decode()[-2000:]
+    run = tmp_path / "killed"
+    process = train_process(pairs_store, run)
+    deadline = time.monotonic() + 300
+    while not ((run / "last.pt").is_file() and any(r.get("epoch", 0) >= 1 and "loss" in r for r in logged(run))):
+        assert process.poll() is None and time.monotonic() < deadline, "training ended before it could be killed"
+        time.sleep(0.01)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)
+    assert load_checkpoint(run / "last.pt")["step"] < 48
+    resumed = train_process(pairs_store, run, "--resume")
+    assert resumed.wait(timeout=300) == 0, resumed.stderr.read().decode()[-2000:]
+    once, twice = (torch.load(path / "last.pt", weights_only=True) for path in (tmp_path / "once", run))
+    assert twice["step"] == once["step"] == 48
+    for key in ("model", "loss_weights"):
+        for name, value in once[key].items():
+            assert torch.equal(value, twice[key][name]), f"{key}.{name}"
+    for index, state in once["optimizer"]["state"].items():
+        for name, value in state.items():
+            assert torch.equal(value, twice["optimizer"]["state"][index][name]), f"optimizer {index}.{name}"
+    steps = [(r["step"], "loss" in r) for r in logged(run)]
+    assert steps == [(r["step"], "loss" in r) for r in logged(tmp_path / "once")]  # no step logged twice
