@@ -82,22 +82,15 @@ def evaluate_traversals(
     ``lengths`` (m) fixes the sub-trajectory lengths; default: 10..50 % of each traversal's ground-truth length.
     """
     out.mkdir(parents=True, exist_ok=True)
+    settings = (alignment, align_frames, max_difference, offset, lengths)
     traversals: dict[str, dict] = {}
     kinds: dict[str, str] = {}
     ate: dict[str, dict[str, float]] = {method: {} for method in predictions}
     for name in names:
         truth = read_ground_truth(gt, name, types or {})
-        evaluations: dict[str, TrajectoryEvaluation] = {}
-        for method, path in predictions.items():
-            file = path if path.is_file() else path / f"{name}.tum"
-            estimate = read_tum_poses(file)
-            try:
-                evaluations[method] = evaluate_trajectory(
-                    *estimate, truth.times, truth.poses, alignment, align_frames, max_difference, offset, lengths
-                )
-            except ValueError as error:
-                raise ValueError(f"{file}: {error}") from None
-            ate[method][name] = evaluations[method].ate
+        evaluations = _evaluate_methods(predictions, name, truth, settings)
+        for method, evaluation in evaluations.items():
+            ate[method][name] = evaluation.ate
         kinds[name] = truth.kind
         traversals[name] = {
             "type": truth.kind,
@@ -116,6 +109,31 @@ def evaluate_traversals(
         "traversals": traversals,
     }
     (out / "metrics.json").write_text(strict_json(numbers))
+    _write_table(out, alignment, kinds, ate)
+    return numbers
+
+
+def _evaluate_methods(
+    predictions: Mapping[str, Path],
+    name: str,
+    truth: GroundTruth,
+    settings: tuple[str, int, float, float, Sequence[float] | None],
+) -> dict[str, TrajectoryEvaluation]:
+    """Each method's estimate of traversal ``name`` against its ground truth (`evaluate_trajectory` with ``settings``:
+    alignment, align_frames, max_difference, offset, lengths); an error names the estimate's file."""
+    evaluations = {}
+    for method, path in predictions.items():
+        file = path if path.is_file() else path / f"{name}.tum"
+        estimate = read_tum_poses(file)
+        try:
+            evaluations[method] = evaluate_trajectory(*estimate, truth.times, truth.poses, *settings)
+        except ValueError as error:
+            raise ValueError(f"{file}: {error}") from None
+    return evaluations
+
+
+def _write_table(out: Path, alignment: str, kinds: Mapping[str, str], ate: Mapping[str, Mapping[str, float]]) -> None:
+    """Table II, each traversal's type and each method's ATE RMSE, as ``table.md``, ``table.csv`` and ``table.json``."""
     (out / "table.md").write_text(f"ATE RMSE (m) after {alignment} alignment\n\n" + ate_table_markdown(kinds, ate))
     (out / "table.csv").write_text(ate_table_csv(kinds, ate))
     table = {
@@ -127,7 +145,6 @@ def evaluate_traversals(
         ],
     }
     (out / "table.json").write_text(strict_json(table))
-    return numbers
 
 
 def _plot_traversal(out: Path, name: str, truth: GroundTruth, evaluations: Mapping[str, TrajectoryEvaluation]) -> None:

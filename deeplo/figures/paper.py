@@ -10,11 +10,17 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from deeplo.config.choices import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from deeplo.io import store
+
+if TYPE_CHECKING:
+    import zarr
+
+    from deeplo.figures.landscape import Landscape
 
 
 class FigureArgumentError(ValueError):
@@ -59,42 +65,16 @@ def landscape_figure(
 
     ``around``: the centre pose, ``gt``, ``identity`` or ``pred`` (the ``checkpoint``'s prediction, marked otherwise).
     """
-    from deeplo.evaluate.trajectories import group_poses
-    from deeplo.figures.landscape import loss_landscape, perturbation_grid, perturbation_of
+    from deeplo.figures.landscape import perturbation_grid, perturbation_of
     from deeplo.figures.plots import plot_landscape
-    from deeplo.network.checkpoint import load_model
-    from deeplo.odometry.infer import predict_pair
-    from deeplo.runtime.devices import resolve_device
 
     node = store.open_group(data, group)
-    poses = group_poses(data, group)
-    if pair + 1 >= len(poses):
-        raise FigureArgumentError(
-            f"group {group} has {len(poses)} frames; the last pair starts at {len(poses) - 2}", "--pair"
-        )
-    candidates = {"identity": np.eye(4), "gt": poses.relative_ground_truth()[pair]}
-    if checkpoint is not None:
-        torch_device = resolve_device(device)
-        model = load_model(checkpoint, torch_device)
-        candidates["pred"] = predict_pair(model, _frame(data, group, pair), _frame(data, group, pair + 1), torch_device)
+    candidates = _candidate_poses(data, group, pair, checkpoint, device)
     centre = candidates[around]
     if not np.isfinite(centre).all():
         raise ValueError(f"pair {pair} of {group} has no ground truth; use --around identity or pred")
     perturbation, kind = perturbation_grid(extent, step, slices, slice_points)
-    (vertex, normal), (vertex_1,) = (
-        store.read_frame(data, group, pair),
-        store.read_frame(data, group, pair + 1, ["vertex"]),
-    )
-    landscape = loss_landscape(
-        vertex,
-        normal,
-        vertex_1,
-        centre,
-        store.read_layout(node).projection,
-        perturbation,
-        kind,
-        max_distance=max_distance,
-    )
+    landscape = _pair_landscape(data, node, group, pair, centre, perturbation, kind, max_distance)
     marks = {
         name: perturbation_of(pose, centre)
         for name, pose in candidates.items()
@@ -121,6 +101,49 @@ def landscape_figure(
     }
     stem.with_suffix(".json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary, stem
+
+
+def _candidate_poses(data: str, group: str, pair: int, checkpoint: Path | None, device: str) -> dict[str, np.ndarray]:
+    """The poses a landscape can be centred on, relative motions of pair ``pair``: ``identity``, ``gt`` (NaN where the
+    group has none) and, with a ``checkpoint``, its prediction ``pred``."""
+    from deeplo.evaluate.trajectories import group_poses
+    from deeplo.network.checkpoint import load_model
+    from deeplo.odometry.infer import predict_pair
+    from deeplo.runtime.devices import resolve_device
+
+    poses = group_poses(data, group)
+    if pair + 1 >= len(poses):
+        raise FigureArgumentError(
+            f"group {group} has {len(poses)} frames; the last pair starts at {len(poses) - 2}", "--pair"
+        )
+    candidates = {"identity": np.eye(4), "gt": poses.relative_ground_truth()[pair]}
+    if checkpoint is not None:
+        torch_device = resolve_device(device)
+        model = load_model(checkpoint, torch_device)
+        candidates["pred"] = predict_pair(model, _frame(data, group, pair), _frame(data, group, pair + 1), torch_device)
+    return candidates
+
+
+def _pair_landscape(
+    data: str,
+    node: zarr.Group,
+    group: str,
+    pair: int,
+    centre: np.ndarray,
+    perturbation: np.ndarray,
+    kind: np.ndarray,
+    max_distance: float,
+) -> Landscape:
+    """The loss of pair ``pair``'s maps at each ``perturbation`` of ``centre`` (`loss_landscape`), projected as the
+    store group ``node`` records."""
+    from deeplo.figures.landscape import loss_landscape
+
+    (vertex, normal), (vertex_1,) = (
+        store.read_frame(data, group, pair),
+        store.read_frame(data, group, pair + 1, ["vertex"]),
+    )
+    projection = store.read_layout(node).projection
+    return loss_landscape(vertex, normal, vertex_1, centre, projection, perturbation, kind, max_distance=max_distance)
 
 
 def maps_figure(data: str, group: str, frame: int, out: Path) -> Path:

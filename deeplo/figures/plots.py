@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
+from matplotlib.axes import Axes
 from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
@@ -58,54 +59,65 @@ def plot_landscape(
     rows = 2 + (1 if slices else 0)
     figure = Figure(figsize=(13, 3.4 * rows + 0.4), layout="constrained")
     grid = figure.add_gridspec(rows, 6)
-    for k, axis in enumerate(AXES):
-        axes = figure.add_subplot(grid[k // 3, 2 * (k % 3) : 2 * (k % 3) + 2])
-        offsets, loss = landscape.sweep(axis)
-        axes.plot(offsets, loss, color="tab:blue", linewidth=1.2, label="L_icp + L_fov")
-        lowest = np.argmin(loss)
-        axes.plot(
-            offsets[lowest],
-            loss[lowest],
-            "o",
-            markersize=9,
-            markerfacecolor="none",
-            markeredgecolor="k",
-            markeredgewidth=1.5,
-            label="minimum",
-            zorder=3,
-        )
-        for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES, strict=False):
-            axes.axvline(mark[k], linestyle=style, linewidth=1.4, label=label, color=colour)
-        axes.set(xlabel=f"{axis} ({_UNITS[axis]})", ylabel="L_icp + L_fov")
-        axes.grid(alpha=0.3)
-    figure.legend(*axes.get_legend_handles_labels(), loc="outside lower center", ncols=2 + len(marks))
+    sweeps = [figure.add_subplot(grid[k // 3, 2 * (k % 3) : 2 * (k % 3) + 2]) for k in range(len(AXES))]
+    for k, axes in enumerate(sweeps):
+        _plot_sweep(axes, landscape, k, marks)
+    figure.legend(*sweeps[-1].get_legend_handles_labels(), loc="outside lower center", ncols=2 + len(marks))
     for k, pair in enumerate(slices):
-        axes = figure.add_subplot(grid[2, 3 * k : 3 * k + 3])
-        a, b, loss = landscape.slice(pair)
-        image = axes.pcolormesh(a, b, loss, cmap="viridis", shading="nearest")
-        figure.colorbar(image, ax=axes, label="L_icp + L_fov")
-        row, column = np.unravel_index(np.nanargmin(loss), loss.shape)
-        axes.plot(
-            a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5
-        )
-        for (label, mark), colour in zip(marks.items(), _MARK_COLOURS, strict=False):
-            axes.plot(
-                mark[AXES.index(pair[0])],
-                mark[AXES.index(pair[1])],
-                "+",
-                color=colour,
-                markersize=12,
-                markeredgewidth=2,
-                label=label,
-            )
-        axes.set(
-            xlabel=f"{pair[0]} ({_UNITS[pair[0]]})",
-            ylabel=f"{pair[1]} ({_UNITS[pair[1]]})",
-            xlim=_cell_edges(a),
-            ylim=_cell_edges(b),
-        )
+        _plot_slice(figure, figure.add_subplot(grid[2, 3 * k : 3 * k + 3]), landscape, pair, marks)
     figure.suptitle(title)
     return save_png(figure, path)
+
+
+def _plot_sweep(axes: Axes, landscape: Landscape, k: int, marks: Mapping[str, np.ndarray]) -> None:
+    """The loss along axis ``AXES[k]``, its minimum circled, each mark's offset on that axis a vertical line."""
+    axis = AXES[k]
+    offsets, loss = landscape.sweep(axis)
+    axes.plot(offsets, loss, color="tab:blue", linewidth=1.2, label="L_icp + L_fov")
+    lowest = np.argmin(loss)
+    axes.plot(
+        offsets[lowest],
+        loss[lowest],
+        "o",
+        markersize=9,
+        markerfacecolor="none",
+        markeredgecolor="k",
+        markeredgewidth=1.5,
+        label="minimum",
+        zorder=3,
+    )
+    for (label, mark), colour, style in zip(marks.items(), _MARK_COLOURS, _MARK_STYLES, strict=False):
+        axes.axvline(mark[k], linestyle=style, linewidth=1.4, label=label, color=colour)
+    axes.set(xlabel=f"{axis} ({_UNITS[axis]})", ylabel="L_icp + L_fov")
+    axes.grid(alpha=0.3)
+
+
+def _plot_slice(
+    figure: Figure, axes: Axes, landscape: Landscape, pair: tuple[str, str], marks: Mapping[str, np.ndarray]
+) -> None:
+    """The loss over the 2-D slice ``pair`` as a heat map with its colour bar, its minimum circled, each mark a
+    cross."""
+    a, b, loss = landscape.slice(pair)
+    image = axes.pcolormesh(a, b, loss, cmap="viridis", shading="nearest")
+    figure.colorbar(image, ax=axes, label="L_icp + L_fov")
+    row, column = np.unravel_index(np.nanargmin(loss), loss.shape)
+    axes.plot(a[column], b[row], "o", markersize=9, markerfacecolor="none", markeredgecolor="w", markeredgewidth=1.5)
+    for (label, mark), colour in zip(marks.items(), _MARK_COLOURS, strict=False):
+        axes.plot(
+            mark[AXES.index(pair[0])],
+            mark[AXES.index(pair[1])],
+            "+",
+            color=colour,
+            markersize=12,
+            markeredgewidth=2,
+            label=label,
+        )
+    axes.set(
+        xlabel=f"{pair[0]} ({_UNITS[pair[0]]})",
+        ylabel=f"{pair[1]} ({_UNITS[pair[1]]})",
+        xlim=_cell_edges(a),
+        ylim=_cell_edges(b),
+    )
 
 
 def _cell_edges(centres: np.ndarray) -> tuple[float, float]:

@@ -60,25 +60,41 @@ def prepare_group(
             "afresh"
         )
     elif group in root and not overwrite:
-        try:
-            check_group(url, group, root[group])
-        except StoreError as error:
-            raise StoreMismatchError(str(error)) from None
-        existing = dict(root[group].attrs)
-        for key in PARAMETER_KEYS:
-            if existing.get(key) != jsonable(wanted[key]):
-                raise StoreMismatchError(
-                    f"{url}/{group}: existing group has a different {key} "
-                    f"({existing.get(key)!r} vs {jsonable(wanted[key])!r}); rerun with --overwrite to rebuild it"
-                )
-        if inputs is not None:
-            _check_inputs(url, group, existing.get("inputs"), dict(inputs))
+        _check_resumed(url, group, root[group], wanted, inputs)
         return False
     if group in root and isinstance(root.store, zarr.storage.LocalStore):  # zarr deletes file by file: 1 ms a chunk
         shutil.rmtree(Path(root.store.root) / root.path / group)
     target = root.create_group(group, overwrite=True)
-    n, block = len(frames), layout.frames_per_block
-    height, width = layout.projection.height, layout.projection.width
+    _create_map_arrays(target, layout, len(frames))
+    _create_frame_arrays(target, frames, layout.frames_per_block)
+    # the attributes last: a group that has them is complete (`partial_group`), so a creation cut short is redone
+    target.attrs.update({**attributes, **wanted, "inputs": dict(inputs or {}), "deeplo_version": deeplo.__version__})
+    return True
+
+
+def _check_resumed(
+    url: str, group: str, existing: zarr.Group, wanted: dict[str, Any], inputs: Mapping[str, str] | None
+) -> None:
+    """The complete group ``existing`` is one deeplo wrote (`check_group`) with the ``wanted`` parameters and, when
+    given, the same ``inputs``; `StoreMismatchError` otherwise."""
+    try:
+        check_group(url, group, existing)
+    except StoreError as error:
+        raise StoreMismatchError(str(error)) from None
+    recorded = dict(existing.attrs)
+    for key in PARAMETER_KEYS:
+        if recorded.get(key) != jsonable(wanted[key]):
+            raise StoreMismatchError(
+                f"{url}/{group}: existing group has a different {key} "
+                f"({recorded.get(key)!r} vs {jsonable(wanted[key])!r}); rerun with --overwrite to rebuild it"
+            )
+    if inputs is not None:
+        _check_inputs(url, group, recorded.get("inputs"), dict(inputs))
+
+
+def _create_map_arrays(target: zarr.Group, layout: GroupLayout, n: int) -> None:
+    """The vertex and normal arrays of a new group of ``n`` frames: a chunk per frame, a shard per block if sharded."""
+    block, height, width = layout.frames_per_block, layout.projection.height, layout.projection.width
     for name in MAP_ARRAYS:
         target.create_array(
             name,
@@ -90,10 +106,6 @@ def prepare_group(
             dimension_names=("frame", "xyz", "row", "column"),
             **layout.codec.zarr_codecs(name),
         )
-    _create_frame_arrays(target, frames, block)
-    # the attributes last: a group that has them is complete (`partial_group`), so a creation cut short is redone
-    target.attrs.update({**attributes, **wanted, "inputs": dict(inputs or {}), "deeplo_version": deeplo.__version__})
-    return True
 
 
 def _create_frame_arrays(target: zarr.Group, frames: FrameTable, block: int) -> None:
