@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 import torch
 
-from deeplo.network.checkpoint import load_checkpoint, with_digest
+from deeplo.network.checkpoint import DIGEST, load_checkpoint, tensor_digest, with_digest
 from deeplo.network.model import ModelConfig
+from deeplo.network.weights import shipped_checkpoint
 from deeplo.training.trainer import train
 from tests.helpers.training import (
     config,
@@ -94,3 +95,8 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
             "running_" not in name and "num_batches_tracked" not in name
         ):  # BatchNorm statistics move with any forward pass
             torch.testing.assert_close(transferred["model"][name], value, atol=1e-8, rtol=0)
+
+
+def test_the_shipped_weights_carry_the_digest_of_their_tensors():
+    state = torch.load(shipped_checkpoint("default"), map_location="cpu", weights_only=True)
+    assert state[DIGEST] == tensor_digest(state)
