@@ -17,6 +17,7 @@ The Oxford protocol (Table II and Fig. 7) is `deeplo.evaluate.traversals`. Groun
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -63,79 +64,91 @@ def evaluate_methods(
     A prediction must have a pose for every ground-truth frame and no other (ValueError naming both counts);
     ``allow_partial`` scores the frames they share instead, and the tables say so.
     """
-    from deeplo.evaluate import (
-        SegmentErrors,
-        end_point_drift,
-        evaluate_sequence,
-        plot_errors_vs_length,
-        read_kitti_poses,
-        table_csv,
-        table_markdown,
-        table_row,
-    )
-    from deeplo.evaluate.trajectories import frame_rows
-
     out.mkdir(parents=True, exist_ok=True)
-    evaluations: dict[str, dict[str, SequenceEvaluation]] = {method: {} for method in predictions}
-    drifts: dict[str, dict[str, dict]] = {method: {} for method in predictions}
-    partial: dict[str, dict[str, str]] = {method: {} for method in predictions}
+    scores: dict[str, dict[str, Score]] = {method: {} for method in predictions}
     for sequence in sequences:
         reference, reference_frames, plane = ground_truth(gt, sequence)
         for method, folder in predictions.items():
-            path = folder / f"{sequence}.txt"
-            prediction, frames = read_kitti_poses(path)
-            prediction, frames, note = _common_frames(
-                path, prediction, frames, reference_frames, f"{gt}/{sequence}", allow_partial
+            scores[method][sequence] = score_prediction(
+                folder / f"{sequence}.txt", reference, reference_frames, f"{gt}/{sequence}", alignment, allow_partial
             )
-            if note:
-                partial[method][sequence] = note
-            rows = frame_rows(reference_frames, frames, str(path))
-            try:
-                evaluations[method][sequence] = evaluate_sequence(reference, prediction, rows, alignment)
-            except ValueError as error:
-                raise ValueError(f"{path}: {error}") from None
-            drifts[method][sequence] = end_point_drift(reference[rows], prediction)
-        _plot_sequence(out, sequence, plane, {m: e[sequence] for m, e in evaluations.items()})
+        _plot_sequence(out, sequence, plane, {method: by[sequence].evaluation for method, by in scores.items()})
     if len(sequences) > 1:
-        pooled = {
-            m: SegmentErrors.concatenate(e.segments for e in by_sequence.values())
-            for m, by_sequence in evaluations.items()
-        }
-        plot_errors_vs_length(
-            out / "errors_vs_length.png",
-            pooled,
-            title=f"Sequences {', '.join(sequences)}, pooled",
-            note="" if any(map(len, pooled.values())) else "No sequence is long enough for a 100 m segment",
-        )
-    rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
-    columns = [*sequences, OVERALL]
-    notes = "".join(
-        f"\nPartial (--allow-partial): {method} {sequence}: {note}\n"
-        for method, by_sequence in partial.items()
-        for sequence, note in by_sequence.items()
-    )
-    notes += "".join(f"\n{note}\n" for note in _empty_metric_notes(evaluations, sequences))
-    (out / "table.md").write_text(table_markdown(rows, columns) + notes)
-    (out / "table.csv").write_text(table_csv(rows, columns))
+        _plot_pooled(out, scores, sequences)
+    _write_tables(out, scores, sequences)
     numbers = {
         "ground_truth": str(gt),
         "alignment": alignment,
         "rpe_delta_m": rpe_delta,
-        "methods": {
-            method: {
-                "prediction": str(predictions[method]),
-                "sequences": {
-                    s: {**_numbers(e, rpe_delta), "end_point": drifts[method][s], "partial": partial[method].get(s)}
-                    for s, e in by_sequence.items()
-                },
-                OVERALL: _pooled(by_sequence.values()),
-            }
-            for method, by_sequence in evaluations.items()
-        },
+        "methods": {method: _method_numbers(predictions[method], by, rpe_delta) for method, by in scores.items()},
     }
     (out / "ate_rpe.md").write_text(ate_rpe_markdown(numbers, sequences))
     (out / "metrics.json").write_text(strict_json(numbers))
     return numbers
+
+
+@dataclass(frozen=True)
+class Score:
+    """One method's evaluation of one sequence, its end-point drift and, for a partial prediction, what was scored."""
+
+    evaluation: SequenceEvaluation
+    end_point: dict[str, float]  # `deeplo.evaluate.end_point_drift`
+    partial: str | None  # e.g. "5 of 6 ground-truth frames scored" (``allow_partial``)
+
+
+def score_prediction(
+    path: Path,
+    reference: np.ndarray,
+    reference_frames: np.ndarray,
+    where: str,
+    alignment: str,
+    allow_partial: bool,
+) -> Score:
+    """The `Score` of the trajectory at ``path`` against the ground truth ``where`` (its poses and frame numbers),
+    on the frames they share (`_common_frames`)."""
+    from deeplo.evaluate import end_point_drift, evaluate_sequence, read_kitti_poses
+    from deeplo.evaluate.trajectories import frame_rows
+
+    prediction, frames = read_kitti_poses(path)
+    prediction, frames, note = _common_frames(path, prediction, frames, reference_frames, where, allow_partial)
+    rows = frame_rows(reference_frames, frames, str(path))
+    try:
+        evaluation = evaluate_sequence(reference, prediction, rows, alignment)
+    except ValueError as error:
+        raise ValueError(f"{path}: {error}") from None
+    return Score(evaluation, end_point_drift(reference[rows], prediction), note)
+
+
+def _write_tables(out: Path, scores: Mapping[str, Mapping[str, Score]], sequences: Sequence[str]) -> None:
+    """``table.md`` (Table I, then notes on partial predictions and sequences too short for the devkit) and
+    ``table.csv``."""
+    from deeplo.evaluate import table_csv, table_markdown, table_row
+
+    evaluations = {method: {s: score.evaluation for s, score in by.items()} for method, by in scores.items()}
+    rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
+    columns = [*sequences, OVERALL]
+    notes = "".join(
+        f"\nPartial (--allow-partial): {method} {sequence}: {score.partial}\n"
+        for method, by_sequence in scores.items()
+        for sequence, score in by_sequence.items()
+        if score.partial
+    )
+    notes += "".join(f"\n{note}\n" for note in _empty_metric_notes(evaluations, sequences))
+    (out / "table.md").write_text(table_markdown(rows, columns) + notes)
+    (out / "table.csv").write_text(table_csv(rows, columns))
+
+
+def _method_numbers(prediction: Path, scores: Mapping[str, Score], rpe_delta: float) -> dict:
+    """One method's entry of ``metrics.json``: its prediction folder, each sequence's numbers and the pooled devkit
+    numbers."""
+    return {
+        "prediction": str(prediction),
+        "sequences": {
+            sequence: {**_numbers(score.evaluation, rpe_delta), "end_point": score.end_point, "partial": score.partial}
+            for sequence, score in scores.items()
+        },
+        OVERALL: _pooled(score.evaluation for score in scores.values()),
+    }
 
 
 def _common_frames(
@@ -289,6 +302,22 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
             },
             title=f"{method}, sequence {sequence}",
         )
+
+
+def _plot_pooled(out: Path, scores: Mapping[str, Mapping[str, Score]], sequences: Sequence[str]) -> None:
+    """``errors_vs_length.png``: each method's devkit segments of all sequences pooled."""
+    from deeplo.evaluate import SegmentErrors, plot_errors_vs_length
+
+    pooled = {
+        method: SegmentErrors.concatenate(score.evaluation.segments for score in by_sequence.values())
+        for method, by_sequence in scores.items()
+    }
+    plot_errors_vs_length(
+        out / "errors_vs_length.png",
+        pooled,
+        title=f"Sequences {', '.join(sequences)}, pooled",
+        note="" if any(map(len, pooled.values())) else "No sequence is long enough for a 100 m segment",
+    )
 
 
 def length_curves(evaluations: Mapping[str, SequenceEvaluation]) -> tuple[dict[str, SegmentErrors], str]:
