@@ -48,6 +48,19 @@ def one_thread():
     torch.set_num_threads(threads)
 
 
+@pytest.fixture
+def one_torch_thread():
+    """Refinement on one thread, as `pipe odometry` runs it.
+
+    Modules that refine ask for it with ``pytestmark = pytest.mark.usefixtures("one_torch_thread")``."""
+    import torch
+
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
 @pytest.fixture(scope="session")
 def pairs_store(tmp_path_factory) -> str:
     """A store of simulated drives at 13 x 180 (`tests.helpers.training`): 00 (16 pairs), held (a validation group),

@@ -14,7 +14,8 @@ from deeplo.odometry.odometry import FLAGS
 from deeplo.synth.manoeuvres import manoeuvre_scans
 from pipelines.cli import main
 from tests.helpers import shared_dataset
-from tests.test_odometry import one_torch_thread  # noqa: F401 (autouse: torch on one thread)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")  # torch on one thread (tests/conftest.py)
 
 REAL_FAR = "kitti-odometry-seq00-frames000011-000060"
 
