@@ -7,13 +7,14 @@ come with `deeplo.odometry.odometry` and the trajectory writers when the command
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 
-from deeplo.runtime import atomic
 from pipelines import options
+from pipelines.odometry_outputs import FLAG_NAMES, anomaly_line, flag_line, stage_line, write_outputs
 from pipelines.threads import threads_option
 
 if TYPE_CHECKING:
@@ -52,82 +53,6 @@ def run(sequence: ScanSequence, odometry: Odometry) -> tuple[np.ndarray, float, 
                 f"{bar.n / (time.perf_counter() - started):.1f} Hz", refresh=False
             )  # all steps, read included
     return odometry.poses, time.perf_counter() - started, reading[0]
-
-
-def stage_line(odometry: Odometry, reading: float, scans: int) -> str:
-    """Milliseconds a scan of each stage (read and maps run on a thread of their own) and the mean iteration count."""
-    stages = {"read": reading, **odometry.seconds}
-    times = ", ".join(f"{name} {1e3 * seconds / max(scans, 1):.1f} ms" for name, seconds in stages.items())
-    return f"per scan: {times}; {odometry.mean_iterations:.2f} refinement iterations on average"
-
-
-def counted(groups: dict[str, list[int]], frames: np.ndarray, shown: int = 10) -> str:
-    """Each group's count and frame numbers (the first ``shown``), e.g. ``1 repeated (frame 3); 0 still``."""
-
-    def kind(name: str, indices: list[int]) -> str:
-        listed = ", ".join(str(frames[k]) for k in indices[:shown]) + (", ..." if len(indices) > shown else "")
-        return f"{len(indices)} {name}" + (f" (frame{'s' * (len(indices) > 1)} {listed})" if indices else "")
-
-    return "; ".join(kind(name, indices) for name, indices in groups.items())
-
-
-def anomaly_line(odometry: Odometry, frames: np.ndarray) -> str:
-    """The broken scans by kind, with counts and frame numbers."""
-    found = counted(odometry.anomalies, frames)
-    return f"input: {found}" + ("; those frames have the predicted pose" if any(odometry.anomalies.values()) else "")
-
-
-FLAG_NAMES = {"retried": "re-tried", "weak": "poorly constrained", "residual_high": "high residual"}
-
-
-def flag_line(odometry: Odometry, frames: np.ndarray, path: Path) -> str:
-    """The registrations flagged unsure by kind (`deeplo.odometry.odometry.Check`), with counts and frame numbers."""
-    flags = {FLAG_NAMES[flag]: indices for flag, indices in odometry.flags.items()}
-    return f"unsure: {counted(flags, frames)} -> {path.name}"
-
-
-FLAG_COLUMNS = "frame,start,retried,weak,residual_high,residual_m,inliers,constraint"
-
-
-def write_flags(path: Path, odometry: Odometry, frames: np.ndarray) -> None:
-    """``<name>.flags.csv``: a line per scan (`FLAG_COLUMNS`; `deeplo.odometry.odometry.Check`); a scan with no check
-    has the start ``first`` (the first scan), ``predicted`` (a broken scan: the input line) or ``unrefined``
-    (--refine 0), and no figures."""
-    anomalous = {index for indices in odometry.anomalies.values() for index in indices}
-    lines = [FLAG_COLUMNS]
-    for index, frame in enumerate(frames):
-        check = None if index in anomalous else odometry.checks.get(index)
-        if check is None:
-            start = "first" if index == 0 else "predicted" if index in anomalous else "unrefined"
-            lines.append(f"{frame},{start},,,,,,")
-        else:
-            lines.append(
-                f"{frame},{check.start},{check.retried:d},{check.weak:d},{check.residual_high:d},"
-                f"{check.residual:.5f},{check.inliers:.4f},{check.constraint:.4f}"
-            )
-    atomic.write_text(path, "\n".join(lines) + "\n")
-
-
-def write_outputs(out: Path, sequence: ScanSequence, odometry: Odometry) -> dict[str, Path]:
-    """``<name>.txt`` (KITTI, 12 numbers a line), ``<name>.frames.txt``, ``<name>.flags.csv`` (`write_flags`) and, with
-    timestamps, ``<name>.tum``, each written whole or not at all (the ``.txt`` after its ``.frames.txt``)."""
-    import numpy as np
-
-    from deeplo.evaluate.trajectory_io import write_kitti_poses, write_tum_poses
-
-    paths = {kind: out / f"{sequence.name}.{kind}" for kind in ("txt", "frames.txt", "flags.csv", "tum")}
-    written, times = sequence.to_output(odometry.poses), sequence.timestamps
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        write_kitti_poses(paths["txt"], written, sequence.frames)
-        if np.isfinite(times).all() and (np.diff(times) > 0).all():
-            write_tum_poses(paths["tum"], written, times)
-        else:
-            del paths["tum"]
-        write_flags(paths["flags.csv"], odometry, sequence.frames)
-    except OSError as error:  # a full or read-only disk: nothing half-written is left
-        raise ValueError(f"{paths['txt']}: cannot be written ({error.strerror or error})") from None
-    return paths
 
 
 def open_sequences(
@@ -253,14 +178,67 @@ def command(
     from deeplo.io.catalog import layout
     from deeplo.io.formats import kitti
     from deeplo.io.formats.scans import ScanReadError
-    from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE, Odometry
-    from deeplo.odometry.refine import RefineParams
 
     section = options.catalog(ctx)["kitti"]
-    refine = DEFAULT_REFINE if refine is None else refine
-    local_map = DEFAULT_LOCAL_MAP if local_map is None else local_map
-    plane_weight = RefineParams.plane_weight if plane_weight is None else plane_weight
-    if checkpoint is None and refine == 0 and start == "motion":
+    settings = odometry_settings(checkpoint, refine, local_map, plane_weight, start, retry, mirror_average, device)
+    check_usage(checkpoint is not None, settings["refine"], start, dataloader, root, kitti_correction)
+    kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
+    root, names = sequence_names(section, root, sequences, dataloader)
+    try:
+        opened = open_sequences(root, names, dataloader, topic, kitti_correction)
+        if checkpoint is None:
+            maps = layout(section)
+            settings.update(projection=maps.projection, normals=maps.normals)
+        totals = Totals()
+        for sequence in opened:
+            totals.add(*register_sequence(out, sequence, settings))
+    except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
+        raise click.ClickException(str(error)) from None
+    corrected = kitti_correction and dataloader is None
+    how = method(
+        checkpoint is not None,
+        settings["refine"],
+        settings["local_map"],
+        settings["plane_weight"],
+        corrected,
+        start,
+        retry,
+    )
+    click.echo(totals.line(how))
+
+
+def odometry_settings(
+    checkpoint: Path | None,
+    refine: int | None,
+    local_map: int | None,
+    plane_weight: float | None,
+    start: str,
+    retry: bool,
+    mirror_average: bool | None,
+    device: str,
+) -> dict[str, Any]:
+    """`Odometry`'s arguments from the options, the library's defaults where one is not given."""
+    from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
+    from deeplo.odometry.refine import RefineParams
+
+    return {
+        "checkpoint": checkpoint,
+        "refine": DEFAULT_REFINE if refine is None else refine,
+        "local_map": DEFAULT_LOCAL_MAP if local_map is None else local_map,
+        "device": device,
+        "mirror_average": mirror_average,
+        "plane_weight": RefineParams.plane_weight if plane_weight is None else plane_weight,
+        "start": start,
+        "retry": retry,
+    }
+
+
+def check_usage(
+    network: bool, refine: int, start: str, dataloader: str | None, root: Path | None, kitti_correction: bool | None
+) -> None:
+    """Refuse options that do not go together: no estimator with --refine 0, and --dataloader without --root or with
+    --kitti-correction."""
+    if not network and refine == 0 and start == "motion":
         raise click.UsageError(
             "--refine 0 needs a --checkpoint or --start alignment (without either, refinement is the estimator)"
         )
@@ -268,55 +246,63 @@ def command(
         raise click.UsageError(
             "--dataloader needs --root, and applies its own scan corrections (no --kitti-correction)"
         )
-    kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
-    if dataloader is None:
-        root = root or Path(section["raw_root"])
-        names = section["sequences"] if sequences is None else options.parse_sequences(sequences)
-    else:
-        names = None if sequences is None else options.parse_names(sequences, "--sequences")
-    try:
-        opened = open_sequences(root, names, dataloader, topic, kitti_correction)
-        odometry_options = {
-            "checkpoint": checkpoint,
-            "refine": refine,
-            "local_map": local_map,
-            "device": device,
-            "mirror_average": mirror_average,
-            "plane_weight": plane_weight,
-            "start": start,
-            "retry": retry,
-        }
-        if checkpoint is None:
-            maps = layout(section)
-            odometry_options.update(projection=maps.projection, normals=maps.normals)
-        total_frames, total_seconds, iterations, flagged = 0, 0.0, [], {name: 0 for name in FLAG_NAMES.values()}
-        for sequence in opened:
-            odometry = Odometry(**odometry_options)
-            poses, seconds, reading = run(sequence, odometry)
-            paths = write_outputs(out, sequence, odometry)
-            total_frames, total_seconds = total_frames + len(poses), total_seconds + seconds
-            iterations += odometry.iterations
-            for flag, indices in odometry.flags.items():
-                flagged[FLAG_NAMES[flag]] += len(indices)
-            click.echo(
-                f"odometry: {sequence.name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
-                f"-> {paths['txt']} (+ {', '.join(p.name for k, p in paths.items() if k != 'txt')})"
-            )
-            click.echo(f"odometry: {sequence.name}: {stage_line(odometry, reading, len(poses))}")
-            click.echo(f"odometry: {sequence.name}: {anomaly_line(odometry, sequence.frames)}")
-            click.echo(f"odometry: {sequence.name}: {flag_line(odometry, sequence.frames, paths['flags.csv'])}")
-    except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
-        raise click.ClickException(str(error)) from None
-    mean = sum(iterations) / max(len(iterations), 1)
-    how = method(
-        checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry
-    )
+
+
+def sequence_names(
+    section: dict, root: Path | None, sequences: str | None, dataloader: str | None
+) -> tuple[Path, list[str] | None]:
+    """The root and the sequences to read: for KITTI the catalog's (``section``) where not given; for --dataloader
+    the names given, or None (its only sequence)."""
+    if dataloader is not None:
+        return root, None if sequences is None else options.parse_names(sequences, "--sequences")
+    names = section["sequences"] if sequences is None else options.parse_sequences(sequences)
+    return root or Path(section["raw_root"]), names
+
+
+def register_sequence(out: Path, sequence: ScanSequence, settings: dict[str, Any]) -> tuple[Odometry, float]:
+    """Register ``sequence`` with a new ``Odometry(**settings)``, write its outputs (`write_outputs`) and say what was
+    written, the stage times, the broken input and the unsure registrations; return the odometry and its seconds."""
+    from deeplo.odometry.odometry import Odometry
+
+    odometry = Odometry(**settings)
+    poses, seconds, reading = run(sequence, odometry)
+    paths = write_outputs(out, sequence, odometry)
+    others = ", ".join(p.name for k, p in paths.items() if k != "txt")
+    name = sequence.name
     click.echo(
-        f"odometry: {total_frames} frames in {total_seconds:.1f} s, {total_frames / total_seconds:.1f} Hz, "
-        f"{mean:.2f} refinement iterations a scan on average, "
-        f"{', '.join(f'{count} {name}' for name, count in flagged.items())} "
-        f"({how})"
+        f"odometry: {name}: {len(poses)} scans in {seconds:.1f} s ({len(poses) / seconds:.1f} Hz) "
+        f"-> {paths['txt']} (+ {others})"
     )
+    click.echo(f"odometry: {name}: {stage_line(odometry, reading, len(poses))}")
+    click.echo(f"odometry: {name}: {anomaly_line(odometry, sequence.frames)}")
+    click.echo(f"odometry: {name}: {flag_line(odometry, sequence.frames, paths['flags.csv'])}")
+    return odometry, seconds
+
+
+@dataclass
+class Totals:
+    """What the summary line counts over the sequences: frames, seconds, refinement iterations and flags by name."""
+
+    frames: int = 0
+    seconds: float = 0.0
+    iterations: list[int] = field(default_factory=list)
+    flagged: dict[str, int] = field(default_factory=lambda: dict.fromkeys(FLAG_NAMES.values(), 0))
+
+    def add(self, odometry: Odometry, seconds: float) -> None:
+        """Count a registered sequence in."""
+        self.frames, self.seconds = self.frames + len(odometry.poses), self.seconds + seconds
+        self.iterations += odometry.iterations
+        for flag, indices in odometry.flags.items():
+            self.flagged[FLAG_NAMES[flag]] += len(indices)
+
+    def line(self, how: str) -> str:
+        """The summary line, ending with ``how`` the scans were registered (`method`)."""
+        mean = sum(self.iterations) / max(len(self.iterations), 1)
+        flagged = ", ".join(f"{count} {name}" for name, count in self.flagged.items())
+        return (
+            f"odometry: {self.frames} frames in {self.seconds:.1f} s, {self.frames / self.seconds:.1f} Hz, "
+            f"{mean:.2f} refinement iterations a scan on average, {flagged} ({how})"
+        )
 
 
 def method(
