@@ -116,37 +116,12 @@ def command(
 ) -> None:
     """Score trajectories: Table I (KITTI devkit metric, ATE, RPE) or Table II and Fig. 7 (the tutorial's metrics);
     JSON and plots."""
-    if methods and len(methods) != len(preds):
-        raise click.BadParameter(f"{len(methods)} --method names for {len(preds)} --pred paths", param_hint="--method")
-    names = list(methods) or [p.resolve().stem if p.is_file() else p.resolve().name for p in preds]
-    if len(set(names)) != len(names):
-        raise click.BadParameter(
-            f"method names must differ, got {names}; name them with --method", param_hint="--method"
-        )
+    names = _method_names(preds, methods)
     out = options.outside_stores(ctx, None, out or (preds[0] if preds[0].is_dir() else preds[0].parent) / "evaluation")
     predictions = dict(zip(names, preds, strict=True))
-    if protocol == "kitti":
-        if alignment == "posyaw" or any(p.is_file() for p in preds):
-            raise click.UsageError(
-                "the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
-                "TUM files and posyaw go with --protocol oxford"
-            )
-        gt, groups = options.data_groups(gt, sequences, stores_only=False)
-    else:
-        named = sequences is not None or options.split_data(gt)[1] is not None
-        gt, groups = (
-            (gt, [Path(gt).stem])
-            if not named and Path(gt).is_file()
-            else options.data_groups(gt, sequences, stores_only=False)
-        )
-        if len(groups) > 1 and any(p.is_file() for p in preds):
-            raise click.UsageError("give one sequence (--sequences) when a --pred is a file")
-        lengths = _distances(distances)
-    if out.is_dir() and any(out.iterdir()) and not (out / "metrics.json").is_file():
-        raise click.ClickException(
-            f"{out}: a non-empty folder that is no evaluation (no metrics.json); the evaluation "
-            "replaces its --out folder whole: give a new, empty or evaluation folder"
-        )
+    gt, groups = _ground_truth(protocol, gt, sequences, preds, alignment)
+    lengths = _distances(distances) if protocol == "oxford" else None
+    _check_replaceable(out)
     from deeplo.evaluate.methods import evaluate_methods
     from deeplo.evaluate.traversals import evaluate_traversals
     from deeplo.runtime import atomic
@@ -173,6 +148,50 @@ def command(
     except (OSError, KeyError, ValueError) as error:
         raise click.ClickException(one_line(error)) from None
     click.echo(f"evaluate: tables, metrics.json and plots in {out}")
+
+
+def _method_names(preds: tuple[Path, ...], methods: tuple[str, ...]) -> list[str]:
+    """The name of each --pred: its --method, else its folder or file name; they must be as many and differ."""
+    if methods and len(methods) != len(preds):
+        raise click.BadParameter(f"{len(methods)} --method names for {len(preds)} --pred paths", param_hint="--method")
+    names = list(methods) or [p.resolve().stem if p.is_file() else p.resolve().name for p in preds]
+    if len(set(names)) != len(names):
+        raise click.BadParameter(
+            f"method names must differ, got {names}; name them with --method", param_hint="--method"
+        )
+    return names
+
+
+def _ground_truth(
+    protocol: str, gt: str, sequences: str | None, preds: tuple[Path, ...], alignment: str
+) -> tuple[str, list[str]]:
+    """The ground truth and its sequences from ``--data`` and ``--sequences`` (oxford: a TUM file is one sequence, of
+    its own name); predictions or an alignment the protocol does not take are refused."""
+    if protocol == "kitti":
+        if alignment == "posyaw" or any(p.is_file() for p in preds):
+            raise click.UsageError(
+                "the kitti protocol reads --pred folders of <seq>.txt and aligns none, se3 or sim3; "
+                "TUM files and posyaw go with --protocol oxford"
+            )
+        return options.data_groups(gt, sequences, stores_only=False)
+    named = sequences is not None or options.split_data(gt)[1] is not None
+    gt, groups = (
+        (gt, [Path(gt).stem])
+        if not named and Path(gt).is_file()
+        else options.data_groups(gt, sequences, stores_only=False)
+    )
+    if len(groups) > 1 and any(p.is_file() for p in preds):
+        raise click.UsageError("give one sequence (--sequences) when a --pred is a file")
+    return gt, groups
+
+
+def _check_replaceable(out: Path) -> None:
+    """Refuse an ``--out`` folder that holds something other than an evaluation (the evaluation replaces it whole)."""
+    if out.is_dir() and any(out.iterdir()) and not (out / "metrics.json").is_file():
+        raise click.ClickException(
+            f"{out}: a non-empty folder that is no evaluation (no metrics.json); the evaluation "
+            "replaces its --out folder whole: give a new, empty or evaluation folder"
+        )
 
 
 def _distances(text: str | None) -> list[float] | None:
