@@ -25,7 +25,6 @@ import contextlib
 import json
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import click
@@ -37,6 +36,7 @@ from deeplo.runtime.processes import side_by_side
 from deeplo.synth.sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL, TRAIN_SEQUENCE, make_sample
 from pipelines import figures, options
 from pipelines.build_oxford_submaps import build_submaps
+from pipelines.demo_outputs import SIZES, DemoOutputs
 from pipelines.ingest_kitti import ingest_kitti
 from pipelines.report import Report
 from pipelines.threads import threads_option
@@ -46,47 +46,17 @@ RECIPE = "quick"
 REFINE = 10  # test-time refinement of the Oxford models' motions: Gauss-Newton iterations a pair, at most
 
 
-@dataclass(frozen=True)
-class DemoSize:
-    """How much data and training the demo uses."""
-
-    train_frames: int  # KITTI 00
-    held_out_frames: int  # KITTI 01: > ~200 frames (100 m) for the devkit's shortest segment
-    robotcar_length_m: float  # each traversal
-    steps: int  # optimiser steps of each KITTI run
-    finetune_steps: int
-    batch_size: int
-    width: int  # channels of the network's first stage
-    landscape_range: str  # --range of loss-landscape (m, deg)
-    landscape_step: str
-    slice_points: int
-
-
-SIZES = {
-    "large": DemoSize(600, 300, 300.0, 1000, 100, 8, 32, "0.5,2", "0.01,0.05", 31),
-    "default": DemoSize(200, 220, 150.0, 150, 16, 8, 32, "0.5,2", "0.04,0.2", 15),
-    "small": DemoSize(40, 220, 120.0, 12, 4, 4, 8, "0.3,1.5", "0.02,0.1", 9),
-}
 BASELINES = {"Identity": "identity", "Constant velocity": "constant-velocity"}
 ALIGNMENT, UNTRAINED = "Alignment alone", "DeepLO untrained"  # the controls of every DeepLO row
 REFINED = " + refine"
 
 
-class Demo:
+class Demo(DemoOutputs):
     """The demo's steps, in order; each one is timed and its outputs recorded for the report."""
 
     def __init__(self, ctx: click.Context, out: Path, size: str) -> None:
-        self.ctx, self.out, self.size_name, self.size = ctx, out, size, SIZES[size]
-        self.sample, self.kitti, self.oxford = out / "sample", str(out / "kitti.zarr"), str(out / "oxford.zarr")
-        self.runs, self.predictions, self.evaluations, self.figures = (
-            out / "runs",
-            out / "predictions",
-            out / "evaluation",
-            out / "figures",
-        )
-        self.timings: dict[str, float] = {}
-        self.speeds: dict[str, dict[str, float | None]] = {"kitti": {}, "oxford": {}}
-        self.methods: dict[str, dict[str, Path]] = {"kitti": {}, "oxford": {}}
+        super().__init__(out, size)
+        self.ctx = ctx
 
     def run(self) -> Path:
         """All steps; returns the report's path."""

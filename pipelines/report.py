@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING
 from deeplo.synth.sample import HELD_OUT_SEQUENCE, HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
 
 if TYPE_CHECKING:
-    from pipelines.demo import Demo, DemoSize
+    from pipelines.demo_outputs import DemoOutputs, DemoSize
 
 
 class Report:
@@ -20,7 +20,7 @@ class Report:
 
     def __init__(
         self,
-        demo: Demo,
+        demo: DemoOutputs,
         recipe: str,
         refine: int,
         baselines: Mapping[str, str],
