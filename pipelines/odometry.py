@@ -181,7 +181,8 @@ def command(
 
     section = options.catalog(ctx)["kitti"]
     settings = odometry_settings(checkpoint, refine, local_map, plane_weight, start, retry, mirror_average, device)
-    check_usage(checkpoint is not None, settings["refine"], start, dataloader, root, kitti_correction)
+    refine, local_map, plane_weight = settings["refine"], settings["local_map"], settings["plane_weight"]
+    check_usage(checkpoint is not None, refine, start, dataloader, root, kitti_correction)
     kitti_correction = (checkpoint is None) if kitti_correction is None else kitti_correction
     root, names = sequence_names(section, root, sequences, dataloader)
     try:
@@ -194,15 +195,8 @@ def command(
             totals.add(*register_sequence(out, sequence, settings))
     except (kitti.KittiFormatError, ScanReadError, ValueError, RuntimeError, FileNotFoundError) as error:
         raise click.ClickException(str(error)) from None
-    corrected = kitti_correction and dataloader is None
     how = method(
-        checkpoint is not None,
-        settings["refine"],
-        settings["local_map"],
-        settings["plane_weight"],
-        corrected,
-        start,
-        retry,
+        checkpoint is not None, refine, local_map, plane_weight, kitti_correction and dataloader is None, start, retry
     )
     click.echo(totals.line(how))
 
