@@ -77,3 +77,13 @@ def pairs_store(tmp_path_factory) -> str:
     write_group(url, "nogt", random_drive(9, seed=2), SMALL, seed=2, gt=False)
     store.open_store(url, mode="r+", consolidated=False)["nanmap"]["vertex"][NAN_FRAME, 0, 0, 0] = np.nan
     return url
+
+
+@pytest.fixture(scope="session")
+def generated(tmp_path_factory):
+    """A generated RobotCar traversal (`deeplo.synth.robotcar`, seed 5, 120 m): a ``SyntheticTraversal``. Tests that
+    change its files work on a copy, or put them back."""
+    from deeplo.synth import robotcar as synth
+    from tests.helpers.robotcar import NAME
+
+    return synth.write_robotcar_traversal(tmp_path_factory.mktemp("robotcar"), NAME, seed=5, length_m=120.0)

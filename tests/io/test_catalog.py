@@ -6,6 +6,7 @@ import pytest
 
 from deeplo.io.catalog import CatalogError, load_catalog
 from tests.helpers import REPO_CATALOG, changed_catalog
+from tests.helpers.robotcar import NAME
 
 
 def test_catalog_splits_are_disjoint(tmp_path):
@@ -16,3 +17,29 @@ def test_catalog_splits_are_disjoint(tmp_path):
     overlapping = changed_catalog(lambda d: d["kitti"]["splits"].update(train=["00", "09"]), tmp_path)
     with pytest.raises(CatalogError, match=r"kitti.splits.train and .test share \['09'\]"):
         load_catalog(overlapping)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d["oxford"].update(extrinsics=3), "oxford.extrinsics must be str or null"),
+        (lambda d: d["oxford"].pop("traversals"), "missing key 'oxford.traversals'"),
+        (lambda d: d["oxford"]["submaps"].update(spacing_min=2.5), "invalid submap parameters"),
+        (
+            lambda d: d["oxford"]["ins"].update(good_statuses="INS_SOLUTION_GOOD"),
+            "oxford.ins.good_statuses must be a list",
+        ),
+        (
+            lambda d: d["oxford"]["splits"].update(test=["2020-01-01-00-00-00"]),
+            "unknown entries ['2020-01-01-00-00-00']",
+        ),
+        (lambda d: d["oxford"]["types"].update({"2020-01-01-00-00-00": "Long"}), "oxford.types names unknown entries"),
+        (lambda d: d["oxford"]["types"].update({NAME: 3}), f"oxford.types.{NAME} must be str"),
+        (lambda d: d["oxford"].pop("types"), "missing key 'oxford.types'"),
+    ],
+)
+def test_oxford_catalog_section_is_validated(change, message, tmp_path):
+    path = changed_catalog(change, tmp_path)
+    with pytest.raises(CatalogError, match="bad.yaml") as error:
+        load_catalog(path)
+    assert message in str(error.value)
