@@ -160,7 +160,7 @@ def infer_groups(
         group = group_poses(data, name)
         estimate = estimate_group(estimator, data, group, batch_size, workers, raw_root)
         if refine:
-            estimate = refine_estimate(data, group.name, estimate, refine)
+            estimate = refine_estimate(data, name, estimate, refine)
         write_estimate(out, group, estimate, notice)
         speeds[name] = estimate.frames_per_second
     return speeds
