@@ -1,3 +1,3 @@
-"""Training: frame pairs from a store, augmentation, the losses, validation, the run log, several processes, and the
-trainer's loop.
+"""Training: frame pairs from a store, augmentation, the losses, validation, the run log, several processes, the
+learning-rate schedule, the checks of a run, and the trainer's loop.
 """
