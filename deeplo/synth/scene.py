@@ -1,4 +1,4 @@
-"""A synthetic street of analytic primitives and a vectorised ray caster.
+"""A synthetic street of analytic primitives and the rays cast against it (`deeplo.synth.raycast`).
 
 The scene is a flat ground plane ``z = 0`` plus three primitive kinds, all
 standing upright in the world frame (metres):
@@ -17,9 +17,10 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from typing import NamedTuple
 
-import numba
 import numpy as np
 from scipy.spatial import cKDTree
+
+from deeplo.synth.raycast import cast_rays
 
 GROUND, FACADE, CAR, POLE, TREE = 0, 1, 2, 3, 4
 NO_HIT = -1
@@ -93,7 +94,7 @@ class Scene:
         b = _near(self.boxes.centre[:, :2], box_radius, lo, hi)
         c = _near(self.cylinders.xy, self.cylinders.radius, lo, hi)
         s = _near(self.spheres.centre[:, :2], self.spheres.radius, lo, hi)
-        distance, normal, label = _cast_kernel(
+        distance, normal, label = cast_rays(
             origins, directions, float(max_range),
             self.boxes.centre[b], self.boxes.half[b], np.cos(self.boxes.yaw[b]), np.sin(self.boxes.yaw[b]),
             box_radius[b], self.boxes.label[b],
@@ -321,110 +322,3 @@ def _near(xy: np.ndarray, radius: np.ndarray, lo: np.ndarray, hi: np.ndarray) ->
     """Primitives whose xy circle reaches the rectangle [lo, hi]."""
     gap = np.maximum(np.maximum(lo - xy, xy - hi), 0.0)
     return np.hypot(gap[:, 0], gap[:, 1]) <= radius
-
-
-# --------------------------------------------------------------------------- ray caster
-
-
-@numba.njit(cache=True, inline="always")
-def _misses(ox, oy, dx, dy, inv_a, t_max, cx, cy, radius):
-    """True if the ray segment [0, t_max] passes outside the xy circle (cx, cy, radius)."""
-    wx, wy = cx - ox, cy - oy
-    t = min(max((wx * dx + wy * dy) * inv_a, 0.0), t_max)
-    ex, ey = wx - t * dx, wy - t * dy
-    return ex * ex + ey * ey > radius * radius
-
-
-@numba.njit(cache=True, inline="always")
-def _slab(lo, ld, half, t_near, t_far, axis, k):
-    """Clip [t_near, t_far] by the slab |x_k| <= half of a box; ``axis`` tracks the entry face."""
-    if abs(ld) < 1e-12:  # parallel: inside the slab or never
-        return (t_near, t_far, axis) if abs(lo) <= half else (np.inf, -np.inf, axis)
-    t1, t2 = (-half - lo) / ld, (half - lo) / ld
-    if t1 > t2:
-        t1, t2 = t2, t1
-    if t1 > t_near:
-        t_near, axis = t1, k
-    return t_near, min(t_far, t2), axis
-
-
-@numba.njit(cache=True)
-def _cast_kernel(
-    origins, dirs, t_max,
-    box_c, box_h, box_cos, box_sin, box_r, box_label,
-    cyl_xy, cyl_r, cyl_z, cyl_label,
-    sph_c, sph_r, sph_label,
-):  # fmt: skip
-    n = len(dirs)
-    out_t = np.full(n, np.inf)
-    out_n = np.zeros((n, 3))
-    out_label = np.full(n, -1, np.int8)
-    for r in range(n):
-        ox, oy, oz = origins[r, 0], origins[r, 1], origins[r, 2]
-        dx, dy, dz = dirs[r, 0], dirs[r, 1], dirs[r, 2]
-        best, nx, ny, nz, lab = t_max, 0.0, 0.0, 0.0, -1
-        if dz != 0.0:  # ground plane z = 0
-            t = -oz / dz
-            if 0.0 < t <= best:
-                best, nx, ny, nz, lab = t, 0.0, 0.0, -np.sign(dz), 0
-        a = dx * dx + dy * dy
-        inv_a = 1.0 / a if a > 1e-12 else 0.0
-        for k in range(len(box_r)):
-            if _misses(ox, oy, dx, dy, inv_a, best, box_c[k, 0], box_c[k, 1], box_r[k]):
-                continue
-            c, s = box_cos[k], box_sin[k]
-            px, py, pz = ox - box_c[k, 0], oy - box_c[k, 1], oz - box_c[k, 2]
-            lx, ly = c * px + s * py, -s * px + c * py
-            ldx, ldy = c * dx + s * dy, -s * dx + c * dy
-            t_near, t_far, axis = _slab(lx, ldx, box_h[k, 0], -np.inf, np.inf, -1, 0)
-            t_near, t_far, axis = _slab(ly, ldy, box_h[k, 1], t_near, t_far, axis, 1)
-            t_near, t_far, axis = _slab(pz, dz, box_h[k, 2], t_near, t_far, axis, 2)
-            if t_near > t_far or not 0.0 < t_near < best:
-                continue
-            best, lab = t_near, box_label[k]
-            if axis == 0:
-                g = -np.sign(ldx)
-                nx, ny, nz = c * g, s * g, 0.0
-            elif axis == 1:
-                g = -np.sign(ldy)
-                nx, ny, nz = -s * g, c * g, 0.0
-            else:
-                nx, ny, nz = 0.0, 0.0, -np.sign(dz)
-        for k in range(len(cyl_r)):
-            rad = cyl_r[k]
-            if _misses(ox, oy, dx, dy, inv_a, best, cyl_xy[k, 0], cyl_xy[k, 1], rad):
-                continue
-            wx, wy = ox - cyl_xy[k, 0], oy - cyl_xy[k, 1]
-            z0, z1 = cyl_z[k, 0], cyl_z[k, 1]
-            if a > 1e-12:  # mantle
-                b = wx * dx + wy * dy
-                disc = b * b - a * (wx * wx + wy * wy - rad * rad)
-                if disc >= 0.0:
-                    t = (-b - np.sqrt(disc)) / a
-                    if 0.0 < t < best and z0 <= oz + t * dz <= z1:
-                        best, lab = t, cyl_label[k]
-                        nx, ny, nz = (wx + t * dx) / rad, (wy + t * dy) / rad, 0.0
-            cap = z1 if dz < 0.0 else z0
-            if (dz < 0.0 and oz > z1) or (dz > 0.0 and oz < z0):  # end cap facing the ray
-                t = (cap - oz) / dz
-                qx, qy = wx + t * dx, wy + t * dy
-                if t < best and qx * qx + qy * qy <= rad * rad:
-                    best, lab = t, cyl_label[k]
-                    nx, ny, nz = 0.0, 0.0, -np.sign(dz)
-        for k in range(len(sph_r)):
-            rad = sph_r[k]
-            if _misses(ox, oy, dx, dy, inv_a, best, sph_c[k, 0], sph_c[k, 1], rad):
-                continue
-            wx, wy, wz = ox - sph_c[k, 0], oy - sph_c[k, 1], oz - sph_c[k, 2]
-            b = wx * dx + wy * dy + wz * dz
-            disc = b * b - (wx * wx + wy * wy + wz * wz - rad * rad)
-            if disc >= 0.0:
-                t = -b - np.sqrt(disc)
-                if 0.0 < t < best:
-                    best, lab = t, sph_label[k]
-                    nx, ny, nz = (wx + t * dx) / rad, (wy + t * dy) / rad, (wz + t * dz) / rad
-        if lab >= 0:
-            out_t[r] = best
-            out_n[r, 0], out_n[r, 1], out_n[r, 2] = nx, ny, nz
-            out_label[r] = lab
-    return out_t, out_n, out_label
