@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import pytest
+from click.testing import CliRunner
 
 from deeplo.io.catalog import CatalogError, load_catalog
+from pipelines.cli import main
 from tests.helpers import REPO_CATALOG, changed_catalog
 from tests.helpers.robotcar import NAME
 
@@ -43,3 +45,25 @@ def test_oxford_catalog_section_is_validated(change, message, tmp_path):
     with pytest.raises(CatalogError, match="bad.yaml") as error:
         load_catalog(path)
     assert message in str(error.value)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        (lambda d: d["kitti"].update(colour="red"), "unknown key 'kitti.colour'"),
+        (
+            lambda d: d["kitti"]["projection"].update(res_h="half"),
+            "kitti.projection.res_h must be a number, got 'half'",
+        ),
+        (lambda d: d["kitti"]["store"].pop("url"), "missing key 'kitti.store.url'"),
+        (lambda d: d["kitti"]["projection"].update(width=700), "disagree with the field of view"),
+        (lambda d: d["kitti"]["splits"].update(test=["42"]), "unknown entries ['42']"),
+    ],
+)
+def test_catalog_is_validated_on_load(change, message, tmp_path):
+    path = changed_catalog(change, tmp_path)
+    with pytest.raises(CatalogError, match="bad.yaml") as error:
+        load_catalog(path)
+    assert message in str(error.value)
+    result = CliRunner().invoke(main, ["--catalog", str(path), "ingest-kitti"])
+    assert result.exit_code != 0 and message in result.output

@@ -6,10 +6,12 @@ from __future__ import annotations
 import click
 import pytest
 import zarr
+from click.testing import CliRunner
 
 from pipelines import options
 from pipelines.cli import main
-from pipelines.options import data_groups, split_data
+from pipelines.options import data_groups, parse_sequences, split_data
+from tests.helpers import REPO_CATALOG
 
 STORE_COMMANDS = ("train", "infer", "evaluate", "show", "map", "loss-landscape")
 
@@ -67,3 +69,10 @@ def test_data_groups_names_a_missing_store_and_what_is_no_store(tmp_path):
 def test_parse_groups():
     assert options.parse_groups("09,10") == ["09", "10"]
     assert options.parse_groups("00-02, 2014-05-14-13-50-20") == ["00", "01", "02", "2014-05-14-13-50-20"]
+
+
+def test_sequence_lists_parse_and_bad_ones_are_refused():
+    assert parse_sequences("00,02-04") == ["00", "02", "03", "04"]
+    assert parse_sequences("9-11") == ["9", "10", "11"]
+    result = CliRunner().invoke(main, ["--catalog", str(REPO_CATALOG), "ingest-kitti", "--sequences", "00,x3"])
+    assert result.exit_code == 2 and "'x3' is not a sequence number" in result.output

@@ -1,4 +1,5 @@
-"""The fault suite's kill -9: of training, then --resume gives the same weights and log."""
+"""The fault suite's kill -9: of training, then --resume gives the same weights and log; of the ingest or one of
+its Dask workers, then the rerun (or the ingest itself) gives the same bytes."""
 
 from __future__ import annotations
 
@@ -12,9 +13,12 @@ from pathlib import Path
 
 import pytest
 import torch
+from distributed import Client, LocalCluster
 
+from deeplo.io.store import open_store
 from deeplo.network.checkpoint import load_checkpoint
-from tests.helpers import REPO
+from tests.helpers import REPO, tree_digest
+from tests.helpers.ingest import ingest
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 
@@ -79,3 +83,67 @@ def test_kill_9_of_training_then_resume_gives_the_same_weights_and_log(pairs_sto
             assert torch.equal(value, twice["optimizer"]["state"][index][name]), f"optimizer {index}.{name}"
     steps = [(r["step"], "loss" in r) for r in logged(run)]
     assert steps == [(r["step"], "loss" in r) for r in logged(tmp_path / "once")]  # no step logged twice
+
+
+def ingest_process(catalog: Path, root: Path, store: Path, *extra: str) -> subprocess.Popen:
+    """`pipe ingest-kitti` in its own process group (so kill -9 reaches its scheduler and workers too)."""
+    args = [
+        sys.executable,
+        "-m",
+        "pipelines.cli",
+        "--catalog",
+        str(catalog),
+        "ingest-kitti",
+        "--root",
+        str(root),
+        "--sequences",
+        "00",
+        "--out",
+        str(store),
+        *extra,
+    ]
+    return subprocess.Popen(
+        args,
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        env={**os.environ, "PYTHONPATH": str(REPO)},
+    )
+
+
+def wait_for(condition, process: subprocess.Popen, seconds: float = 120) -> None:
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert process.poll() is None, f"the ingest ended (exit {process.returncode}) before it could be interrupted"
+        assert time.monotonic() < deadline, "timed out waiting for the ingest"
+        time.sleep(0.02)
+
+
+def test_kill_9_of_the_ingest_then_the_rerun_gives_the_same_bytes(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
+    store = tmp_path / "killed.zarr"
+    process = ingest_process(small_shards, generated_root, store, "--dask-workers", "1")
+    wait_for(lambda: (store / "00/done/c/1").is_file(), process)  # two of five blocks marked done
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait(timeout=30)
+    assert not open_store(str(store), consolidated=False)["00"]["done"][:].all()
+    result = ingest(small_shards, generated_root, store, "--dask-workers", "1")
+    assert result.exit_code == 0 and "to do" in result.output, result.output
+    assert tree_digest(store) == tree_digest(one_worker_store)
+
+
+def test_kill_9_of_one_dask_worker_and_the_ingest_still_writes_the_same_bytes(
+    generated_root, small_shards, one_worker_store, tmp_path
+):
+    store = tmp_path / "worker_killed.zarr"
+    with (
+        LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster,
+        Client(cluster) as client,
+    ):
+        process = ingest_process(small_shards, generated_root, store, "--scheduler", cluster.scheduler_address)
+        wait_for(lambda: (store / "00/done/c/0").is_file(), process)
+        victim = next(iter(client.run(os.getpid).values()))
+        os.kill(victim, signal.SIGKILL)
+        assert process.wait(timeout=180) == 0
+    assert tree_digest(store) == tree_digest(one_worker_store)
