@@ -14,11 +14,7 @@ from deeplo.network.checkpoint import DIGEST, load_checkpoint, tensor_digest, wi
 from deeplo.network.model import ModelConfig
 from deeplo.network.weights import shipped_checkpoint
 from deeplo.training.trainer import train
-from tests.helpers.training import (
-    config,
-    error_line,
-    train_cli,
-)
+from tests.helpers.training import config, error_line, train_cli
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

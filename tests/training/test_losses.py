@@ -1,4 +1,5 @@
-"""DeepLO losses: rotation conventions, supervised and unsupervised terms, landscapes on generated and real scans."""
+"""DeepLO losses (`deeplo.training.losses`): supervised and unsupervised terms, the loss balance, landscapes on
+generated and real scans."""
 
 from __future__ import annotations
 
@@ -8,13 +9,7 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from deeplo.geometry.rotations import (
-    euler_to_matrix,
-    matrix_to_euler,
-    matrix_to_quaternion,
-    pose_matrix,
-    quaternion_to_matrix,
-)
+from deeplo.geometry.rotations import euler_to_matrix, matrix_to_quaternion, pose_matrix
 from deeplo.geometry.se3 import make_pose, pose_from_euler
 from deeplo.io.formats.kitti import read_scan
 from deeplo.maps.normals import NormalParams, compute_normals
@@ -72,33 +67,6 @@ def generated_pair(street_scans) -> dict:
     return {"vertex_t": vertex_t, "normal_t": normal_t, "vertex_t1": vertex_t1, "truth": truth}
 
 
-# --- rotations --------------------------------------------------------------------------------
-
-
-def test_euler_conversion_matches_scipy_and_round_trips():
-    rotations = Rotation.random(500, random_state=1)
-    rpy = rotations.as_euler("xyz")  # deeplo's convention: R = Rz(yaw) Ry(pitch) Rx(roll)
-    matrices = torch.from_numpy(rotations.as_matrix())
-    np.testing.assert_allclose(euler_to_matrix(torch.from_numpy(rpy)).numpy(), rotations.as_matrix(), atol=1e-12)
-    np.testing.assert_allclose(matrix_to_euler(matrices).numpy(), rpy, atol=1e-9)
-    np.testing.assert_allclose(matrix_to_euler(euler_to_matrix(torch.from_numpy(rpy))).numpy(), rpy, atol=1e-9)
-    np.testing.assert_allclose(pose_from_euler(np.zeros(3), rpy)[:, :3, :3], rotations.as_matrix(), atol=1e-12)
-
-
-def test_quaternions_are_scalar_first_and_match_scipy():
-    rotations = Rotation.random(500, random_state=2)
-    q = torch.from_numpy(rotations.as_quat(scalar_first=True))
-    np.testing.assert_allclose(quaternion_to_matrix(q).numpy(), rotations.as_matrix(), atol=1e-12)
-    back = matrix_to_quaternion(torch.from_numpy(rotations.as_matrix())).numpy()
-    assert (back[:, 0] >= 0).all()
-    np.testing.assert_allclose(np.abs((back * q.numpy()).sum(1)), 1.0, atol=1e-12)  # same rotation, up to sign
-    t = torch.randn(500, 3, dtype=torch.float64)
-    np.testing.assert_allclose(pose_matrix(t, q).numpy(), make_pose(rotations, t.numpy()), atol=1e-12)
-
-
-# --- supervised -------------------------------------------------------------------------------
-
-
 @pytest.mark.parametrize("rotation", ["euler", "quaternion"])
 def test_supervised_loss_is_zero_at_truth(rotation):
     rotations = Rotation.random(8, random_state=3)
@@ -148,9 +116,6 @@ def test_supervised_gradient_points_to_truth(rotation):
     gradient = offset_gradient(loss, truth, offsets)
     axis = np.argmax(np.abs(offsets), axis=1)
     assert (np.sign(gradient[np.arange(12), axis]) == np.sign(offsets[np.arange(12), axis])).all()
-
-
-# --- unsupervised: projection, association, FOV ----------------------------------------------
 
 
 def test_torch_projection_matches_numpy_projection():
@@ -246,9 +211,6 @@ def test_loss_balance_starts_at_minus_three_and_weighs_terms():
     total.backward()
     assert balance.s["icp"].grad.item() == pytest.approx(1 - 0.1 * np.exp(3.0), rel=1e-6)
     assert balance.s["t"].grad is None  # absent terms are left alone
-
-
-# --- real KITTI scans -------------------------------------------------------------------------
 
 
 def point_to_plane_icp(source: np.ndarray, target: np.ndarray, normals: np.ndarray, iterations: int = 30) -> np.ndarray:

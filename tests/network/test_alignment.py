@@ -1,4 +1,5 @@
-"""The DeepLO network: shapes, start at the identity, azimuth wrapping, validity, configuration."""
+"""The alignment (`deeplo.network.alignment`): column matches, the far and moved alignments, and an aligning
+network turning with the second frame exactly."""
 
 from __future__ import annotations
 
@@ -7,7 +8,11 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from deeplo.evaluate.kitti_metric import rotation_error
+from deeplo.geometry.rotations import pose_matrix, yaw_matrix
+from deeplo.io.formats.kitti import read_scan
 from deeplo.maps.scan import scan_maps
+from deeplo.maps.transform import roll_columns, rotate_frames
 from deeplo.network.alignment import (
     FarPoints,
     MotionAlignment,
@@ -17,106 +22,11 @@ from deeplo.network.alignment import (
     moved_matches,
     whole_column_matches,
 )
-from deeplo.network.fusion import fold_batch_norms
-from deeplo.network.model import DeepLO, FeatureNet, ModelConfig, count_parameters
+from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
-
-SMALL = ModelConfig(width=8, feature=64, hidden=32)
-
-
-def frames(batch: int = 2, height: int = 13, width: int = 180, seed: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
-    g = torch.Generator().manual_seed(seed)
-    out = []
-    for _ in range(2):
-        vertex = torch.randn(batch, 3, height, width, generator=g) * 10
-        normal = torch.nn.functional.normalize(torch.randn(batch, 3, height, width, generator=g), dim=1)
-        empty = torch.rand(batch, 1, height, width, generator=g) < 0.2
-        out.append(torch.cat([vertex, normal], dim=1).masked_fill(empty, 0.0))
-    return out[0], out[1]
-
-
-def test_outputs_translation_and_unit_quaternion_starting_near_identity():
-    torch.manual_seed(0)
-    model = DeepLO(ModelConfig()).eval()
-    with torch.no_grad():
-        t, q = model(*frames(height=52, width=720))
-    assert t.shape == (2, 3) and q.shape == (2, 4)
-    torch.testing.assert_close(q.norm(dim=1), torch.ones(2))
-    assert t.abs().max() < 0.1  # metres
-    assert (
-        torch.rad2deg(2 * torch.acos(q[:, 0].abs().clamp(max=1))).max() < 3.0
-    )  # rotation angle (random 10 m vertices: far busier input than a scan)
-
-
-def test_paper_size_model_counts_parameters():
-    model = DeepLO(ModelConfig())
-    assert count_parameters(model) == sum(p.numel() for p in model.parameters())
-    assert 1e6 < count_parameters(model) < 2e7
-    deeper = DeepLO(ModelConfig(blocks=(2, 2, 2, 2)))
-    assert count_parameters(deeper) > count_parameters(model)
-
-
-def test_azimuth_padding_wraps_around():
-    """A full-turn image rotated by the network's total stride gives the same pooled feature."""
-    torch.manual_seed(0)
-    x = torch.randn(1, 8, 13, 192)
-    stride = 2 ** (1 + len(SMALL.blocks))
-    wrapped = FeatureNet(8, SMALL).eval()
-    with torch.no_grad():
-        torch.testing.assert_close(wrapped(torch.roll(x, stride, dims=3)), wrapped(x), rtol=1e-4, atol=1e-5)
-        flat = FeatureNet(8, ModelConfig(width=8, feature=64, hidden=32, wrap=False)).eval()
-        flat.load_state_dict(wrapped.state_dict())
-        assert not torch.allclose(flat(torch.roll(x, stride, dims=3)), flat(x), rtol=1e-4, atol=1e-5)
-
-
-def test_validity_channels_see_empty_pixels():
-    model = DeepLO(SMALL)
-    vertex_in = 6 + 3 + 2 + len(model.shifts)  # both frames, their change, both validity masks, the column matches
-    assert model.vertex_net.stem[0].in_channels == vertex_in
-    assert (
-        model.normal_net.stem[0].in_channels == 6 + 3 + 2 + vertex_in
-    )  # split heads: NormalNet sees VertexNet's input too
-    no_validity = DeepLO(ModelConfig(width=8, feature=64, hidden=32, validity=False))
-    assert no_validity.normal_net.stem[0].in_channels == 9 + 9 + len(model.shifts)
-
-
-def test_both_subnetworks_and_both_heads_get_gradients():
-    model = DeepLO(SMALL)
-    t, q = model(*frames())
-    (t.sum() + q[:, 1:].sum()).backward()
-    for name in ("vertex_net", "normal_net", "pose_net.translation", "pose_net.rotation"):
-        grads = [p.grad for n, p in model.named_parameters() if n.startswith(name)]
-        assert all(g is not None and torch.isfinite(g).all() for g in grads) and any(
-            g.abs().sum() > 0 for g in grads
-        ), name
-
-
-def test_partial_field_of_view_without_wrapping_runs_on_any_width():
-    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, wrap=False))
-    t, q = model(*frames(batch=1, height=20, width=97))
-    assert t.shape == (1, 3) and torch.isfinite(q).all()
-
-
-def test_config_validation_and_round_trip():
-    with pytest.raises(ValueError):
-        ModelConfig(width=12, groups=8)
-    config = ModelConfig(width=16, blocks=[2, 1, 1])
-    assert config.blocks == (2, 1, 1)
-    assert ModelConfig(**config.as_dict()) == config
-    with pytest.raises(ValueError):
-        ModelConfig(normal_norm="layer")
-
-
-def _norm_kinds(net: torch.nn.Module) -> set[type]:
-    return {type(m) for m in net.modules() if isinstance(m, (torch.nn.BatchNorm2d, torch.nn.GroupNorm))}
-
-
-def test_normal_net_may_normalise_otherwise_than_vertex_net():
-    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, norm="group", normal_norm="batch"))
-    kinds = _norm_kinds
-    assert kinds(model.vertex_net) == {torch.nn.GroupNorm} and kinds(model.normal_net) == {torch.nn.BatchNorm2d}
-    assert _norm_kinds(DeepLO(SMALL)) == {torch.nn.BatchNorm2d}
+from tests.helpers.maps import KITTI, frame_of
+from tests.helpers.network import frames
 
 
 def test_column_matches_peak_at_the_turn_of_the_sensor():
@@ -266,53 +176,43 @@ def test_moved_alignment_reads_the_turn_on_a_curve():
     assert abs(yaw[2] - np.degrees(step / radius)) < 0.05 and np.abs(yaw[:2]).max() < 1e-9, yaw
 
 
-def test_input_channels_follow_the_configuration():
-    plain = DeepLO(
-        ModelConfig(width=8, feature=64, hidden=32, difference=False, validity=False, match_columns=0, heads="shared")
-    )  # the paper's network
-    full = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2))
-    assert plain.vertex_net.stem[0].in_channels == plain.normal_net.stem[0].in_channels == 6
-    assert full.vertex_net.stem[0].in_channels == 11 + 5 and full.normal_net.stem[0].in_channels == 11 + 11 + 5
-    shared = DeepLO(ModelConfig(width=8, feature=64, hidden=32, match_columns=4, match_step=2, heads="shared"))
-    assert shared.normal_net.stem[0].in_channels == 11 and shared.vertex_net.stem[0].in_channels == 11 + 5
-    for model in (plain, full):
-        t, q = model(*frames())
-        assert t.shape == (2, 3) and torch.isfinite(q).all()
-
-
-def test_split_heads_train_each_subnetwork_for_one_head():
-    """heads="split": only the translation trains VertexNet, only the rotation NormalNet (shared: both train both)."""
-    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="split"))
-    assert model.normal_net.stem[0].in_channels == model.vertex_net.stem[0].in_channels + 11  # it sees every input
-    for head, fed, unfed in (
-        (lambda t, q: t.sum(), "vertex_net", "normal_net"),
-        (lambda t, q: q[:, 1:].sum(), "normal_net", "vertex_net"),
-    ):
-        model.zero_grad(set_to_none=True)
-        head(*model(*frames())).backward()
-        grads = {n: p.grad for n, p in model.named_parameters()}
-        assert any(g is not None and g.abs().sum() > 0 for n, g in grads.items() if n.startswith(fed)), fed
-        assert all(g is None or g.abs().sum() == 0 for n, g in grads.items() if n.startswith(unfed)), unfed
-    shared = DeepLO(ModelConfig(width=8, feature=64, hidden=32, heads="shared"))
-    shared(*frames())[1][:, 1:].sum().backward()
-    assert all(p.grad is not None for p in shared.vertex_net.parameters()) and shared.pose_net.rotation_trunk is None
-    with pytest.raises(ValueError):
-        ModelConfig(heads="both")
-
-
-def test_folded_batch_norms_give_the_networks_own_outputs():
+@pytest.mark.parametrize(
+    "far, motion, forward",
+    [(0.0, 0.0, False), (20.0, 0.0, False), (20.0, 3.0, False), (20.0, 3.0, True)],
+    ids=["every pixel", "far ahead and behind", "far, moved by the best step", "and frame t moved by it"],
+)
+def test_an_aligning_network_turns_with_the_second_frame_exactly(real_kitti_root, far, motion, forward):
+    """With ``align`` the network sees the pair with the best turn taken out: turning frame t+1 by k more columns
+    turns the predicted pose by exactly that, whatever the weights; a scan and itself turned come out at the turn
+    before any training. With ``align_motion`` the match moves the sensor along the chord of the turn, half its angle
+    sideways, which frame t+1 turned alone is not: its rotation still turns with it to 2e-4 (0.01 deg)."""
+    scans = [
+        read_scan(real_kitti_root / "sequences" / "00" / "velodyne" / f"{i:06d}.bin").points[:, :3] for i in (0, 2)
+    ]
+    frame_t, frame_t1 = (
+        frame_of(points.astype(np.float64)).double() for points in scans
+    )  # the turn: a fraction of a column
+    small = dict(width=8, feature=32, hidden=16)
     torch.manual_seed(0)
-    model = DeepLO(ModelConfig(width=8, feature=64, hidden=32, norm="batch", normal_norm="group"))
-    for module in model.modules():  # statistics and affine parameters far from a fresh BatchNorm's
-        if isinstance(module, torch.nn.BatchNorm2d):
-            module.running_mean.uniform_(-1, 1), module.running_var.uniform_(0.2, 3)
-            module.weight.data.uniform_(0.5, 2), module.bias.data.uniform_(-1, 1)
-    model.eval()
-    folded = fold_batch_norms(model)
-    assert _norm_kinds(folded.vertex_net) == set() and _norm_kinds(folded.normal_net) == {torch.nn.GroupNorm}
-    assert _norm_kinds(model.vertex_net) == {torch.nn.BatchNorm2d}  # the model itself is left as it was
+    aligning = (
+        DeepLO(ModelConfig(**small, align=True, align_far=far, align_motion=motion, align_forward=forward))
+        .double()
+        .eval()
+    )
+    plain = DeepLO(ModelConfig(**small)).double().eval()
+    shift = torch.tensor([-7])
+    turn = yaw_matrix(-shift.double() * np.radians(KITTI.res_h))  # 3.5 deg
+
+    def turned(frame: torch.Tensor) -> torch.Tensor:
+        return rotate_frames(roll_columns(frame, shift), turn[:, :3, :3])
+
     with torch.no_grad():
-        (t, q), (t_folded, q_folded) = model(*frames()), folded(*frames())
-    assert t.abs().max() > 1e-3  # a motion, not the fresh heads' zeros
-    torch.testing.assert_close(t_folded, t, rtol=1e-4, atol=1e-6)
-    torch.testing.assert_close(q_folded, q, rtol=1e-4, atol=1e-6)
+        pose, pose_turned = (pose_matrix(*aligning(frame_t, f)) for f in (frame_t1, turned(frame_t1)))
+        itself = [pose_matrix(*network(frame_t, turned(frame_t)))[0].numpy() for network in (aligning, plain)]
+    if motion:  # an arc: the sensor moves along the chord of the turn, which frame t+1 turned alone is not
+        torch.testing.assert_close(pose_turned[:, :3, :3], (pose @ turn.transpose(1, 2))[:, :3, :3], atol=2e-4, rtol=0)
+    else:
+        torch.testing.assert_close(pose_turned, pose @ turn.transpose(1, 2), atol=1e-9, rtol=0)
+    expected = turn[0].transpose(0, 1).numpy()
+    assert np.degrees(rotation_error(itself[0] @ np.linalg.inv(expected))) < 0.1
+    assert np.degrees(rotation_error(itself[1] @ np.linalg.inv(expected))) > 3.4
