@@ -1,4 +1,5 @@
-"""The generated sample (`deeplo.synth.sample`, `pipe make-sample`)."""
+"""The generated sample (`deeplo.synth.sample`, `pipe make-sample`): every sensor offered, what it wrote said,
+a held-out traversal with its own seed."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ from pathlib import Path
 from click.testing import CliRunner
 
 from deeplo.io.formats import robotcar
+from deeplo.synth.kitti import SENSORS
+from deeplo.synth.sample import SENSOR_NAMES
 from pipelines.cli import main
 from tests.helpers.robotcar import NAME
 
@@ -40,3 +43,18 @@ def test_make_sample_writes_a_held_out_traversal_with_its_own_seed(tmp_path):
     )
     assert make(tmp_path / "b", "--held-out-robotcar-length", "0").exit_code == 0
     assert not (tmp_path / "b" / "robotcar" / "2014-06-25-16-22-15").exists()
+
+
+def test_make_sample_offers_every_sensor():
+    assert SENSOR_NAMES == tuple(SENSORS)
+
+
+def test_make_sample_says_what_it_wrote(tmp_path):
+    from deeplo.synth.sample import make_sample
+
+    notices: list[str] = []
+    make_sample(tmp_path, 2, 0, 0.0, 0.0, seed=0, notice=notices.append)
+    (line,) = notices
+    assert line.startswith(f"make-sample: KITTI-format sequence 00 (2 scans) in {tmp_path / 'kitti'} (")
+    assert line.endswith("; no 01 (0 scans asked)")
+    assert sorted(p.name for p in (tmp_path / "kitti" / "sequences").iterdir()) == ["00"]

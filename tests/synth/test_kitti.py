@@ -1,4 +1,5 @@
-"""Synthetic street, trajectory and KITTI writer."""
+"""The simulated HDL-64E and the KITTI writer (`deeplo.synth.kitti`): scans, their noise, a sequence's files,
+the KITTI sensor's sweep, elevation and shadow."""
 
 from __future__ import annotations
 
@@ -8,90 +9,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deeplo.geometry.se3 import euler_from_pose
 from deeplo.io.formats.kitti import ELEVATION_CORRECTION_DEG
 from deeplo.maps.projection import ProjectionParams, project
-from deeplo.synth import scene as sc
 from deeplo.synth.kitti import SENSORS, Sensor, simulate_hdl64, velo_to_cam0, write_kitti_sequence
-from deeplo.synth.sample import SENSOR_NAMES
-from deeplo.synth.trajectory import SENSOR_HEIGHT, vehicle_path
-
-
-@pytest.fixture(scope="module")
-def poses() -> np.ndarray:
-    return vehicle_path(300, seed=0)
-
-
-@pytest.fixture(scope="module")
-def street(poses) -> sc.Scene:
-    return sc.build_street(poses[:, :2, 3], seed=0)
-
-
-def _one_box_scene(**primitives) -> sc.Scene:
-    """A scene with one facade box of half extents (5, 2, 4) at (10, 0, 4), rotated 90 deg, plus extras."""
-    empty = dict(
-        boxes=sc.Boxes(np.array([[10.0, 0.0, 4.0]]), np.array([[5.0, 2.0, 4.0]]), np.array([np.pi / 2]),
-                       np.array([sc.FACADE], np.int8)),
-        cylinders=sc.Cylinders(np.zeros((0, 2)), np.zeros(0), np.zeros((0, 2)), np.zeros(0, np.int8)),
-        spheres=sc.Spheres(np.zeros((0, 3)), np.zeros(0), np.zeros(0, np.int8)),
-    )  # fmt: skip
-    return sc.Scene(**{**empty, **primitives})
-
-
-def test_ray_down_hits_ground(street, poses):
-    hits = street.cast(poses[10, :3, 3], np.array([[0.0, 0.0, -1.0]]))
-    assert hits.label[0] == sc.GROUND
-    assert hits.range[0] == pytest.approx(poses[10, 2, 3])
-    np.testing.assert_allclose(hits.normal[0], [0.0, 0.0, 1.0])
-    assert poses[10, 2, 3] == pytest.approx(SENSOR_HEIGHT, abs=0.05)
-
-
-def test_ray_hits_known_facade_with_its_normal():
-    # Rotated by 90 deg, the box's facing side (local x = -5) is the plane world x = 10 - 2 = 8.
-    scene = _one_box_scene()
-    origins = np.array([[0.0, 0.0, 1.73], [0.0, 0.0, 1.73], [20.0, 3.0, 1.0]])
-    directions = np.array([[1.0, 0.0, 0.0], [8.0, 3.0, 0.0], [-1.0, 0.0, 0.0]])
-    hits = scene.cast(origins, directions)
-    np.testing.assert_allclose(hits.range, [8.0, np.hypot(8.0, 3.0), 8.0])
-    np.testing.assert_allclose(hits.normal, [[-1, 0, 0], [-1, 0, 0], [1, 0, 0]], atol=1e-12)
-    np.testing.assert_array_equal(hits.label, [sc.FACADE] * 3)
-    over = scene.cast(np.array([0.0, 0.0, 1.73]), np.array([[1.0, 0.0, 0.8]]))  # passes above the roof
-    assert over.label[0] == sc.NO_HIT and np.isinf(over.range[0])
-
-
-def test_cylinder_and_sphere_hits():
-    scene = _one_box_scene(
-        cylinders=sc.Cylinders(np.array([[0.0, 5.0]]), np.array([0.5]), np.array([[0.0, 3.0]]),
-                               np.array([sc.POLE], np.int8)),
-        spheres=sc.Spheres(np.array([[0.0, -5.0, 4.0]]), np.array([1.0]), np.array([sc.TREE], np.int8)),
-    )  # fmt: skip
-    origins = np.array([[0.0, 0.0, 1.0], [0.0, 5.0, 10.0], [0.0, 0.0, 4.0]])
-    directions = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, -1.0, 0.0]])
-    hits = scene.cast(origins, directions)
-    np.testing.assert_allclose(hits.range, [4.5, 7.0, 4.0])
-    np.testing.assert_allclose(hits.normal, [[0, -1, 0], [0, 0, 1], [0, 1, 0]], atol=1e-12)
-    np.testing.assert_array_equal(hits.label, [sc.POLE, sc.POLE, sc.TREE])
-
-
-def test_street_has_facades_on_both_sides_and_clear_path(street, poses):
-    origins = poses[::10, :3, 3]
-    lateral = poses[::10, :3, 1]  # the vehicle's left axis in the world
-    for side in (1.0, -1.0):
-        hits = street.cast(origins, side * lateral)
-        facade = hits.label == sc.FACADE
-        assert facade.mean() > 0.4
-        facing = np.einsum("ij,ij->i", hits.normal[facade], side * lateral[facade])
-        assert np.all(facing < 0.0) and np.mean(facing < -0.9) > 0.8  # mostly fronts, some side walls
-        assert np.all(hits.normal[facade, 2] == 0.0)
-        assert hits.range[facade].min() >= sc.BUILDING_CLEARANCE
-    # Nothing within 1.5 m of the path, at any height a vehicle occupies.
-    angles = np.radians(np.arange(0, 360, 15))
-    fan = np.column_stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)])
-    for z in (0.3, 1.0, 1.73):
-        o = np.repeat(poses[:, :3, 3] * [1, 1, 0] + [0, 0, z], len(fan), axis=0)
-        assert np.all(street.cast(o, np.tile(fan, (len(poses), 1)), max_range=1.5).label == sc.NO_HIT)
-    labels = set(np.concatenate([street.boxes.label, street.cylinders.label, street.spheres.label]).tolist())
-    assert labels == {sc.FACADE, sc.CAR, sc.POLE, sc.TREE}
+from deeplo.synth.trajectory import SENSOR_HEIGHT
+from tests.helpers.synth import one_box_scene
 
 
 def test_hdl64_scan(street, poses):
@@ -120,22 +42,6 @@ def test_scan_noise_is_about_2cm(street, poses):
     truth = street.cast(poses[50, :3, 3], directions @ poses[50, :3, :3].T).range
     error = np.linalg.norm(scan[:, :3], axis=1) - truth
     assert np.std(error) == pytest.approx(0.02, rel=0.1)
-
-
-def test_vehicle_path():
-    poses = vehicle_path(300, seed=3)
-    assert poses.shape == (300, 4, 4)
-    np.testing.assert_array_equal(poses, vehicle_path(300, seed=3))
-    assert not np.allclose(poses, vehicle_path(300, seed=4))
-    speed = np.linalg.norm(np.diff(poses[:, :2, 3], axis=0), axis=1) * 10.0
-    assert speed[:4].max() < 0.5 and 3.0 <= speed[60:].min() and speed.max() <= 12.0
-    rpy = np.degrees(euler_from_pose(poses))
-    assert np.abs(rpy[:, :2]).max() < 2.0
-    yaw = np.radians(np.unwrap(rpy[:, 2], period=360))
-    assert np.degrees(np.ptp(yaw)) > 30.0  # at least one real turn
-    lateral_acceleration = speed[1:] * np.abs(np.diff(yaw, 2)) * 10.0
-    assert lateral_acceleration.max() < 3.0
-    np.testing.assert_allclose(poses[:, 2, 3], SENSOR_HEIGHT, atol=0.05)
 
 
 def _read_rows(path: Path) -> np.ndarray:
@@ -189,7 +95,7 @@ def _wall_ahead_scan(sensor, motion: np.ndarray) -> np.ndarray:
     """A scan of the one-box scene (a facade 8 m ahead) from 1.73 m, in sweep ``motion``."""
     pose = np.eye(4)
     pose[2, 3] = SENSOR_HEIGHT
-    return simulate_hdl64(_one_box_scene(), pose, np.random.default_rng(0), sensor, sweep_motion=motion)
+    return simulate_hdl64(one_box_scene(), pose, np.random.default_rng(0), sensor, sweep_motion=motion)
 
 
 def test_kitti_sensor_measures_each_column_at_its_time_of_the_sweep():
@@ -215,18 +121,3 @@ def test_kitti_sensor_reports_points_0_2_deg_low_and_none_in_the_vehicles_shadow
     assert not ((np.abs(azimuth) > 151) & (elevation < -20.5)).any()
     ideal = _wall_ahead_scan(SENSORS["ideal"], np.eye(4))
     assert 0.6 * len(ideal) < len(scan) < 0.95 * len(ideal)
-
-
-def test_make_sample_offers_every_sensor():
-    assert SENSOR_NAMES == tuple(SENSORS)
-
-
-def test_make_sample_says_what_it_wrote(tmp_path):
-    from deeplo.synth.sample import make_sample
-
-    notices: list[str] = []
-    make_sample(tmp_path, 2, 0, 0.0, 0.0, seed=0, notice=notices.append)
-    (line,) = notices
-    assert line.startswith(f"make-sample: KITTI-format sequence 00 (2 scans) in {tmp_path / 'kitti'} (")
-    assert line.endswith("; no 01 (0 scans asked)")
-    assert sorted(p.name for p in (tmp_path / "kitti" / "sequences").iterdir()) == ["00"]
