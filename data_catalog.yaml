@@ -118,6 +118,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     align: false
     align_far: 0.0
     align_level: false
+    align_turn: false
     width: 32
     blocks: [1, 1, 1, 1]
     feature: 1024

@@ -74,6 +74,11 @@ class ModelConfig:
         "--align: frame t+1 is also tilted onto frame t by their ground planes: the roll and pitch "
         "of the motion (docs/method.md).",
     )
+    align_turn: bool = setting(
+        False,
+        "--align-level: the turn about the vertical is the alignment's too, so the rotation is the maps' alone and "
+        "the network predicts the translation (with --heads split, VertexNet alone: no NormalNet).",
+    )
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting(
         "", "NormalNet's normalisation where it differs from --norm (empty: --norm).", choices=("", "batch", "group")
@@ -94,6 +99,8 @@ class ModelConfig:
             raise ValueError("--align-forward needs --align-motion (the forward steps to try)")
         if self.align_level and not self.align:
             raise ValueError("--align-level needs --align")
+        if self.align_turn and not self.align_level:
+            raise ValueError("--align-turn needs --align-level (the roll and pitch from the ground)")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "blocks": list(self.blocks)}

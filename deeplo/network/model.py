@@ -123,27 +123,31 @@ class FeatureNet(nn.Module):
 
 
 class PoseNet(nn.Module):
-    """Fully connected pose regressor with separate translation and quaternion heads."""
+    """Fully connected pose regressor with separate translation and quaternion heads (no quaternion head when the
+    rotation is the alignment's: ``align_turn``)."""
 
     def __init__(self, config: ModelConfig) -> None:
         super().__init__()
         self.trunk = nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
         self.rotation_trunk = (
             nn.Sequential(nn.Linear(config.feature, config.hidden), nn.ReLU(inplace=True))
-            if config.heads == "split"
+            if config.heads == "split" and not config.align_turn
             else None
         )
         self.translation = nn.Linear(config.hidden, 3)
-        self.rotation = nn.Linear(config.hidden, 4)
-        for head in (self.translation, self.rotation):  # start at the identity motion
+        self.rotation = None if config.align_turn else nn.Linear(config.hidden, 4)
+        for head in filter(None, (self.translation, self.rotation)):  # start at the identity motion
             nn.init.normal_(head.weight, std=1e-3)
             nn.init.zeros_(head.bias)
-        with torch.no_grad():
-            self.rotation.bias[0] = 1.0
+        if self.rotation is not None:
+            with torch.no_grad():
+                self.rotation.bias[0] = 1.0
 
     def forward(self, feature: Tensor, rotation_feature: Tensor | None = None) -> tuple[Tensor, Tensor]:
         """``rotation_feature``: the rotation head's own feature (split heads; its own hidden layer too)."""
         h = self.trunk(feature)
+        if self.rotation is None:
+            return self.translation(h), h.new_tensor([1.0, 0.0, 0.0, 0.0]).expand(len(h), 4)
         q = self.rotation(h if self.rotation_trunk is None else self.rotation_trunk(rotation_feature))
         return self.translation(h), q / q.norm(dim=-1, keepdim=True).clamp_min(1e-8)
 
@@ -158,7 +162,9 @@ class DeepLO(nn.Module):
         vertex_in = c_in + len(self.shifts)
         self.vertex_net = FeatureNet(vertex_in, config)
         normal_in = c_in + vertex_in if config.heads == "split" else c_in  # split: the rotation's net sees every input
-        self.normal_net = FeatureNet(normal_in, replace(config, norm=config.normal_norm or config.norm))
+        normal_config = replace(config, norm=config.normal_norm or config.norm)
+        split_translation_only = config.heads == "split" and config.align_turn  # NormalNet would feed no head
+        self.normal_net = None if split_translation_only else FeatureNet(normal_in, normal_config)
         self.pose_net = PoseNet(config)
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
@@ -196,7 +202,10 @@ class DeepLO(nn.Module):
         normal_channels = sum(x.shape[1] for x in normal)
         vertex_input = inputs[:, normal_channels:]
         normal_input = inputs if c.heads == "split" else inputs[:, :normal_channels]
-        vertex_feature, normal_feature = self.vertex_net(vertex_input), self.normal_net(normal_input)
+        vertex_feature = self.vertex_net(vertex_input)
+        if self.normal_net is None:
+            return self.pose_net(vertex_feature)
+        normal_feature = self.normal_net(normal_input)
         if c.heads == "split":  # the rotation head reads VertexNet's feature too, but trains NormalNet alone
             return self.pose_net(vertex_feature, normal_feature + vertex_feature.detach())
         return self.pose_net(vertex_feature + normal_feature)
