@@ -63,10 +63,9 @@ from deeplo.evaluate.trajectory_io import (
     write_kitti_poses,
     write_tum_poses,
 )
-from deeplo.evaluate.umeyama import ALIGNMENTS, Alignment, align_trajectory, apply_alignment, umeyama
+from deeplo.evaluate.umeyama import Alignment, align_trajectory, apply_alignment, umeyama
 
 __all__ = [
-    "ALIGNMENTS",
     "SEGMENT_LENGTHS",
     "STEP_SIZE",
     "Alignment",

@@ -12,7 +12,7 @@ from typing import Literal
 
 import numpy as np
 
-from deeplo.config.choices import ALIGNMENTS  # noqa: F401 (re-exported)
+from deeplo.config.choices import ALIGNMENTS
 from deeplo.geometry.se3 import make_pose
 
 Alignment = Literal["none", "se3", "sim3", "posyaw"]

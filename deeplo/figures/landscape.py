@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from deeplo.config.choices import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP  # noqa: F401 (re-exported)
+from deeplo.config.choices import AXES, DEFAULT_RANGE, DEFAULT_SLICES, DEFAULT_STEP
 from deeplo.geometry.se3 import euler_from_pose, pose_from_euler
 from deeplo.maps.projection import ProjectionParams
 from deeplo.training.losses import unsupervised_terms

@@ -12,9 +12,10 @@ from matplotlib.cm import ScalarMappable
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
+from deeplo.config.choices import AXES
 from deeplo.evaluate.plots import save_png
 from deeplo.figures.cloud import PointMap
-from deeplo.figures.landscape import AXES, Landscape
+from deeplo.figures.landscape import Landscape
 
 _MARK_COLOURS = ("tab:red", "tab:orange", "tab:pink", "tab:brown")
 _MARK_STYLES = ("--", "-.", ":", (0, (5, 1)))

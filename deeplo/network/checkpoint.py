@@ -210,9 +210,7 @@ def check_maps(
         )
 
 
-def data_record(
-    groups: list[tuple[str, str]], projection: ProjectionParams, normals: NormalParams
-) -> dict[str, Any]:
+def data_record(groups: list[tuple[str, str]], projection: ProjectionParams, normals: NormalParams) -> dict[str, Any]:
     """What a checkpoint records of its training data (store groups ``(url, name)`` of maps of ``projection`` and
     ``normals``): the map parameters and each group's fingerprint."""
     fingerprint = []

@@ -38,7 +38,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 from torch import nn
 
-from deeplo.config.choices import BASELINES  # noqa: F401 (BASELINES re-exported)
+from deeplo.config.choices import BASELINES
 from deeplo.config.model import ModelConfig
 from deeplo.evaluate.trajectories import GroupPoses, chain
 from deeplo.geometry.se3 import invert, make_pose
