@@ -14,10 +14,7 @@ from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.training.trainer import TrainConfig
 from pipelines.train import command
 from tests.helpers import changed_catalog
-from tests.helpers.training import (
-    error_line,
-    print_config,
-)
+from tests.helpers.training import error_line, print_config
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

@@ -83,7 +83,7 @@ def moved_match_by_hand(
     return score
 
 
-def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_it_is_empty():
+def test_the_moved_match_reads_frame_t1_between_columns_and_nothing_where_empty():
     """`moved_matches` and its whole-column form `whole_column_matches` give the score computed point by point, on
     frames with empty pixels, at steps forward and back and at shifts that wrap round the image."""
     frame_t, frame_t1 = frames(batch=2, height=4, width=60, seed=3)

@@ -15,9 +15,7 @@ from deeplo.maps.normals import NormalParams
 from deeplo.network.checkpoint import load_checkpoint
 from pipelines.train import command, parse_data
 from tests.helpers import changed_catalog
-from tests.helpers.training import (
-    SMALL,
-)
+from tests.helpers.training import SMALL
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

@@ -14,11 +14,7 @@ from deeplo.io import store
 from deeplo.maps.projection import ProjectionParams
 from deeplo.training.data import FramePairs
 from deeplo.training.trainer import EpochSampler
-from tests.helpers.training import (
-    SMALL,
-    random_drive,
-    write_group,
-)
+from tests.helpers.training import SMALL, random_drive, write_group
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

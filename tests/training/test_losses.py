@@ -144,7 +144,7 @@ def test_fov_term_counts_points_leaving_the_image_and_pulls_them_back(generated_
     assert lift.grad.item() > 0  # descending lowers the sensor back
 
 
-def test_the_papers_heaviside_fov_count_is_the_share_of_points_outside_and_has_no_gradient(generated_pair):
+def test_the_papers_heaviside_fov_is_the_share_of_points_outside_with_no_gradient(generated_pair):
     """``fov="step"``: exactly the share of moved points outside the image (the gated form counts fewer, those past
     the gate, and smoothly); the count gives the pose no gradient."""
     from deeplo.training.losses import associate, outside_distance

@@ -17,11 +17,7 @@ from deeplo.network.model import DeepLO
 from deeplo.training.data import FramePairs
 from deeplo.training.losses import unsupervised_terms
 from deeplo.training.trainer import TrainConfig, train
-from tests.helpers.training import (
-    TINY,
-    config,
-    pair_errors,
-)
+from tests.helpers.training import TINY, config, pair_errors
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

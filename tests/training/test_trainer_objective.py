@@ -8,10 +8,7 @@ import torch
 from deeplo.geometry.rotations import pose_matrix
 from deeplo.training.losses import LossBalance, unsupervised_terms
 from deeplo.training.trainer import TrainConfig, objective, with_targets
-from tests.helpers.training import (
-    SMALL,
-    random_pairs,
-)
+from tests.helpers.training import SMALL, random_pairs
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 

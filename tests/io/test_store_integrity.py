@@ -3,7 +3,6 @@ by every reader (one line naming store, group and frame) and by the rerun of the
 
 from __future__ import annotations
 
-import hashlib
 import shutil
 from pathlib import Path
 
@@ -17,7 +16,7 @@ from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training.data import FramePairs
 from pipelines.cli import main
-from tests.helpers import changed_catalog
+from tests.helpers import changed_catalog, tree_digest
 
 TINY = ModelConfig(width=8, feature=32, hidden=16)
 
@@ -32,14 +31,6 @@ def error_line(result) -> str:
     assert "Traceback" not in result.output, result.output
     (line,) = [line for line in result.output.splitlines() if line.startswith("Error: ")]
     return line
-
-
-def tree_digest(folder: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(folder)): hashlib.sha1(p.read_bytes()).hexdigest()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
 
 
 @pytest.fixture(scope="module")

@@ -31,7 +31,7 @@ def pipe(*args):
     return CliRunner().invoke(main, [str(a) for a in args])
 
 
-def test_the_shipped_checkpoint_is_small_trained_on_generated_data_and_odometry_runs_it(tmp_path):
+def test_the_shipped_checkpoint_is_small_from_generated_data_and_odometry_runs_it(tmp_path):
     path = shipped_checkpoint("default")
     assert path.stat().st_size < 20e6
     config = json.loads(path.with_suffix(".config.json").read_text())
@@ -67,9 +67,7 @@ def _error(url: str, checkpoint: Path) -> tuple[float, float]:
 
 
 @pytest.mark.slow
-def test_the_shipped_weights_match_constant_velocity_on_unseen_real_frames_and_adapting_levelled_halves_the_rotation_error(  # noqa: E501 - the test's name (its id) is kept
-    tmp_path,
-):
+def test_shipped_weights_match_constant_velocity_adapting_levelled_halves_rotation(tmp_path):
     """On real frames 41-60, which they never saw, the shipped weights' translation error a pair is level with constant
     velocity's (measured: 0.0231 against 0.0230 m); 30 label-free steps on real frames 11-25, the `quick` recipe
     levelling the pairs on their ground, more than halve the rotation error (0.147 -> 0.056 deg; without levelling

@@ -26,9 +26,7 @@ def pipe(*args) -> None:
 
 
 @pytest.mark.slow
-def test_a_short_label_free_fine_tune_of_the_shipped_weights_beats_constant_velocity_on_another_seeds_traversal(
-    tmp_path,
-):
+def test_a_short_label_free_fine_tune_beats_constant_velocity_on_another_traversal(tmp_path):
     pipe(
         "make-sample",
         "--out",

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,10 +11,11 @@ import torch
 from click.testing import CliRunner
 
 from deeplo.evaluate.trajectories import group_poses, write_trajectory
-from deeplo.figures.cloud import voxel_subsample, write_ply
+from deeplo.figures.cloud import voxel_subsample
 from deeplo.network.model import DeepLO, ModelConfig
 from pipelines import figures
 from pipelines.cli import main
+from tests.helpers.figures import read_ply
 
 for figure_command in figures.commands:  # until pipelines/cli.py registers them
     if figure_command.name not in main.commands:
@@ -37,14 +37,6 @@ def sample_store(tmp_path_factory) -> str:
     url = str(folder / "kitti.zarr")
     run("ingest-kitti", "--root", folder / "kitti", "--sequences", "00", "--out", url, "--dask-workers", 1)
     return url
-
-
-def read_ply(path: Path) -> tuple[list[str], np.ndarray]:
-    data = path.read_bytes()
-    end = data.index(b"end_header\n") + len(b"end_header\n")
-    header = data[:end].decode("ascii").splitlines()
-    dtype = [("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")]
-    return header, np.frombuffer(data[end:], dtype=dtype)
 
 
 def test_landscape_minimum_is_at_the_ground_truth(sample_store, tmp_path):
@@ -145,11 +137,3 @@ def test_map_writes_ply_and_png(sample_store, tmp_path):
     points = np.column_stack([vertices["x"], vertices["y"], vertices["z"]]).astype(np.float64)
     assert len(voxel_subsample(points, 0.3)) > 0.95 * len(points)  # about one point per voxel
     assert (tmp_path / "map" / "map_00.png").read_bytes()[:8] == PNG
-
-
-def test_write_ply_round_trip(tmp_path):
-    points = np.random.default_rng(0).normal(size=(10, 3))
-    colours = np.arange(30, dtype=np.uint8).reshape(10, 3)
-    _, vertices = read_ply(write_ply(tmp_path / "a.ply", points, colours))
-    np.testing.assert_allclose(vertices["x"], points[:, 0].astype(np.float32))
-    np.testing.assert_array_equal(vertices["blue"], colours[:, 2])
