@@ -11,7 +11,8 @@ import pytest
 from deeplo.evaluate import read_kitti_poses, velo_to_cam
 from deeplo.evaluate.trajectories import group_poses, read_trajectory, write_trajectory
 from deeplo.synth.kitti import velo_to_cam0
-from tests.helpers.evaluate import pose_store, run
+from tests.helpers.cli import run
+from tests.helpers.evaluate import pose_store
 
 
 def test_writer_camera_velodyne_round_trip(tmp_path):

@@ -1,5 +1,5 @@
-"""What the evaluation tests share: generated trajectories, stores of ground-truth poses, `pipe evaluate` and
-`pipe infer` on the command line and the one line they refuse with."""
+"""What the evaluation tests share: generated trajectories, stores of ground-truth poses, `pipe evaluate`
+on the command line and the one line `pipe evaluate` and `pipe infer` refuse with."""
 
 from __future__ import annotations
 
@@ -76,12 +76,6 @@ def refused(result) -> str:
     assert result.exit_code == 1 and "Traceback" not in result.output, result.output
     (line,) = [line for line in result.output.splitlines() if line.startswith("Error: ")]
     return line
-
-
-def run(*args: str):
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    assert result.exit_code == 0, result.output
-    return result
 
 
 def refusal(*args: str) -> str:

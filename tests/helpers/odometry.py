@@ -1,4 +1,4 @@
-"""What the odometry tests share: the error of a pose, `pipe` in-process, a writable copy of a KITTI folder."""
+"""What the odometry tests share: the error of a pose, a writable copy of a KITTI folder."""
 
 from __future__ import annotations
 
@@ -6,11 +6,9 @@ import shutil
 from pathlib import Path
 
 import numpy as np
-from click.testing import CliRunner, Result
 from scipy.spatial.transform import Rotation
 
 from deeplo.geometry.se3 import invert
-from pipelines.cli import main
 
 
 def pose_error(truth: np.ndarray, estimate: np.ndarray) -> tuple[float, float]:
@@ -19,10 +17,6 @@ def pose_error(truth: np.ndarray, estimate: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(difference[:3, 3])), float(
         np.degrees(Rotation.from_matrix(difference[:3, :3]).magnitude())
     )
-
-
-def pipe(*args) -> Result:
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def kitti_copy(source: Path, folder: Path) -> Path:

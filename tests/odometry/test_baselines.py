@@ -13,7 +13,8 @@ from deeplo.io.formats import kitti, robotcar
 from deeplo.io.submaps import T_VEHICLE_ROBOT
 from deeplo.odometry.baselines import constant_velocity, identity, kiss_icp_available, run_baseline
 from tests.helpers import shared_dataset
-from tests.helpers.evaluate import pose_store, run
+from tests.helpers.cli import run
+from tests.helpers.evaluate import pose_store
 
 
 def test_baselines(tmp_path):

@@ -11,7 +11,8 @@ import pytest
 from deeplo import Odometry
 from deeplo.evaluate.trajectory_io import read_kitti_poses
 from deeplo.io.formats import kitti
-from tests.helpers.odometry import kitti_copy, pipe
+from tests.helpers.cli import pipe
+from tests.helpers.odometry import kitti_copy
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # torch on one thread (tests/conftest.py)
 

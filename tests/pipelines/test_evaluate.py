@@ -13,7 +13,8 @@ import pytest
 from deeplo.evaluate import write_kitti_poses
 from deeplo.evaluate.trajectories import chain, group_poses, write_trajectory
 from tests.helpers import reference_data
-from tests.helpers.evaluate import evaluate_cli, pose_store, refusal, refused, run, smooth_trajectory
+from tests.helpers.cli import run
+from tests.helpers.evaluate import evaluate_cli, pose_store, refusal, refused, smooth_trajectory
 
 
 def test_evaluate_reproduces_kitti_odom_eval_example_0(tmp_path):

@@ -8,13 +8,13 @@ import json
 import numpy as np
 import pytest
 import torch
-from click.testing import CliRunner
 
 from deeplo.evaluate.trajectories import group_poses, write_trajectory
 from deeplo.figures.cloud import voxel_subsample
 from deeplo.network.model import DeepLO, ModelConfig
 from pipelines import figures
 from pipelines.cli import main
+from tests.helpers.cli import run
 from tests.helpers.figures import read_ply
 
 for figure_command in figures.commands:  # until pipelines/cli.py registers them
@@ -22,12 +22,6 @@ for figure_command in figures.commands:  # until pipelines/cli.py registers them
         main.add_command(figure_command)
 
 PNG = b"\x89PNG\r\n\x1a\n"
-
-
-def run(*args: object):
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    assert result.exit_code == 0, result.output
-    return result
 
 
 @pytest.fixture(scope="module")

@@ -17,7 +17,8 @@ from deeplo.maps.normals import NormalParams
 from deeplo.maps.projection import ProjectionParams
 from deeplo.network.model import DeepLO, ModelConfig
 from deeplo.odometry.baselines import kiss_icp_available, motion_alignment, run_baseline
-from tests.helpers.evaluate import refusal, run
+from tests.helpers.cli import run
+from tests.helpers.evaluate import refusal
 
 
 @pytest.fixture(scope="module")
@@ -129,7 +130,7 @@ def test_infer_refine_takes_a_guess_to_the_true_motion(sample_store, tmp_path):
 
 def test_alignment_baseline_chains_the_alignments_motions(sample_store, tmp_path):
     """`pipe infer --baseline alignment`: each pair's motion is the quick recipe's alignment alone on the pair's maps
-    (its accuracy: tests/test_model.py)."""
+    (its accuracy: tests/network/test_alignment.py)."""
     result = run(
         "infer",
         "--baseline",

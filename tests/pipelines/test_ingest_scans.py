@@ -7,7 +7,7 @@ import pytest
 
 from deeplo.io.store import PARAMETER_KEYS, open_group
 from deeplo.synth.kitti import write_kitti_sequence
-from tests.helpers.odometry import pipe
+from tests.helpers.cli import pipe
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # torch on one thread (tests/conftest.py)
 

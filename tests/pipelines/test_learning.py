@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from click.testing import CliRunner
 
 from deeplo.evaluate.trajectories import group_poses
 from deeplo.network.checkpoint import load_model
@@ -19,20 +18,15 @@ from deeplo.odometry.baselines import constant_velocity
 from deeplo.odometry.infer import predict_motions
 from deeplo.training.data import FramePairs
 from deeplo.training.validation import pair_metrics
-from pipelines.cli import main
+from tests.helpers.cli import pipe_ok
 
 STEPS = 150
 NO_ALIGNMENT = ("--no-align", "--no-align-level")
 
 
-def pipe(*args) -> None:
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    assert result.exit_code == 0, result.output[-2000:]
-
-
 @pytest.mark.slow
 def test_training_reads_the_forward_motion_better_than_untrained_and_mean(tmp_path):
-    pipe(
+    pipe_ok(
         "make-sample",
         "--out",
         tmp_path / "sample",
@@ -48,7 +42,7 @@ def test_training_reads_the_forward_motion_better_than_untrained_and_mean(tmp_pa
         0,
     )
     url = str(tmp_path / "kitti.zarr")
-    pipe(
+    pipe_ok(
         "ingest-kitti",
         "--root",
         tmp_path / "sample" / "kitti",
@@ -60,7 +54,7 @@ def test_training_reads_the_forward_motion_better_than_untrained_and_mean(tmp_pa
         1,
     )
     for name, steps in (("untrained", 0), ("trained", STEPS)):
-        pipe(
+        pipe_ok(
             "train",
             "--data",
             f"{url}:00",

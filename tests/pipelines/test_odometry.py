@@ -15,7 +15,8 @@ from deeplo.evaluate.trajectory_io import read_kitti_poses, read_tum_poses
 from deeplo.io.formats import kitti
 from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP, DEFAULT_REFINE
 from deeplo.odometry.refine import RefineParams
-from tests.helpers.odometry import kitti_copy, pipe
+from tests.helpers.cli import pipe
+from tests.helpers.odometry import kitti_copy
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")  # torch on one thread (tests/conftest.py)
 

@@ -9,7 +9,6 @@ import json
 from pathlib import Path
 
 import pytest
-from click.testing import CliRunner
 
 from deeplo.evaluate.trajectories import group_poses
 from deeplo.geometry.se3 import relative
@@ -21,14 +20,10 @@ from deeplo.odometry.infer import predict_motions
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training.data import FramePairs
 from deeplo.training.validation import pair_metrics
-from pipelines.cli import main
 from tests.helpers import shared_dataset
+from tests.helpers.cli import pipe
 
 REAL = ("kitti-odometry-seq00-frames000011-000060",)
-
-
-def pipe(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def test_the_shipped_checkpoint_is_small_from_generated_data_and_odometry_runs_it(tmp_path):

@@ -12,22 +12,16 @@ from __future__ import annotations
 import json
 
 import pytest
-from click.testing import CliRunner
 
 from deeplo.synth.sample import HELD_OUT_TRAVERSAL, ROBOTCAR_TRAVERSAL
-from pipelines.cli import main
+from tests.helpers.cli import pipe_ok
 
 STEPS = 16
 
 
-def pipe(*args) -> None:
-    result = CliRunner().invoke(main, [str(a) for a in args], catch_exceptions=False)
-    assert result.exit_code == 0, result.output[-2000:]
-
-
 @pytest.mark.slow
 def test_a_short_label_free_fine_tune_beats_constant_velocity_on_another_traversal(tmp_path):
-    pipe(
+    pipe_ok(
         "make-sample",
         "--out",
         tmp_path / "sample",
@@ -43,7 +37,7 @@ def test_a_short_label_free_fine_tune_beats_constant_velocity_on_another_travers
         3,
     )
     url = str(tmp_path / "oxford.zarr")
-    pipe(
+    pipe_ok(
         "build-oxford-submaps",
         "--root",
         tmp_path / "sample" / "robotcar",
@@ -54,7 +48,7 @@ def test_a_short_label_free_fine_tune_beats_constant_velocity_on_another_travers
         "--dask-workers",
         1,
     )
-    pipe(
+    pipe_ok(
         "train",
         "--data",
         f"{url}:{ROBOTCAR_TRAVERSAL}",
@@ -86,8 +80,8 @@ def test_a_short_label_free_fine_tune_beats_constant_velocity_on_another_travers
         "Constant velocity": ["--baseline", "constant-velocity"],
     }
     for method, source in sources.items():
-        pipe("infer", "--data", data, "--out", tmp_path / method.replace(" ", ""), "--device", "cpu", *source)
-    pipe(
+        pipe_ok("infer", "--data", data, "--out", tmp_path / method.replace(" ", ""), "--device", "cpu", *source)
+    pipe_ok(
         "evaluate",
         "--protocol",
         "oxford",
