@@ -27,7 +27,8 @@ from deeplo.runtime.names import slug
 if TYPE_CHECKING:
     import numpy as np
 
-    from deeplo.evaluate import SegmentErrors, SequenceEvaluation
+    from deeplo.evaluate.kitti_metric import SegmentErrors
+    from deeplo.evaluate.report import SequenceEvaluation
 
 OVERALL = "overall"
 
@@ -36,8 +37,8 @@ def ground_truth(gt: str, sequence: str) -> tuple[np.ndarray, np.ndarray, str]:
     """Output-frame ground-truth poses of a sequence, their frame numbers, and the top-view plane."""
     import numpy as np
 
-    from deeplo.evaluate import read_kitti_poses
     from deeplo.evaluate.trajectories import group_poses
+    from deeplo.evaluate.trajectory_io import read_kitti_poses
 
     path = Path(gt) / f"{sequence}.txt"
     if path.is_file():
@@ -106,8 +107,10 @@ def score_prediction(
 ) -> Score:
     """The `Score` of the trajectory at ``path`` against the ground truth ``where`` (its poses and frame numbers),
     on the frames they share (`_common_frames`)."""
-    from deeplo.evaluate import end_point_drift, evaluate_sequence, read_kitti_poses
+    from deeplo.evaluate.ate_rpe import end_point_drift
+    from deeplo.evaluate.report import evaluate_sequence
     from deeplo.evaluate.trajectories import frame_rows
+    from deeplo.evaluate.trajectory_io import read_kitti_poses
 
     prediction, frames = read_kitti_poses(path)
     prediction, frames, note = _common_frames(path, prediction, frames, reference_frames, where, allow_partial)
@@ -122,7 +125,7 @@ def score_prediction(
 def _write_tables(out: Path, scores: Mapping[str, Mapping[str, Score]], sequences: Sequence[str]) -> None:
     """``table.md`` (Table I, then notes on partial predictions and sequences too short for the devkit) and
     ``table.csv``."""
-    from deeplo.evaluate import table_csv, table_markdown, table_row
+    from deeplo.evaluate.report import table_csv, table_markdown, table_row
 
     evaluations = {method: {s: score.evaluation for s, score in by.items()} for method, by in scores.items()}
     rows = {method: table_row(by_sequence, overall=OVERALL) for method, by_sequence in evaluations.items()}
@@ -239,7 +242,7 @@ def _empty_metric_notes(
     evaluations: Mapping[str, Mapping[str, SequenceEvaluation]], sequences: Sequence[str]
 ) -> list[str]:
     """Why a sequence has no devkit segments (no t_rel, r_rel), and where its drift is."""
-    from deeplo.evaluate import SEGMENT_LENGTHS, trajectory_distances
+    from deeplo.evaluate.kitti_metric import SEGMENT_LENGTHS, trajectory_distances
 
     notes = []
     for sequence in sequences:
@@ -255,7 +258,7 @@ def _empty_metric_notes(
 
 def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
     """The evaluation's numbers plus the RPE over ``rpe_delta`` metres of path."""
-    from deeplo.evaluate import error_stats, relative_errors
+    from deeplo.evaluate.ate_rpe import error_stats, relative_errors
 
     over_distance = relative_errors(evaluation.ground_truth, evaluation.prediction, rpe_delta, unit="m")
     return {
@@ -271,7 +274,7 @@ def _numbers(evaluation: SequenceEvaluation, rpe_delta: float) -> dict:
 
 def _pooled(evaluations) -> dict:
     """The devkit's overall numbers: all segments of all sequences pooled."""
-    from deeplo.evaluate import SegmentErrors
+    from deeplo.evaluate.kitti_metric import SegmentErrors
 
     pooled = SegmentErrors.concatenate(e.segments for e in evaluations)
     return {"t_rel": pooled.t_rel, "r_rel": pooled.r_rel, "segments": len(pooled)}
@@ -279,7 +282,7 @@ def _pooled(evaluations) -> dict:
 
 def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[str, SequenceEvaluation]) -> None:
     """Top view, error vs length, and per-frame errors of one sequence."""
-    from deeplo.evaluate import plot_errors_vs_length, plot_frame_errors, plot_trajectories
+    from deeplo.evaluate.plots import plot_errors_vs_length, plot_frame_errors, plot_trajectories
 
     reference = next(iter(evaluations.values())).ground_truth
     plot_trajectories(
@@ -306,7 +309,8 @@ def _plot_sequence(out: Path, sequence: str, plane: str, evaluations: Mapping[st
 
 def _plot_pooled(out: Path, scores: Mapping[str, Mapping[str, Score]], sequences: Sequence[str]) -> None:
     """``errors_vs_length.png``: each method's devkit segments of all sequences pooled."""
-    from deeplo.evaluate import SegmentErrors, plot_errors_vs_length
+    from deeplo.evaluate.kitti_metric import SegmentErrors
+    from deeplo.evaluate.plots import plot_errors_vs_length
 
     pooled = {
         method: SegmentErrors.concatenate(score.evaluation.segments for score in by_sequence.values())
@@ -323,7 +327,7 @@ def _plot_pooled(out: Path, scores: Mapping[str, Mapping[str, Score]], sequences
 def length_curves(evaluations: Mapping[str, SequenceEvaluation]) -> tuple[dict[str, SegmentErrors], str]:
     """Each method's segments for an error-vs-length curve of one sequence, and a note on their lengths: the devkit's
     where two or more of its lengths fit the sequence, else 10-50 % of the path length (the tutorial's)."""
-    from deeplo.evaluate import segment_errors, trajectory_distances
+    from deeplo.evaluate.kitti_metric import segment_errors, trajectory_distances
     from deeplo.evaluate.rpg import subtrajectory_lengths
 
     devkit = {method: e.segments for method, e in evaluations.items()}

@@ -27,8 +27,14 @@ from pathlib import Path
 
 import numpy as np
 
-from deeplo.evaluate import cam_to_velo, read_kitti_poses, velo_to_cam, write_kitti_poses, write_tum_poses
-from deeplo.evaluate.trajectory_io import frames_path
+from deeplo.evaluate.trajectory_io import (
+    cam_to_velo,
+    frames_path,
+    read_kitti_poses,
+    velo_to_cam,
+    write_kitti_poses,
+    write_tum_poses,
+)
 from deeplo.geometry.se3 import relative
 from deeplo.io import store
 

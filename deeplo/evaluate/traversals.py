@@ -22,17 +22,11 @@ from pathlib import Path
 
 import numpy as np
 
-from deeplo.evaluate import (
-    TrajectoryEvaluation,
-    ate_table_csv,
-    ate_table_markdown,
-    evaluate_trajectory,
-    plot_relative_errors,
-    plot_trajectories,
-    read_tum_poses,
-)
-from deeplo.evaluate.report import strict_json
+from deeplo.evaluate.plots import plot_relative_errors, plot_trajectories
+from deeplo.evaluate.report import ate_table_csv, ate_table_markdown, strict_json
+from deeplo.evaluate.rpg import TrajectoryEvaluation, evaluate_trajectory
 from deeplo.evaluate.trajectories import group_poses
+from deeplo.evaluate.trajectory_io import read_tum_poses
 from deeplo.io import store
 from deeplo.runtime.names import slug
 

@@ -5,12 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.evaluate import (
-    error_stats,
-    position_errors,
-    read_kitti_poses,
-    relative_errors,
-)
+from deeplo.evaluate.ate_rpe import error_stats, position_errors, relative_errors
+from deeplo.evaluate.trajectory_io import read_kitti_poses
 from tests.helpers import reference_data
 from tests.helpers.evaluate import smooth_trajectory
 

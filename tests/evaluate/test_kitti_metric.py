@@ -8,12 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from deeplo.evaluate import (
-    SegmentErrors,
-    evaluate_sequence,
-    read_kitti_poses,
-    segment_errors,
-)
+from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
+from deeplo.evaluate.report import evaluate_sequence
+from deeplo.evaluate.trajectory_io import read_kitti_poses
 from deeplo.geometry.se3 import make_pose
 from tests.helpers import reference_data
 from tests.helpers.evaluate import smooth_trajectory

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from deeplo.evaluate import write_kitti_poses
+from deeplo.evaluate.trajectory_io import write_kitti_poses
 from tests.helpers.evaluate import smooth_trajectory
 
 

@@ -6,12 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.evaluate import (
-    evaluate_sequence,
-    plot_errors_vs_length,
-    plot_frame_errors,
-    plot_trajectories,
-)
+from deeplo.evaluate.plots import plot_errors_vs_length, plot_frame_errors, plot_trajectories
+from deeplo.evaluate.report import evaluate_sequence
 from tests.helpers.evaluate import evaluate_cli, smooth_trajectory
 
 

@@ -4,12 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from deeplo.evaluate import (
-    evaluate_sequence,
-    table_csv,
-    table_markdown,
-    table_row,
-)
+from deeplo.evaluate.report import evaluate_sequence, table_csv, table_markdown, table_row
 from tests.helpers.evaluate import smooth_trajectory
 
 

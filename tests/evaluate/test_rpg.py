@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from deeplo.evaluate import associate, evaluate_trajectory, read_tum_poses, write_tum_poses
+from deeplo.evaluate.rpg import associate, evaluate_trajectory
+from deeplo.evaluate.trajectory_io import read_tum_poses, write_tum_poses
 from deeplo.geometry.se3 import pose_from_euler
 from deeplo.synth.trajectory import vehicle_path
 from pipelines.cli import main

@@ -8,8 +8,8 @@ import json
 import numpy as np
 import pytest
 
-from deeplo.evaluate import read_kitti_poses, velo_to_cam
 from deeplo.evaluate.trajectories import group_poses, read_trajectory, write_trajectory
+from deeplo.evaluate.trajectory_io import read_kitti_poses, velo_to_cam
 from deeplo.synth.kitti import velo_to_cam0
 from tests.helpers.cli import run
 from tests.helpers.evaluate import pose_store

@@ -7,13 +7,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deeplo.evaluate import (
-    cam_to_velo,
-    read_kitti_poses,
-    velo_to_cam,
-    write_kitti_poses,
-    write_tum_poses,
-)
+from deeplo.evaluate.trajectory_io import cam_to_velo, read_kitti_poses, velo_to_cam, write_kitti_poses, write_tum_poses
 from deeplo.geometry.se3 import make_pose
 from tests.helpers.evaluate import random_poses
 
@@ -94,7 +88,8 @@ def test_cam_velo_conversion():
 
 
 def test_a_trajectory_and_its_frame_list_are_replaced_together_or_not_at_all(tmp_path, monkeypatch):
-    from deeplo.evaluate import read_kitti_poses, trajectory_io
+    from deeplo.evaluate import trajectory_io
+    from deeplo.evaluate.trajectory_io import read_kitti_poses
 
     path = tmp_path / "00.txt"
     poses = np.tile(np.eye(4), (5, 1, 1))

@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deeplo.evaluate import align_trajectory, ate, umeyama
+from deeplo.evaluate.ate_rpe import ate
+from deeplo.evaluate.umeyama import align_trajectory, umeyama
 from deeplo.geometry.se3 import make_pose, pose_from_euler
 from tests.helpers.evaluate import smooth_trajectory
 

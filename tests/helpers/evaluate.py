@@ -9,7 +9,7 @@ import numpy as np
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
-from deeplo.evaluate import write_kitti_poses
+from deeplo.evaluate.trajectory_io import write_kitti_poses
 from deeplo.geometry.se3 import make_pose, pose_from_euler
 from deeplo.io import store
 from deeplo.io.store import FrameTable, GroupLayout, MapCodec

@@ -6,8 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.evaluate import read_kitti_poses
 from deeplo.evaluate.trajectories import GroupPoses, group_poses
+from deeplo.evaluate.trajectory_io import read_kitti_poses
 from deeplo.geometry.se3 import euler_from_pose, relative
 from deeplo.io.formats import kitti, robotcar
 from deeplo.io.submaps import T_VEHICLE_ROBOT

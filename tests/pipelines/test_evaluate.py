@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from deeplo.evaluate import write_kitti_poses
 from deeplo.evaluate.trajectories import chain, group_poses, write_trajectory
+from deeplo.evaluate.trajectory_io import write_kitti_poses
 from tests.helpers import reference_data
 from tests.helpers.cli import run
 from tests.helpers.evaluate import evaluate_cli, pose_store, refusal, refused, smooth_trajectory

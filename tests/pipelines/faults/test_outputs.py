@@ -18,7 +18,7 @@ from tests.helpers.faults import infer, last_line, pipe, train
 
 
 def evaluate(tmp_path: Path, prediction: np.ndarray, frames: np.ndarray | None = None):
-    from deeplo.evaluate import write_kitti_poses
+    from deeplo.evaluate.trajectory_io import write_kitti_poses
     from deeplo.geometry.se3 import pose_from_euler
 
     steps = np.column_stack([np.arange(150.0), np.zeros(150), np.zeros(150)])
@@ -42,7 +42,7 @@ def evaluate(tmp_path: Path, prediction: np.ndarray, frames: np.ndarray | None =
 
 
 def test_an_evaluation_folder_is_replaced_whole_and_kept_when_one_fails(tmp_path):
-    from deeplo.evaluate import read_kitti_poses
+    from deeplo.evaluate.trajectory_io import read_kitti_poses
 
     first = evaluate(tmp_path, np.tile(np.eye(4), (150, 1, 1)))
     assert first.exit_code == 0, first.output
