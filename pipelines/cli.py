@@ -2,7 +2,7 @@
 
 Commands are registered by name in `COMMANDS` and imported only when used (`pipe STAGE ...`)
 or listed (`pipe --help`). A stage module's top level imports only click and light modules
-(no torch, numpy, scipy, Dask, Zarr, numba or tqdm; tests/test_cli.py checks): heavy imports go inside the
+(no torch, numpy, scipy, Dask, Zarr, numba or tqdm; tests/pipelines/test_cli.py checks): heavy imports go inside the
 functions that need them, so every ``--help`` answers at once.
 """
 
