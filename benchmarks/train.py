@@ -29,12 +29,15 @@ import torch
 from torch.utils.data import DataLoader
 from torch.utils.flop_counter import FlopCounterMode
 
-from deeplo.network.model import DeepLO, ModelConfig, count_parameters
+from deeplo.config.model import ModelConfig
+from deeplo.config.training import TrainConfig
+from deeplo.network.model import DeepLO, count_parameters
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training import data as loaders
 from deeplo.training.data import FramePairs
 from deeplo.training.losses import LossBalance
-from deeplo.training.trainer import EpochSampler, TrainConfig, objective, with_targets
+from deeplo.training.schedule import EpochSampler
+from deeplo.training.trainer import objective, with_targets
 from pipelines.cli import main as pipe
 from pipelines.train import parse_data
 

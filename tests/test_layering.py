@@ -126,3 +126,48 @@ def test_a_small_top_level_and_a_docstring_for_every_package():
     entries = [p.name for p in (REPO / "deeplo").iterdir() if p.suffix == ".py" or (p / "__init__.py").exists()]
     assert len(entries) <= 12, entries
     assert all(ast.get_docstring(ast.parse((REPO / "deeplo" / name / "__init__.py").read_text())) for name in LAYERS)
+
+
+def test_modules_stay_under_400_lines_and_functions_under_60():
+    long = []
+    for path in [*library_modules(), *sorted((REPO / "pipelines").rglob("*.py"))]:
+        text = path.read_text()
+        if text.count("\n") > 400:
+            long.append(f"{path.relative_to(REPO)}: {text.count(chr(10))} lines")
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and node.end_lineno - node.lineno >= 60:
+                long.append(f"{path.relative_to(REPO)}::{node.name}: {node.end_lineno - node.lineno + 1} lines")
+    assert long == []
+
+
+def defined_names(module: str) -> set[str]:
+    """The names ``module`` defines at its top level (a package: also its modules and what its facade imports)."""
+    path = REPO / module.replace(".", "/")
+    path = path / "__init__.py" if path.is_dir() else path.with_suffix(".py")
+    tree = ast.parse(path.read_text())
+    names = set()
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef | ast.ClassDef):
+            names.add(node.name)
+        elif isinstance(node, ast.Assign | ast.AnnAssign):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            names |= {n.id for target in targets for n in ast.walk(target) if isinstance(n, ast.Name)}
+    if path.name == "__init__.py":
+        names |= {p.stem for p in path.parent.iterdir() if p.suffix == ".py" or (p / "__init__.py").exists()}
+        names |= {a.asname or a.name for n in tree.body if isinstance(n, ast.ImportFrom) for a in n.names}
+        names |= {"Odometry", "scan_maps"} if module == "deeplo" else set()  # its two entry points, loaded lazily
+    return names
+
+
+def test_each_name_is_imported_from_the_module_that_defines_it():
+    files = [*library_modules(), *(REPO / d for d in ("pipelines", "tests", "benchmarks"))]
+    paths = [p for f in files for p in ([f] if f.suffix == ".py" else sorted(f.rglob("*.py")))]
+    elsewhere = [
+        f"{path.relative_to(REPO)}: from {node.module} import {alias.name}"
+        for path in paths
+        for node in ast.walk(ast.parse(path.read_text()))
+        if isinstance(node, ast.ImportFrom) and not node.level and (node.module or "").split(".")[0] == "deeplo"
+        for alias in node.names
+        if alias.name not in defined_names(node.module)
+    ]
+    assert elsewhere == []

@@ -27,16 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
-from deeplo.evaluate.trajectory_io import (
-    cam_to_velo,
-    frames_path,
-    read_kitti_poses,
-    velo_to_cam,
-    write_kitti_poses,
-    write_tum_poses,
-)
+from deeplo.evaluate.trajectory_io import frames_path, read_kitti_poses, write_kitti_poses, write_tum_poses
 from deeplo.geometry.se3 import relative
 from deeplo.io import store
+from deeplo.io.formats.kitti import cam_to_velo, velo_to_cam
 
 
 @dataclass(frozen=True)

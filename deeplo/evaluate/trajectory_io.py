@@ -16,15 +16,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from deeplo.geometry.se3 import make_pose
-from deeplo.io.formats.kitti import cam_to_velo, read_poses, velo_to_cam
+from deeplo.io.formats.kitti import read_poses
 from deeplo.runtime import atomic
 
 __all__ = [
-    "cam_to_velo",
     "frames_path",
     "read_kitti_poses",
     "read_tum_poses",
-    "velo_to_cam",
     "write_kitti_poses",
     "write_tum_poses",
 ]

@@ -8,10 +8,10 @@ import json
 import pytest
 from click.testing import CliRunner
 
-from deeplo.config.training import Augmentation
+from deeplo.config.model import ModelConfig
+from deeplo.config.training import Augmentation, TrainConfig
 from deeplo.io.catalog import CatalogError, load_catalog
-from deeplo.network.model import DeepLO, ModelConfig
-from deeplo.training.trainer import TrainConfig
+from deeplo.network.model import DeepLO
 from pipelines.train import command
 from tests.helpers import changed_catalog
 from tests.helpers.training import error_line, print_config

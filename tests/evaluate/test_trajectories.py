@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from deeplo.evaluate.trajectories import group_poses, read_trajectory, write_trajectory
-from deeplo.evaluate.trajectory_io import read_kitti_poses, velo_to_cam
+from deeplo.evaluate.trajectory_io import read_kitti_poses
+from deeplo.io.formats.kitti import velo_to_cam
 from deeplo.synth.kitti import velo_to_cam0
 from tests.helpers.cli import run
 from tests.helpers.evaluate import pose_store

@@ -7,8 +7,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from deeplo.evaluate.trajectory_io import cam_to_velo, read_kitti_poses, velo_to_cam, write_kitti_poses, write_tum_poses
+from deeplo.evaluate.trajectory_io import read_kitti_poses, write_kitti_poses, write_tum_poses
 from deeplo.geometry.se3 import make_pose
+from deeplo.io.formats.kitti import cam_to_velo, velo_to_cam
 from tests.helpers.evaluate import random_poses
 
 

@@ -8,13 +8,14 @@ import torch
 from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
+from deeplo.config.model import ModelConfig
 from deeplo.geometry.ground import ground_planes, levelling
 from deeplo.geometry.rotations import matrix_to_euler, yaw_matrix
 from deeplo.geometry.se3 import euler_from_pose
 from deeplo.io.formats.kitti_subset import link_frames
 from deeplo.maps.scan import scan_maps
 from deeplo.network.alignment import MotionAlignment
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.training.data import FramePairs
 from pipelines.cli import main
 from tests.helpers import shared_dataset

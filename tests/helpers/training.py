@@ -11,17 +11,18 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
+from deeplo.config.model import ModelConfig
+from deeplo.config.training import TrainConfig
 from deeplo.geometry.se3 import pose_from_euler
 from deeplo.io import store
 from deeplo.io.store import FrameTable, GroupLayout, MapCodec
 from deeplo.maps.normals import NormalParams
 from deeplo.maps.projection import ProjectionParams
 from deeplo.maps.scan import scan_maps
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from deeplo.training.data import FramePairs
-from deeplo.training.trainer import TrainConfig
 from deeplo.training.validation import evaluate
 from pipelines.train import command
 from tests.helpers import REPO_CATALOG

@@ -11,8 +11,9 @@ import torch
 from click.testing import CliRunner
 from torch.utils.data import DataLoader
 
+from deeplo.config.model import ModelConfig
 from deeplo.io import store
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.synth.kitti import write_kitti_sequence
 from deeplo.training.data import FramePairs
 from pipelines.cli import main

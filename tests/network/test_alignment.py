@@ -8,6 +8,7 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from deeplo.config.model import ModelConfig
 from deeplo.evaluate.kitti_metric import rotation_error
 from deeplo.geometry.rotations import pose_matrix, yaw_matrix
 from deeplo.io.formats.kitti import read_scan
@@ -22,7 +23,7 @@ from deeplo.network.alignment import (
     moved_matches,
     whole_column_matches,
 )
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.synth.kitti import simulate_hdl64
 from deeplo.synth.scene import build_street
 from tests.helpers.maps import KITTI, frame_of

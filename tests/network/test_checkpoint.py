@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
+from deeplo.config.model import ModelConfig
 from deeplo.network.checkpoint import DIGEST, load_checkpoint, tensor_digest, with_digest
-from deeplo.network.model import ModelConfig
 from deeplo.network.weights import shipped_checkpoint
 from deeplo.training.trainer import train
 from tests.helpers.training import config, error_line, train_cli

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import torch
 
+from deeplo.config.model import ModelConfig
 from deeplo.network.fusion import fold_batch_norms
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from tests.helpers.network import frames, norm_kinds
 
 

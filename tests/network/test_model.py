@@ -6,7 +6,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from deeplo.network.model import DeepLO, FeatureNet, ModelConfig, count_parameters
+from deeplo.config.model import ModelConfig
+from deeplo.network.model import DeepLO, FeatureNet, count_parameters
 from tests.helpers.network import frames, norm_kinds
 
 SMALL = ModelConfig(width=8, feature=64, hidden=32)
@@ -123,3 +124,26 @@ def test_split_heads_train_each_subnetwork_for_one_head():
     assert all(p.grad is not None for p in shared.vertex_net.parameters()) and shared.pose_net.rotation_trunk is None
     with pytest.raises(ValueError):
         ModelConfig(heads="both")
+
+
+def test_align_turn_leaves_the_rotation_to_the_alignment_and_drops_normal_net():
+    from dataclasses import replace
+
+    from deeplo.geometry.rotations import matrix_to_quaternion
+    from deeplo.network.alignment import alignment
+    from deeplo.odometry.baselines import recipe_model_config
+
+    config = replace(recipe_model_config("quick"), align_turn=True, width=8, feature=64, hidden=32)
+    frame_t, frame_t1 = frames(height=52, width=720)
+    expected = matrix_to_quaternion(alignment(frame_t, frame_t1, config)[1])
+    for seed in (0, 1):
+        torch.manual_seed(seed)
+        model = DeepLO(config).eval()
+        with torch.no_grad():
+            torch.nn.init.normal_(model.pose_net.translation.weight)  # any weights: the rotation stays the maps'
+            _, q = model(frame_t, frame_t1)
+        torch.testing.assert_close(q * q[:, :1].sign(), expected, atol=1e-6, rtol=0)
+    assert model.normal_net is None and model.pose_net.rotation is None
+    assert count_parameters(model) < count_parameters(DeepLO(replace(config, align_turn=False))) / 1.5
+    with pytest.raises(ValueError, match="--align-turn needs --align-level"):
+        replace(config, align_level=False)

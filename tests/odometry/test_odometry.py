@@ -11,11 +11,12 @@ import torch
 
 import deeplo
 from deeplo import Odometry
+from deeplo.config.model import ModelConfig
 from deeplo.geometry.se3 import invert
 from deeplo.io.formats import kitti
 from deeplo.maps.normals import NormalParams
 from deeplo.maps.projection import ProjectionParams
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.odometry.infer import predict_pair
 from deeplo.odometry.odometry import DEFAULT_LOCAL_MAP
 from deeplo.odometry.refine import RefineParams

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
+from deeplo.config.model import ModelConfig
 from deeplo.evaluate.trajectories import group_poses, write_trajectory
 from deeplo.figures.cloud import voxel_subsample
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from pipelines import figures
 from pipelines.cli import main
 from tests.helpers.cli import run

@@ -10,12 +10,13 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
+from deeplo.config.model import ModelConfig
 from deeplo.evaluate.trajectories import group_poses, read_trajectory
 from deeplo.geometry.se3 import pose_from_euler, relative
 from deeplo.io import store
 from deeplo.maps.normals import NormalParams
 from deeplo.maps.projection import ProjectionParams
-from deeplo.network.model import DeepLO, ModelConfig
+from deeplo.network.model import DeepLO
 from deeplo.odometry.baselines import kiss_icp_available, motion_alignment, run_baseline
 from tests.helpers.cli import run
 from tests.helpers.evaluate import refusal

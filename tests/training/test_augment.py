@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import torch
 
+from deeplo.config.training import Augmentation
 from deeplo.geometry.se3 import pose_from_euler
 from deeplo.io.formats.kitti import read_scan
-from deeplo.training.augment import Augmentation, augment
+from deeplo.training.augment import augment
 from deeplo.training.losses import unsupervised_terms
 from tests.helpers.maps import KITTI, frame_of
 

@@ -13,7 +13,7 @@ from deeplo.geometry.se3 import relative
 from deeplo.io import store
 from deeplo.maps.projection import ProjectionParams
 from deeplo.training.data import FramePairs
-from deeplo.training.trainer import EpochSampler
+from deeplo.training.schedule import EpochSampler
 from tests.helpers.training import SMALL, random_drive, write_group
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)

@@ -9,14 +9,14 @@ import pytest
 import torch
 from torch.utils.data import DataLoader
 
-from deeplo.config.training import Augmentation
+from deeplo.config.training import Augmentation, TrainConfig
 from deeplo.geometry.rotations import pose_matrix
 from deeplo.network.checkpoint import load_checkpoint, load_model
 from deeplo.network.mirror import MirrorAverage
 from deeplo.network.model import DeepLO
 from deeplo.training.data import FramePairs
 from deeplo.training.losses import unsupervised_terms
-from deeplo.training.trainer import TrainConfig, train
+from deeplo.training.trainer import train
 from tests.helpers.training import TINY, config, pair_errors
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)

@@ -5,9 +5,10 @@ from __future__ import annotations
 import pytest
 import torch
 
+from deeplo.config.training import TrainConfig
 from deeplo.geometry.rotations import pose_matrix
 from deeplo.training.losses import LossBalance, unsupervised_terms
-from deeplo.training.trainer import TrainConfig, objective, with_targets
+from deeplo.training.trainer import objective, with_targets
 from tests.helpers.training import SMALL, random_pairs
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)

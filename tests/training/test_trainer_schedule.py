@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from deeplo.training.trainer import EpochSampler, LearningRate, TrainConfig
+from deeplo.config.training import TrainConfig
+from deeplo.training.schedule import EpochSampler, LearningRate
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # torch on one thread (tests/conftest.py)
 
