@@ -24,9 +24,9 @@ import torch
 
 from deeplo.geometry.rotations import matrix_to_euler
 from deeplo.geometry.se3 import euler_from_pose
+from deeplo.io.catalog import recipe_model_config
 from deeplo.network.alignment import alignment, best_motion, best_shifts
 from deeplo.network.model import DeepLO
-from deeplo.odometry.baselines import recipe_model_config
 from deeplo.training.data import FramePairs
 
 BATCH = 8

@@ -98,7 +98,7 @@ def pose_matrix(t: Tensor, q: Tensor) -> Tensor:
     return pose
 
 
-def invert(pose: Tensor) -> Tensor:
+def invert_poses(pose: Tensor) -> Tensor:
     """Inverse of (B, 4, 4) rigid poses."""
     rotation = pose[:, :3, :3].transpose(1, 2)
     inverse = torch.zeros_like(pose)

@@ -19,6 +19,7 @@ from typing import Any
 import yaml
 
 from deeplo.config import settings
+from deeplo.config.model import ModelConfig
 from deeplo.config.training import FINETUNE, MODES, RECIPE_KEYS, SETTINGS
 from deeplo.io.store import GroupLayout, MapCodec
 from deeplo.io.submaps import SubmapParams
@@ -217,3 +218,9 @@ def _resolve_path(value: str | None, base: Path) -> str | None:
 
 def _join(where: str, key: str) -> str:
     return f"{where}.{key}" if where else key
+
+
+def recipe_model_config(recipe: str) -> ModelConfig:
+    """The network settings of the built-in catalog's ``recipe``."""
+    values = load_built_in_catalog()["recipes"][recipe]
+    return ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__})

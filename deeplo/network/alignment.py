@@ -147,16 +147,13 @@ def best_motion(
     As `best_shifts` with ``far`` (the same pixels and weights), but each far point p of frame t (``frame_t``, (B, 6, H,
     W): vertices, normals) is first seen from x = d for every step d of ``steps``: its range |p - d x| is compared with
     frame t+1's range at its new bearing plus the shift (`whole_column_matches`). The best (step, whole-column shift)
-    over the image wins. A step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond a tolerance that tells
-    ranges apart, so without the move the points beside the road (whose bearing the step turns) choose the shift, and
-    the turn comes out a third short.
+    over the image wins. The move matters: a step of 1.5 m changes the range of a point 20 m ahead by 7 %, beyond the
+    tolerance that tells ranges apart.
 
     The match reads frame t+1 in a point's own row, though a step moves the point's elevation too. So it compares
-    horizontal ranges, which a wall, a pole or a facade keeps at every elevation (with the slant ranges, a facade's
-    points ahead and behind both matched best a step too far, and the turn came out 0.6 % too large), and far points on
-    level surfaces (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote: the road's range in a row is
-    the same from anywhere along it, so it matches best at the step 0, and between walls parallel to the road it
-    outvoted the true step.
+    horizontal ranges, which a wall, a pole or a facade keeps at every elevation, and far points on level surfaces
+    (the |z| of their normal above `LEVEL_NORMAL`: the road) do not vote: the road's range in a row is the same from
+    anywhere along it, so it would match best at the step 0.
 
     Then the step and the turn are refined together on the grids of `REFINEMENTS` (11 steps x 11 turns about the last
     best, the first +-`MOTION_STEP` and +-1 column) and moved between grid points by a parabola along each. These

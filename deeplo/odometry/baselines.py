@@ -39,7 +39,6 @@ from scipy.spatial.transform import Rotation
 from torch import nn
 
 from deeplo.config.choices import BASELINES
-from deeplo.config.model import ModelConfig
 from deeplo.evaluate.trajectories import GroupPoses, chain
 from deeplo.geometry.se3 import invert, make_pose
 from deeplo.io.formats import kitti, robotcar
@@ -119,17 +118,10 @@ ALIGNMENT_RECIPE = "quick"  # the recipe whose alignment the ``alignment`` basel
 
 def motion_alignment() -> nn.Module:
     """The ``alignment`` baseline's network-free model: `MotionAlignment` with the `ALIGNMENT_RECIPE`'s settings."""
+    from deeplo.io.catalog import recipe_model_config
     from deeplo.network.alignment import MotionAlignment
 
     return MotionAlignment(recipe_model_config(ALIGNMENT_RECIPE))
-
-
-def recipe_model_config(recipe: str) -> ModelConfig:
-    """The network settings of the built-in catalog's ``recipe``."""
-    from deeplo.io.catalog import load_built_in_catalog
-
-    values = load_built_in_catalog()["recipes"][recipe]
-    return ModelConfig(**{key: value for key, value in values.items() if key in ModelConfig.__dataclass_fields__})
 
 
 def run_baseline(

@@ -28,7 +28,7 @@ import torch
 from torch import Tensor
 
 from deeplo.config.training import Augmentation
-from deeplo.geometry.rotations import invert, yaw_matrix
+from deeplo.geometry.rotations import invert_poses, yaw_matrix
 from deeplo.maps.projection import ProjectionParams
 from deeplo.maps.transform import mirror_frames, roll_columns, rotate_frames, scale_frames
 
@@ -48,7 +48,7 @@ def augment(
         frame_t, frame_t1 = (
             torch.where(swap[:, None, None, None], a, b) for a, b in ((frame_t1, frame_t), (frame_t, frame_t1))
         )
-        pose = torch.where(swap[:, None, None], invert(pose), pose)
+        pose = torch.where(swap[:, None, None], invert_poses(pose), pose)
     if augmentation.mirror:
         flip = draw()
         frame_t, frame_t1 = (torch.where(flip[:, None, None, None], mirror_frames(f), f) for f in (frame_t, frame_t1))

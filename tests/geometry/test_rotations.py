@@ -9,7 +9,7 @@ from scipy.spatial.transform import Rotation
 
 from deeplo.geometry.rotations import (
     euler_to_matrix,
-    invert,
+    invert_poses,
     matrix_to_euler,
     matrix_to_quaternion,
     pose_matrix,
@@ -41,4 +41,4 @@ def test_quaternions_are_scalar_first_and_match_scipy():
 
 def test_inverse_of_a_rigid_pose():
     pose = torch.from_numpy(pose_from_euler([[1.0, -2.0, 0.5]], [[0.1, -0.3, 1.2]]))
-    torch.testing.assert_close(invert(pose) @ pose, torch.eye(4, dtype=pose.dtype)[None])
+    torch.testing.assert_close(invert_poses(pose) @ pose, torch.eye(4, dtype=pose.dtype)[None])

@@ -130,8 +130,8 @@ def test_align_turn_leaves_the_rotation_to_the_alignment_and_drops_normal_net():
     from dataclasses import replace
 
     from deeplo.geometry.rotations import matrix_to_quaternion
+    from deeplo.io.catalog import recipe_model_config
     from deeplo.network.alignment import alignment
-    from deeplo.odometry.baselines import recipe_model_config
 
     config = replace(recipe_model_config("quick"), align_turn=True, width=8, feature=64, hidden=32)
     frame_t, frame_t1 = frames(height=52, width=720)
