@@ -1,3 +1,3 @@
 """Odometry: the streaming registration of scans, its local map, test-time refinement, its starts, whole-group
-inference, baselines.
+inference, baselines, and the numba kernels compiled ahead of a first run (`precompile`).
 """
