@@ -39,8 +39,10 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     """Load a checkpoint (``weights_only=True``) and check that its weights fit a DeepLO of ``architecture``.
 
     ``exact`` (resume) also requires the same architecture settings; without it (transfer
-    learning) settings that hold no weights, such as ``wrap``, may differ. A file that is not
-    a deeplo checkpoint (empty, truncated, corrupt, foreign) is a one-line ValueError.
+    learning) settings that hold no weights, such as ``wrap``, may differ, and weights of modules that
+    ``architecture`` lacks (NormalNet and the rotation head, for ``align_turn``) are left out of
+    ``checkpoint["model"]``, named in ``checkpoint["left_out"]``. A file that is not a deeplo checkpoint
+    (empty, truncated, corrupt, foreign) is a one-line ValueError.
     """
     checkpoint = read_verified(Path(path))
     missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
@@ -60,12 +62,26 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     absent = sorted(set(expected) - set(weights))
     unexpected = sorted(set(weights) - set(expected))
     wrong = sorted(k for k in set(expected) & set(weights) if expected[k].shape != weights[k].shape)
+    if not exact and unexpected and not absent and not wrong:
+        checkpoint["model"] = {key: weights[key] for key in expected}
+        checkpoint["left_out"] = sorted({_absent_module(key, expected) for key in unexpected})
+        return checkpoint
     if absent or unexpected or wrong:
         raise ValueError(
             f"{path}: weights of architecture {trained} do not fit {architecture.as_dict()}: "
             f"missing {absent[:5]}, unexpected {unexpected[:5]}, wrong shape {wrong[:5]}"
         )
     return checkpoint
+
+
+def _absent_module(key: str, expected: dict[str, Any]) -> str:
+    """The outermost module of weight ``key`` that holds none of the ``expected`` weights."""
+    parts = key.split(".")
+    return next(
+        prefix
+        for prefix in (".".join(parts[:n]) for n in range(1, len(parts) + 1))
+        if not any(name.startswith(prefix + ".") for name in expected)
+    )
 
 
 DIGEST = "tensor_digest"  # the checkpoint key of `tensor_digest`

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import pickle
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +12,9 @@ import pytest
 import torch
 
 from deeplo.config.model import ModelConfig
+from deeplo.io.catalog import recipe_model_config
 from deeplo.network.checkpoint import DIGEST, load_checkpoint, tensor_digest, with_digest
+from deeplo.network.model import DeepLO
 from deeplo.network.weights import shipped_checkpoint
 from deeplo.training.trainer import train
 from tests.helpers.training import config, error_line, train_cli
@@ -96,3 +99,21 @@ def test_checkpoints_refuse_other_architectures_and_init_from_takes_weights_only
 def test_the_shipped_weights_carry_the_digest_of_their_tensors():
     state = torch.load(shipped_checkpoint("default"), map_location="cpu", weights_only=True)
     assert state[DIGEST] == tensor_digest(state)
+
+
+def test_init_from_a_full_network_into_an_align_turn_one_leaves_out_normal_net_and_the_rotation_head(tmp_path):
+    full = replace(recipe_model_config("quick"), align_turn=False, width=8, feature=64, hidden=32)
+    torch.manual_seed(0)
+    weights = DeepLO(full).state_dict()
+    torch.save(with_digest({"model": weights, "architecture": full.as_dict()}), tmp_path / "full.pt")
+    turn = replace(full, align_turn=True)
+    start = load_checkpoint(tmp_path / "full.pt", turn, exact=False)
+    assert start["left_out"] == ["normal_net", "pose_net.rotation", "pose_net.rotation_trunk"]
+    DeepLO(turn).load_state_dict(start["model"])  # strict: every weight it needs, nothing else
+    for name, value in start["model"].items():
+        assert torch.equal(value, weights[name]), name
+    with pytest.raises(ValueError, match="differs"):  # a resume needs the same network
+        load_checkpoint(tmp_path / "full.pt", turn)
+    with pytest.raises(ValueError, match="missing"):  # the other way round, weights would be missing
+        torch.save(with_digest({"model": DeepLO(turn).state_dict(), "architecture": turn.as_dict()}), tmp_path / "t.pt")
+        load_checkpoint(tmp_path / "t.pt", full, exact=False)
