@@ -21,7 +21,7 @@ from deeplo.training.validation import pair_metrics
 from tests.helpers.cli import pipe_ok
 
 STEPS = 150
-NO_ALIGNMENT = ("--no-align", "--no-align-level")
+NO_ALIGNMENT = ("--no-align", "--no-align-level", "--no-align-turn")
 
 
 @pytest.mark.slow
