@@ -126,8 +126,7 @@ def open_sequences(
     default=True,
     show_default=True,
     help="Refine again from the alignment's start where a registration looks failed (poorly constrained, or "
-    "its residual 1.5x the recent median) and keep the better: what keeps track through stops, "
-    "reversals, corners and scans far apart.",
+    "its residual 1.5x the recent median) and keep the better.",
 )
 @click.option(
     "--plane-weight",
@@ -139,8 +138,7 @@ def open_sequences(
     "--kitti-correction/--no-kitti-correction",
     default=None,
     help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
-    "does it too). Default: on without --checkpoint, off with one (stores and trained networks use the "
-    "scans as they are, and a network sees the maps it was trained on).",
+    "does it too). Default: on without --checkpoint, off with one (a network sees the maps it was trained on).",
 )
 @options.mirror_average_option
 @options.device_option("the network")

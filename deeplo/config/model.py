@@ -47,16 +47,15 @@ class ModelConfig:
     )
     align_far: float = setting(
         0.0,
-        "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth: those "
-        "whose bearing the sensor's own forward motion changes least (0: every pixel alike).",
+        "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth (0: every "
+        "pixel alike).",
         low=0,
         high=1e4,
     )
     align_motion: float = setting(
         0.0,
         "--align with --align-far: the far points are first moved by each forward step up to +-this many "
-        "metres (every 0.25 m) and the best step's match chooses the turn, both then refined to a fraction of "
-        "a column and centimetres (0: no move).",
+        "metres (every 0.25 m); the best step's match chooses the turn (0: no move).",
         low=0,
         high=100,
     )
@@ -65,9 +64,8 @@ class ModelConfig:
     )
     align_forward: bool = setting(
         False,
-        "--align with --align-motion: the network sees frame t from the best forward step ahead (along "
-        "the chord of the turn) and predicts the rest of the translation (the pose's is the chord's plus "
-        "the network's).",
+        "--align with --align-motion: the network sees frame t from the best forward step ahead and predicts "
+        "the rest of the translation.",
     )
     align_level: bool = setting(
         False,
@@ -76,8 +74,8 @@ class ModelConfig:
     )
     align_turn: bool = setting(
         False,
-        "--align-level: the turn about the vertical is the alignment's too, so the rotation is the maps' alone and "
-        "the network predicts the translation (with --heads split, VertexNet alone: no NormalNet).",
+        "--align-level: the rotation is the alignment's alone (turn and tilt); the network predicts the "
+        "translation (with --heads split, VertexNet alone).",
     )
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
     normal_norm: str = setting(
