@@ -96,9 +96,9 @@ class ModelConfig:
         if self.align_forward and not self.align_motion:
             raise ValueError("--align-forward needs --align-motion (the forward steps to try)")
         if self.align_level and not self.align:
-            raise ValueError("--align-level needs --align")
+            raise ValueError("--align-level needs --align (or --no-align-level too)")
         if self.align_turn and not self.align_level:
-            raise ValueError("--align-turn needs --align-level (the roll and pitch from the ground)")
+            raise ValueError("--align-turn needs --align-level, the ground's roll and pitch (or --no-align-turn too)")
 
     def as_dict(self) -> dict:
         return {**asdict(self), "blocks": list(self.blocks)}
