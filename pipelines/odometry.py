@@ -119,7 +119,7 @@ def open_sequences(
     default="motion",
     show_default=True,
     help="Where each scan's refinement starts: motion: the network's prediction with --checkpoint, else the "
-    "previous motion; alignment: the turn and step the maps' far points match best at (no network).",
+    "previous motion; alignment: the alignment's turn and step (no network).",
 )
 @click.option(
     "--retry/--no-retry",

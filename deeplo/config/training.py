@@ -160,7 +160,7 @@ class TrainConfig:
     allow_other_maps: bool = setting(
         False,
         "With --init-from: accept a checkpoint trained on maps of other normal parameters (a "
-        "change of projection alone, e.g. KITTI -> Oxford, is stated and accepted).",
+        "change of projection alone is stated and accepted).",
         recipe=False,
     )
     max_steps: int | None = setting(
