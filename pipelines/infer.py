@@ -24,7 +24,7 @@ from pipelines.threads import threads_option
     "--baseline",
     type=click.Choice(BASELINES),
     help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
-    "alignment: the motion the quick recipe's alignment reads from the maps, no network).",
+    "alignment: quick's alignment, no network).",
 )
 @options.data_options
 @click.option(
@@ -42,8 +42,7 @@ from pipelines.threads import threads_option
     type=click.IntRange(min=0),
     default=0,
     show_default=True,
-    help="Threads reading the pairs ahead of the network (0: each batch is read when it is needed; on two "
-    "cores a reading thread slows torch's own).",
+    help="Threads reading the pairs ahead of the network (0: each batch when it is needed).",
 )
 @options.mirror_average_option
 @click.option(

@@ -41,8 +41,8 @@ from pipelines import errors, options
     type=click.Choice(SENSOR_NAMES),
     default="ideal",
     show_default=True,
-    help="KITTI-format scans: ideal (an instantaneous sweep) or kitti (KITTI's beam elevation offset, the "
-    "sweep spread over 0.1 s without deskew, few returns at grazing incidence).",
+    help="KITTI-format scans: ideal (an instantaneous sweep) or kitti (KITTI's beam offset, a 0.1 s sweep, few "
+    "grazing returns).",
 )
 @click.pass_context
 @errors.one_line_errors

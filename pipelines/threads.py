@@ -8,7 +8,7 @@ from deeplo.runtime.threads import default_threads, use_threads
 
 HELP = (
     "CPU threads of torch, numba, OpenMP and BLAS (their waiting threads sleep). Default: the cores other work "
-    "leaves free (those this process may use, less the 1-minute load average)."
+    "leaves free (less the 1-minute load average)."
 )
 
 

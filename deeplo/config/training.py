@@ -123,8 +123,8 @@ class TrainConfig:
     )
     fov_loss: str = setting(
         "gated",
-        "Field-of-view term: gated: tanh of the distance (m) beyond the image past the gate (smooth); "
-        "step: the share of points outside, the paper's Heaviside count (no gradient).",
+        "Field-of-view term: gated: smooth, tanh of the distance past the image's edge; step: the paper's "
+        "Heaviside count (no gradient).",
         choices=("gated", "step"),
     )
     geometry: bool = setting(
