@@ -19,7 +19,7 @@ from pipelines import options
     default="kitti",
     show_default=True,
     help="kitti: the KITTI devkit metric, ATE and RPE (Table I); oxford: the trajectory-evaluation "
-    "tutorial's ATE and relative errors over distance, as the paper scores RobotCar (Table II, Fig. 7).",
+    "tutorial's ATE and relative errors (Table II, Fig. 7).",
 )
 @click.option(
     "--pred",

@@ -93,7 +93,7 @@ def open_sequences(
     type=click.Path(dir_okay=False, path_type=Path),
     callback=options.checkpoint_option,
     help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
-    "package (trained on generated drives only). Default: none (the previous motion does).",
+    "package. Default: none (the previous motion does).",
 )
 @click.option(
     "--refine",
