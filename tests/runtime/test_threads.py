@@ -48,4 +48,4 @@ def test_the_compute_stages_take_threads(stage):
     from pipelines.cli import main
 
     result = CliRunner().invoke(main, [stage, "--help"])
-    assert result.exit_code == 0 and "--threads" in result.output and "free cores" in result.output
+    assert result.exit_code == 0 and "--threads" in result.output and "free cores" in " ".join(result.output.split())

@@ -49,6 +49,8 @@ def train_process(url: str, out: Path, *extra: str) -> subprocess.Popen:
         "1",
         "--seed",
         "5",
+        "--threads",
+        "1",  # one thread count in every run: the same sums, so the same weights
         *extra,
     ]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "PYTHONPATH": str(REPO)}
