@@ -57,25 +57,13 @@ from deeplo.network.alignment import (
     turns_tried,
     validity,
 )
+from deeplo.network.layers import AzimuthConv
+from deeplo.network.plane_step import Residuals, WeightNet
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
     """BatchNorm, or GroupNorm with ``config.groups`` groups."""
     return nn.BatchNorm2d(channels) if config.norm == "batch" else nn.GroupNorm(config.groups, channels)
-
-
-class AzimuthConv(nn.Conv2d):
-    """Conv2d whose padding wraps around in W (azimuth) and is zero in H (elevation)."""
-
-    def __init__(self, c_in: int, c_out: int, kernel: int, stride: int = 1, wrap: bool = True) -> None:
-        pad = kernel // 2
-        super().__init__(c_in, c_out, kernel, stride, padding=(pad, 0 if wrap else pad), bias=False)
-        self.wrap_pad = pad if wrap else 0
-
-    def forward(self, x: Tensor) -> Tensor:
-        if self.wrap_pad:
-            x = F.pad(x, (self.wrap_pad, self.wrap_pad, 0, 0), mode="circular")
-        return super().forward(x)
 
 
 class BasicBlock(nn.Module):
@@ -166,6 +154,7 @@ class DeepLO(nn.Module):
         split_translation_only = config.heads == "split" and config.align_turn  # NormalNet would feed no head
         self.normal_net = None if split_translation_only else FeatureNet(normal_in, normal_config)
         self.pose_net = PoseNet(config)
+        self.weight_net = WeightNet(config.plane_width, config.wrap) if config.plane_step else None
 
     def forward(self, frame_t: Tensor, frame_t1: Tensor) -> tuple[Tensor, Tensor]:
         if not (self.config.align and self.config.wrap and self.shifts):
@@ -175,7 +164,10 @@ class DeepLO(nn.Module):
         if (
             self.config.align_forward
         ):  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
-            t, q = self.predict(moved_by(frame_t, translation), frame_t1)
+            if self.weight_net is not None:  # and by the plane step (deeplo.network.plane_step)
+                residuals = Residuals(moved_by(frame_t, translation), frame_t1, self.config.vertex_scale)
+                translation = translation + residuals.step(self.weight_net(residuals.inputs))
+            t, q = self.predict(moved_by(frame_t, translation.detach()), frame_t1)
             t = t + translation
         else:
             t, q = self.predict(frame_t, frame_t1)
