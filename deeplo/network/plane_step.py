@@ -19,8 +19,12 @@ from deeplo.network.layers import AzimuthConv
 
 RESIDUAL_GATE = 0.5  # metres: pixels whose points lie farther off the plane take no part (the normals' range gate)
 RESIDUAL_SCALE = 0.05  # metres per WeightNet input unit of the residuals
+KERNEL = 0.03  # metres: the Cauchy kernel's scale, by which every pixel's weight is multiplied (the robust start)
 DAMPING = 1.0  # added to the normal equations' diagonal: a direction no plane sees stays where the alignment put it
-INPUTS = 12  # WeightNet's channels: residual, change distance, both normals (3 + 3), their agreement, range, both validities
+INPUTS = (
+    13  # WeightNet's channels: the residual and its size, the change's size, both normals (3 + 3), their agreement,
+)
+# range, both validities
 
 
 class WeightNet(nn.Module):
@@ -62,6 +66,7 @@ class Residuals:
         self.inputs = torch.cat(
             [
                 (self.residual / RESIDUAL_SCALE)[:, None],
+                (self.residual.abs() / RESIDUAL_SCALE)[:, None],
                 (change.norm(dim=1) * mask / RESIDUAL_SCALE).clamp(max=RESIDUAL_GATE / RESIDUAL_SCALE)[:, None],
                 self.normals * mask[:, None],
                 normals_t1 * mask[:, None],
@@ -76,7 +81,7 @@ class Residuals:
     def step(self, weights: Tensor) -> Tensor:
         """(B, 3) the translation ``delta`` that the pixels, weighted by ``weights`` (B, H, W), read: frame t+1's points
         are ``delta`` nearer frame t's than given."""
-        w = (weights * self.usable).flatten(1)
+        w = (weights * self.usable / (1 + (self.residual / KERNEL).square())).flatten(1)
         normals, residual = self.normals.flatten(2), self.residual.flatten(1)
         system = torch.einsum("bin,bjn,bn->bij", normals, normals, w)
         system = system + DAMPING * torch.eye(3, dtype=system.dtype, device=system.device)
