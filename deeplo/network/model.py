@@ -45,7 +45,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from deeplo.config.model import ModelConfig
-from deeplo.geometry.rotations import then_rotate, twist_about_z
+from deeplo.geometry.rotations import then_rotate, twist_about_z, yaw_matrix
 from deeplo.maps.transform import roll_columns, rotate_frames
 from deeplo.network.alignment import (
     alignment,
@@ -166,7 +166,10 @@ class DeepLO(nn.Module):
         ):  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
             if self.weight_net is not None:  # and by the plane step (deeplo.network.plane_step)
                 residuals = Residuals(moved_by(frame_t, translation), frame_t1, self.config.vertex_scale)
-                translation = translation + residuals.step(self.weight_net(residuals.inputs))
+                turn, step = residuals.step(self.weight_net(residuals.inputs))
+                turned = yaw_matrix(turn)[:, :3, :3]
+                frame_t1 = rotate_frames(frame_t1, turned.detach())
+                rotation, translation = turned @ rotation, translation + step
             t, q = self.predict(moved_by(frame_t, translation.detach()), frame_t1)
             t = t + translation
         else:

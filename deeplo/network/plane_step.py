@@ -1,13 +1,14 @@
-"""The plane step (``plane_step``): the translation the alignment leaves, read by a point-to-plane least-squares step
-whose pixels a small network weighs.
+"""The plane step (``plane_step``): the turn and translation the alignment leaves, read by a point-to-plane
+least-squares step whose pixels a small network weighs.
 
-After the alignment (`deeplo.network.alignment`) the two frames differ by a few millimetres of translation, which its
-match of far ranges reads no finer. Pixel by pixel, where both frames hold a point on the same surface, that rest moves
-frame t+1's point off frame t's tangent plane by ``n . delta`` (projective association: the same pixel; the two points
-need not be the same point of the surface, only of its plane). So ``delta`` solves the weighted least squares
-``min sum_p w_p (n_p . delta + r_p)^2``, ``r_p = n_p . (v_t1 - v_t)``. Which pixels to trust is what a hand-made
-gate reads badly: a depth edge, a pole, a pixel whose two points lie on different surfaces. `WeightNet` reads it from
-the residuals and normals around each pixel; trained through the solve, supervised or by the ICP loss.
+After the alignment (`deeplo.network.alignment`) the frames differ by millimetres of translation and thousandths of a
+degree of turn, finer than its match of far ranges reads. Where both frames hold a point of the same surface in a
+pixel (projective association; the two need not be the same point, only of the same plane), that rest moves frame
+t+1's point off frame t's tangent plane. So it solves the weighted least squares
+``min sum_p w_p (n_p . (a z x v_t1 + delta) + r_p)^2``, ``r_p = n_p . (v_t1 - v_t)``, for a turn ``a`` about the
+vertical and a translation ``delta``; the roll and pitch stay the ground's, which reads them better. A Cauchy kernel
+starts it robust; which pixels to trust beyond that (a depth edge, a pole, two points on different surfaces) `WeightNet`
+reads from the residuals and normals around each pixel, trained through the solve, supervised or by the ICP loss.
 """
 
 from __future__ import annotations
@@ -51,7 +52,7 @@ class Residuals:
 
     def __init__(self, frame_t: Tensor, frame_t1: Tensor, range_scale: float) -> None:
         change = frame_t1[:, :3] - frame_t[:, :3]
-        self.normals, normals_t1 = frame_t[:, 3:], frame_t1[:, 3:]
+        self.normals, normals_t1, self.points_t1 = frame_t[:, 3:], frame_t1[:, 3:], frame_t1[:, :3]
         present_t, present_t1 = frame_t[:, :3].abs().sum(1) > 0, frame_t1[:, :3].abs().sum(1) > 0
         residual = (self.normals * change).sum(1)
         self.usable = (
@@ -78,12 +79,14 @@ class Residuals:
             dim=1,
         )
 
-    def step(self, weights: Tensor) -> Tensor:
-        """(B, 3) the translation ``delta`` that the pixels, weighted by ``weights`` (B, H, W), read: frame t+1's points
-        are ``delta`` nearer frame t's than given."""
+    def step(self, weights: Tensor) -> tuple[Tensor, Tensor]:
+        """(B,) the turn (rad, about z) and (B, 3) the translation that the pixels, weighted by ``weights`` (B, H, W),
+        read: frame t+1's points, turned by it about the vertical and moved by it, lie on frame t's planes."""
         w = (weights * self.usable / (1 + (self.residual / KERNEL).square())).flatten(1)
-        normals, residual = self.normals.flatten(2), self.residual.flatten(1)
-        system = torch.einsum("bin,bjn,bn->bij", normals, normals, w)
-        system = system + DAMPING * torch.eye(3, dtype=system.dtype, device=system.device)
-        gradient = torch.einsum("bin,bn->bi", normals, w * residual)
-        return -torch.linalg.solve(system, gradient)
+        normals, points = self.normals.flatten(2), self.points_t1.flatten(2)
+        lever = points[:, 0] * normals[:, 1] - points[:, 1] * normals[:, 0]  # d(n . R_z(a) p) / da at a = 0
+        jacobian = torch.cat([lever[:, None], normals], dim=1)  # (B, 4, H W): turn, then translation
+        system = torch.einsum("bin,bjn,bn->bij", jacobian, jacobian, w)
+        system = system + DAMPING * torch.eye(4, dtype=system.dtype, device=system.device)
+        solution = -torch.linalg.solve(system, torch.einsum("bin,bn->bi", jacobian, w * self.residual.flatten(1)))
+        return solution[:, 0], solution[:, 1:]

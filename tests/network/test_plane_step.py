@@ -8,7 +8,9 @@ from dataclasses import replace
 import pytest
 import torch
 
+from deeplo.geometry.rotations import yaw_matrix
 from deeplo.io.catalog import recipe_model_config
+from deeplo.maps.transform import rotate_frames
 from deeplo.network.model import DeepLO
 from deeplo.network.plane_step import RESIDUAL_GATE, Residuals, WeightNet
 from tests.helpers.network import frames
@@ -33,22 +35,36 @@ def test_the_step_reads_the_translation_off_the_planes():
     frame_t1[:, :3] -= delta[..., None, None]  # frame t+1's points lie delta nearer than frame t's
     residuals = Residuals(frame_t, frame_t1, range_scale=10.0)
     assert residuals.usable.all()
-    step = residuals.step(torch.ones(1, *frame_t.shape[2:]))
-    torch.testing.assert_close(step, delta, atol=1e-4, rtol=0)  # the damping holds back 1 part in ~250 pixels
+    turn, step = residuals.step(torch.ones(1, *frame_t.shape[2:]))
+    torch.testing.assert_close(step, delta, atol=1e-4, rtol=0)
+    assert turn.abs().max() < 1e-5  # the damping holds back 1 part in ~250 pixels
 
 
-def test_the_gate_and_the_weights_leave_a_pixel_out():
-    frame_t, delta = room(8, 16), torch.tensor([[0.02, 0.0, 0.0]])
+def test_the_step_reads_a_turn_about_the_vertical():
+    frame_t, delta, angle = room(), torch.tensor([[0.01, 0.005, 0.0]]), torch.tensor([2e-3])
+    back = yaw_matrix(-angle)[:, :3, :3]
+    frame_t1 = rotate_frames(frame_t - torch.cat([delta, torch.zeros(1, 3)], 1)[..., None, None], back)
+    turn, step = Residuals(frame_t, frame_t1, 10.0).step(torch.ones(1, *frame_t.shape[2:]))
+    torch.testing.assert_close(turn, angle, atol=5e-5, rtol=0)
+    torch.testing.assert_close(step, delta, atol=3e-4, rtol=0)
+
+
+def test_the_gate_the_kernel_and_the_weights_leave_pixels_out():
+    frame_t, delta = room(8, 16), torch.tensor([[0.005, 0.0, 0.0]])
     frame_t1 = frame_t.clone()
     frame_t1[:, :3] -= delta[..., None, None]
+    front = frame_t[0, 3] != 0  # the front wall's pixels
     frame_t1[0, 0, 0, 1] += 2 * RESIDUAL_GATE  # a front-wall pixel whose point lies on another surface
     assert not Residuals(frame_t, frame_t1, 10.0).usable[0, 0, 1]
-    frame_t1[0, 0, 0, 1] -= 1.5 * RESIDUAL_GATE  # within the gate: only its weight leaves it out
-    residuals = Residuals(frame_t, frame_t1, 10.0)
+    frame_t1[0, 0, 0, 4] += 0.3  # and two within the gate, far off the plane: the kernel leaves them out
+    frame_t1[0, 0, 1, 3] += 0.3
     weights = torch.ones(1, *frame_t.shape[2:])
-    assert (residuals.step(weights) - delta).abs().max() > 0.004  # 0.25 m among 43 front-wall pixels
-    weights[0, 0, 1] = 0.0
-    torch.testing.assert_close(residuals.step(weights), delta, atol=1e-3, rtol=0)
+    torch.testing.assert_close(Residuals(frame_t, frame_t1, 10.0).step(weights)[1], delta, atol=1e-3, rtol=0)
+    frame_t1[0, 0, 4:][front[4:]] += 0.02  # half the wall 2 cm off: within the kernel, only the weights leave it out
+    residuals = Residuals(frame_t, frame_t1, 10.0)
+    assert (residuals.step(weights)[1] - delta).abs().max() > 0.004
+    weights[0, 4:][front[4:]] = 0.0
+    torch.testing.assert_close(residuals.step(weights)[1], delta, atol=1e-3, rtol=0)
 
 
 def test_training_reaches_weight_net_through_the_solve():
