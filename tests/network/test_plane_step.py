@@ -37,7 +37,7 @@ def test_the_step_reads_the_translation_off_the_planes():
     assert residuals.usable.all()
     turn, step = residuals.step(torch.ones(1, *frame_t.shape[2:]))
     torch.testing.assert_close(step, delta, atol=3e-4, rtol=0)  # the damping holds back a little
-    assert turn.abs().max() < 1e-5  # the damping holds back 1 part in ~250 pixels
+    assert turn.abs().max() < 1e-5
 
 
 def test_the_step_reads_a_turn_about_the_vertical():
