@@ -157,6 +157,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     align_forward: true               # and the network sees frame t from the best step ahead, predicting the rest (docs/method.md)
     align_level: true                 # and frame t+1 tilted onto frame t's ground: roll and pitch (docs/method.md)
     align_turn: true                  # the rotation is the alignment's alone; the network predicts the translation
+    plane_step: true                  # then a point-to-plane step, its pixels weighted by a small network (docs/method.md)
     skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss

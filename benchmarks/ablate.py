@@ -16,7 +16,7 @@ those the recipes were tuned on.
 Rows (``--form add``): ``paper`` (``--recipe paper``), ``paper + CHANGE`` for each of `CHANGES` (its flags over
 the paper recipe, in the modes where it changes anything) and ``quick`` (deeplo's recipe at this budget, every
 change on). ``--form remove``: ``quick``, ``quick - REMOVAL`` for each of `REMOVALS` (deeplo's changes in groups:
-the alignment, the turn from the alignment, the extra inputs, the split heads, mirroring with frame skipping, the
+the alignment, the plane step, the turn from the alignment, the extra inputs, the split heads, mirroring with frame skipping, the
 truncated ICP mean), and ``paper``. ``--rows`` runs only the named rows. Runs go row by row, each over every mode
 and seed, so a stopped run has the first rows complete; ``OUT/ablate.json`` is rewritten after every run and a rerun
 with the same ``--out`` skips what it holds. The stores stay in ``OUT/seed_S``. The table gives each row's mean and
@@ -72,7 +72,8 @@ CHANGES = (
 
 
 REMOVALS = (
-    Change("alignment", (), ("--no-align", "--no-align-level", "--no-align-turn")),
+    Change("alignment", (), ("--no-align", "--no-align-level", "--no-align-turn", "--no-plane-step")),
+    Change("plane step", (), ("--no-plane-step",)),  # the network's translation and turn after the alignment's alone
     Change("turn from the alignment", (), ("--no-align-turn",)),  # the network predicts the rotation too
     Change(
         "extra inputs", (), ("--no-validity", "--no-difference")

@@ -79,8 +79,8 @@ class ModelConfig:
     )
     plane_step: bool = setting(
         False,
-        "--align-forward: a point-to-plane least-squares step reads the rest of the translation, each pixel weighted "
-        "by a small network (WeightNet); VertexNet predicts what remains (docs/method.md).",
+        "--align-forward: a point-to-plane least-squares step reads the rest of the translation and turn, each pixel "
+        "weighted by a small network (WeightNet); VertexNet predicts what remains (docs/method.md).",
     )
     plane_width: int = setting(16, "--plane-step: WeightNet's channels.", low=1, high=1024)
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
@@ -101,8 +101,8 @@ class ModelConfig:
             raise ValueError(f"model width {self.width} must be divisible by groups {self.groups}")
         if self.align_forward and not self.align_motion:
             raise ValueError("--align-forward needs --align-motion (the forward steps to try)")
-        if self.plane_step and not self.align_forward:
-            raise ValueError("--plane-step needs --align-forward (or --no-plane-step too)")
+        if self.plane_step and not (self.align and self.align_forward):
+            raise ValueError("--plane-step needs --align and --align-forward (or --no-plane-step too)")
         if self.align_level and not self.align:
             raise ValueError("--align-level needs --align (or --no-align-level too)")
         if self.align_turn and not self.align_level:

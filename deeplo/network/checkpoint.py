@@ -41,8 +41,9 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     ``exact`` (resume) also requires the same architecture settings; without it (transfer
     learning) settings that hold no weights, such as ``wrap``, may differ, and weights of modules that
     ``architecture`` lacks (NormalNet and the rotation head, for ``align_turn``) are left out of
-    ``checkpoint["model"]``, named in ``checkpoint["left_out"]``. A file that is not a deeplo checkpoint
-    (empty, truncated, corrupt, foreign) is a one-line ValueError.
+    ``checkpoint["model"]``, named in ``checkpoint["left_out"]``, and the network's modules that the checkpoint lacks
+    altogether (WeightNet, for ``plane_step``) are named in ``checkpoint["fresh"]``, to start as initialised. A file
+    that is not a deeplo checkpoint (empty, truncated, corrupt, foreign) is a one-line ValueError.
     """
     checkpoint = read_verified(Path(path))
     missing = [key for key in ("model", "architecture") if not isinstance(checkpoint.get(key), dict)]
@@ -62,9 +63,12 @@ def load_checkpoint(path: Path, architecture: ModelConfig | None = None, exact: 
     absent = sorted(set(expected) - set(weights))
     unexpected = sorted(set(weights) - set(expected))
     wrong = sorted(k for k in set(expected) & set(weights) if expected[k].shape != weights[k].shape)
-    if not exact and unexpected and not absent and not wrong:
-        checkpoint["model"] = {key: weights[key] for key in expected}
+    fresh = sorted({key.split(".")[0] for key in absent} - {key.split(".")[0] for key in weights}) if not exact else []
+    absent = [key for key in absent if key.split(".")[0] not in fresh]
+    if not exact and (unexpected or fresh) and not absent and not wrong:
+        checkpoint["model"] = {key: weights[key] for key in expected if key in weights}
         checkpoint["left_out"] = sorted({_absent_module(key, expected) for key in unexpected})
+        checkpoint["fresh"] = fresh
         return checkpoint
     if absent or unexpected or wrong:
         raise ValueError(

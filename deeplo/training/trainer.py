@@ -205,9 +205,11 @@ def start_from(config: TrainConfig, data: FramePairs, model: DeepLO) -> None:
     start = checkpoint.load_checkpoint(path, config.model, exact=False)
     if not config.allow_other_maps:
         checkpoint.check_maps(start, path, data.projection, data.normals, groups_text(data.groups), transfer=True)
-    if "left_out" in start:
+    if start.get("left_out"):
         print(f"init_from: {path}: weights of modules this network lacks are left out: {', '.join(start['left_out'])}")
-    model.load_state_dict(start["model"])
+    if start.get("fresh"):
+        print(f"init_from: {path}: modules the checkpoint lacks start as initialised: {', '.join(start['fresh'])}")
+    model.load_state_dict(start["model"], strict=not start.get("fresh"))
 
 
 def train_epoch(run: Run, epoch: int, step: int, start: int) -> tuple[int, int]:

@@ -117,3 +117,16 @@ def test_init_from_a_full_network_into_an_align_turn_one_leaves_out_normal_net_a
     with pytest.raises(ValueError, match="missing"):  # the other way round, weights would be missing
         torch.save(with_digest({"model": DeepLO(turn).state_dict(), "architecture": turn.as_dict()}), tmp_path / "t.pt")
         load_checkpoint(tmp_path / "t.pt", full, exact=False)
+
+
+def test_init_from_a_network_without_the_plane_step_starts_weight_net_as_initialised(tmp_path):
+    plain = replace(recipe_model_config("quick"), plane_step=False, width=8, feature=64, hidden=32)
+    torch.save(with_digest({"model": DeepLO(plain).state_dict(), "architecture": plain.as_dict()}), tmp_path / "p.pt")
+    start = load_checkpoint(tmp_path / "p.pt", replace(plain, plane_step=True), exact=False)
+    assert start["fresh"] == ["weight_net"] and not start["left_out"]
+    assert not any(key.startswith("weight_net.") for key in start["model"])
+    weights = DeepLO(plain).state_dict()
+    del weights["vertex_net.stem.0.weight"]  # a module it has, with a weight missing, is still refused
+    torch.save(with_digest({"model": weights, "architecture": plain.as_dict()}), tmp_path / "m.pt")
+    with pytest.raises(ValueError, match="missing"):
+        load_checkpoint(tmp_path / "m.pt", replace(plain, plane_step=True), exact=False)

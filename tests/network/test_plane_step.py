@@ -75,5 +75,5 @@ def test_training_reaches_weight_net_through_the_solve():
     t, _ = model(*frames(height=52, width=720))
     t.sum().backward()
     assert all(p.grad is not None and p.grad.abs().sum() > 0 for p in model.weight_net.parameters())
-    with pytest.raises(ValueError, match="--plane-step needs --align-forward"):
+    with pytest.raises(ValueError, match="--plane-step needs --align and --align-forward"):
         replace(config, align_forward=False)
