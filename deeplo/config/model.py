@@ -79,8 +79,8 @@ class ModelConfig:
     )
     plane_step: bool = setting(
         False,
-        "--align-forward: a point-to-plane least-squares step reads the rest of the translation and turn, each pixel "
-        "weighted by a small network (WeightNet); VertexNet predicts what remains (docs/method.md).",
+        "--align-forward: a point-to-plane step reads the rest of the translation and turn, its pixels weighted by "
+        "WeightNet (docs/method.md).",
     )
     plane_width: int = setting(16, "--plane-step: WeightNet's channels.", low=1, high=1024)
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))

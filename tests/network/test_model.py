@@ -133,7 +133,7 @@ def test_align_turn_leaves_the_rotation_to_the_alignment_and_drops_normal_net():
     from deeplo.io.catalog import recipe_model_config
     from deeplo.network.alignment import alignment
 
-    config = replace(recipe_model_config("quick"), align_turn=True, width=8, feature=64, hidden=32)
+    config = replace(recipe_model_config("quick"), plane_step=False, width=8, feature=64, hidden=32)
     frame_t, frame_t1 = frames(height=52, width=720)
     expected = matrix_to_quaternion(alignment(frame_t, frame_t1, config)[1])
     for seed in (0, 1):
