@@ -23,8 +23,8 @@ from pipelines.threads import threads_option
 @click.option(
     "--baseline",
     type=click.Choice(BASELINES),
-    help="Instead of a model: a reference trajectory (stereo-vo: RobotCar's vo/vo.csv; kiss-icp needs the kiss extra; "
-    "alignment: quick's alignment, no network).",
+    help="Instead of a model: a reference (stereo-vo: RobotCar's vo/vo.csv; kiss-icp: the kiss extra; "
+    "alignment: quick's, no network).",
 )
 @options.data_options
 @click.option(

@@ -137,8 +137,8 @@ def open_sequences(
 @click.option(
     "--kitti-correction/--no-kitti-correction",
     default=None,
-    help="Raise KITTI scans by 0.205 deg of elevation (their HDL-64E intrinsics; KISS-ICP's KITTI dataloader "
-    "does it too). Default: on without --checkpoint, off with one (a network sees the maps it was trained on).",
+    help="Raise KITTI scans by 0.205 deg of elevation (their intrinsics; as KISS-ICP's KITTI dataloader). "
+    "Default: on without --checkpoint, off with one.",
 )
 @options.mirror_average_option
 @options.device_option("the network")

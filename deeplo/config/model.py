@@ -54,8 +54,8 @@ class ModelConfig:
     )
     align_motion: float = setting(
         0.0,
-        "--align with --align-far: the far points are first moved by each forward step up to +-this many "
-        "metres (every 0.25 m); the best step's match chooses the turn (0: no move).",
+        "--align-far: the far points first moved by each forward step up to +-this many metres (every 0.25 m); "
+        "the best step's match chooses the turn (0: off).",
         low=0,
         high=100,
     )
