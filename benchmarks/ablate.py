@@ -16,11 +16,11 @@ those the recipes were tuned on.
 Rows (``--form add``): ``paper`` (``--recipe paper``), ``paper + CHANGE`` for each of `CHANGES` (its flags over
 the paper recipe, in the modes where it changes anything) and ``quick`` (deeplo's recipe at this budget, every
 change on). ``--form remove``: ``quick``, ``quick - REMOVAL`` for each of `REMOVALS` (deeplo's changes in groups:
-the alignment, the plane step, the turn from the alignment, the extra inputs, the split heads, mirroring with frame skipping, the
-truncated ICP mean), and ``paper``. ``--rows`` runs only the named rows. Runs go row by row, each over every mode
-and seed, so a stopped run has the first rows complete; ``OUT/ablate.json`` is rewritten after every run and a rerun
-with the same ``--out`` skips what it holds. The stores stay in ``OUT/seed_S``. The table gives each row's mean and
-sample standard deviation over the seeds.
+the alignment, the plane step, the turn from the alignment, the extra inputs, the split heads, mirroring with frame
+skipping, the truncated ICP mean), and ``paper``. ``--rows`` runs only the named rows. Runs go row by row, each
+over every mode and seed, so a stopped run has the first rows complete; ``OUT/ablate.json`` is rewritten after every
+run and a rerun with the same ``--out`` skips what it holds. The stores stay in ``OUT/seed_S``. The table gives each
+row's mean and sample standard deviation over the seeds.
 """
 
 from __future__ import annotations

@@ -22,15 +22,12 @@ RESIDUAL_GATE = 0.5  # metres: pixels whose points lie farther off the plane tak
 RESIDUAL_SCALE = 0.05  # metres per WeightNet input unit of the residuals
 KERNEL = 0.03  # metres: the Cauchy kernel's scale, by which every pixel's weight is multiplied (the robust start)
 DAMPING = 1.0  # added to the normal equations' diagonal: a direction no plane sees stays where the alignment put it
-INPUTS = (
-    13  # WeightNet's channels: the residual and its size, the change's size, both normals (3 + 3), their agreement,
-)
-# range, both validities
+INPUTS = 13  # WeightNet's channels (`Residuals.inputs`)
 
 
 class WeightNet(nn.Module):
-    """(B, `INPUTS`, H, W) pixel residuals (`residual_inputs`) -> (B, H, W) each pixel's weight in the step, in (0, 1):
-    three convolutions at full resolution, wrapping in azimuth."""
+    """(B, `INPUTS`, H, W) a pair's pixel residuals (`Residuals.inputs`) -> (B, H, W) each pixel's weight in the step,
+    in (0, 1): three convolutions at full resolution, wrapping in azimuth."""
 
     def __init__(self, width: int, wrap: bool = True) -> None:
         super().__init__()
@@ -48,7 +45,8 @@ class WeightNet(nn.Module):
 
 class Residuals:
     """What the step reads of a pair: (B, 3, H, W) frame t's normals, (B, H, W) the point-to-plane residuals and
-    where they count (both points and both normals present, within `RESIDUAL_GATE`), and WeightNet's inputs."""
+    where they count (both points and both normals present, within `RESIDUAL_GATE`), and WeightNet's inputs: the
+    residual and its size, the change's size, both normals, their agreement, the range and both validities."""
 
     def __init__(self, frame_t: Tensor, frame_t1: Tensor, range_scale: float) -> None:
         change = frame_t1[:, :3] - frame_t[:, :3]
