@@ -16,6 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
+from deeplo.network.alignment import range_image, validity
 from deeplo.network.layers import AzimuthConv
 
 RESIDUAL_GATE = 0.5  # metres: pixels whose points lie farther off the plane take no part (the normals' range gate)
@@ -51,7 +52,7 @@ class Residuals:
     def __init__(self, frame_t: Tensor, frame_t1: Tensor, range_scale: float) -> None:
         change = frame_t1[:, :3] - frame_t[:, :3]
         self.normals, normals_t1, self.points_t1 = frame_t[:, 3:], frame_t1[:, 3:], frame_t1[:, :3]
-        present_t, present_t1 = frame_t[:, :3].abs().sum(1) > 0, frame_t1[:, :3].abs().sum(1) > 0
+        present_t, present_t1 = validity(frame_t)[:, 0] > 0, validity(frame_t1)[:, 0] > 0
         residual = (self.normals * change).sum(1)
         self.usable = (
             present_t
@@ -70,7 +71,7 @@ class Residuals:
                 self.normals * mask[:, None],
                 normals_t1 * mask[:, None],
                 ((self.normals * normals_t1).sum(1) * mask)[:, None],
-                (frame_t[:, :3].norm(dim=1) / range_scale)[:, None],
+                (range_image(frame_t) / range_scale)[:, None],
                 present_t[:, None].to(frame_t.dtype),
                 present_t1[:, None].to(frame_t.dtype),
             ],
