@@ -325,11 +325,11 @@ def _row_starts(far_points: FarPoints, height: int, width: int, pad: int) -> Ten
 
 
 def _seen_from(far_points: FarPoints, steps: Tensor, width: int, side: Tensor | None = None) -> tuple[Tensor, Tensor]:
-    """(N, 1) the horizontal range and (N,) the column (`_column`) of each far point seen from its step (N,) forward
-    and, given ``side`` (B,), that step times its pair's side sideways."""
+    """(N, 1) the horizontal range and (N,) the column (`bearing_column`) of each far point seen from its step (N,)
+    forward and, given ``side`` (B,), that step times its pair's side sideways."""
     ahead = far_points.x - steps
     beside = far_points.y if side is None else far_points.y - steps * side[far_points.pair]
-    return (ahead.square() + beside.square()).sqrt()[:, None], _column(beside, ahead, width)
+    return (ahead.square() + beside.square()).sqrt()[:, None], bearing_column(beside, ahead, width)
 
 
 def _match(target: Tensor, moved: Tensor, tolerance: float) -> Tensor:
@@ -363,11 +363,11 @@ def _wrapped(image: Tensor, pad: int, period: float = 0.0) -> Tensor:
 
 
 def _columns(points: Tensor) -> Tensor:
-    """(B, H, W) the column (`_column`) of each pixel's own point's bearing."""
-    return _column(points[:, 1], points[:, 0], points.shape[-1])
+    """(B, H, W) the column (`bearing_column`) of each pixel's own point's bearing."""
+    return bearing_column(points[:, 1], points[:, 0], points.shape[-1])
 
 
-def _column(y: Tensor, x: Tensor, width: int) -> Tensor:
+def bearing_column(y: Tensor, x: Tensor, width: int) -> Tensor:
     """The image column of bearing ``atan2(y, x)`` in pixel centres: -0.5 .. width - 0.5, column 0 at azimuth 180
     deg."""
     return (math.pi - torch.atan2(y, x)) * (width / (2 * math.pi)) - 0.5

@@ -58,7 +58,7 @@ from deeplo.network.alignment import (
     validity,
 )
 from deeplo.network.layers import AzimuthConv
-from deeplo.network.plane_step import Residuals, WeightNet
+from deeplo.network.plane_step import ITERATIONS, Residuals, WeightNet
 
 
 def normalisation(channels: int, config: ModelConfig) -> nn.Module:
@@ -164,8 +164,8 @@ class DeepLO(nn.Module):
         if (
             self.config.align_forward
         ):  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
-            if self.weight_net is not None:  # and by the plane step (deeplo.network.plane_step)
-                residuals = Residuals(moved_by(frame_t, translation), frame_t1, self.config.vertex_scale)
+            for _ in range(ITERATIONS if self.weight_net is not None else 0):  # the plane step (its module)
+                residuals = Residuals(frame_t, frame_t1, translation, self.config.vertex_scale)
                 turn, step = residuals.step(self.weight_net(residuals.inputs))
                 turned = yaw_matrix(turn)[:, :3, :3]
                 frame_t1 = rotate_frames(frame_t1, turned.detach())

@@ -16,7 +16,7 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from deeplo.network.alignment import range_image, validity
+from deeplo.network.alignment import bearing_column, range_image, validity
 from deeplo.network.layers import AzimuthConv
 
 RESIDUAL_GATE = 0.5  # metres: pixels whose points lie farther off the plane take no part (the normals' range gate)
@@ -24,6 +24,7 @@ RESIDUAL_SCALE = 0.05  # metres per WeightNet input unit of the residuals
 KERNEL = 0.03  # metres: the Cauchy kernel's scale, by which every pixel's weight is multiplied (the robust start)
 DAMPING = 1.0  # added to the normal equations' diagonal: a direction no plane sees stays where the alignment put it
 INPUTS = 13  # WeightNet's channels (`Residuals.inputs`)
+ITERATIONS = 2  # steps, each from the last one's pose: the second reads with the kernel at the smaller residuals
 
 
 class WeightNet(nn.Module):
@@ -45,14 +46,19 @@ class WeightNet(nn.Module):
 
 
 class Residuals:
-    """What the step reads of a pair: (B, 3, H, W) frame t's normals, (B, H, W) the point-to-plane residuals and
-    where they count (both points and both normals present, within `RESIDUAL_GATE`), and WeightNet's inputs: the
-    residual and its size, the change's size, both normals, their agreement, the range and both validities."""
+    """What the step reads of a pair, in frame t+1's pixels: each point of frame t+1 (turned by the alignment) seen
+    from frame t (``translation`` (B, 3) the alignment's, frame t+1's sensor in frame t) and projected into frame t's
+    image (`reprojected`); frame t's point and normal there; the point-to-plane residuals and where they count (both
+    points and both normals present, within `RESIDUAL_GATE`); and WeightNet's inputs: the residual and its size, the
+    change's size, both normals, their agreement, the range and both validities."""
 
-    def __init__(self, frame_t: Tensor, frame_t1: Tensor, range_scale: float) -> None:
-        change = frame_t1[:, :3] - frame_t[:, :3]
-        self.normals, normals_t1, self.points_t1 = frame_t[:, 3:], frame_t1[:, 3:], frame_t1[:, :3]
-        present_t, present_t1 = validity(frame_t)[:, 0] > 0, validity(frame_t1)[:, 0] > 0
+    def __init__(self, frame_t: Tensor, frame_t1: Tensor, translation: Tensor, range_scale: float) -> None:
+        self.points_t1, normals_t1 = frame_t1[:, :3], frame_t1[:, 3:]
+        seen = self.points_t1 + translation[..., None, None]
+        pixel, inside = reprojected(seen, frame_t)
+        found = frame_t.flatten(2).gather(2, pixel.flatten(1)[:, None].expand(-1, 6, -1)).view(frame_t1.shape)
+        self.normals, change = found[:, 3:], seen - found[:, :3]
+        present_t, present_t1 = inside & (validity(found)[:, 0] > 0), validity(frame_t1)[:, 0] > 0
         residual = (self.normals * change).sum(1)
         self.usable = (
             present_t
@@ -71,7 +77,7 @@ class Residuals:
                 self.normals * mask[:, None],
                 normals_t1 * mask[:, None],
                 ((self.normals * normals_t1).sum(1) * mask)[:, None],
-                (range_image(frame_t) / range_scale)[:, None],
+                (range_image(frame_t1) / range_scale)[:, None],
                 present_t[:, None].to(frame_t.dtype),
                 present_t1[:, None].to(frame_t.dtype),
             ],
@@ -89,3 +95,29 @@ class Residuals:
         system = system + DAMPING * torch.eye(4, dtype=system.dtype, device=system.device)
         solution = -torch.linalg.solve(system, torch.einsum("bin,bn->bi", jacobian, w * self.residual.flatten(1)))
         return solution[:, 0], solution[:, 1:]
+
+
+def reprojected(points: Tensor, frame: Tensor) -> tuple[Tensor, Tensor]:
+    """(B, H, W) the flat pixel of ``frame``'s (B, 6, H, W) image that each of (B, 3, H, W) ``points`` (in its
+    coordinates) falls in, and whether it falls inside. Columns by azimuth (a full turn, column 0 at 180 deg); rows
+    by elevation, the image's rows' elevations read off its own points: a line through them, as the projection is
+    linear in elevation (`deeplo.maps.projection`)."""
+    height, width = frame.shape[-2:]
+    present = validity(frame)[:, 0]
+    rows = (torch.arange(height, dtype=frame.dtype, device=frame.device)[:, None] + 0.5).expand(height, width)
+    elevations = torch.atan2(frame[:, 2], frame[:, :2].square().sum(1).sqrt())
+    count = present.sum((1, 2)).clamp_min(1)
+    row_mean = (present * rows).sum((1, 2)) / count
+    elevation_mean = (present * elevations).sum((1, 2)) / count
+    spread = present * (rows - row_mean[:, None, None])
+    slope = (spread * elevations).sum((1, 2)) / spread.square().sum((1, 2)).clamp_min(1e-12)
+    row = (
+        (torch.atan2(points[:, 2], points[:, :2].square().sum(1).sqrt()) - elevation_mean[:, None, None])
+        / slope[:, None, None]
+        + row_mean[:, None, None]
+        - 0.5
+    )
+    inside = (row > -0.5) & (row < height - 0.5)  # false where the fit had no slope (NaN)
+    row = torch.where(inside, row, 0.0).round().long()
+    column = bearing_column(points[:, 1], points[:, 0], width).round().long() % width
+    return row * width + column, inside
