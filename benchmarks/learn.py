@@ -3,7 +3,7 @@
     python benchmarks/learn.py [--seeds 11,12,13] [--steps 1000] [--every 100] [--recipe quick] [--out learn]
 
 Per seed S, as a user would: ``pipe make-sample --frames 600 --held-out-frames 300 --robotcar-length 0
---seed S`` (00 drives seed S, 01 seed S+1), ``pipe ingest-kitti``, then for each mode ``pipe train
+--seed S --sensor SENSOR`` (00 drives seed S, 01 seed S+1), ``pipe ingest-kitti``, then for each mode ``pipe train
 --data STORE:00 --mode MODE --max-steps N --batch-size 8 --device cpu --seed 1 --recipe R`` (the
 unsupervised run sees no ground truth; nothing is chosen on 01), run in pieces of ``--every``
 steps with ``--resume`` (exact, so the curve is that of one run) to measure the mean per-pair
@@ -55,8 +55,9 @@ def pipe(*args: str) -> None:
         raise RuntimeError(f"pipe {' '.join(map(str, args))}:\n{result.output[-3000:]}")
 
 
-def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -> str:
-    """The store of drives 00 (seed) and 01 (seed + 1) in ``work``; kept there once complete, and reused."""
+def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int, sensor: str = "ideal") -> str:
+    """The store of drives 00 (seed) and 01 (seed + 1) of ``sensor``'s scans in ``work``; kept there once complete,
+    and reused."""
     url, complete = work / "kitti.zarr", work / "kitti.complete"
     if not complete.exists():
         pipe(
@@ -73,6 +74,8 @@ def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -
             0,
             "--seed",
             seed,
+            "--sensor",
+            sensor,
         )
         pipe(
             "ingest-kitti",
@@ -86,7 +89,7 @@ def make_store(work: Path, seed: int, train_frames: int, held_out_frames: int) -
             2,
             "--overwrite",
         )
-        complete.write_text(f"{seed} {train_frames} {held_out_frames}\n")
+        complete.write_text(f"{seed} {train_frames} {held_out_frames} {sensor}\n")
     return str(url)
 
 
@@ -310,6 +313,7 @@ def print_table(record: dict) -> None:
 )
 @click.option("--train-frames", default=600, show_default=True)
 @click.option("--held-out-frames", default=300, show_default=True)
+@click.option("--sensor", type=click.Choice(["ideal", "kitti"]), default="ideal", show_default=True)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True)
 def benchmark(
@@ -321,6 +325,7 @@ def benchmark(
     train_args: str,
     train_frames: int,
     held_out_frames: int,
+    sensor: str,
     threads: int,
     out: Path,
 ) -> None:
@@ -328,16 +333,17 @@ def benchmark(
     out.mkdir(parents=True, exist_ok=True)
     path = out / "learn.json"
     record = json.loads(path.read_text()) if path.exists() else {"results": {}}
-    if (record.get("recipe", recipe), record.get("train_args", train_args)) != (recipe, train_args):
-        raise click.ClickException(f"{path} holds recipe {record['recipe']} {record['train_args']}: use another --out")
-    record |= {"recipe": recipe, "train_args": train_args, "steps": steps}
+    held = record.get("recipe", recipe), record.get("train_args", train_args), record.get("sensor", "ideal")
+    if held != (recipe, train_args, sensor):
+        raise click.ClickException(f"{path} holds recipe, train args and sensor {held}: use another --out")
+    record |= {"recipe": recipe, "train_args": train_args, "sensor": sensor, "steps": steps}
 
     def save() -> None:
         path.write_text(json.dumps(record, indent=1))
 
     for seed in seeds.split(","):
         work = out / f"seed_{seed}"
-        url = make_store(work, int(seed), train_frames, held_out_frames)
+        url = make_store(work, int(seed), train_frames, held_out_frames, sensor)
         result = record["results"].setdefault(seed, {"curves": {}, "gains": {}})
         result.setdefault("controls", controls(url, HELD_OUT))
         save()
