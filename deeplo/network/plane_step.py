@@ -2,13 +2,14 @@
 least-squares step whose pixels a small network weighs.
 
 After the alignment (`deeplo.network.alignment`) the frames differ by millimetres of translation and thousandths of a
-degree of turn, finer than its match of far ranges reads. Where both frames hold a point of the same surface in a
-pixel (projective association; the two need not be the same point, only of the same plane), that rest moves frame
-t+1's point off frame t's tangent plane. So it solves the weighted least squares
+degree of turn, finer than its match of far ranges reads. Each point of frame t+1, seen from frame t, is found in
+frame t's image (projective association, `reprojected`; the two points need not be the same, only of the same
+plane), and that rest moves it off frame t's tangent plane there. So it solves the weighted least squares
 ``min sum_p w_p (n_p . (a z x v_t1 + delta) + r_p)^2``, ``r_p = n_p . (v_t1 - v_t)``, for a turn ``a`` about the
 vertical and a translation ``delta``; the roll and pitch stay the ground's, which reads them better. A Cauchy kernel
 starts it robust; which pixels to trust beyond that (a depth edge, a pole, two points on different surfaces) `WeightNet`
 reads from the residuals and normals around each pixel, trained through the solve, supervised or by the ICP loss.
+The model takes `ITERATIONS` such steps.
 """
 
 from __future__ import annotations
