@@ -145,8 +145,7 @@ def mirror_average_option(function):
     return click.option(
         "--mirror-average/--no-mirror-average",
         default=None,
-        help="Average the network's prediction with that of the mirrored pair (exact, 2x the network's "
-        "time). Default: when the checkpoint was trained with --mirror.",
+        help="Average the prediction with the mirrored pair's (2x the time). Default: if trained with --mirror.",
     )(function)
 
 

@@ -79,8 +79,8 @@ class ModelConfig:
     )
     plane_step: bool = setting(
         False,
-        "--align-forward: a point-to-plane step reads the rest of the translation and turn, its pixels weighted by "
-        "WeightNet (docs/method.md).",
+        "--align-forward: two point-to-plane steps read the rest of the translation and turn, pixels weighted by "
+        "WeightNet.",
     )
     plane_width: int = setting(16, "--plane-step: WeightNet's channels.", low=1, high=1024)
     norm: str = setting("batch", "Normalisation in the residual blocks.", choices=("batch", "group"))
