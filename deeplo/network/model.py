@@ -164,7 +164,8 @@ class DeepLO(nn.Module):
         if (
             self.config.align_forward
         ):  # T_t_t1 = (the alignment's translation) T_t'_t1, frame t' the sensor of frame t moved by it
-            for _ in range(ITERATIONS if self.weight_net is not None else 0):  # the plane step (its module)
+            steps = ITERATIONS if self.weight_net is not None else 0  # the plane step (deeplo.network.plane_step)
+            for _ in range(steps):
                 residuals = Residuals(frame_t, frame_t1, translation, self.config.vertex_scale)
                 turn, step = residuals.step(self.weight_net(residuals.inputs))
                 turned = yaw_matrix(turn)[:, :3, :3]

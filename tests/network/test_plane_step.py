@@ -79,8 +79,8 @@ def test_the_gate_the_kernel_and_the_weights_leave_pixels_out():
     frame_t1 = pushed(frame_t1, two, 0.3)  # and two within the gate, far off the plane: the kernel leaves them out
     weights = torch.ones(1, *frame_t.shape[2:])
     torch.testing.assert_close(Residuals(frame_t, frame_t1, -rest, 10.0).step(weights)[1], rest, atol=1e-3, rtol=0)
-    half = front & (frame_t[0, 1] > 0)
-    frame_t1 = pushed(frame_t1, half, 0.02)  # the wall ahead's left half 2 cm off: within the kernel; the weights
+    half = front & (frame_t[0, 1] > 0)  # the wall ahead's left half 2 cm off: within the kernel, only the weights
+    frame_t1 = pushed(frame_t1, half, 0.02)  # leave it out
     residuals = Residuals(frame_t, frame_t1, -rest, 10.0)
     assert (residuals.step(weights)[1] - rest).abs().max() > 0.004
     weights[0][half] = 0.0
