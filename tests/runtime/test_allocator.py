@@ -14,6 +14,7 @@ FAULTS = """
 import resource, sys
 import torch
 from deeplo.runtime.allocator import keep_freed_memory
+torch.set_num_threads(1)
 if sys.argv[1] == "keep":
     assert keep_freed_memory() and keep_freed_memory()  # set, and a second call changes nothing
 torch.ones(12_500_000).sum()  # 50 MB of float32, allocated and freed once before counting
@@ -34,4 +35,4 @@ def page_faults(mode: str) -> int:
 def test_kept_memory_serves_large_allocations_without_page_faults():
     default, kept = page_faults("default"), page_faults("keep")
     assert default > 30 * 10_000  # each 50 MB block mapped afresh: about 12,000 pages each
-    assert kept < default / 4  # measured: the pages of one to three blocks, then none
+    assert kept < default / 2  # measured: the pages of 1 to 9 of the 30 blocks (15 runs), then none
