@@ -106,19 +106,19 @@ def reprojected(points: Tensor, frame: Tensor) -> tuple[Tensor, Tensor]:
     height, width = frame.shape[-2:]
     present = validity(frame)[:, 0]
     rows = (torch.arange(height, dtype=frame.dtype, device=frame.device)[:, None] + 0.5).expand(height, width)
-    elevations = torch.atan2(frame[:, 2], frame[:, :2].square().sum(1).sqrt())
+    elevations = elevation(frame)
     count = present.sum((1, 2)).clamp_min(1)
     row_mean = (present * rows).sum((1, 2)) / count
     elevation_mean = (present * elevations).sum((1, 2)) / count
     spread = present * (rows - row_mean[:, None, None])
     slope = (spread * elevations).sum((1, 2)) / spread.square().sum((1, 2)).clamp_min(1e-12)
-    row = (
-        (torch.atan2(points[:, 2], points[:, :2].square().sum(1).sqrt()) - elevation_mean[:, None, None])
-        / slope[:, None, None]
-        + row_mean[:, None, None]
-        - 0.5
-    )
+    row = (elevation(points) - elevation_mean[:, None, None]) / slope[:, None, None] + row_mean[:, None, None] - 0.5
     inside = (row > -0.5) & (row < height - 0.5)  # false where the fit had no slope (NaN)
     row = torch.where(inside, row, 0.0).round().long()
     column = bearing_column(points[:, 1], points[:, 0], width).round().long() % width
     return row * width + column, inside
+
+
+def elevation(points: Tensor) -> Tensor:
+    """(B, H, W) the elevation (rad) of (B, 3+, H, W) points."""
+    return torch.atan2(points[:, 2], points[:, :2].square().sum(1).sqrt())
