@@ -126,6 +126,7 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     vertex_scale: 10.0                # metres per input unit (the paper names no input scaling)
     rotation_loss: euler              # L1 on translation and on Euler angles
     icp_truncate: false               # the point-to-plane mean over the associations within the gate, as the paper writes it
+    icp_kernel: l1                    # the residuals themselves (L1)
     max_distance: 1.0
     fov_loss: step                    # the Heaviside count as written (no gradient)
     geometry: false

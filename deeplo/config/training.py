@@ -121,6 +121,12 @@ class TrainConfig:
         "ICP mean: a rejected association counts as the gate (truncated L1); off: the mean over the kept "
         "pairs only (the paper's wording).",
     )
+    icp_kernel: str = setting(
+        "l1",
+        "ICP residuals' cost: l1 (the paper) or geman-mcclure, r^2/(r^2+c^2) with c = --icp-scale.",
+        choices=("l1", "geman-mcclure"),
+    )
+    icp_scale: float = setting(0.02, "Scale c of the geman-mcclure ICP kernel (m).", low=0, low_open=True, high=10.0)
     fov_loss: str = setting(
         "gated",
         "Field-of-view term: gated: smooth, tanh of the distance past the image's edge; step: the paper's "

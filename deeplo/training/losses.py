@@ -18,7 +18,12 @@ Unsupervised (per pair), with ``T = T_t_t1``:
    pairs carry no gradient either way, but averaging over the kept pairs only (the
    paper's wording, ``truncate=False``) rewards misalignment that rejects pairs: on
    KITTI 00 frames 0-1 that mean has spurious minima 1.4-1.7 m from the ICP pose
-   along x, the truncated mean a single basin over +-2 m / +-10 deg (tests);
+   along x, the truncated mean a single basin over +-2 m / +-10 deg (tests).
+   ``kernel="geman-mcclure"`` averages ``r^2 / (r^2 + c^2)`` of the residuals ``r`` instead (scale ``c``
+   in metres), a rejected pair counting as 1: the pairs that straddle an edge or a mixed
+   pixel, residuals of decimetres, then weigh as little as the gate allows, and each pair's
+   minimum lies millimetres from the true motion where L1's lies centimetres off
+   (docs/method.md);
 5. ``L_fov``: the share of transformed points that leave the image. The paper counts
    them with a Heaviside step, which has no gradient. Our surrogate is
    ``tanh(relu(d - max_distance))`` of the distance ``d`` (m) of a point from the
@@ -156,20 +161,29 @@ def unsupervised_terms(
     max_distance: float = 1.0,
     truncate: bool = True,
     fov: str = "gated",
+    kernel: str = "l1",
+    scale: float = 0.02,
 ) -> dict[str, Tensor]:
     """Per-pair ``L_icp`` (m) and ``L_fov`` (share), each (B,), of ``pose = T_t_t1`` on (B, 3, H, W) maps.
 
     Pairs farther apart than ``max_distance`` carry no gradient; with ``truncate`` they count
     as ``max_distance`` in the mean (see the module notes), else they are left out of it.
     ``fov``: ``"gated"``, the smooth surrogate; ``"step"``, the paper's Heaviside count.
+    ``kernel``: ``"l1"``, the residuals' mean (m); ``"geman-mcclure"``, that of ``r^2 / (r^2 + scale^2)``.
     """
     pairs = associate(vertex_t, normal_t, vertex_t1.flatten(2), pose, params)
     residual = pairs.residual.abs()  # point-to-plane
+    if kernel == "l1":
+        cost, rejected = residual, max_distance
+    elif kernel == "geman-mcclure":
+        cost, rejected = residual**2 / (residual**2 + scale**2), 1.0
+    else:
+        raise ValueError(f"ICP kernel must be 'l1' or 'geman-mcclure', got {kernel!r}")
     kept = pairs.kept(max_distance)
     if truncate:
-        loss_icp = _masked_mean(torch.where(kept, residual, max_distance), pairs.associated)
+        loss_icp = _masked_mean(torch.where(kept, cost, rejected), pairs.associated)
     else:
-        loss_icp = _masked_mean(residual, kept)
+        loss_icp = _masked_mean(cost, kept)
     distance = outside_distance(pairs.moved, pairs.u, pairs.v, params)
     if fov == "gated":
         outside = torch.tanh(torch.relu(distance - max_distance))

@@ -352,6 +352,8 @@ def objective(
             config.max_distance,
             truncate=config.icp_truncate,
             fov=config.fov_loss,
+            kernel=config.icp_kernel,
+            scale=config.icp_scale,
         )
     terms = {name: value.mean() for name, value in terms.items()}
     return balance(terms), terms

@@ -134,10 +134,20 @@ def test_the_paper_recipe_is_the_papers_method():
             align=False,
             align_far=0.0,
         )
-        losses = ("rotation_loss", "icp_truncate", "fov_loss", "max_distance", "geometry", "warmup_steps", "skip")
+        losses = (
+            "rotation_loss",
+            "icp_truncate",
+            "icp_kernel",
+            "fov_loss",
+            "max_distance",
+            "geometry",
+            "warmup_steps",
+            "skip",
+        )
         assert {key: paper[key] for key in losses} == {
             "rotation_loss": "euler",
             "icp_truncate": False,
+            "icp_kernel": "l1",
             "fov_loss": "step",
             "max_distance": 1.0,
             "geometry": False,
