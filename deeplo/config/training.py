@@ -126,6 +126,11 @@ class TrainConfig:
         "ICP residuals' cost: l1 (the paper) or geman-mcclure, r^2/(r^2+c^2) with c = --icp-scale.",
         choices=("l1", "geman-mcclure"),
     )
+    icp_bilinear: bool = setting(
+        False,
+        "ICP association: each point against the bilinear blend of its four nearest pixels where all hold a point "
+        "(off: the pixel it falls in, the paper).",
+    )
     icp_scale: float = setting(0.02, "Scale c of the geman-mcclure ICP kernel (m).", low=0, low_open=True, high=10.0)
     fov_loss: str = setting(
         "gated",

@@ -140,16 +140,47 @@ class Association:
 
 
 def associate(
-    vertex_t: Tensor, normal_t: Tensor, points_t1: Tensor, pose: Tensor, params: ProjectionParams
+    vertex_t: Tensor,
+    normal_t: Tensor,
+    points_t1: Tensor,
+    pose: Tensor,
+    params: ProjectionParams,
+    bilinear: bool = False,
 ) -> Association:
-    """Projective data association of (B, 3, N) points of frame t+1 (zeros: no point) under ``pose = T_t_t1``."""
+    """Projective data association of (B, 3, N) points of frame t+1 (zeros: no point) under ``pose = T_t_t1``.
+
+    With ``bilinear``, a point whose four nearest pixel centres all hold a point and a normal is paired with their
+    bilinear blend (the normal renormalised): on a smooth surface that lies where the point lands, not up to half a
+    pixel away. Elsewhere it takes the pixel it falls in."""
     moved = transform(pose, points_t1)  # v'_t = T_t_t1 v_t+1
     u, v = pixel_coordinates(moved, params)  # eq. 1
     pixel, inside = pixel_index(u, v, params)
     target, normal = look_up(vertex_t, pixel), look_up(normal_t, pixel)  # projective data association
+    if bilinear:
+        blended, blended_normal, supported = _blend(torch.cat([vertex_t, normal_t], 1), u, v, params)
+        target = torch.where(supported[:, None], blended, target)
+        normal = torch.where(supported[:, None], blended_normal, normal)
     valid = _nonzero(points_t1)
     associated = valid & inside & _nonzero(target) & _nonzero(normal)
     return Association(moved, u, v, moved - target, normal, valid, associated)
+
+
+def _blend(maps: Tensor, u: Tensor, v: Tensor, params: ProjectionParams) -> tuple[Tensor, Tensor, Tensor]:
+    """Bilinear blend of (B, 6, H, W) vertex and normal maps at continuous ``(u, v)``: points, unit normals (B, 3, N)
+    and where all four pixels hold both (B, N)."""
+    left, top = torch.floor(u - 0.5), torch.floor(v - 0.5)  # pixel (r, c) is centred on (c + 0.5, r + 0.5)
+    right_weight, bottom_weight = u - 0.5 - left, v - 0.5 - top
+    blend, supported = 0.0, torch.ones_like(u, dtype=torch.bool)
+    for row_step, column_step in ((0, 0), (0, 1), (1, 0), (1, 1)):
+        pixel, inside = pixel_index(left + column_step + 0.5, top + row_step + 0.5, params)
+        value = look_up(maps, pixel)
+        weight = (right_weight if column_step else 1 - right_weight) * (
+            bottom_weight if row_step else 1 - bottom_weight
+        )
+        blend = blend + weight[:, None] * value
+        supported = supported & inside & _nonzero(value[:, :3]) & _nonzero(value[:, 3:])
+    normal = blend[:, 3:] / blend[:, 3:].norm(dim=1, keepdim=True).clamp_min(1e-9)
+    return blend[:, :3], normal, supported
 
 
 def unsupervised_terms(
@@ -163,6 +194,7 @@ def unsupervised_terms(
     fov: str = "gated",
     kernel: str = "l1",
     scale: float = 0.02,
+    bilinear: bool = False,
 ) -> dict[str, Tensor]:
     """Per-pair ``L_icp`` (m) and ``L_fov`` (share), each (B,), of ``pose = T_t_t1`` on (B, 3, H, W) maps.
 
@@ -170,8 +202,9 @@ def unsupervised_terms(
     as ``max_distance`` in the mean (see the module notes), else they are left out of it.
     ``fov``: ``"gated"``, the smooth surrogate; ``"step"``, the paper's Heaviside count.
     ``kernel``: ``"l1"``, the residuals' mean (m); ``"geman-mcclure"``, that of ``r^2 / (r^2 + scale^2)``.
+    ``bilinear``: pair each point with the blend of its four nearest pixels where they all hold one (`associate`).
     """
-    pairs = associate(vertex_t, normal_t, vertex_t1.flatten(2), pose, params)
+    pairs = associate(vertex_t, normal_t, vertex_t1.flatten(2), pose, params, bilinear)
     residual = pairs.residual.abs()  # point-to-plane
     if kernel == "l1":
         cost, rejected = residual, max_distance

@@ -354,6 +354,7 @@ def objective(
             fov=config.fov_loss,
             kernel=config.icp_kernel,
             scale=config.icp_scale,
+            bilinear=config.icp_bilinear,
         )
     terms = {name: value.mean() for name, value in terms.items()}
     return balance(terms), terms
