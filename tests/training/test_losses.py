@@ -14,7 +14,7 @@ from deeplo.geometry.se3 import make_pose, pose_from_euler
 from deeplo.io.formats.kitti import read_scan
 from deeplo.maps.normals import NormalParams, compute_normals
 from deeplo.maps.projection import ProjectionParams, pixel_coordinates as numpy_pixel_coordinates, project
-from deeplo.training.losses import LossBalance, pixel_coordinates, supervised_terms, unsupervised_terms
+from deeplo.training.losses import LossBalance, associate, pixel_coordinates, supervised_terms, unsupervised_terms
 
 KITTI = ProjectionParams()
 AXES = ("x", "y", "z", "roll", "pitch", "yaw")
@@ -34,13 +34,13 @@ def perturbed(pose: np.ndarray, offsets: np.ndarray) -> torch.Tensor:
     return (torch.from_numpy(pose) @ delta).float()
 
 
-def icp_loss(pair: dict, poses: torch.Tensor, truncate: bool = True, chunk: int = 32) -> np.ndarray:
-    """L_icp of each of (M, 4, 4) poses on one frame pair."""
+def icp_loss(pair: dict, poses: torch.Tensor, chunk: int = 32, **options) -> np.ndarray:
+    """L_icp of each of (M, 4, 4) poses on one frame pair (``options``: `unsupervised_terms`' own)."""
     out = []
     for batch in torch.split(poses, chunk):
         b = len(batch)
         expand = [pair[k].expand(b, -1, -1, -1) for k in ("vertex_t", "normal_t", "vertex_t1")]
-        out.append(unsupervised_terms(*expand, batch, KITTI, truncate=truncate)["icp"])
+        out.append(unsupervised_terms(*expand, batch, KITTI, **options)["icp"])
     return torch.cat(out).numpy()
 
 
@@ -176,6 +176,51 @@ def test_unsupervised_loss_is_smallest_at_the_true_pose(generated_pair):
         span, tolerance = (0.1, 0.05) if axis < 3 else (0.3, 0.1)
         grid, loss = axis_sweep(generated_pair, generated_pair["truth"], axis, span)
         assert abs(grid[loss.argmin()]) <= tolerance, f"{AXES[axis]}: minimum at {grid[loss.argmin()]:+.3f}"
+
+
+def test_the_geman_mcclure_minimum_lies_millimetres_from_the_truth(generated_pair):
+    """L1's minimum lies up to 7 mm off along a translation axis: residuals of decimetres (a pixel's point and the
+    one landing in it on either side of an edge) pull it; the kernel weighs them as little as the gate does."""
+    off = {}
+    for kernel in ("l1", "geman-mcclure"):
+        minima = []
+        for axis in range(3):
+            grid, loss = axis_sweep(generated_pair, generated_pair["truth"], axis, 0.008, n=33, kernel=kernel)
+            minima.append(abs(grid[loss.argmin()]))
+        off[kernel] = max(minima)
+    assert off["geman-mcclure"] <= 0.0025 < off["l1"], off
+
+
+def wall_maps(distance: float) -> tuple[torch.Tensor, torch.Tensor]:
+    """Vertex and normal maps of a wall ``distance`` m ahead, each pixel holding the point on its centre's ray."""
+    rows, columns = np.meshgrid(np.arange(KITTI.height) + 0.5, np.arange(KITTI.width) + 0.5, indexing="ij")
+    azimuth = np.deg2rad(KITTI.fov_h / 2 - columns * KITTI.res_h)
+    elevation = np.deg2rad(KITTI.fov_up - rows * KITTI.res_v)
+    ray = np.stack([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    ahead = ray[0] > 0.5
+    vertex = np.where(ahead, ray * distance / np.where(ahead, ray[0], 1.0), 0.0)
+    normal = np.where(ahead, np.array([-1.0, 0.0, 0.0])[:, None, None], 0.0)
+    return torch.from_numpy(vertex).float()[None], torch.from_numpy(normal).float()[None]
+
+
+def test_bilinear_association_pairs_a_point_with_the_surface_where_it_lands():
+    """On a wall the blend of four pixels lies where the point lands, the pixel's own point up to half a pixel away;
+    a point whose four pixels are not all held keeps the pixel it falls in."""
+    vertex, normal = wall_maps(10.0)
+    rng = np.random.default_rng(3)
+    landing = np.column_stack([np.full(2000, 10.0), rng.uniform(-5, 5, 2000), rng.uniform(-3, 0, 2000)])
+    points = torch.from_numpy(landing.T).float()[None]
+    offsets = {}
+    for bilinear in (False, True):
+        pairs = associate(vertex, normal, points, torch.eye(4)[None], KITTI, bilinear)
+        assert pairs.associated.all()
+        offsets[bilinear] = pairs.offset.norm(dim=1).median().item()
+    assert offsets[True] < 0.002 < 0.02 < offsets[False], offsets
+    holed = vertex.clone()
+    holed[..., ::2, ::2] = 0.0  # every point now has a hole among its four nearest pixels
+    nearest = associate(holed, normal, points, torch.eye(4)[None], KITTI)
+    blended = associate(holed, normal, points, torch.eye(4)[None], KITTI, bilinear=True)
+    torch.testing.assert_close(blended.offset, nearest.offset)
 
 
 def test_unsupervised_loss_is_a_single_basin_around_the_true_pose(generated_pair):
