@@ -162,5 +162,10 @@ recipes:                              # `pipe train --recipe NAME`; every comman
     skip: 2                           # pairs (t, t+k), k = 1..2: the same scene with 1-2x the motion
     sup:
       geometry: true                  # supervised pairs also train on the unsupervised loss
+    uns:                              # from scratch the steps start within millimetres, where L1's minimum lies off:
+      icp_kernel: geman-mcclure       # the ICP residuals through a 2 cm Geman-McClure kernel
+      icp_bilinear: true              # against the blend of four pixels (docs/method.md)
     finetune:                         # runs from a checkpoint (--init-from)
       lr_warmup_steps: 0              # no ramp: a short fine-tune would spend most of its steps in it
+      icp_kernel: l1                  # another domain's network starts centimetres off: L1's wider basin
+      icp_bilinear: false
