@@ -63,8 +63,7 @@ from pipelines.threads import threads_option
     type=click.IntRange(min=0),
     default=0,
     show_default=True,
-    help="Test-time refinement: at most this many Gauss-Newton iterations per pair on its own maps, starting "
-    "from the network's (or the baseline's) motion (0: none).",
+    help="Test-time refinement: at most this many Gauss-Newton iterations a pair from the predicted motion (0: none).",
 )
 @options.storage_options
 @threads_option

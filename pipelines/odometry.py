@@ -118,8 +118,7 @@ def open_sequences(
     type=click.Choice(["motion", "alignment"]),
     default="motion",
     show_default=True,
-    help="Where each scan's refinement starts: motion: the network's prediction with --checkpoint, else the "
-    "previous motion; alignment: the alignment's turn and step (no network).",
+    help="Refinement start: motion: --checkpoint's prediction, else the last motion; alignment: its turn and step.",
 )
 @click.option(
     "--retry/--no-retry",

@@ -6,10 +6,7 @@ import click
 
 from deeplo.runtime.threads import default_threads, use_threads
 
-HELP = (
-    "CPU threads of torch, numba, OpenMP and BLAS (their waiting threads sleep). Default: the cores other work "
-    "leaves free (less the 1-minute load average)."
-)
+HELP = "CPU threads of torch, numba, OpenMP and BLAS. Default: the cores other work leaves free (1-minute load)."
 
 
 def threads_option(function):

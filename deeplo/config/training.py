@@ -118,20 +118,18 @@ class TrainConfig:
     )
     icp_truncate: bool = setting(
         True,
-        "ICP mean: a rejected association counts as the gate (truncated L1); off: the mean over the kept "
-        "pairs only (the paper's wording).",
+        "ICP mean: a rejected pair counts as the gate; off: the mean over kept pairs (the paper's wording).",
     )
     icp_kernel: str = setting(
         "l1",
-        "ICP residuals' cost: l1 (the paper) or geman-mcclure, r^2/(r^2+c^2) with c = --icp-scale.",
+        "ICP residuals' cost: l1 or geman-mcclure, r^2/(r^2+c^2), c = --icp-scale.",
         choices=("l1", "geman-mcclure"),
     )
     icp_bilinear: bool = setting(
         False,
-        "ICP association: each point against the bilinear blend of its four nearest pixels where all hold a point "
-        "(off: the pixel it falls in, the paper).",
+        "ICP target: the blend of the four nearest pixels (off: the pixel hit).",
     )
-    icp_scale: float = setting(0.02, "Scale c of the geman-mcclure ICP kernel (m).", low=0, low_open=True, high=10.0)
+    icp_scale: float = setting(0.02, "Geman-McClure scale c (m).", low=0, low_open=True, high=10.0)
     fov_loss: str = setting(
         "gated",
         "Field-of-view term: gated: smooth, tanh of the distance past the image's edge; step: the paper's "
