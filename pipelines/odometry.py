@@ -124,8 +124,8 @@ def open_sequences(
     "--retry/--no-retry",
     default=True,
     show_default=True,
-    help="Refine again from the alignment's start where a registration looks failed (poorly constrained, or "
-    "its residual 1.5x the recent median) and keep the better.",
+    help="Where a registration looks failed (poorly constrained, or residual 1.5x the recent median), refine "
+    "from the alignment too and keep the better.",
 )
 @click.option(
     "--plane-weight",

@@ -54,8 +54,8 @@ class ModelConfig:
     )
     align_motion: float = setting(
         0.0,
-        "--align-far: the far points first moved by each forward step up to +-this many metres (every 0.25 m); "
-        "the best step's match chooses the turn (0: off).",
+        "--align-far: far points first moved by each forward step up to +-this many m (0.25 m apart); the best "
+        "match picks the turn (0: off).",
         low=0,
         high=100,
     )
@@ -64,8 +64,7 @@ class ModelConfig:
     )
     align_forward: bool = setting(
         False,
-        "--align with --align-motion: the network sees frame t from the best forward step ahead and predicts "
-        "the rest of the translation.",
+        "--align-motion: the network sees frame t from the best forward step and predicts the rest.",
     )
     align_level: bool = setting(
         False,
@@ -74,8 +73,7 @@ class ModelConfig:
     )
     align_turn: bool = setting(
         False,
-        "--align-level: the rotation is the alignment's alone (turn and tilt); the network predicts the "
-        "translation (with --heads split, VertexNet alone).",
+        "--align-level: the rotation is the alignment's alone (turn and tilt); the network predicts the translation.",
     )
     plane_step: bool = setting(
         False,

@@ -168,8 +168,8 @@ class TrainConfig:
     )
     allow_other_maps: bool = setting(
         False,
-        "With --init-from: accept a checkpoint trained on maps of other normal parameters (a "
-        "change of projection alone is stated and accepted).",
+        "With --init-from: accept a checkpoint of maps with other normal parameters (another projection is "
+        "only stated).",
         recipe=False,
     )
     max_steps: int | None = setting(
