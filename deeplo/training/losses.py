@@ -21,9 +21,8 @@ Unsupervised (per pair), with ``T = T_t_t1``:
    along x, the truncated mean a single basin over +-2 m / +-10 deg (tests).
    ``kernel="geman-mcclure"`` averages ``r^2 / (r^2 + c^2)`` of the residuals ``r`` instead (scale ``c``
    in metres), a rejected pair counting as 1: the pairs that straddle an edge or a mixed
-   pixel, residuals of decimetres, then weigh as little as the gate allows, and each pair's
-   minimum lies millimetres from the true motion where L1's lies centimetres off
-   (docs/method.md);
+   pixel, residuals of decimetres, then weigh little, and each pair's minimum lies about
+   1-2 mm from the true motion where L1's lies up to 7 mm off (docs/method.md);
 5. ``L_fov``: the share of transformed points that leave the image. The paper counts
    them with a Heaviside step, which has no gradient. Our surrogate is
    ``tanh(relu(d - max_distance))`` of the distance ``d`` (m) of a point from the
