@@ -285,7 +285,7 @@ def _logged_step(run: Path) -> int:
     type=click.Choice(list(SIZES)),
     default="default",
     show_default=True,
-    help="default: about 6 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a "
+    help="default: about 9 minutes on 2 cores; large: enough training to learn (1000 steps a KITTI model); small: a "
     "smoke test of about a minute.",
 )
 @click.option("--small", is_flag=True, help="Same as --size small.")
