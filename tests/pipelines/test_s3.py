@@ -115,6 +115,8 @@ def test_ingest_train_infer_on_s3_match_a_local_run(s3_server, tmp_path, monkeyp
             8,
             "--seed",
             3,
+            "--threads",
+            1,  # the default follows the load, and another thread count sums in another order
             storage=options,
         )
         weights[kind] = torch.load(run / "last.pt", weights_only=True)["model"]
@@ -131,6 +133,8 @@ def test_ingest_train_infer_on_s3_match_a_local_run(s3_server, tmp_path, monkeyp
             "--device",
             "cpu",
             "--loader-workers",
+            1,
+            "--threads",
             1,
             storage=options,
         )
