@@ -168,14 +168,12 @@ def _blend(maps: Tensor, u: Tensor, v: Tensor, params: ProjectionParams) -> tupl
     """Bilinear blend of (B, 6, H, W) vertex and normal maps at continuous ``(u, v)``: points, unit normals (B, 3, N)
     and where all four pixels hold both (B, N)."""
     left, top = torch.floor(u - 0.5), torch.floor(v - 0.5)  # pixel (r, c) is centred on (c + 0.5, r + 0.5)
-    right_weight, bottom_weight = u - 0.5 - left, v - 0.5 - top
+    right, bottom = u - 0.5 - left, v - 0.5 - top  # the weights of the right and the lower pixels
     blend, supported = 0.0, torch.ones_like(u, dtype=torch.bool)
     for row_step, column_step in ((0, 0), (0, 1), (1, 0), (1, 1)):
-        pixel, inside = pixel_index(left + column_step + 0.5, top + row_step + 0.5, params)
+        pixel, inside = pixel_index(left + column_step, top + row_step, params)
         value = look_up(maps, pixel)
-        weight = (right_weight if column_step else 1 - right_weight) * (
-            bottom_weight if row_step else 1 - bottom_weight
-        )
+        weight = (right if column_step else 1 - right) * (bottom if row_step else 1 - bottom)
         blend = blend + weight[:, None] * value
         supported = supported & inside & _nonzero(value[:, :3]) & _nonzero(value[:, 3:])
     normal = blend[:, 3:] / blend[:, 3:].norm(dim=1, keepdim=True).clamp_min(1e-9)
