@@ -332,7 +332,7 @@ def benchmark(
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "learn.json"
-    record = json.loads(path.read_text()) if path.exists() else {"results": {}}
+    record = json.loads(path.read_text()) if path.exists() else {"results": {}, "sensor": sensor}
     held = record.get("recipe", recipe), record.get("train_args", train_args), record.get("sensor", "ideal")
     if held != (recipe, train_args, sensor):
         raise click.ClickException(f"{path} holds recipe, train args and sensor {held}: use another --out")
