@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from deeplo import Odometry
-from deeplo.evaluate.kitti_metric import rotation_error
+from deeplo.evaluate.ate_rpe import rotation_angle
 from deeplo.geometry.se3 import relative
 from deeplo.io.formats import kitti
 from deeplo.io.formats.kitti_subset import link_frames
@@ -56,7 +56,7 @@ def pair_errors(poses: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """Mean per-pair translation (m) and rotation (deg) error of consecutive ``poses`` against ``truth``'s."""
     estimate, true = relative(poses[:-1], poses[1:]), relative(truth[:-1], truth[1:])
     t = np.linalg.norm(estimate[:, :3, 3] - true[:, :3, 3], axis=1).mean()
-    r = np.degrees(rotation_error(np.linalg.inv(estimate) @ true)).mean()
+    r = np.degrees(rotation_angle(np.linalg.inv(estimate) @ true)).mean()
     return float(t), float(r)
 
 

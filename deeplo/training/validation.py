@@ -7,7 +7,8 @@ import torch
 import torch.distributed as dist
 from torch.utils.data import DataLoader
 
-from deeplo.evaluate.kitti_metric import SegmentErrors, rotation_error, segment_errors
+from deeplo.evaluate.ate_rpe import rotation_angle
+from deeplo.evaluate.kitti_metric import SegmentErrors, segment_errors
 from deeplo.evaluate.trajectories import chain
 from deeplo.geometry.rotations import pose_matrix
 from deeplo.network.model import DeepLO
@@ -35,6 +36,9 @@ def evaluate(model: DeepLO, loader: Batches | DataLoader, device: torch.device, 
 def pair_metrics(data: FramePairs, predicted: dict[int, np.ndarray]) -> dict[str, float]:
     """Mean translation (m) and rotation (deg) error per ground-truth pair of ``predicted`` (pair index -> T_t_t1).
 
+    The rotation error is `rotation_angle`'s ``atan2``: the devkit's ``acos`` of the trace would read the float32
+    rounding of the stored poses as about 0.004 deg a pair, near the errors measured on generated drives.
+
     Runs of consecutive frame pairs are also chained into trajectories for the KITTI
     devkit metric, ``val_t_rel`` (%) and ``val_r_rel`` (deg/100 m), when they span 100 m.
     """
@@ -44,7 +48,7 @@ def pair_metrics(data: FramePairs, predicted: dict[int, np.ndarray]) -> dict[str
     prediction, truth = np.stack([predicted[i] for i in indices]), data.poses[indices].astype(np.float64)
     metrics = {
         "val_t_err": float(np.linalg.norm(prediction[:, :3, 3] - truth[:, :3, 3], axis=1).mean()),
-        "val_r_err": float(np.degrees(rotation_error(np.linalg.inv(prediction) @ truth)).mean()),
+        "val_r_err": float(np.degrees(rotation_angle(np.linalg.inv(prediction) @ truth)).mean()),
         "val_pairs": len(indices),
     }
     pairs = data.pairs[indices]
