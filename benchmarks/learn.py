@@ -1,6 +1,7 @@
 """Does DeepLO learn odometry that transfers to a drive it never saw? Learning curves and the held-out check.
 
     python benchmarks/learn.py [--seeds 11,12,13] [--steps 1000] [--every 100] [--recipe quick] [--out learn]
+    python benchmarks/learn.py --rescore --out learn   # its record re-measured from its kept networks
 
 Per seed S, as a user would: ``pipe make-sample --frames 600 --held-out-frames 300 --robotcar-length 0
 --seed S --sensor SENSOR`` (00 drives seed S, 01 seed S+1), ``pipe ingest-kitti``, then for each mode ``pipe train
@@ -123,8 +124,8 @@ def untrained_like(checkpoint: Path) -> torch.nn.Module:
     return build_model({**recorded, "model": initialised})
 
 
-def model_errors(url: str, checkpoint: Path, group: str) -> tuple[float, float]:
-    motions = predict_motions(load_model(checkpoint), url, group).motions
+def model_errors(url: str, model: torch.nn.Module, group: str) -> tuple[float, float]:
+    motions = predict_motions(model, url, group).motions
     return errors(url, group, dict(enumerate(motions)))
 
 
@@ -183,7 +184,7 @@ def learning_curve(
         pipe("train", "--out", run, "--max-steps", done, "--log-every", 25, *resume)
         point = {"step": done}
         for name, group in drives:
-            point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, run / "last.pt", group)
+            point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, load_model(run / "last.pt"), group)
         curve.append(point)
         on_point(curve)
         click.echo(
@@ -194,6 +195,23 @@ def learning_curve(
             )
         )
     return curve
+
+
+def remeasure(record: dict, out: Path) -> None:
+    """Re-measure ``record`` (of ``out``) with the current metrics: each seed's controls, and the untrained and final
+    points of each run from its final network ``OUT/<mode>_S.pt`` (`untrained_like` rebuilds the untrained one). A
+    curve with points between is refused: the networks between are not kept."""
+    for seed, result in record["results"].items():
+        url = str(out / f"seed_{seed}" / "kitti.zarr")
+        result["controls"] = controls(url, HELD_OUT)
+        for mode, curve in result["curves"].items():
+            checkpoint = out / f"{mode}_{seed}.pt"
+            if len(curve) != 2 or not checkpoint.exists():
+                raise click.ClickException(f"{checkpoint}: seed {seed} {mode} has {len(curve)} points or no network")
+            for point, model in zip(curve, (untrained_like(checkpoint), load_model(checkpoint)), strict=True):
+                for name, group in (("train", TRAIN), ("held_out", HELD_OUT)):
+                    point[f"{name}_t"], point[f"{name}_r"] = model_errors(url, model, group)
+            click.echo(f"seed {seed} {mode}: re-measured")
 
 
 def plot_curves(
@@ -316,6 +334,7 @@ def print_table(record: dict) -> None:
 @click.option("--sensor", type=click.Choice(["ideal", "kitti"]), default="ideal", show_default=True)
 @click.option("--threads", default=2, show_default=True, help="Torch intra-op threads.")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("learn"), show_default=True)
+@click.option("--rescore", is_flag=True, help="Re-measure OUT's record from its kept networks, and train nothing.")
 def benchmark(
     seeds: str,
     modes: str,
@@ -328,11 +347,16 @@ def benchmark(
     sensor: str,
     threads: int,
     out: Path,
+    rescore: bool,
 ) -> None:
     torch.set_num_threads(threads)
     out.mkdir(parents=True, exist_ok=True)
     path = out / "learn.json"
     record = json.loads(path.read_text()) if path.exists() else {"results": {}, "sensor": sensor}
+    if rescore:
+        remeasure(record, out)
+        path.write_text(json.dumps(record, indent=1))
+        return print_table(record)
     held = record.get("recipe", recipe), record.get("train_args", train_args), record.get("sensor", "ideal")
     if held != (recipe, train_args, sensor):
         raise click.ClickException(f"{path} holds recipe, train args and sensor {held}: use another --out")
