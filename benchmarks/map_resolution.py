@@ -37,7 +37,9 @@ def maps(points: np.ndarray, projection: ProjectionParams) -> tuple[np.ndarray, 
     return vertex, compute_normals(vertex, NormalParams(), projection.wraps)
 
 
-def refined_errors(sequence: kitti.KittiSequence, pairs: int, projection: ProjectionParams, weight: float):
+def refined_errors(
+    sequence: kitti.KittiSequence, pairs: int, projection: ProjectionParams, weight: float
+) -> np.ndarray:
     """``T_true^-1 T_refined`` (pairs, 4, 4) of consecutive pairs, the refinement started at the true motion."""
     frames = [maps(kitti.read_scan(path).points[:, :3], projection) for path in sequence.scan_paths[: pairs + 1]]
     params = RefineParams(plane_weight=weight, initial_distance=RefineParams().max_distance)  # no coarse gates
