@@ -59,7 +59,7 @@ def refined_errors(
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("map-resolution"))
 def benchmark(seed: int, pairs: int, sensor: str, threads: int, out: Path) -> None:
     numba.set_num_threads(threads)
-    root = out / f"seed_{seed}_{sensor}"
+    root = out / f"seed_{seed}_{sensor}_{pairs}"
     if not (root / "kitti" / "poses" / "00.txt").exists():
         pipe("make-sample", "--out", root, "--frames", pairs + 1, "--held-out-frames", 0, "--robotcar-length", 0,
              "--held-out-robotcar-length", 0, "--seed", seed, "--sensor", sensor)  # fmt: skip
