@@ -38,8 +38,8 @@ from pipelines import options
     "gt",
     required=True,
     metavar="GT[:SEQ,...]",
-    help="Ground truth: a store (path / fsspec URL) or a KITTI poses folder (<seq>.txt); oxford: also a TUM file "
-    "or a folder of <seq>.tum. GT:09,10 is short for --sequences 09,10.",
+    help="Ground truth: a store, a KITTI poses folder or (oxford) a TUM file or folder. GT:09,10 means --sequences "
+    "09,10.",
 )
 @click.option(
     "--sequences",
@@ -53,8 +53,7 @@ from pipelines import options
     type=click.Choice(ALIGNMENTS),
     default="se3",
     show_default=True,
-    help="Alignment of each prediction before every metric (sim3: kitti-odom-eval's 7dof; posyaw: yaw and "
-    "translation, z along gravity, oxford only).",
+    help="Alignment of each prediction before the metrics (sim3: kitti-odom-eval's 7dof; posyaw: oxford only).",
 )
 @click.option(
     "--rpe-delta",
@@ -88,8 +87,7 @@ from pipelines import options
 @click.option(
     "--allow-partial",
     is_flag=True,
-    help="kitti: score a prediction on the frames it shares with the ground truth (the tables say so); "
-    "default: a prediction with other frames than the ground truth is refused.",
+    help="kitti: score a prediction on the frames it shares with the ground truth (default: refused).",
 )
 @click.option(
     "--out",

@@ -23,8 +23,7 @@ from pipelines.threads import threads_option
 @click.option(
     "--baseline",
     type=click.Choice(BASELINES),
-    help="Instead of a model: a reference (stereo-vo: RobotCar's vo/vo.csv; kiss-icp: the kiss extra; "
-    "alignment: quick's, no network).",
+    help="Instead of a model: a reference (stereo-vo: vo/vo.csv; kiss-icp: the kiss extra; alignment: quick's).",
 )
 @options.data_options
 @click.option(
@@ -55,8 +54,7 @@ from pipelines.threads import threads_option
     "--root",
     "raw_root",
     type=click.Path(file_okay=False, exists=True, path_type=Path),
-    help="Baselines on raw data read ROOT/<group>/ instead of the source path the store records "
-    "(ROOT: the RobotCar folder of traversals, or KITTI's dataset/sequences).",
+    help="Baselines on raw data read ROOT/<group>/, not the source the store records.",
 )
 @click.option(
     "--refine",

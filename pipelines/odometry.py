@@ -103,8 +103,7 @@ def open_sequences(
 )
 @click.option(
     "--dataloader",
-    help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, nclt, ncd, "
-    "nuscenes, ouster, rosbag, mcap, generic, ...; needs the kiss extra).",
+    help="Read --root through KISS-ICP's dataloader NAME (kitti_raw, mulran, ouster, rosbag, ...; the kiss extra).",
 )
 @click.option("--topic", help="Point-cloud topic of a rosbag / mcap recording (--dataloader).")
 @click.option(

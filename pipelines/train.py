@@ -298,8 +298,7 @@ def _show(value: Any) -> str:
 @click.option(
     "--sequences",
     metavar="SEQ[,SEQ...]",
-    help="Training sequences (groups) of each --data store, e.g. 00-08; without --data, of the --dataset's catalog "
-    "store. Default: every group of the store.",
+    help="Training groups of each --data (or the --dataset's) store, e.g. 00-08. Default: all.",
 )
 @click.option(
     "--val",

@@ -42,8 +42,7 @@ class ModelConfig:
     )
     align: bool = setting(
         False,
-        "Turn frame t+1 first by the whole-column shift where the two range images match best; the network "
-        "predicts the rest (360 deg images, needs --match-columns).",
+        "Turn frame t+1 first by the column shift where the range images match best (needs --match-columns).",
     )
     align_far: float = setting(
         0.0,
@@ -54,8 +53,7 @@ class ModelConfig:
     )
     align_motion: float = setting(
         0.0,
-        "--align-far: far points first moved by each forward step up to +-this many m (0.25 m apart); the best "
-        "match picks the turn (0: off).",
+        "--align-far: far points first moved by each forward step up to +-this many m (0: off).",
         low=0,
         high=100,
     )
@@ -68,8 +66,7 @@ class ModelConfig:
     )
     align_level: bool = setting(
         False,
-        "--align: frame t+1 is also tilted onto frame t by their ground planes: the roll and pitch "
-        "of the motion (docs/method.md).",
+        "--align: frame t+1 is also tilted onto frame t by their ground planes (roll and pitch).",
     )
     align_turn: bool = setting(
         False,
@@ -88,8 +85,7 @@ class ModelConfig:
     groups: int = setting(8, "GroupNorm groups (--norm group); must divide --width.", low=1, high=1024)
     heads: str = setting(
         "split",
-        "split: translation from VertexNet, rotation from NormalNet (+ VertexNet's feature, no gradient); "
-        "shared: the paper's sum of the two features into both heads.",
+        "split: translation from VertexNet, rotation from NormalNet; shared: the paper's sum into both heads.",
         choices=("shared", "split"),
     )
 

@@ -71,8 +71,7 @@ class TrainConfig:
     )
     recipe: str = setting(
         DEFAULT_RECIPE,
-        "Named settings from the catalog's recipes (paper: the paper's method; deeplo: deeplo's; quick: "
-        "deeplo's for short CPU budgets); flags override them.",
+        "Named settings from the catalog (paper, deeplo, quick: deeplo's for CPU budgets); flags override them.",
         recipe=False,
     )
     epochs: int = setting(100, "Epochs.", low=1, high=1_000_000)
@@ -168,8 +167,7 @@ class TrainConfig:
     )
     allow_other_maps: bool = setting(
         False,
-        "With --init-from: accept a checkpoint of maps with other normal parameters (another projection is "
-        "only stated).",
+        "With --init-from: accept a checkpoint of maps with other normal parameters.",
         recipe=False,
     )
     max_steps: int | None = setting(
