@@ -97,7 +97,7 @@ def test_training_reads_the_forward_motion_better_than_untrained_and_mean(drives
     steady = constant_velocity(group_poses(drives, "01"))[1]  # 01's mean ground-truth motion, in hindsight
     best = np.minimum(held_out_errors(drives, [steady] * count), held_out_errors(drives, [np.eye(4)] * count))
     # measured (seed 0, development data; docs/results.md): translation 0.50x the better baseline and 0.19x untrained;
-    # rotation 0.99x and 0.93x: at this budget, without the alignment, the network does not yet read the turn
+    # rotation 0.98x and 0.93x: at this budget, without the alignment, the network does not yet read the turn
     assert trained[0] < 0.7 * best[0] and trained[0] < 0.5 * untrained[0], (trained, best, untrained)
 
 
