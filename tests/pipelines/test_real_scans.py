@@ -66,7 +66,7 @@ def test_shipped_weights_match_constant_velocity_adapting_levelled_halves_rotati
     """On real frames 41-60, which they never saw, the shipped weights' translation error a pair is level with constant
     velocity's (measured: 0.0231 against 0.0230 m); 30 label-free steps on real frames 11-25 with the `quick` recipe,
     whose rotation is the alignment's (the turn and the ground's tilt; `--init-from` leaves out the shipped rotation
-    head), more than halve the rotation error (0.147 -> 0.050 deg) and keep the translation within 10 % (0.0245 m)."""
+    head), more than halve the rotation error (0.145 -> 0.049 deg) and keep the translation within 10 % (0.0212 m)."""
     sources = [shared_dataset(name) for name in REAL]
     urls = {}
     for name, frames in (("adapt", range(11, 26)), ("scored", range(41, 61))):
