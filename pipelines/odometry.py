@@ -92,8 +92,7 @@ def open_sequences(
     "--checkpoint",
     type=click.Path(dir_okay=False, path_type=Path),
     callback=options.checkpoint_option,
-    help="Trained DeepLO: its prediction starts the refinement; 'default': the checkpoint shipped with the "
-    "package. Default: none (the previous motion does).",
+    help="Trained DeepLO whose prediction starts the refinement ('default': the shipped one). Default: none.",
 )
 @click.option(
     "--refine",
@@ -123,20 +122,17 @@ def open_sequences(
     "--retry/--no-retry",
     default=True,
     show_default=True,
-    help="Where a registration looks failed (poorly constrained, or residual 1.5x the recent median), refine "
-    "from the alignment too and keep the better.",
+    help="Where a registration looks failed, refine from the alignment too and keep the better.",
 )
 @click.option(
     "--plane-weight",
     type=click.FloatRange(min=0),
-    help="Refinement weighs each pair by |n . v|^P, the distance of its plane from the sensor (0: the "
-    "training loss's unweighted mean). Default: 0.5.",
+    help="Refinement weighs each pair by |n . v|^P (0: the training loss's unweighted mean). Default: 0.5.",
 )
 @click.option(
     "--kitti-correction/--no-kitti-correction",
     default=None,
-    help="Raise KITTI scans by 0.205 deg of elevation (their intrinsics; as KISS-ICP's KITTI dataloader). "
-    "Default: on without --checkpoint, off with one.",
+    help="Raise KITTI scans by 0.205 deg of elevation (as KISS-ICP). Default: on without --checkpoint.",
 )
 @options.mirror_average_option
 @options.device_option("the network")

@@ -314,8 +314,7 @@ def _show(value: Any) -> str:
     "--out",
     type=click.Path(file_okay=False, path_type=Path),
     callback=options.outside_stores,
-    help="Run folder (config, metrics, checkpoints; never inside a store); one that holds a run needs --resume or "
-    "--overwrite. Required unless --print-config.",
+    help="Run folder (not inside a store); one holding a run needs --resume or --overwrite.",
 )
 @click.option(
     "--overwrite", is_flag=True, help="Start a new run in an --out that holds one, removing that run's files first."

@@ -46,8 +46,7 @@ class ModelConfig:
     )
     align_far: float = setting(
         0.0,
-        "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of their azimuth (0: every "
-        "pixel alike).",
+        "--align: match only frame t's pixels beyond this range (m), weighted by cos^2 of azimuth (0: all).",
         low=0,
         high=1e4,
     )

@@ -131,8 +131,7 @@ class TrainConfig:
     icp_scale: float = setting(0.02, "Geman-McClure scale c (m).", low=0, low_open=True, high=10.0)
     fov_loss: str = setting(
         "gated",
-        "Field-of-view term: gated: smooth, tanh of the distance past the image's edge; step: the paper's "
-        "Heaviside count (no gradient).",
+        "Field-of-view term: gated: smooth; step: the paper's Heaviside count (no gradient).",
         choices=("gated", "step"),
     )
     geometry: bool = setting(
