@@ -356,7 +356,8 @@ def benchmark(
     if rescore:
         remeasure(record, out)
         path.write_text(json.dumps(record, indent=1))
-        return print_table(record)
+        print_table(record)
+        return
     held = record.get("recipe", recipe), record.get("train_args", train_args), record.get("sensor", "ideal")
     if held != (recipe, train_args, sensor):
         raise click.ClickException(f"{path} holds recipe, train args and sensor {held}: use another --out")
