@@ -18,8 +18,7 @@ from pipelines import options
     type=click.Choice(["kitti", "oxford"]),
     default="kitti",
     show_default=True,
-    help="kitti: the KITTI devkit metric, ATE and RPE (Table I); oxford: the trajectory-evaluation "
-    "tutorial's ATE and relative errors (Table II, Fig. 7).",
+    help="kitti: the devkit metric, ATE and RPE (Table I); oxford: rpg's ATE and relative errors (Table II).",
 )
 @click.option(
     "--pred",

@@ -305,8 +305,7 @@ def _show(value: Any) -> str:
     "val",
     multiple=True,
     metavar="STORE[:SEQ,...]",
-    help="Validation groups (repeatable; best.pt is the best of them). Default: none, as in the paper. Never a "
-    "training group or a catalog test group.",
+    help="Validation groups (repeatable; best.pt is the best of them; never a training or test group). Default: none.",
 )
 @click.option("--dataset", default="kitti", show_default=True, help="Catalog dataset for the default splits.")
 @click.option("--split", default="train", show_default=True, help="Catalog split to train on when --data is not given.")

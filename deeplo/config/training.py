@@ -42,8 +42,7 @@ class Augmentation:
     )
     scale: float = setting(
         0.0,
-        "Augment: half the pairs' scenes scaled about the sensor by 1/(1+F)..1+F, log-uniform (the translation with "
-        "them).",
+        "Augment: half the pairs' scenes (and translation) scaled by 1/(1+F)..1+F, log-uniform.",
         low=0,
         high=10,
     )
@@ -157,8 +156,7 @@ class TrainConfig:
     seed: int = setting(0, "Seed of the weights, the batch order and the augmentation.", recipe=False)
     resume: bool = setting(
         False,
-        "Continue the run in --out from its last.pt, with its recorded settings (only --epochs and --max-steps "
-        "may change).",
+        "Continue the run in --out from its last.pt, with its settings (--epochs and --max-steps may change).",
         recipe=False,
     )
     init_from: str | None = (
