@@ -108,7 +108,7 @@ def open_sequences(
 @click.option(
     "--local-map",
     type=click.IntRange(min=1),
-    help="Scans in the local map each scan is refined against (1: the previous scan). Default: 5.",
+    help="Scans in the local map each scan is refined against (1: the previous scan alone). Default: 5.",
 )
 @click.option(
     "--start",
