@@ -22,8 +22,8 @@ import numpy as np
 from deeplo.evaluate.ate_rpe import rotation_angle
 from deeplo.geometry.se3 import euler_from_pose, relative
 from deeplo.io.formats import kitti
-from deeplo.maps.normals import NormalParams, compute_normals
-from deeplo.maps.projection import ProjectionParams, project
+from deeplo.maps.projection import ProjectionParams
+from deeplo.maps.scan import scan_maps
 from deeplo.odometry.refine import RefineParams, refine
 from learn import pipe  # benchmarks/learn.py, next to this file
 
@@ -31,20 +31,17 @@ RESOLUTIONS = (0.5, 0.25)  # deg a pixel
 PLANE_WEIGHTS = (0.0, 0.5)
 
 
-def maps(points: np.ndarray, projection: ProjectionParams) -> tuple[np.ndarray, np.ndarray]:
-    """The (3, H, W) vertex and normal maps of (N, 3) points."""
-    vertex, _ = project(points, projection)
-    return vertex, compute_normals(vertex, NormalParams(), projection.wraps)
-
-
 def refined_errors(
-    sequence: kitti.KittiSequence, pairs: int, projection: ProjectionParams, weight: float
+    sequence: kitti.KittiSequence,
+    frames: list[tuple[np.ndarray, np.ndarray]],
+    projection: ProjectionParams,
+    weight: float,
 ) -> np.ndarray:
-    """``T_true^-1 T_refined`` (pairs, 4, 4) of consecutive pairs, the refinement started at the true motion."""
-    frames = [maps(kitti.read_scan(path).points[:, :3], projection) for path in sequence.scan_paths[: pairs + 1]]
+    """``T_true^-1 T_refined`` (pairs, 4, 4) of the consecutive pairs of ``frames`` (vertex and normal maps), the
+    refinement started at the true motion."""
     params = RefineParams(plane_weight=weight, initial_distance=RefineParams().max_distance)  # no coarse gates
     errors = []
-    for i in range(pairs):
+    for i in range(len(frames) - 1):
         truth = relative(sequence.poses_velo[i], sequence.poses_velo[i + 1])
         pose, _ = refine(*frames[i], frames[i + 1][0], truth, projection, params)
         errors.append(np.linalg.inv(truth) @ pose)
@@ -69,8 +66,10 @@ def benchmark(seed: int, pairs: int, sensor: str, threads: int, out: Path) -> No
                f"{'mean roll / pitch / yaw (mdeg)':>31s}")  # fmt: skip
     for resolution in RESOLUTIONS:
         projection = replace(ProjectionParams(), res_h=resolution, res_v=resolution)
+        scans = sequence.scan_paths[: pairs + 1]
+        frames = [scan_maps(kitti.read_scan(path).points[:, :3], projection) for path in scans]
         for weight in PLANE_WEIGHTS:
-            errors = refined_errors(sequence, pairs, projection, weight)
+            errors = refined_errors(sequence, frames, projection, weight)
             t, angles = errors[:, :3, 3] * 1e3, euler_from_pose(errors, degrees=True) * 1e3
             r = np.degrees(rotation_angle(errors)) * 1e3
             click.echo(
